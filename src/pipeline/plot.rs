@@ -95,14 +95,21 @@ impl LineChart {
         let xl = &self.x_label;
         canvas.text((frame.0 + frame.2) / 2 - 4 * xl.len() as i64, height as i64 - 16, xl, [0, 0, 0]);
         canvas.text(4, frame.1 - 12, &self.y_label, [0, 0, 0]);
-        let mut legend_y = frame.1 + 6;
-        let entries = self
+        let entries: Vec<(&str, [u8; 3])> = self
             .series
             .iter()
             .map(|s| (s.name.as_str(), s.color))
-            .chain(self.bands.iter().filter(|b| !b.label.is_empty()).map(|b| (b.label.as_str(), b.color)));
+            .chain(self.bands.iter().filter(|b| !b.label.is_empty()).map(|b| (b.label.as_str(), b.color)))
+            .collect();
+        let widest = entries.iter().map(|(n, _)| n.len() as i64).max().unwrap_or(0);
+        let legend_x = frame.2 - 8 * widest - 36;
+        if !entries.is_empty() {
+            // A white box behind the legend keeps it readable over the curves.
+            canvas.fill_rect(legend_x - 4, frame.1 + 2, frame.2 - 2, frame.1 + 10 + 12 * entries.len() as i64, [255, 255, 255]);
+        }
+        let mut legend_y = frame.1 + 6;
         for (name, color) in entries {
-            let x = frame.2 - 12 - 8 * name.len() as i64 - 16;
+            let x = legend_x;
             canvas.fill_rect(x, legend_y + 1, x + 12, legend_y + 7, color);
             canvas.text(x + 16, legend_y, name, [0, 0, 0]);
             legend_y += 12;
