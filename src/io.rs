@@ -252,28 +252,28 @@ pub fn read_image(path: &Path) -> Result<Image> {
     }
 }
 
-/// Writes an 8-bit PNG of already display-encoded values in [0, 1] (clipped), atomically.
-pub fn write_png(path: &Path, image: &Image) -> Result<()> {
-    let channels = image.channels;
+/// Encodes display values in [0, 1] (clipped) as an 8-bit PNG in memory.
+pub fn encode_png(image: &Image) -> Result<Vec<u8>> {
+    use image::ImageEncoder as _;
     let bytes: Vec<u8> =
         image.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8).collect();
-    let color = match channels {
+    let color = match image.channels {
         1 => image::ExtendedColorType::L8,
         3 => image::ExtendedColorType::Rgb8,
         4 => image::ExtendedColorType::Rgba8,
-        c => bail!("writing {}: cannot write a {c}-channel PNG", path.display()),
+        c => bail!("cannot encode a {c}-channel image as PNG"),
     };
-    atomic_write(path, |tmp| {
-        image::save_buffer_with_format(
-            tmp,
-            &bytes,
-            image.width as u32,
-            image.height as u32,
-            color,
-            image::ImageFormat::Png,
-        )
-        .with_context(|| format!("writing PNG {}", tmp.display()))
-    })
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(&bytes, image.width as u32, image.height as u32, color)
+        .context("encoding PNG")?;
+    Ok(png)
+}
+
+/// Writes an 8-bit PNG of already display-encoded values in [0, 1] (clipped), atomically.
+pub fn write_png(path: &Path, image: &Image) -> Result<()> {
+    let png = encode_png(image).with_context(|| format!("writing {}", path.display()))?;
+    write_bytes_atomic(path, &png)
 }
 
 /// Writes a viewing preview of a linear HDR image: each value is divided by `white` (values at

@@ -2,3 +2,5 @@
 //! evaluation → mesh → report, each stage resumable; and `export` for external NeRF tools.
 
 pub mod plot;
+pub mod stage;
+pub mod report;
