@@ -73,3 +73,94 @@ impl Camera {
         self.world_from_camera.transform_vector3(d).normalize()
     }
 }
+
+/// Why a 4×4 matrix is not a usable camera pose (see [`orthonormal_pose`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoseProblem {
+    /// A NaN or infinite entry.
+    NonFinite,
+    /// The bottom row is not (0, 0, 0, 1).
+    Projective,
+    /// The rotation part is singular (a zero axis, or two parallel axes).
+    Degenerate,
+    /// The rotation part has a negative determinant (a mirror).
+    Mirrored,
+}
+
+impl std::fmt::Display for PoseProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PoseProblem::NonFinite => "the matrix has a NaN or infinite entry",
+            PoseProblem::Projective => "the matrix's bottom row is not (0, 0, 0, 1)",
+            PoseProblem::Degenerate => "the matrix's rotation part is singular (zero or parallel axes)",
+            PoseProblem::Mirrored => "the matrix mirrors (negative determinant); a camera cannot",
+        })
+    }
+}
+
+/// The rigid pose nearest in spirit to `m` (camera-to-world, OpenGL camera convention):
+/// scale is removed, and a non-orthonormal (sheared) rotation part is made orthonormal keeping
+/// the view axis exactly (local Z column), then the up axis (local Y) projected off it; X
+/// completes the right-handed frame. The translation is kept.
+///
+/// This is the documented normalisation for Blender's `matrix_world` (which may carry the
+/// scale and shear of parents) and for any input matrix: for a rotation times a positive scale
+/// it equals normalising each column, which is what Blender does for rendering.
+pub fn orthonormal_pose(m: &DMat4) -> Result<DMat4, PoseProblem> {
+    if !m.is_finite() {
+        return Err(PoseProblem::NonFinite);
+    }
+    let row3 = m.row(3);
+    // Exact comparison: a pose file either has the affine bottom row or it is not a pose.
+    let tol = 1e-9;
+    if row3.x.abs() > tol || row3.y.abs() > tol || row3.z.abs() > tol || (row3.w - 1.0).abs() > tol {
+        return Err(PoseProblem::Projective);
+    }
+    let (x, y, z) = (m.x_axis.truncate(), m.y_axis.truncate(), m.z_axis.truncate());
+    let det = x.cross(y).dot(z);
+    let scale = x.length() * y.length() * z.length();
+    if !(det.abs() > 1e-12 * scale) || scale == 0.0 {
+        return Err(PoseProblem::Degenerate);
+    }
+    if det < 0.0 {
+        return Err(PoseProblem::Mirrored);
+    }
+    let z = z.normalize();
+    let x = y.cross(z).normalize();
+    let y = z.cross(x);
+    Ok(DMat4::from_cols(x.extend(0.0), y.extend(0.0), z.extend(0.0), m.w_axis.truncate().extend(1.0)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scale_and_shear_are_removed() {
+        let r = DMat4::from_rotation_y(0.3) * DMat4::from_rotation_x(-1.1);
+        let t = DVec3::new(1.0, -2.0, 3.0);
+        let scaled = DMat4::from_translation(t) * r * DMat4::from_scale(DVec3::new(2.0, 0.5, 7.0));
+        let p = orthonormal_pose(&scaled).unwrap();
+        let want = DMat4::from_translation(t) * r;
+        for (a, b) in p.to_cols_array().iter().zip(want.to_cols_array()) {
+            assert!((a - b).abs() < 1e-14);
+        }
+        // Shear: y leans toward z; the view axis (z) stays, y is straightened.
+        let mut sheared = r;
+        sheared.y_axis += 0.4 * r.z_axis;
+        let p = orthonormal_pose(&sheared).unwrap();
+        assert!((p.z_axis - r.z_axis).length() < 1e-14 && (p.y_axis - r.y_axis).length() < 1e-14);
+    }
+
+    #[test]
+    fn bad_matrices_are_named() {
+        let mut m = DMat4::IDENTITY;
+        m.x_axis.y = f64::NAN;
+        assert_eq!(orthonormal_pose(&m), Err(PoseProblem::NonFinite));
+        assert_eq!(orthonormal_pose(&DMat4::from_scale(DVec3::new(-1.0, 1.0, 1.0))), Err(PoseProblem::Mirrored));
+        assert_eq!(orthonormal_pose(&DMat4::from_scale(DVec3::new(0.0, 1.0, 1.0))), Err(PoseProblem::Degenerate));
+        let mut p = DMat4::IDENTITY;
+        p.x_axis.w = 0.5;
+        assert_eq!(orthonormal_pose(&p), Err(PoseProblem::Projective));
+    }
+}
