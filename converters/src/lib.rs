@@ -3,12 +3,23 @@
 //!
 //! The one currency is [`Camera`]: a camera-to-world pose in the OpenGL / Blender / NeRF camera
 //! convention (looks along local −Z, +Y up, +X right) and pinhole intrinsics in pixels. Every
-//! format reads into it and writes from it; conventions are documented where they are used.
-//! Errors are one typed [`Error`] naming the file, line and camera at fault.
+//! format reads into it and writes from it; conventions are documented where they are used:
+//! [`blender`] (the add-on's JSON, Blender's own projection rules), [`mitsuba`] (scene XML:
+//! element tree, transforms, sensors, writers), [`vec`] (15-number camera vectors), [`nerf`]
+//! (transforms.json for NeRF-synthetic, instant-ngp and nerfstudio), [`formats`] (names,
+//! detection), [`axes`] (world-axis conversion as Blender's exporters do it), [`sweep`]
+//! (camera placements around an object). Errors are one typed [`Error`] naming the file, line
+//! and camera at fault.
 
+pub mod axes;
+pub mod blender;
 pub mod camera;
 pub mod error;
+pub mod formats;
 pub mod mitsuba;
+pub mod nerf;
+pub mod vec;
 
 pub use camera::{Camera, Intrinsics};
 pub use error::{Error, ErrorKind, Result};
+pub use formats::Format;

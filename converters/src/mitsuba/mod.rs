@@ -17,7 +17,7 @@
 //! Sensor { camera: Camera, kind, to_world, x_fov_deg, film: Film, element }
 //! Film { kind, width, height, crop_offset, crop_size, element }   // other film props via element
 //! sensor::FovAxis, x_fov_deg, fov_along_axis_deg, MITSUBA_FROM_OPENGL_CAMERA
-//! (writing sensors and per-pose scenes: `write`, next commit)
+//! write::sensor_xml(camera, indent), write::sensors_scene(cameras), write::scene_from_template(doc, camera)
 //! ```
 //!
 //! Every getter returns `Ok(None)` for an absent property and an [`Error`](crate::Error)
@@ -30,6 +30,7 @@
 
 pub mod props;
 pub mod sensor;
+pub mod write;
 pub mod xml;
 
 pub use props::Color;

@@ -1,0 +1,460 @@
+//! The `blender` pose format: the JSON the Blender add-on writes (`fixtures/bpy/README.md`).
+//!
+//! A JSON object with `cameras` (and optionally `objects`). Each camera has `name`,
+//! `matrix_world` (4×4 row-major, camera looks −Z, +Y up, +X right), `data` (type, lens,
+//! sensor size and fit, shifts, clip range, ortho_scale) and `render` (resolution, percentage,
+//! pixel aspect). Unknown fields are ignored; the fixtures carry golden answers beside them.
+//!
+//! Intrinsics follow Blender's own `BKE_camera_params_compute_viewplane` (blenkernel/camera.cc),
+//! which is how Cycles and EEVEE render:
+//! - image size `W = resolution_x · percentage / 100` (integer division), same for `H`;
+//! - `ycor = pixel_aspect_y / pixel_aspect_x`;
+//! - the fitted axis: `sensor_fit` HORIZONTAL or VERTICAL as set; AUTO picks horizontal when
+//!   `pixel_aspect_x · W ≥ pixel_aspect_y · H`;
+//! - the sensor size is `sensor_height` only for sensor_fit VERTICAL (AUTO uses the width even
+//!   when it fits vertically);
+//! - `viewfac = W` (horizontal fit) or `ycor · H` (vertical fit);
+//! - in pixels: `fl_x = lens · viewfac / sensor`, `fl_y = fl_x / ycor`,
+//!   `cx = W/2 − shift_x · viewfac`, `cy = H/2 + shift_y · viewfac / ycor` (top-left origin).
+//! - ORTHO cameras: the half extents of the view are `(W/2, ycor·H/2) · ortho_scale / viewfac`
+//!   with the shift moving the window by `shift · ortho_scale`; they have no pinhole intrinsics.
+//!
+//! Values are clamped to the ranges Blender's RNA enforces when they are set (rna_camera.cc,
+//! rna_scene.cc): lens ≥ 1 mm, sensor sizes ≥ 1 mm, clip_start/clip_end ≥ 1e-6, ortho_scale > 0,
+//! resolution 4…65536, percentage 1…32767, pixel aspect 1…200. Shift is unclamped.
+//!
+//! `matrix_world` may carry scale and shear (parented cameras): it is normalised with
+//! [`crate::camera::orthonormal_pose`].
+
+use std::path::Path;
+
+use glam::{DMat4, DVec3};
+use serde_json::{json, Map, Value};
+
+use crate::camera::{orthonormal_pose, Camera, Intrinsics, PoseProblem};
+use crate::error::{invalid, missing, unsupported, Error, ErrorKind, Result};
+
+/// Blender's `sensor_fit`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SensorFit {
+    Auto,
+    Horizontal,
+    Vertical,
+}
+
+impl SensorFit {
+    fn parse(s: &str) -> Option<SensorFit> {
+        match s {
+            "AUTO" => Some(SensorFit::Auto),
+            "HORIZONTAL" => Some(SensorFit::Horizontal),
+            "VERTICAL" => Some(SensorFit::Vertical),
+            _ => None,
+        }
+    }
+
+    fn as_str(self) -> &'static str {
+        match self {
+            SensorFit::Auto => "AUTO",
+            SensorFit::Horizontal => "HORIZONTAL",
+            SensorFit::Vertical => "VERTICAL",
+        }
+    }
+}
+
+/// A camera's projection as Blender defines it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Projection {
+    /// A pinhole camera with these intrinsics.
+    Perspective(Intrinsics),
+    /// An orthographic camera: image `width × height`, the view window in camera units
+    /// centred at `(center_x, center_y)` with half extents `(half_x, half_y)`.
+    Orthographic { width: u32, height: u32, half_x: f64, half_y: f64, center_x: f64, center_y: f64 },
+}
+
+/// The raw camera parameters of one Blender camera record (after Blender's clamping).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraParams {
+    pub ortho: bool,
+    pub lens_mm: f64,
+    pub sensor_width_mm: f64,
+    pub sensor_height_mm: f64,
+    pub sensor_fit: SensorFit,
+    pub shift_x: f64,
+    pub shift_y: f64,
+    pub clip_start: f64,
+    pub clip_end: f64,
+    pub ortho_scale: f64,
+    pub resolution_x: u32,
+    pub resolution_y: u32,
+    pub resolution_percentage: u32,
+    pub pixel_aspect_x: f64,
+    pub pixel_aspect_y: f64,
+}
+
+impl CameraParams {
+    /// The rendered image size: `resolution · percentage / 100`, integer division as Blender.
+    pub fn image_size(&self) -> (u32, u32) {
+        let p = self.resolution_percentage as u64;
+        (((self.resolution_x as u64 * p) / 100) as u32, ((self.resolution_y as u64 * p) / 100) as u32)
+    }
+
+    /// Blender's view plane rules (see the module documentation).
+    pub fn projection(&self) -> Projection {
+        let (w, h) = self.image_size();
+        let (wf, hf) = (w as f64, h as f64);
+        let ycor = self.pixel_aspect_y / self.pixel_aspect_x;
+        let horizontal = match self.sensor_fit {
+            SensorFit::Auto => self.pixel_aspect_x * wf >= self.pixel_aspect_y * hf,
+            SensorFit::Horizontal => true,
+            SensorFit::Vertical => false,
+        };
+        let viewfac = if horizontal { wf } else { ycor * hf };
+        if self.ortho {
+            let pix = self.ortho_scale / viewfac;
+            return Projection::Orthographic {
+                width: w,
+                height: h,
+                half_x: 0.5 * wf * pix,
+                half_y: 0.5 * ycor * hf * pix,
+                center_x: self.shift_x * self.ortho_scale,
+                center_y: self.shift_y * self.ortho_scale,
+            };
+        }
+        let sensor = if self.sensor_fit == SensorFit::Vertical { self.sensor_height_mm } else { self.sensor_width_mm };
+        let fl_x = self.lens_mm * viewfac / sensor;
+        Projection::Perspective(Intrinsics {
+            width: w,
+            height: h,
+            fl_x,
+            fl_y: fl_x / ycor,
+            cx: 0.5 * wf - self.shift_x * viewfac,
+            cy: 0.5 * hf + self.shift_y * viewfac / ycor,
+        })
+    }
+
+    /// Parameters that Blender renders with exactly `k` (square or not, any principal point):
+    /// horizontal fit on a 36 mm sensor (wider when the lens would fall under Blender's 1 mm
+    /// minimum), 100 %, pixel aspect from `fl_x / fl_y`.
+    pub fn from_intrinsics(k: &Intrinsics, clip_start: f64, clip_end: f64) -> CameraParams {
+        let (w, h) = (k.width as f64, k.height as f64);
+        let ycor = k.fl_x / k.fl_y;
+        let (pixel_aspect_x, pixel_aspect_y) = if ycor >= 1.0 { (1.0, ycor) } else { (1.0 / ycor, 1.0) };
+        let mut sensor = 36.0;
+        let mut lens = k.fl_x * sensor / w;
+        if lens < 1.0 {
+            sensor = w / k.fl_x;
+            lens = 1.0;
+        }
+        CameraParams {
+            ortho: false,
+            lens_mm: lens,
+            sensor_width_mm: sensor,
+            sensor_height_mm: 24.0,
+            sensor_fit: SensorFit::Horizontal,
+            shift_x: (0.5 * w - k.cx) / w,
+            shift_y: (k.cy - 0.5 * h) * ycor / w,
+            clip_start,
+            clip_end,
+            ortho_scale: 1.0,
+            resolution_x: k.width,
+            resolution_y: k.height,
+            resolution_percentage: 100,
+            pixel_aspect_x,
+            pixel_aspect_y,
+        }
+    }
+}
+
+/// One camera record of a blender JSON file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraRecord {
+    pub name: String,
+    /// `matrix_world` as stored (may carry scale).
+    pub matrix_world: DMat4,
+    pub params: CameraParams,
+}
+
+impl CameraRecord {
+    /// The pinhole [`Camera`] (an error for ORTHO cameras, which have no pinhole intrinsics).
+    pub fn camera(&self) -> Result<Camera> {
+        let world_from_camera = orthonormal_pose(&self.matrix_world).map_err(pose_error)?;
+        match self.params.projection() {
+            Projection::Perspective(intrinsics) => Ok(Camera {
+                name: self.name.clone(),
+                world_from_camera,
+                intrinsics,
+                near_clip: self.params.clip_start,
+                far_clip: self.params.clip_end,
+            }),
+            Projection::Orthographic { .. } => Err(unsupported(
+                "is an ORTHO camera; the pose formats are pinhole (leave it out with --skip-ortho)",
+            )),
+        }
+    }
+}
+
+pub(crate) fn pose_error(p: PoseProblem) -> Error {
+    let kind = if p == PoseProblem::NonFinite { ErrorKind::NonFinite } else { ErrorKind::Invalid };
+    Error::new(kind, format!("matrix is not a camera pose: {p}"))
+}
+
+/// An object record: its name and world bounding box (Blender Z-up world).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Object {
+    pub name: String,
+    /// The exact vertex box when the file has it (`vertices_world_min/max`), else the box of
+    /// the transformed bounding-box corners (`world_min/max`).
+    pub world_min: DVec3,
+    pub world_max: DVec3,
+    /// The object's origin (translation of `matrix_world`), which Blender's TRACK_TO aims at.
+    pub origin: Option<DVec3>,
+}
+
+/// A parsed blender JSON file.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct File {
+    pub cameras: Vec<CameraRecord>,
+    pub objects: Vec<Object>,
+}
+
+/// Reads a blender JSON file.
+pub fn read(path: &Path) -> Result<File> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e, "reading blender JSON"))?;
+    parse(&text).map_err(|e| e.in_file(path))
+}
+
+/// Parses blender JSON text (errors name the camera or object index; add the file yourself).
+pub fn parse(text: &str) -> Result<File> {
+    let v: Value = serde_json::from_str(text)
+        .map_err(|e| Error::new(ErrorKind::Syntax, format!("malformed JSON: {e}")).at_line(e.line()))?;
+    let cams = v.get("cameras").and_then(Value::as_array).ok_or_else(|| missing("no \"cameras\" array (not a blender pose file?)"))?;
+    let mut cameras = Vec::with_capacity(cams.len());
+    for (i, c) in cams.iter().enumerate() {
+        let name = c.get("name").and_then(Value::as_str).map(str::to_string).unwrap_or_else(|| format!("camera_{i}"));
+        cameras.push(camera_record(c, &name).map_err(|e| e.for_camera(i, name.clone()))?);
+    }
+    let mut objects = Vec::new();
+    if let Some(objs) = v.get("objects").and_then(Value::as_array) {
+        for (i, o) in objs.iter().enumerate() {
+            let name = o.get("name").and_then(Value::as_str).unwrap_or("").to_string();
+            let boxed = |lo: &str, hi: &str| -> Result<Option<(DVec3, DVec3)>> {
+                match (o.get(lo), o.get(hi)) {
+                    (Some(a), Some(b)) => Ok(Some((vec3(a, lo)?, vec3(b, hi)?))),
+                    _ => Ok(None),
+                }
+            };
+            let b = boxed("vertices_world_min", "vertices_world_max")
+                .and_then(|b| match b {
+                    Some(b) => Ok(Some(b)),
+                    None => boxed("world_min", "world_max"),
+                })
+                .map_err(|e| invalid(format!("object {i} \"{name}\": {}", e.message())))?;
+            let Some((world_min, world_max)) = b else { continue };
+            let origin = o.get("matrix_world").map(|m| matrix(m).map(|m| m.w_axis.truncate())).transpose().ok().flatten();
+            objects.push(Object { name, world_min, world_max, origin });
+        }
+    }
+    Ok(File { cameras, objects })
+}
+
+fn num(v: &Value, what: &str) -> Result<f64> {
+    let x = v.as_f64().ok_or_else(|| invalid(format!("\"{what}\" must be a number, found {v}")))?;
+    if !x.is_finite() {
+        return Err(Error::new(ErrorKind::NonFinite, format!("\"{what}\" is not finite")));
+    }
+    Ok(x)
+}
+
+fn field<'a>(v: &'a Value, key: &str, within: &str) -> Result<&'a Value> {
+    v.get(key).ok_or_else(|| missing(format!("missing field \"{within}{key}\"")))
+}
+
+fn vec3(v: &Value, what: &str) -> Result<DVec3> {
+    let a = v.as_array().filter(|a| a.len() == 3).ok_or_else(|| invalid(format!("\"{what}\" must be 3 numbers")))?;
+    Ok(DVec3::new(num(&a[0], what)?, num(&a[1], what)?, num(&a[2], what)?))
+}
+
+/// A row-major 4×4 JSON matrix (`m[row][col]`). NaN cannot be written in JSON; `null`s or
+/// strings there are reported as not numbers.
+pub fn matrix(v: &Value) -> Result<DMat4> {
+    let rows = v.as_array().filter(|r| r.len() == 4).ok_or_else(|| invalid("matrix must be 4 rows of 4 numbers"))?;
+    let mut m = [[0.0; 4]; 4];
+    for (r, row) in rows.iter().enumerate() {
+        let row = row.as_array().filter(|c| c.len() == 4).ok_or_else(|| invalid("matrix must be 4 rows of 4 numbers"))?;
+        for (c, x) in row.iter().enumerate() {
+            m[r][c] = num(x, "matrix")?;
+        }
+    }
+    Ok(DMat4::from_cols_array_2d(&m).transpose())
+}
+
+/// Writes a row-major JSON matrix.
+pub fn matrix_json(m: &DMat4) -> Value {
+    let t = m.transpose().to_cols_array_2d();
+    json!(t)
+}
+
+fn camera_record(c: &Value, name: &str) -> Result<CameraRecord> {
+    let matrix_world = matrix(field(c, "matrix_world", "")?).map_err(|e| invalid(format!("matrix_world: {}", e.message())))?;
+    let d = field(c, "data", "")?;
+    let r = field(c, "render", "")?;
+    let f = |v: &Value, k: &str, within: &str| -> Result<f64> { num(field(v, k, within)?, k) };
+    let i = |v: &Value, k: &str, lo: i64, hi: i64| -> Result<u32> {
+        let x = field(v, k, "render.")?;
+        let n = x.as_i64().ok_or_else(|| invalid(format!("\"render.{k}\" must be an integer, found {x}")))?;
+        Ok(n.clamp(lo, hi) as u32)
+    };
+    let kind = field(d, "type", "data.")?.as_str().unwrap_or("");
+    let ortho = match kind {
+        "PERSP" => false,
+        "ORTHO" => true,
+        other => return Err(unsupported(format!("camera type \"{other}\" (only PERSP and ORTHO)"))),
+    };
+    let fit_text = field(d, "sensor_fit", "data.")?.as_str().unwrap_or("");
+    let sensor_fit = SensorFit::parse(fit_text)
+        .ok_or_else(|| invalid(format!("unknown sensor_fit \"{fit_text}\" (AUTO, HORIZONTAL or VERTICAL)")))?;
+    let opt = |v: &Value, k: &str, default: f64| -> Result<f64> {
+        match v.get(k) {
+            Some(x) => num(x, k),
+            None => Ok(default),
+        }
+    };
+    // Blender's RNA ranges (rna_camera.cc): FLT_MIN for ortho_scale.
+    let params = CameraParams {
+        ortho,
+        lens_mm: f(d, "lens", "data.")?.max(1.0),
+        sensor_width_mm: f(d, "sensor_width", "data.")?.max(1.0),
+        sensor_height_mm: f(d, "sensor_height", "data.")?.max(1.0),
+        sensor_fit,
+        shift_x: opt(d, "shift_x", 0.0)?,
+        shift_y: opt(d, "shift_y", 0.0)?,
+        clip_start: opt(d, "clip_start", 0.1)?.max(1e-6),
+        clip_end: opt(d, "clip_end", 1000.0)?.max(1e-6),
+        ortho_scale: opt(d, "ortho_scale", 6.0)?.max(f32::MIN_POSITIVE as f64),
+        resolution_x: i(r, "resolution_x", 4, 65536)?,
+        resolution_y: i(r, "resolution_y", 4, 65536)?,
+        resolution_percentage: match r.get("resolution_percentage") {
+            Some(_) => i(r, "resolution_percentage", 1, 32767)?,
+            None => 100,
+        },
+        pixel_aspect_x: opt(r, "pixel_aspect_x", 1.0)?.clamp(1.0, 200.0),
+        pixel_aspect_y: opt(r, "pixel_aspect_y", 1.0)?.clamp(1.0, 200.0),
+    };
+    Ok(CameraRecord { name: name.to_string(), matrix_world, params })
+}
+
+/// The blender JSON of `cameras` (the add-on's layout: name, matrix_world, data, render).
+pub fn to_json(cameras: &[Camera], objects: &[Object]) -> Value {
+    let cams: Vec<Value> = cameras
+        .iter()
+        .map(|c| {
+            let p = CameraParams::from_intrinsics(&c.intrinsics, c.near_clip, c.far_clip);
+            json!({
+                "name": c.name,
+                "matrix_world": matrix_json(&c.world_from_camera),
+                "data": {
+                    "type": "PERSP",
+                    "lens": p.lens_mm,
+                    "sensor_width": p.sensor_width_mm,
+                    "sensor_height": p.sensor_height_mm,
+                    "sensor_fit": p.sensor_fit.as_str(),
+                    "shift_x": p.shift_x,
+                    "shift_y": p.shift_y,
+                    "clip_start": p.clip_start,
+                    "clip_end": p.clip_end,
+                },
+                "render": {
+                    "resolution_x": p.resolution_x,
+                    "resolution_y": p.resolution_y,
+                    "resolution_percentage": p.resolution_percentage,
+                    "pixel_aspect_x": p.pixel_aspect_x,
+                    "pixel_aspect_y": p.pixel_aspect_y,
+                },
+            })
+        })
+        .collect();
+    let mut root = Map::new();
+    root.insert("cameras".into(), Value::Array(cams));
+    if !objects.is_empty() {
+        let objs: Vec<Value> = objects
+            .iter()
+            .map(|o| json!({"name": o.name, "world_min": o.world_min.to_array(), "world_max": o.world_max.to_array()}))
+            .collect();
+        root.insert("objects".into(), Value::Array(objs));
+    }
+    Value::Object(root)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(fit: SensorFit, w: u32, h: u32) -> CameraParams {
+        CameraParams {
+            ortho: false,
+            lens_mm: 50.0,
+            sensor_width_mm: 36.0,
+            sensor_height_mm: 24.0,
+            sensor_fit: fit,
+            shift_x: 0.0,
+            shift_y: 0.0,
+            clip_start: 0.1,
+            clip_end: 100.0,
+            ortho_scale: 7.3,
+            resolution_x: w,
+            resolution_y: h,
+            resolution_percentage: 100,
+            pixel_aspect_x: 1.0,
+            pixel_aspect_y: 1.0,
+        }
+    }
+
+    #[test]
+    fn readme_focal_lengths() {
+        // fixtures/bpy/README.md: fl = lens / S · D, (S, D) per sensor fit.
+        let fl = |p: CameraParams| match p.projection() {
+            Projection::Perspective(k) => k.fl_x,
+            _ => unreachable!(),
+        };
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-13 * b;
+        assert!(close(fl(params(SensorFit::Auto, 1080, 1920)), 50.0 / 36.0 * 1920.0));
+        assert!(close(fl(params(SensorFit::Horizontal, 1080, 1920)), 50.0 / 36.0 * 1080.0));
+        assert!(close(fl(params(SensorFit::Vertical, 1080, 1920)), 50.0 / 24.0 * 1920.0));
+    }
+
+    #[test]
+    fn percentage_is_integer_division_and_shift_moves_principal_point() {
+        let mut p = params(SensorFit::Horizontal, 801, 601);
+        p.resolution_percentage = 50;
+        p.shift_x = 0.1;
+        p.shift_y = -0.2;
+        let Projection::Perspective(k) = p.projection() else { unreachable!() };
+        assert_eq!((k.width, k.height), (400, 300));
+        // A positive shift_x moves the view window right, so the optical axis lands left of centre.
+        assert!((k.cx - (200.0 - 0.1 * 400.0)).abs() < 1e-12);
+        // A negative shift_y moves the window down: the axis lands above centre (smaller row).
+        assert!((k.cy - (150.0 - 0.2 * 400.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn from_intrinsics_round_trips_including_pixel_aspect() {
+        for k in [
+            Intrinsics { width: 640, height: 480, fl_x: 500.0, fl_y: 650.0, cx: 300.0, cy: 250.0 },
+            Intrinsics { width: 16, height: 4096, fl_x: 0.5, fl_y: 0.25, cx: 8.0, cy: 2048.0 },
+            Intrinsics { width: 1, height: 1, fl_x: 3e5, fl_y: 3e5, cx: 0.5, cy: 0.5 },
+        ] {
+            let Projection::Perspective(back) = CameraParams::from_intrinsics(&k, 0.1, 10.0).projection() else { unreachable!() };
+            for (a, b) in [(back.fl_x, k.fl_x), (back.fl_y, k.fl_y), (back.cx, k.cx), (back.cy, k.cy)] {
+                assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{k:?} -> {back:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn missing_fields_name_the_camera() {
+        let e = parse(r#"{"cameras":[{"name":"A","matrix_world":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]],"render":{}}]}"#).unwrap_err();
+        assert_eq!(e.to_string(), "camera 0 \"A\": missing field \"data\"");
+        let e = parse("{\"cameras\": [\n  {]}").unwrap_err();
+        assert_eq!((e.kind(), e.line()), (ErrorKind::Syntax, Some(2)));
+    }
+}
