@@ -18,6 +18,7 @@ pub mod error;
 pub mod formats;
 pub mod mitsuba;
 pub mod nerf;
+pub mod sweep;
 pub mod vec;
 
 pub use camera::{Camera, Intrinsics};
