@@ -11,9 +11,21 @@
 //! monochrome (as mitransient's `*_mono` variants) and reduces RGB to luminance
 //! Y = 0.2126 R + 0.7152 G + 0.0722 B, which is what Mitsuba's mono variants do with `rgb` values.
 
-use std::path::PathBuf;
+//!
+//! Entry point: [`load`] dispatches on the extension. Mitsuba specifics (supported plugins,
+//! approximations, errors) are documented in [`mitsuba`]; OBJ in [`obj`], PLY in [`ply`], glTF in
+//! [`gltf`], the analytic shapes' tessellation in [`shapes`], textures in [`texture`].
+
+pub mod gltf;
+pub mod obj;
+pub mod ply;
+pub mod shapes;
+pub mod texture;
+
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use anyhow::{bail, Result};
 use glam::{DVec3, Vec2, Vec3};
 
 use crate::converters::Camera;
@@ -102,3 +114,162 @@ pub struct IntegratorSettings {
     pub max_depth: i32,
     pub rr_depth: Option<i32>,
 }
+
+/// Loads a scene file, dispatching on its extension:
+///
+/// - `.xml`: a Mitsuba scene (0.6 or 3.x); `params` override its `<default>` values, as
+///   `mitsuba -D name=value` does (see [`mitsuba`]).
+/// - `.obj`, `.gltf`, `.glb`: the file's meshes with their materials' base colour as diffuse
+///   albedo; no sensors, emitters or integrator (the renderer places the camera light).
+/// - `.ply`: one mesh with Mitsuba's default diffuse material (albedo 0.5, two-sided).
+///
+/// `params` must be empty for the formats that have no parameters. Errors name the file and,
+/// where the format has them, the line and element.
+pub fn load(path: &Path, params: &[(String, String)]) -> Result<Scene> {
+    let extension = crate::io::extension(path);
+    if extension != "xml" && !params.is_empty() {
+        bail!("{}: parameters ({}) only apply to Mitsuba XML scenes", path.display(), params[0].0);
+    }
+    let mut scene = match extension.as_str() {
+        "obj" => {
+            let (meshes, materials) = obj::load_scene(path)?;
+            Scene { meshes, materials, ..Scene::default() }
+        }
+        "gltf" | "glb" => {
+            let loaded = gltf::load(path)?;
+            Scene { meshes: loaded.meshes, materials: loaded.materials, unsupported: loaded.unsupported, ..Scene::default() }
+        }
+        "ply" => {
+            let mut mesh = ply::load(path)?;
+            mesh.name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let material = Material::Diffuse { reflectance: Texture::Constant(obj::DEFAULT_ALBEDO), twosided: true };
+            Scene { meshes: vec![mesh], materials: vec![material], ..Scene::default() }
+        }
+        other => bail!(
+            "{}: unknown scene format {other:?} (expected .xml (Mitsuba), .obj, .ply, .gltf or .glb)",
+            path.display()
+        ),
+    };
+    scene.source = path.to_path_buf();
+    for what in &scene.unsupported {
+        eprintln!("warning: {}: {what} is not supported and was skipped", path.display());
+    }
+    Ok(scene)
+}
+
+/// Merges meshes into one (indices shifted; normals and uvs kept only when every part has them).
+/// The result takes the first mesh's name and material.
+pub fn merge(meshes: Vec<Mesh>) -> Mesh {
+    let mut iter = meshes.into_iter();
+    let Some(mut out) = iter.next() else { return Mesh::default() };
+    for mesh in iter {
+        let offset = out.positions.len() as u32;
+        out.normals = match (out.normals.take(), mesh.normals) {
+            (Some(mut a), Some(b)) => {
+                a.extend(b);
+                Some(a)
+            }
+            _ => None,
+        };
+        out.uvs = match (out.uvs.take(), mesh.uvs) {
+            (Some(mut a), Some(b)) => {
+                a.extend(b);
+                Some(a)
+            }
+            _ => None,
+        };
+        out.positions.extend(mesh.positions);
+        out.triangles.extend(mesh.triangles.iter().map(|t| t.map(|i| i + offset)));
+    }
+    out
+}
+
+impl Mesh {
+    /// The axis-aligned box of the vertex positions `(min, max)`; a mesh without vertices has
+    /// the single point at the origin, so that quantities derived from it stay finite.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        box_of(self.positions.iter().copied())
+    }
+}
+
+impl Scene {
+    /// The axis-aligned box of every mesh vertex in world space `(min, max)`. An empty scene's box
+    /// is the single point at the origin (never infinite or NaN); check [`Scene::is_empty`].
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        box_of(self.meshes.iter().flat_map(|m| m.positions.iter().copied()))
+    }
+
+    /// True when the scene has no triangles.
+    pub fn is_empty(&self) -> bool {
+        self.meshes.iter().all(|m| m.triangles.is_empty())
+    }
+
+    /// The first mesh called `name` (a Mitsuba shape's `id`, an OBJ object, a glTF node).
+    pub fn mesh(&self, name: &str) -> Option<&Mesh> {
+        self.meshes.iter().find(|m| m.name == name)
+    }
+
+    /// The total number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.meshes.iter().map(|m| m.triangles.len()).sum()
+    }
+}
+
+fn box_of(points: impl Iterator<Item = Vec3>) -> (Vec3, Vec3) {
+    let mut points = points.peekable();
+    if points.peek().is_none() {
+        return (Vec3::ZERO, Vec3::ZERO);
+    }
+    points.fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)))
+}
+
+impl Material {
+    /// Whether the back side reflects too (Mitsuba's `twosided`).
+    pub fn twosided(&self) -> bool {
+        match *self {
+            Material::Diffuse { twosided, .. }
+            | Material::Plastic { twosided, .. }
+            | Material::Conductor { twosided, .. } => twosided,
+        }
+    }
+}
+
+impl Texture {
+    /// The linear RGB value at (u, v) (v up: v = 1 is the top edge), filtered bilinearly
+    /// between texel centres and wrapping around, as Mitsuba's `bitmap` defaults
+    /// (`filter_type = bilinear`, `wrap_mode = repeat`) do.
+    pub fn eval(&self, uv: Vec2) -> [f32; 3] {
+        match self {
+            Texture::Constant(rgb) => *rgb,
+            Texture::Bitmap(image) => {
+                let (w, h) = (image.width as i64, image.height as i64);
+                // Continuous texel coordinates with texel centres at integers; row 0 is the top.
+                let x = uv.x as f64 * w as f64 - 0.5;
+                let y = (1.0 - uv.y as f64) * h as f64 - 0.5;
+                let (x0, y0) = (x.floor(), y.floor());
+                let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
+                let texel = |col: i64, row: i64| {
+                    let p = image.pixel(row.rem_euclid(h) as usize, col.rem_euclid(w) as usize);
+                    if image.channels < 3 { [p[0]; 3] } else { [p[0], p[1], p[2]] }
+                };
+                let (x0, y0) = (x0 as i64, y0 as i64);
+                let corners = [
+                    (texel(x0, y0), (1.0 - fx) * (1.0 - fy)),
+                    (texel(x0 + 1, y0), fx * (1.0 - fy)),
+                    (texel(x0, y0 + 1), (1.0 - fx) * fy),
+                    (texel(x0 + 1, y0 + 1), fx * fy),
+                ];
+                let mut out = [0.0f32; 3];
+                for (rgb, weight) in corners {
+                    for c in 0..3 {
+                        out[c] += weight * rgb[c];
+                    }
+                }
+                out
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
