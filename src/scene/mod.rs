@@ -17,6 +17,7 @@
 //! [`gltf`], the analytic shapes' tessellation in [`shapes`], textures in [`texture`].
 
 pub mod gltf;
+pub mod mitsuba;
 pub mod obj;
 pub mod ply;
 pub mod shapes;
@@ -131,6 +132,8 @@ pub fn load(path: &Path, params: &[(String, String)]) -> Result<Scene> {
         bail!("{}: parameters ({}) only apply to Mitsuba XML scenes", path.display(), params[0].0);
     }
     let mut scene = match extension.as_str() {
+        // The Mitsuba loader reports its own unsupported elements (with their lines).
+        "xml" => return mitsuba::load(path, params),
         "obj" => {
             let (meshes, materials) = obj::load_scene(path)?;
             Scene { meshes, materials, ..Scene::default() }

@@ -139,6 +139,32 @@ pub fn disk() -> Mesh {
     Mesh { positions, triangles, uvs: Some(uvs), ..Mesh::default() }
 }
 
+/// Smooth vertex normals for a mesh whose file has none, as Mitsuba computes them
+/// (`Mesh::recompute_vertex_normals`): each triangle adds its unit normal weighted by its angle
+/// at the vertex (Thürmer and Wüthrich, "Computing vertex normals from polygonal facets", JGT
+/// 1998); degenerate triangles add nothing; a vertex of degenerate triangles only gets +Z.
+pub fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
+    let mut sums = vec![DVec3::ZERO; mesh.positions.len()];
+    for t in &mesh.triangles {
+        let p = t.map(|i| mesh.positions[i as usize].as_dvec3());
+        let n = (p[1] - p[0]).cross(p[2] - p[0]);
+        let length = n.length();
+        if !(length > 0.0) {
+            continue;
+        }
+        let n = n / length;
+        for corner in 0..3 {
+            let a = p[(corner + 1) % 3] - p[corner];
+            let b = p[(corner + 2) % 3] - p[corner];
+            let angle = a.angle_between(b);
+            if angle.is_finite() {
+                sums[t[corner] as usize] += angle * n;
+            }
+        }
+    }
+    sums.iter().map(|s| s.try_normalize().unwrap_or(DVec3::Z).as_vec3()).collect()
+}
+
 /// Moves a mesh from object to world space: positions by `world_from_object`, shading normals
 /// by its inverse transpose (renormalised). Triangle order is kept as it is, as Mitsuba does
 /// for meshes; see [`fix_winding`] for analytic shapes.
@@ -258,6 +284,31 @@ mod tests {
         let relative_area = area(&mesh) / std::f64::consts::PI;
         // Inscribed 128-gon: area ratio sin(2π/n)·n/(2π) ≈ 1 − 4.0e-4.
         assert!(relative_area < 1.0 && relative_area > 1.0 - 2.0 * disk_max_relative_error());
+    }
+
+    #[test]
+    fn vertex_normals_of_the_cube_corner_are_the_diagonal() {
+        // A cube with shared corners (8 vertices): each corner meets three faces at right
+        // angles, weighted equally, so its normal is the normalised diagonal.
+        let cube = cube();
+        let mut shared = Mesh::default();
+        let mut index = std::collections::HashMap::new();
+        for t in &cube.triangles {
+            let t = t.map(|i| {
+                let p = cube.positions[i as usize];
+                let key = (p.x as i32, p.y as i32, p.z as i32);
+                let next = index.len() as u32;
+                *index.entry(key).or_insert_with(|| {
+                    shared.positions.push(p);
+                    next
+                })
+            });
+            shared.triangles.push(t);
+        }
+        assert_eq!(shared.positions.len(), 8);
+        for (p, n) in shared.positions.iter().zip(vertex_normals(&shared)) {
+            assert!(n.abs_diff_eq(p.normalize(), 1e-6), "{p} {n}");
+        }
     }
 
     #[test]
