@@ -160,6 +160,8 @@ impl<'d> Loader<'d> {
                 "emitter" => self.emitter(e)?,
                 // Built when a shape references them; unused ones are checked at the end.
                 "bsdf" | "texture" => {}
+                // Already applied by the converters (substitution, splicing).
+                "default" | "include" => {}
                 tag => {
                     let what = match e.kind() {
                         Some(kind) => format!("{tag} {kind}"),

@@ -2,6 +2,7 @@
 //! documented boxes, and the error messages of bad inputs.
 
 use super::*;
+use glam::DVec3;
 
 fn fixture(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(path)
@@ -156,4 +157,294 @@ fn bitmap_lookup_is_bilinear_with_v_up() {
     assert_eq!(texture.eval(Vec2::new(0.5, 0.75)), [0.5, 0.5, 0.]);
     // Repeat wrapping: u = 1.25 is u = 0.25.
     assert_eq!(texture.eval(Vec2::new(1.25, 0.75)), [1., 0., 0.]);
+}
+
+fn geometric_normals(mesh: &Mesh) -> Vec<Vec3> {
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            (b - a).cross(c - a).normalize()
+        })
+        .collect()
+}
+
+fn all_close(normals: &[Vec3], want: Vec3) -> bool {
+    normals.iter().all(|n| n.abs_diff_eq(want, 1e-6))
+}
+
+#[test]
+fn mitsuba_corner_matches_the_geometry_in_its_comments() {
+    let scene = load(&fixture("mitsuba/corner/corner.xml"), &[]).unwrap();
+    assert!(scene.unsupported.is_empty(), "{:?}", scene.unsupported);
+    assert_eq!(scene.meshes.len(), 3);
+    assert_eq!(scene.triangle_count(), 2 + 2 + 12);
+    // floor y = 0, x,z in [0,2], facing +Y (rectangle rotated −90° about x, translated).
+    let floor = scene.mesh("floor").unwrap();
+    let (lo, hi) = floor.bounds();
+    // Rotation by −90° in f64 then f32 storage: ≤ 1e-6 off the exact corners.
+    assert!(close(lo, Vec3::ZERO, 1e-6) && close(hi, Vec3::new(2.0, 0.0, 2.0), 1e-6), "{lo} {hi}");
+    assert!(all_close(&geometric_normals(floor), Vec3::Y));
+    // back z = 0, x,y in [0,2], the hand-written quad facing +Z, face normals only.
+    let back = scene.mesh("back").unwrap();
+    assert_eq!(back.bounds(), (Vec3::ZERO, Vec3::new(2.0, 2.0, 0.0)));
+    assert!(back.normals.is_none());
+    assert!(all_close(&geometric_normals(back), Vec3::Z));
+    // side: the cube scaled to x ∈ [−0.1, 0], y,z ∈ [0, 2]; its inner face x = 0 faces +X.
+    let side = scene.mesh("side").unwrap();
+    let (lo, hi) = side.bounds();
+    assert!(close(lo, Vec3::new(-0.1, 0.0, 0.0), 1e-6) && close(hi, Vec3::new(0.0, 2.0, 2.0), 1e-6), "{lo} {hi}");
+    let inner: Vec<Vec3> = side
+        .triangles
+        .iter()
+        .zip(geometric_normals(side))
+        .filter(|(t, _)| t.iter().all(|&i| side.positions[i as usize].x.abs() < 1e-6))
+        .map(|(_, n)| n)
+        .collect();
+    assert_eq!(inner.len(), 2);
+    assert!(all_close(&inner, Vec3::X));
+    // One shared one-sided grey BSDF.
+    assert!(scene.meshes.iter().all(|m| m.material == floor.material));
+    assert!(matches!(scene.materials[floor.material], Material::Diffuse { reflectance: Texture::Constant([0.8, 0.8, 0.8]), twosided: false }));
+    // Film, integrator, emitter as the XML's defaults say.
+    assert_eq!(scene.sensors.len(), 1);
+    let sensor = &scene.sensors[0];
+    assert_eq!(
+        sensor.film,
+        Film { width: 32, height: 32, temporal_bins: Some(300), start_opl: Some(6.0), bin_width_opl: Some(0.03) }
+    );
+    assert_eq!(scene.integrator, Some(IntegratorSettings { max_depth: -1, rr_depth: Some(5) }));
+    assert_eq!(scene.emitters, vec![Emitter::Point { position: DVec3::new(3.0, 2.2, 3.4), intensity: 1.0 }]);
+    // The camera, through the converters: at the lookat origin, looking at its target, 45° fov.
+    let camera = &sensor.camera;
+    let origin = DVec3::new(3.0, 2.2, 3.4);
+    assert!((camera.origin() - origin).length() < 1e-12);
+    let forward = (DVec3::splat(0.7) - origin).normalize();
+    assert!((camera.forward() - forward).length() < 1e-12);
+    assert!((camera.intrinsics.fov_x_rad() - 45f64.to_radians()).abs() < 1e-12);
+    // Up is +Y: the camera's +Y axis has a positive world y.
+    assert!(camera.world_from_camera.y_axis.y > 0.0);
+}
+
+#[test]
+fn mitsuba_plane_is_the_scaled_rectangle_facing_the_camera() {
+    let scene = load(&fixture("mitsuba/plane/plane.xml"), &[]).unwrap();
+    assert_eq!(scene.triangle_count(), 2);
+    let (lo, hi) = scene.bounds();
+    assert_eq!((lo, hi), (Vec3::new(-1.5, -1.5, 0.0), Vec3::new(1.5, 1.5, 0.0)));
+    assert!(all_close(&geometric_normals(&scene.meshes[0]), Vec3::Z));
+    let sensor = &scene.sensors[0];
+    assert_eq!(sensor.film.temporal_bins, Some(300));
+    assert_eq!(sensor.film.start_opl, Some(3.95));
+    assert_eq!(sensor.film.bin_width_opl, Some(0.002));
+    assert!((sensor.camera.forward() - DVec3::NEG_Z).length() < 1e-12);
+    assert_eq!(scene.emitters, vec![Emitter::Point { position: DVec3::new(0.0, 0.0, 2.0), intensity: 1.0 }]);
+}
+
+#[test]
+fn mitsuba_params_override_defaults() {
+    let params = [("res".to_owned(), "16".to_owned()), ("max_depth".to_owned(), "2".to_owned())];
+    let scene = load(&fixture("mitsuba/corner/corner.xml"), &params).unwrap();
+    assert_eq!((scene.sensors[0].film.width, scene.sensors[0].film.height), (16, 16));
+    assert_eq!(scene.integrator.unwrap().max_depth, 2);
+    assert_eq!(scene.sensors[0].camera.intrinsics.width, 16);
+}
+
+/// Writes `files` (name, text) into a fresh folder and loads the first one.
+fn load_written(files: &[(&str, &str)]) -> (tempfile::TempDir, Result<Scene>) {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, text) in files {
+        std::fs::write(dir.path().join(name), text).unwrap();
+    }
+    let scene = load(&dir.path().join(files[0].0), &[]);
+    (dir, scene)
+}
+
+#[test]
+fn mitsuba_0_6_camel_case_scene_loads() {
+    let xml = r#"<?xml version="1.0"?>
+<scene version="0.6.0">
+  <integrator type="path"><integer name="maxDepth" value="3"/></integrator>
+  <sensor type="perspective">
+    <float name="fov" value="30"/><string name="fovAxis" value="y"/>
+    <float name="nearClip" value="0.01"/>
+    <transform name="toWorld"><lookAt origin="0, 0, 5" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="20"/></film>
+  </sensor>
+  <bsdf type="diffuse" id="red"><rgb name="diffuseReflectance" value="0.6, 0.1, 0.1"/></bsdf>
+  <shape type="sphere">
+    <point name="center" x="1" y="0" z="0"/><float name="radius" value="0.5"/>
+    <ref id="red"/>
+  </shape>
+  <shape type="disk"><transform name="toWorld"><scale value="2"/></transform></shape>
+</scene>"#;
+    let (_dir, scene) = load_written(&[("old.xml", xml)]);
+    let scene = scene.unwrap();
+    assert_eq!(scene.integrator.unwrap().max_depth, 3);
+    assert_eq!((scene.sensors[0].film.width, scene.sensors[0].film.height), (40, 20));
+    // fov_axis y: 30° vertical.
+    assert!((scene.sensors[0].camera.intrinsics.fov_y_rad() - 30f64.to_radians()).abs() < 1e-9);
+    let sphere = &scene.meshes[0];
+    let (lo, hi) = sphere.bounds();
+    // Vertices on the true sphere: the box is centre ± radius up to f32 rounding.
+    assert!(close(lo, Vec3::new(0.5, -0.5, -0.5), 1e-6) && close(hi, Vec3::new(1.5, 0.5, 0.5), 1e-6), "{lo} {hi}");
+    assert!(matches!(scene.materials[sphere.material], Material::Diffuse { reflectance: Texture::Constant([0.6, 0.1, 0.1]), .. }));
+    let disk = &scene.meshes[1];
+    assert!(all_close(&geometric_normals(disk), Vec3::Z));
+    let (lo, hi) = disk.bounds();
+    assert!(close(lo, Vec3::new(-2.0, -2.0, 0.0), 1e-6) && close(hi, Vec3::new(2.0, 2.0, 0.0), 1e-6));
+    // No BSDF: Mitsuba's default one-sided diffuse 0.5.
+    assert!(matches!(scene.materials[disk.material], Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), twosided: false }));
+}
+
+#[test]
+fn mitsuba_include_splices_shapes_and_bsdfs() {
+    let main = r#"<scene version="3.0.0">
+  <default name="albedo" value="0.3"/>
+  <include filename="parts.xml"/>
+  <shape type="rectangle" id="wall"><ref id="grey"/><boolean name="flip_normals" value="true"/></shape>
+</scene>"#;
+    let parts = r#"<scene version="3.0.0">
+  <bsdf type="twosided" id="grey"><bsdf type="diffuse"><rgb name="reflectance" value="$albedo"/></bsdf></bsdf>
+  <shape type="ply" id="quad"><string name="filename" value="quad.ply"/><ref id="grey"/></shape>
+</scene>"#;
+    let ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
+    let (_dir, scene) = load_written(&[("main.xml", main), ("parts.xml", parts), ("quad.ply", ply)]);
+    let scene = scene.unwrap();
+    let quad = scene.mesh("quad").unwrap();
+    let wall = scene.mesh("wall").unwrap();
+    assert_eq!(quad.material, wall.material);
+    assert!(matches!(scene.materials[quad.material], Material::Diffuse { reflectance: Texture::Constant([0.3, 0.3, 0.3]), twosided: true }));
+    // The PLY had no normals and face_normals is off: smooth normals, here the face's +Z.
+    assert!(all_close(quad.normals.as_ref().unwrap(), Vec3::Z));
+    // flip_normals turns the rectangle to face −Z.
+    assert!(all_close(&geometric_normals(wall), Vec3::NEG_Z));
+}
+
+#[test]
+fn mitsuba_only_referenced_textures_are_decoded() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut image = crate::io::Image::new(2, 2, 3);
+    image.data = vec![1.0; 12];
+    crate::io::write_png(&dir.path().join("used.png"), &image).unwrap();
+    std::fs::write(dir.path().join("corrupt.png"), b"not a png").unwrap();
+    let xml = r#"<scene version="3.0.0">
+  <bsdf type="diffuse" id="textured">
+    <texture type="bitmap" name="reflectance"><string name="filename" value="used.png"/></texture>
+  </bsdf>
+  <bsdf type="diffuse" id="unused">
+    <texture type="bitmap" name="reflectance"><string name="filename" value="corrupt.png"/></texture>
+  </bsdf>
+  <texture type="bitmap" id="missing"><string name="filename" value="missing.png"/></texture>
+  <bsdf type="diffuse" id="shared">
+    <texture type="bitmap" name="reflectance"><string name="filename" value="used.png"/></texture>
+  </bsdf>
+  <shape type="rectangle"><ref id="textured"/></shape>
+  <shape type="cube"><ref id="textured"/></shape>
+  <shape type="disk"><ref id="shared"/></shape>
+</scene>"#;
+    std::fs::write(dir.path().join("scene.xml"), xml).unwrap();
+    let before = texture::decoded_on_this_thread();
+    let scene = load(&dir.path().join("scene.xml"), &[]).unwrap();
+    // One decode for used.png (shared by two BSDFs and three shapes); the corrupt and the
+    // missing files are never opened.
+    assert_eq!(texture::decoded_on_this_thread() - before, 1);
+    assert_eq!(scene.materials.len(), 2);
+    match &scene.materials[scene.meshes[0].material] {
+        Material::Diffuse { reflectance: Texture::Bitmap(image), .. } => assert_eq!(image.data, vec![1.0; 12]),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn mitsuba_plastic_and_conductor_approximations() {
+    let xml = r#"<scene version="3.0.0">
+  <shape type="rectangle" id="plastic"><bsdf type="roughplastic"><float name="alpha" value="0.2"/>
+    <rgb name="diffuse_reflectance" value="0.1, 0.2, 0.3"/><float name="int_ior" value="1.5"/></bsdf></shape>
+  <shape type="rectangle" id="smooth"><bsdf type="plastic"/></shape>
+  <shape type="rectangle" id="gold"><bsdf type="conductor"><string name="material" value="Au"/></bsdf></shape>
+  <shape type="rectangle" id="metal"><bsdf type="roughconductor">
+    <rgb name="eta" value="2, 2, 2"/><rgb name="k" value="0, 0, 1"/></bsdf></shape>
+</scene>"#;
+    let (_dir, scene) = load_written(&[("s.xml", xml)]);
+    let scene = scene.unwrap();
+    let material = |id: &str| scene.materials[scene.mesh(id).unwrap().material].clone();
+    match material("plastic") {
+        Material::Plastic { diffuse: Texture::Constant(rgb), specular, alpha, twosided: false } => {
+            assert_eq!(rgb, [0.1, 0.2, 0.3]);
+            // η = 1.5 / 1.000277: F0 = ((η − 1)/(η + 1))² = 0.03989.
+            let eta = 1.5 / 1.000_277f64;
+            assert!((specular as f64 - ((eta - 1.0) / (eta + 1.0)).powi(2)).abs() < 1e-7);
+            assert_eq!(alpha, 0.2);
+        }
+        other => panic!("{other:?}"),
+    }
+    // Mitsuba's defaults: polypropylene (1.49) in air, F0 = 0.0386; smooth.
+    assert!(matches!(material("smooth"), Material::Plastic { specular, alpha: 0.0, .. } if (specular - 0.0386).abs() < 1e-4));
+    assert!(matches!(material("gold"), Material::Conductor { reflectance: [1.0, 0.782, 0.344], alpha: 0.0, .. }));
+    match material("metal") {
+        Material::Conductor { reflectance, alpha, .. } => {
+            // k = 0, η = 2: (1/3)² = 1/9; k = 1: (1 + 1)/(9 + 1) = 0.2.
+            assert!((reflectance[0] - 1.0 / 9.0).abs() < 1e-6 && (reflectance[2] - 0.2).abs() < 1e-6);
+            assert_eq!(alpha, 0.1);
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn mitsuba_unsupported_elements_are_reported_once() {
+    let xml = r#"<scene version="3.0.0">
+  <emitter type="constant"/>
+  <emitter type="constant"/>
+  <emitter type="envmap"><string name="filename" value="sky.exr"/></emitter>
+  <medium type="homogeneous" id="fog"/>
+  <bsdf type="dielectric" id="glass"/>
+  <shape type="cylinder"/>
+  <shape type="rectangle"><emitter type="area"/></shape>
+  <integrator type="volpath"/>
+</scene>"#;
+    let (_dir, scene) = load_written(&[("s.xml", xml)]);
+    let scene = scene.unwrap();
+    assert_eq!(
+        scene.unsupported,
+        vec![
+            "emitter constant",
+            "emitter envmap",
+            "medium homogeneous",
+            "shape cylinder",
+            "emitter area (on a shape)",
+            "integrator volpath",
+            "bsdf dielectric",
+        ]
+    );
+    // The rectangle itself is kept.
+    assert_eq!(scene.triangle_count(), 2);
+}
+
+#[test]
+fn mitsuba_bad_inputs_name_file_line_and_element() {
+    let message = |xml: &str| {
+        let (_dir, scene) = load_written(&[("bad.xml", xml), ("quad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")]);
+        format!("{:#}", scene.unwrap_err())
+    };
+    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"rectangle\">\n</scene>");
+    assert!(m.contains("bad.xml"), "malformed: {m}");
+    let m = message("<scene version=\"3.0.0\">\n\n  <shape type=\"obj\" id=\"wall\"><string name=\"filename\" value=\"nothere.obj\"/></shape>\n</scene>");
+    assert!(m.contains("bad.xml:3") && m.contains("id=\"wall\"") && m.contains("nothere.obj"), "missing mesh: {m}");
+    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"sphere\">\n    <float name=\"radius\" value=\"abc\"/>\n  </shape>\n</scene>");
+    assert!(m.contains("bad.xml:3") && m.contains("abc"), "bad number: {m}");
+    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"obj\"><string name=\"filename\" value=\"quad.obj\"/>\n    <bsdf type=\"dielectric\"/>\n  </shape>\n</scene>");
+    assert!(m.contains("bad.xml:3") && m.contains("unknown BSDF type \"dielectric\""), "unknown bsdf: {m}");
+    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"cube\"><ref id=\"nope\"/></shape>\n</scene>");
+    assert!(m.contains("bad.xml:2") && m.contains("\"nope\""), "unknown ref: {m}");
+    let m = message("<scene version=\"3.0.0\">\n  <bsdf type=\"twosided\" id=\"a\"><ref id=\"a\"/></bsdf>\n  <shape type=\"cube\"><ref id=\"a\"/></shape>\n</scene>");
+    assert!(m.contains("contains itself"), "cycle: {m}");
+    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"rectangle\"><transform name=\"to_world\"><scale x=\"0\"/></transform></shape>\n</scene>");
+    assert!(m.contains("bad.xml:2") && m.contains("singular"), "singular: {m}");
+    let m = message("<scene>\n</scene>");
+    assert!(m.contains("bad.xml") && m.contains("version"), "no version: {m}");
+    let m = message("<scene version=\"3.0.0\">\n  <sensor type=\"perspective\">\n    <film type=\"transient_hdr_film\">\n      <float name=\"bin_width_opl\" value=\"-1\"/>\n    </film>\n  </sensor>\n</scene>");
+    assert!(m.contains("bad.xml:4") && m.contains("bin_width_opl"), "bad film: {m}");
 }
