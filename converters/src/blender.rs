@@ -134,11 +134,12 @@ impl CameraParams {
 
     /// Parameters that Blender renders with exactly `k` (square or not, any principal point):
     /// horizontal fit on a 36 mm sensor (wider when the lens would fall under Blender's 1 mm
-    /// minimum), 100 %, pixel aspect from `fl_x / fl_y`.
+    /// minimum), 100 % (25 % of 4× the size for images under 4 px), pixel aspect `fl_x / fl_y`.
     pub fn from_intrinsics(k: &Intrinsics, clip_start: f64, clip_end: f64) -> CameraParams {
         let (w, h) = (k.width as f64, k.height as f64);
         let ycor = k.fl_x / k.fl_y;
         let (pixel_aspect_x, pixel_aspect_y) = if ycor >= 1.0 { (1.0, ycor) } else { (1.0 / ycor, 1.0) };
+        let small = k.width < 4 || k.height < 4;
         let mut sensor = 36.0;
         let mut lens = k.fl_x * sensor / w;
         if lens < 1.0 {
@@ -156,9 +157,11 @@ impl CameraParams {
             clip_start,
             clip_end,
             ortho_scale: 1.0,
-            resolution_x: k.width,
-            resolution_y: k.height,
-            resolution_percentage: 100,
+            // Blender's resolution is at least 4 px: smaller images are written at 25 %, which
+            // gives them back exactly (4·W · 25 / 100 = W, integer division).
+            resolution_x: if small { 4 * k.width } else { k.width },
+            resolution_y: if small { 4 * k.height } else { k.height },
+            resolution_percentage: if small { 25 } else { 100 },
             pixel_aspect_x,
             pixel_aspect_y,
         }
@@ -187,7 +190,7 @@ impl CameraRecord {
                 far_clip: self.params.clip_end,
             }),
             Projection::Orthographic { .. } => Err(unsupported(
-                "is an ORTHO camera; the pose formats are pinhole (leave it out with --skip-ortho)",
+                "ORTHO camera: the pose formats are pinhole cameras (leave it out with --skip-ortho)",
             )),
         }
     }
@@ -227,7 +230,14 @@ pub fn read(path: &Path) -> Result<File> {
 pub fn parse(text: &str) -> Result<File> {
     let v: Value = serde_json::from_str(text)
         .map_err(|e| Error::new(ErrorKind::Syntax, format!("malformed JSON: {e}")).at_line(e.line()))?;
-    let cams = v.get("cameras").and_then(Value::as_array).ok_or_else(|| missing("no \"cameras\" array (not a blender pose file?)"))?;
+    if v.get("cameras").is_none() && v.get("objects").is_none() {
+        return Err(missing("neither a \"cameras\" nor an \"objects\" array (not a blender pose file?)"));
+    }
+    let empty = Vec::new();
+    let cams = match v.get("cameras") {
+        None => &empty,
+        Some(c) => c.as_array().ok_or_else(|| invalid("\"cameras\" must be an array"))?,
+    };
     let mut cameras = Vec::with_capacity(cams.len());
     for (i, c) in cams.iter().enumerate() {
         let name = c.get("name").and_then(Value::as_str).map(str::to_string).unwrap_or_else(|| format!("camera_{i}"));

@@ -91,7 +91,7 @@ pub fn detect(path: &Path) -> Result<Format> {
 pub fn detect_json(text: &str) -> Result<Format> {
     let v: serde_json::Value = serde_json::from_str(text)
         .map_err(|e| Error::new(ErrorKind::Syntax, format!("malformed JSON: {e}")).at_line(e.line()))?;
-    if v.get("cameras").is_some() {
+    if v.get("cameras").is_some() || v.get("objects").is_some() {
         return Ok(Format::Blender);
     }
     if v.get("frames").is_some() {
