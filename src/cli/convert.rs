@@ -131,7 +131,8 @@ pub fn run(args: Args) -> Result<()> {
             resize(c, w, h);
         }
     }
-    let written = write_output(args.to, &cameras, &args.output, &args.out)?;
+    let written = write_output(args.to, &cameras, &args.output, &args.out)
+        .with_context(|| format!("writing {} as {}", args.output.display(), args.to))?;
     eprintln!("{} camera(s) {from} → {}: {}", cameras.len(), args.to, written.join(", "));
     Ok(())
 }

@@ -193,7 +193,8 @@ pub fn run(args: Args) -> Result<()> {
         prefix: defaults.prefix,
     };
     let cameras = sweep::sweep(&opts)?;
-    let written = write_output(args.to, &cameras, &args.output, &args.out)?;
+    let written = write_output(args.to, &cameras, &args.output, &args.out)
+        .with_context(|| format!("writing {} as {}", args.output.display(), args.to))?;
     eprintln!("{} camera(s) → {}: {}", cameras.len(), args.to, written.join(", "));
     Ok(())
 }
