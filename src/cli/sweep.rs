@@ -31,11 +31,11 @@ pub struct Args {
     #[arg(short, long)]
     pub output: PathBuf,
     /// The point the cameras look at, X,Y,Z.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, conflicts_with = "fit")]
-    pub center: Option<DVec3>,
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "fit")]
+    pub center: Option<String>,
     /// Camera distance R, or RX,RY,RZ per world axis (an elliptical sweep).
-    #[arg(long, value_parser = parse_radius, conflicts_with = "fit")]
-    pub radius: Option<DVec3>,
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "fit")]
+    pub radius: Option<String>,
     /// Fit to an object of this scene (blender JSON, Mitsuba XML, OBJ, PLY, glTF/GLB).
     #[arg(long)]
     pub fit: Option<PathBuf>,
@@ -154,7 +154,11 @@ fn scene_box(path: &std::path::Path, object: Option<&str>) -> Result<((DVec3, DV
 pub fn run(args: Args) -> Result<()> {
     let defaults = sweep::Options::default();
     let fov_x_deg = args.fov.unwrap_or(defaults.fov_x_deg);
-    let (center, radii, input_up) = match (&args.fit, args.center, args.radius) {
+    // Second stage of argument handling: validated here so that bad values are errors of the
+    // command (exit 1, with the value quoted), not usage errors.
+    let center = args.center.as_deref().map(parse_vec3).transpose().map_err(|e| anyhow::anyhow!("--center: {e}"))?;
+    let radius = args.radius.as_deref().map(parse_radius).transpose().map_err(|e| anyhow::anyhow!("--radius: {e}"))?;
+    let (center, radii, input_up) = match (&args.fit, center, radius) {
         (Some(path), _, _) => {
             if !(args.margin > 0.0) {
                 bail!("--margin must be positive, got {}", args.margin);
