@@ -448,3 +448,115 @@ fn mitsuba_bad_inputs_name_file_line_and_element() {
     let m = message("<scene version=\"3.0.0\">\n  <sensor type=\"perspective\">\n    <film type=\"transient_hdr_film\">\n      <float name=\"bin_width_opl\" value=\"-1\"/>\n    </film>\n  </sensor>\n</scene>");
     assert!(m.contains("bad.xml:4") && m.contains("bin_width_opl"), "bad film: {m}");
 }
+
+fn bundled(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes").join(name).join("scene.xml")
+}
+
+/// Every bundled scene: loads, has one transient sensor with the light at its centre, and no
+/// unsupported element; its folder stays small.
+#[test]
+fn bundled_scenes_are_complete_transient_scenes() {
+    for name in ["toy_loader", "suzanne_floor", "bunny", "teapot"] {
+        let scene = load(&bundled(name), &[]).unwrap();
+        assert!(scene.unsupported.is_empty(), "{name}: {:?}", scene.unsupported);
+        assert_eq!(scene.sensors.len(), 1, "{name}");
+        let sensor = &scene.sensors[0];
+        assert!(sensor.film.temporal_bins.is_some() && sensor.film.start_opl.is_some() && sensor.film.bin_width_opl.is_some());
+        assert_eq!(scene.integrator.unwrap().max_depth, -1);
+        let [Emitter::Point { position, intensity }] = scene.emitters[..] else { panic!("{name}: {:?}", scene.emitters) };
+        assert_eq!(intensity, 1.0);
+        // The XML writes both with the same 6 decimals: the light is exactly at the camera.
+        assert!((position - sensor.camera.origin()).length() < 1e-12, "{name}");
+        assert!(scene.materials.iter().all(|m| matches!(m, Material::Diffuse { twosided: true, .. })));
+        let bytes: u64 = std::fs::read_dir(bundled(name).parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().metadata().unwrap().len())
+            .sum();
+        assert!(bytes < 300_000, "{name}: {bytes} bytes");
+        // Every first hit the camera sees (brute-force ray casting on a 16 × 16 grid of pixel
+        // centres) has its coaxial one-bounce OPL 2r inside the time window.
+        let (start, bins, width) =
+            (sensor.film.start_opl.unwrap(), sensor.film.temporal_bins.unwrap() as f64, sensor.film.bin_width_opl.unwrap());
+        let camera = &sensor.camera;
+        let (mut hits, mut rays) = (0, 0);
+        for row in (0..camera.intrinsics.height).step_by((camera.intrinsics.height / 16).max(1) as usize) {
+            for col in (0..camera.intrinsics.width).step_by((camera.intrinsics.width / 16).max(1) as usize) {
+                rays += 1;
+                let direction = camera.pixel_ray(row, col, 0.5, 0.5);
+                let Some(r) = first_hit(&scene, camera.origin(), direction) else { continue };
+                hits += 1;
+                assert!(2.0 * r >= start && 2.0 * r < start + bins * width, "{name}: pixel ({row}, {col}) OPL {}", 2.0 * r);
+            }
+        }
+        // The object and its floor fill most of the frame (above the horizon is empty).
+        assert!(2 * hits > rays, "{name}: {hits} of {rays} rays hit");
+    }
+}
+
+/// The distance to the nearest triangle along a ray (Möller–Trumbore, f64, no acceleration).
+fn first_hit(scene: &Scene, origin: DVec3, direction: DVec3) -> Option<f64> {
+    let mut nearest: Option<f64> = None;
+    for mesh in &scene.meshes {
+        for t in &mesh.triangles {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize].as_dvec3());
+            let (e1, e2) = (b - a, c - a);
+            let p = direction.cross(e2);
+            let det = e1.dot(p);
+            if det.abs() < 1e-15 {
+                continue;
+            }
+            let s = origin - a;
+            let u = s.dot(p) / det;
+            let q = s.cross(e1);
+            let v = direction.dot(q) / det;
+            let distance = e2.dot(q) / det;
+            if u >= 0.0 && v >= 0.0 && u + v <= 1.0 && distance > 1e-9 && nearest.is_none_or(|n| distance < n) {
+                nearest = Some(distance);
+            }
+        }
+    }
+    nearest
+}
+
+#[test]
+fn bundled_blender_scenes_keep_blenders_world_boxes() {
+    for name in ["toy_loader", "suzanne_floor"] {
+        let scene = load(&bundled(name), &[]).unwrap();
+        let objects = blender_boxes(name);
+        let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for (_, min, max, _) in &objects {
+            lo = lo.min(*min);
+            hi = hi.max(*max);
+        }
+        let (got_lo, got_hi) = scene.bounds();
+        // Positions pass through Blender's OBJ (6 decimals) once more: ≤ 5e-7 each time.
+        assert!(close(got_lo, lo, 2e-6) && close(got_hi, hi, 2e-6), "{name}: {got_lo} {got_hi} vs {lo} {hi}");
+        let triangles: usize = objects.iter().map(|o| o.3).sum();
+        assert_eq!(scene.triangle_count(), triangles, "{name}");
+    }
+}
+
+#[test]
+fn bundled_real_mesh_scenes_are_scaled_onto_the_floor() {
+    // (name, scale, the README's box before scaling, triangles + the floor's 2).
+    let cases = [
+        ("bunny", 0.05, Vec3::new(-4.96, 0.0, -3.73), Vec3::new(4.95, 9.65, 3.81), 3674 + 2),
+        ("teapot", 0.02, Vec3::new(-16.07, -7.88, -10.0), Vec3::new(16.07, 7.88, 10.0), 992 + 2),
+    ];
+    for (name, scale, min, max, triangles) in cases {
+        let scene = load(&bundled(name), &[]).unwrap();
+        assert_eq!(scene.triangle_count(), triangles, "{name}");
+        let (lo, hi) = scene.mesh(name).unwrap().bounds();
+        // Standing on y = 0 (lifted by its lowest vertex; 1e-6 for the 6 written decimals).
+        assert!(lo.y.abs() < 1e-6, "{name}: {lo}");
+        // Its size is the README's, scaled, to the README's ±0.005 (scaled, plus float slack).
+        let tolerance = 0.00501 * scale as f32;
+        let size = (max - min) * scale as f32;
+        assert!(close(hi - lo, size, 2.0 * tolerance), "{name}: {} vs {size}", hi - lo);
+        // The floor is the 4 m square at y = 0.
+        let floor = scene.mesh("floor").unwrap().bounds();
+        assert!(close(floor.0, Vec3::new(-2.0, 0.0, -2.0), 1e-6) && close(floor.1, Vec3::new(2.0, 0.0, 2.0), 1e-6));
+        assert!(all_close(&geometric_normals(scene.mesh("floor").unwrap()), Vec3::Y));
+    }
+}
