@@ -71,11 +71,8 @@ impl Visit<'_> {
         let local = glam::Mat4::from_cols_array_2d(&node.transform().matrix()).as_dmat4();
         let world_from_node = world_from_parent * local;
         if let Some(mesh) = node.mesh() {
-            let name = node
-                .name()
-                .or(mesh.name())
-                .map(str::to_owned)
-                .unwrap_or_else(|| format!("node{}", node.index()));
+            let name =
+                node.name().or(mesh.name()).map(str::to_owned).unwrap_or_else(|| format!("node{}", node.index()));
             for primitive in mesh.primitives() {
                 if primitive.mode() != gltf::mesh::Mode::Triangles {
                     let what = format!("glTF primitive mode {:?}", primitive.mode());
@@ -93,8 +90,8 @@ impl Visit<'_> {
                 out.material = match self.slots.get(&key) {
                     Some(&slot) => slot,
                     None => {
-                        let material = convert_material(&primitive.material(), self.base, self.buffers)
-                            .with_context(context)?;
+                        let material =
+                            convert_material(&primitive.material(), self.base, self.buffers).with_context(context)?;
                         self.loaded.materials.push(material);
                         self.slots.insert(key, self.loaded.materials.len() - 1);
                         self.loaded.materials.len() - 1
@@ -126,9 +123,7 @@ fn read_primitive(primitive: &gltf::Primitive, buffers: &[gltf::buffer::Data]) -
     }
     let triangles = indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
     let normals = reader.read_normals().map(|n| n.map(Vec3::from).collect::<Vec<_>>());
-    let uvs = reader
-        .read_tex_coords(0)
-        .map(|t| t.into_f32().map(|[u, v]| Vec2::new(u, 1.0 - v)).collect::<Vec<_>>());
+    let uvs = reader.read_tex_coords(0).map(|t| t.into_f32().map(|[u, v]| Vec2::new(u, 1.0 - v)).collect::<Vec<_>>());
     let same_length = |n: usize| n == positions.len();
     Ok(Mesh {
         name: String::new(),

@@ -25,6 +25,7 @@
 //!     perfect mirror, 1. `alpha` as for plastic; anisotropic `alpha_u`/`alpha_v` are averaged.
 //!   - `mask`, `bumpmap`, `normalmap` wrappers: the wrapped BSDF is used and the wrapper is
 //!     reported as unsupported.
+//!
 //!   BSDFs are declared at the top level with an `id` and referenced (`<ref id>`), or nested in
 //!   a shape. A shape without a BSDF gets Mitsuba's default, a one-sided diffuse 0.5.
 //! - `texture` `bitmap`: PNG (sRGB, linearised unless `raw`) or EXR (linear), decoded only when
@@ -230,7 +231,10 @@ impl<'d> Loader<'d> {
                     _ => {
                         let center = e.point("center").map_err(converted)?.unwrap_or(DVec3::ZERO);
                         let radius = e.float("radius").map_err(converted)?.unwrap_or(1.0);
-                        (shapes::sphere(), to_world * DMat4::from_translation(center) * DMat4::from_scale(DVec3::splat(radius)))
+                        (
+                            shapes::sphere(),
+                            to_world * DMat4::from_translation(center) * DMat4::from_scale(DVec3::splat(radius)),
+                        )
                     }
                 };
                 if DMat4::determinant(&world_from_object) == 0.0 {
@@ -273,11 +277,14 @@ impl<'d> Loader<'d> {
 
     /// The material slot of a shape: its nested `<bsdf>`, its `<ref>` to a BSDF, or the default.
     fn shape_material(&mut self, e: &'d Element) -> Result<usize> {
-        let mut candidates = e.children.iter().filter(|c| {
-            c.tag == "bsdf" || (c.tag == "ref" && !matches!(c.name(), Some("interior" | "exterior")))
-        });
+        let mut candidates = e
+            .children
+            .iter()
+            .filter(|c| c.tag == "bsdf" || (c.tag == "ref" && !matches!(c.name(), Some("interior" | "exterior"))));
         let (Some(first), second) = (candidates.next(), candidates.next()) else {
-            self.scene.materials.push(Material::Diffuse { reflectance: Texture::Constant(DEFAULT_REFLECTANCE), twosided: false });
+            self.scene
+                .materials
+                .push(Material::Diffuse { reflectance: Texture::Constant(DEFAULT_REFLECTANCE), twosided: false });
             return Ok(self.scene.materials.len() - 1);
         };
         if let Some(second) = second {
@@ -504,14 +511,20 @@ impl<'d> Loader<'d> {
             "transient_hdr_film" => {
                 if let Some(bins) = f.integer("temporal_bins").map_err(converted)? {
                     if !(1..=u32::MAX as i64).contains(&bins) {
-                        bail!("{}: temporal_bins {bins} must be at least 1", at(f.property("temporal_bins").map_err(converted)?.unwrap_or(f)));
+                        bail!(
+                            "{}: temporal_bins {bins} must be at least 1",
+                            at(f.property("temporal_bins").map_err(converted)?.unwrap_or(f))
+                        );
                     }
                     film.temporal_bins = Some(bins as u32);
                 }
                 film.start_opl = f.float("start_opl").map_err(converted)?;
                 film.bin_width_opl = f.float("bin_width_opl").map_err(converted)?;
-                if let Some(width) = film.bin_width_opl.filter(|w| !(*w > 0.0)) {
-                    bail!("{}: bin_width_opl {width} must be positive", at(f.property("bin_width_opl").map_err(converted)?.unwrap_or(f)));
+                if let Some(width) = film.bin_width_opl.filter(|w| w.is_nan() || *w <= 0.0) {
+                    bail!(
+                        "{}: bin_width_opl {width} must be positive",
+                        at(f.property("bin_width_opl").map_err(converted)?.unwrap_or(f))
+                    );
                 }
             }
             other => self.report(format!("film {other} (only its size is used)"), f),
@@ -538,10 +551,14 @@ impl<'d> Loader<'d> {
             match e.integer(name).map_err(converted)? {
                 None => Ok(None),
                 Some(v) if v >= -1 && v <= i32::MAX as i64 => Ok(Some(v as i32)),
-                Some(v) => bail!("{}: {name} {v} must be −1 (unbounded) or at least 0", at(e.property(name).map_err(converted)?.unwrap_or(e))),
+                Some(v) => bail!(
+                    "{}: {name} {v} must be −1 (unbounded) or at least 0",
+                    at(e.property(name).map_err(converted)?.unwrap_or(e))
+                ),
             }
         };
-        self.scene.integrator = Some(IntegratorSettings { max_depth: depth("max_depth")?.unwrap_or(-1), rr_depth: depth("rr_depth")? });
+        self.scene.integrator =
+            Some(IntegratorSettings { max_depth: depth("max_depth")?.unwrap_or(-1), rr_depth: depth("rr_depth")? });
         Ok(())
     }
 
@@ -552,13 +569,15 @@ impl<'d> Loader<'d> {
             return Ok(());
         }
         let position = match (e.point("position").map_err(converted)?, e.transform("to_world").map_err(converted)?) {
-            (Some(_), Some(_)) => bail!("{}: give either \"position\" or \"to_world\", not both (as Mitsuba requires)", at(e)),
+            (Some(_), Some(_)) => {
+                bail!("{}: give either \"position\" or \"to_world\", not both (as Mitsuba requires)", at(e))
+            }
             (Some(p), None) => p,
             (None, Some(m)) => m.w_axis.truncate(),
             (None, None) => DVec3::ZERO,
         };
         let intensity = luminance(self.constant_color(e, "intensity", [1.0; 3])?);
-        if !(intensity >= 0.0) {
+        if intensity.is_nan() || intensity < 0.0 {
             bail!("{}: intensity {intensity} must be non-negative", at(e));
         }
         self.scene.emitters.push(Emitter::Point { position, intensity });
@@ -569,7 +588,15 @@ impl<'d> Loader<'d> {
 fn is_supported_bsdf(kind: &str) -> bool {
     matches!(
         kind,
-        "diffuse" | "twosided" | "plastic" | "roughplastic" | "conductor" | "roughconductor" | "mask" | "bumpmap" | "normalmap"
+        "diffuse"
+            | "twosided"
+            | "plastic"
+            | "roughplastic"
+            | "conductor"
+            | "roughconductor"
+            | "mask"
+            | "bumpmap"
+            | "normalmap"
     )
 }
 
@@ -583,7 +610,7 @@ fn ior(e: &Element, name: &str, default: f64) -> Result<f64> {
         }
         Some(_) => e.float(name).map_err(converted)?.expect("present"),
     };
-    if !(value > 0.0) {
+    if value.is_nan() || value <= 0.0 {
         bail!("{}: {name} {value} must be positive", at(e));
     }
     Ok(value)
@@ -610,12 +637,16 @@ fn roughness(e: &Element, rough: bool) -> Result<f32> {
     if !rough {
         return Ok(0.0);
     }
-    let alpha = match (e.float("alpha").map_err(converted)?, e.float("alpha_u").map_err(converted)?, e.float("alpha_v").map_err(converted)?) {
+    let alpha = match (
+        e.float("alpha").map_err(converted)?,
+        e.float("alpha_u").map_err(converted)?,
+        e.float("alpha_v").map_err(converted)?,
+    ) {
         (Some(a), _, _) => a,
         (None, Some(u), Some(v)) => 0.5 * (u + v),
         _ => DEFAULT_ROUGH_ALPHA,
     };
-    if !(alpha >= 0.0) {
+    if alpha.is_nan() || alpha < 0.0 {
         bail!("{}: alpha {alpha} must be non-negative", at(e));
     }
     Ok(alpha as f32)

@@ -45,7 +45,10 @@ fn convert(model: &tobj::Model, path: &Path) -> Result<Mesh> {
     Ok(Mesh { name: model.name.clone(), positions, triangles, normals, uvs, material: 0 })
 }
 
-fn read(path: &Path) -> Result<(Vec<tobj::Model>, std::result::Result<Vec<tobj::Material>, tobj::LoadError>)> {
+/// tobj's models, and its materials or why they could not be read.
+type Parsed = (Vec<tobj::Model>, std::result::Result<Vec<tobj::Material>, tobj::LoadError>);
+
+fn read(path: &Path) -> Result<Parsed> {
     if !path.is_file() {
         bail!("{}: no such OBJ file", path.display());
     }

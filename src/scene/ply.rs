@@ -177,9 +177,8 @@ fn parse_header(bytes: &[u8]) -> Result<(Format, Vec<Element>, usize, usize)> {
                 elements.push(Element { name: name.to_string(), count, properties: Vec::new() });
             }
             Some("property") => {
-                let element = elements
-                    .last_mut()
-                    .with_context(|| format!("{}: a property before any element", here()))?;
+                let element =
+                    elements.last_mut().with_context(|| format!("{}: a property before any element", here()))?;
                 let property = match words.as_slice() {
                     ["property", "list", count, item, name] => Property::List {
                         name: name.to_string(),
@@ -271,9 +270,8 @@ impl ValueReader for AsciiReader<'_> {
         }
         loop {
             if let Some(word) = self.words.next() {
-                let value: f64 = word
-                    .parse()
-                    .with_context(|| format!("line {}: {word:?} is not a number", self.line))?;
+                let value: f64 =
+                    word.parse().with_context(|| format!("line {}: {word:?} is not a number", self.line))?;
                 if !matches!(ty, Scalar::F32 | Scalar::F64) && value.fract() != 0.0 {
                     bail!("line {}: {word:?} is not an integer", self.line);
                 }
@@ -326,8 +324,7 @@ fn read_vertices(
         [Some(a), Some(b), Some(c)] => Some([a, b, c]),
         _ => None,
     };
-    let uv = match [slot(&["u", "s", "texture_u", "texture_s"]), slot(&["v", "t", "texture_v", "texture_t"])]
-    {
+    let uv = match [slot(&["u", "s", "texture_u", "texture_s"]), slot(&["v", "t", "texture_v", "texture_t"])] {
         [Some(a), Some(b)] => Some([a, b]),
         _ => None,
     };
@@ -408,13 +405,15 @@ property float z\nproperty float confidence\nelement face 2\nproperty list uchar
 element edge 1\nproperty int vertex1\nproperty int vertex2\nend_header\n"
         )
         .into_bytes();
-        let f = |out: &mut Vec<u8>, v: f32| {
-            out.extend(if big_endian { v.to_be_bytes() } else { v.to_le_bytes() })
-        };
-        let i = |out: &mut Vec<u8>, v: i32| {
-            out.extend(if big_endian { v.to_be_bytes() } else { v.to_le_bytes() })
-        };
-        for v in [[0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 1.0], [1.0, 1.0, 0.0, 0.5], [0.0, 1.0, 0.0, 1.0], [0.5, 0.5, 1.0, 1.0]] {
+        let f = |out: &mut Vec<u8>, v: f32| out.extend(if big_endian { v.to_be_bytes() } else { v.to_le_bytes() });
+        let i = |out: &mut Vec<u8>, v: i32| out.extend(if big_endian { v.to_be_bytes() } else { v.to_le_bytes() });
+        for v in [
+            [0.0, 0.0, 0.0, 1.0],
+            [1.0, 0.0, 0.0, 1.0],
+            [1.0, 1.0, 0.0, 0.5],
+            [0.0, 1.0, 0.0, 1.0],
+            [0.5, 0.5, 1.0, 1.0],
+        ] {
             for c in v {
                 f(&mut out, c);
             }

@@ -149,7 +149,7 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
         let p = t.map(|i| mesh.positions[i as usize].as_dvec3());
         let n = (p[1] - p[0]).cross(p[2] - p[0]);
         let length = n.length();
-        if !(length > 0.0) {
+        if length.is_nan() || length <= 0.0 {
             continue;
         }
         let n = n / length;

@@ -52,7 +52,10 @@ fn blender_obj_and_gltf_give_the_same_world_boxes() {
             // world coordinate up to 4 m carries ≈ 4 ulp(4) ≈ 2e-6 of arithmetic error.
             for (what, mesh) in [("obj", from_obj), ("glb", from_glb)] {
                 let (lo, hi) = mesh.bounds();
-                assert!(close(lo, min, 2e-6) && close(hi, max, 2e-6), "{scene}/{name} {what}: {lo} {hi} vs {min} {max}");
+                assert!(
+                    close(lo, min, 2e-6) && close(hi, max, 2e-6),
+                    "{scene}/{name} {what}: {lo} {hi} vs {min} {max}"
+                );
             }
         }
         let (a, b) = (obj.bounds(), glb.bounds());
@@ -95,7 +98,10 @@ fn real_meshes_have_their_documented_boxes() {
         let (lo, hi) = scene.bounds();
         assert!(close(lo, min, 0.00501) && close(hi, max, 0.00501), "{file}: {lo} {hi}");
         // No MTL: Mitsuba's default albedo.
-        assert!(matches!(scene.materials[scene.meshes[0].material], Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), .. }));
+        assert!(matches!(
+            scene.materials[scene.meshes[0].material],
+            Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), .. }
+        ));
     }
 }
 
@@ -205,7 +211,10 @@ fn mitsuba_corner_matches_the_geometry_in_its_comments() {
     assert!(all_close(&inner, Vec3::X));
     // One shared one-sided grey BSDF.
     assert!(scene.meshes.iter().all(|m| m.material == floor.material));
-    assert!(matches!(scene.materials[floor.material], Material::Diffuse { reflectance: Texture::Constant([0.8, 0.8, 0.8]), twosided: false }));
+    assert!(matches!(
+        scene.materials[floor.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.8, 0.8, 0.8]), twosided: false }
+    ));
     // Film, integrator, emitter as the XML's defaults say.
     assert_eq!(scene.sensors.len(), 1);
     let sensor = &scene.sensors[0];
@@ -288,13 +297,19 @@ fn mitsuba_0_6_camel_case_scene_loads() {
     let (lo, hi) = sphere.bounds();
     // Vertices on the true sphere: the box is centre ± radius up to f32 rounding.
     assert!(close(lo, Vec3::new(0.5, -0.5, -0.5), 1e-6) && close(hi, Vec3::new(1.5, 0.5, 0.5), 1e-6), "{lo} {hi}");
-    assert!(matches!(scene.materials[sphere.material], Material::Diffuse { reflectance: Texture::Constant([0.6, 0.1, 0.1]), .. }));
+    assert!(matches!(
+        scene.materials[sphere.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.6, 0.1, 0.1]), .. }
+    ));
     let disk = &scene.meshes[1];
     assert!(all_close(&geometric_normals(disk), Vec3::Z));
     let (lo, hi) = disk.bounds();
     assert!(close(lo, Vec3::new(-2.0, -2.0, 0.0), 1e-6) && close(hi, Vec3::new(2.0, 2.0, 0.0), 1e-6));
     // No BSDF: Mitsuba's default one-sided diffuse 0.5.
-    assert!(matches!(scene.materials[disk.material], Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), twosided: false }));
+    assert!(matches!(
+        scene.materials[disk.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), twosided: false }
+    ));
 }
 
 #[test]
@@ -315,7 +330,10 @@ element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0
     let quad = scene.mesh("quad").unwrap();
     let wall = scene.mesh("wall").unwrap();
     assert_eq!(quad.material, wall.material);
-    assert!(matches!(scene.materials[quad.material], Material::Diffuse { reflectance: Texture::Constant([0.3, 0.3, 0.3]), twosided: true }));
+    assert!(matches!(
+        scene.materials[quad.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.3, 0.3, 0.3]), twosided: true }
+    ));
     // The PLY had no normals and face_normals is off: smooth normals, here the face's +Z.
     assert!(all_close(quad.normals.as_ref().unwrap(), Vec3::Z));
     // flip_normals turns the rectangle to face −Z.
@@ -381,7 +399,9 @@ fn mitsuba_plastic_and_conductor_approximations() {
         other => panic!("{other:?}"),
     }
     // Mitsuba's defaults: polypropylene (1.49) in air, F0 = 0.0386; smooth.
-    assert!(matches!(material("smooth"), Material::Plastic { specular, alpha: 0.0, .. } if (specular - 0.0386).abs() < 1e-4));
+    assert!(
+        matches!(material("smooth"), Material::Plastic { specular, alpha: 0.0, .. } if (specular - 0.0386).abs() < 1e-4)
+    );
     assert!(matches!(material("gold"), Material::Conductor { reflectance: [1.0, 0.782, 0.344], alpha: 0.0, .. }));
     match material("metal") {
         Material::Conductor { reflectance, alpha, .. } => {
@@ -462,9 +482,15 @@ fn bundled_scenes_are_complete_transient_scenes() {
         assert!(scene.unsupported.is_empty(), "{name}: {:?}", scene.unsupported);
         assert_eq!(scene.sensors.len(), 1, "{name}");
         let sensor = &scene.sensors[0];
-        assert!(sensor.film.temporal_bins.is_some() && sensor.film.start_opl.is_some() && sensor.film.bin_width_opl.is_some());
+        assert!(
+            sensor.film.temporal_bins.is_some()
+                && sensor.film.start_opl.is_some()
+                && sensor.film.bin_width_opl.is_some()
+        );
         assert_eq!(scene.integrator.unwrap().max_depth, -1);
-        let [Emitter::Point { position, intensity }] = scene.emitters[..] else { panic!("{name}: {:?}", scene.emitters) };
+        let [Emitter::Point { position, intensity }] = scene.emitters[..] else {
+            panic!("{name}: {:?}", scene.emitters)
+        };
         assert_eq!(intensity, 1.0);
         // The XML writes both with the same 6 decimals: the light is exactly at the camera.
         assert!((position - sensor.camera.origin()).length() < 1e-12, "{name}");
@@ -476,8 +502,11 @@ fn bundled_scenes_are_complete_transient_scenes() {
         assert!(bytes < 300_000, "{name}: {bytes} bytes");
         // Every first hit the camera sees (brute-force ray casting on a 16 × 16 grid of pixel
         // centres) has its coaxial one-bounce OPL 2r inside the time window.
-        let (start, bins, width) =
-            (sensor.film.start_opl.unwrap(), sensor.film.temporal_bins.unwrap() as f64, sensor.film.bin_width_opl.unwrap());
+        let (start, bins, width) = (
+            sensor.film.start_opl.unwrap(),
+            sensor.film.temporal_bins.unwrap() as f64,
+            sensor.film.bin_width_opl.unwrap(),
+        );
         let camera = &sensor.camera;
         let (mut hits, mut rays) = (0, 0);
         for row in (0..camera.intrinsics.height).step_by((camera.intrinsics.height / 16).max(1) as usize) {
@@ -486,7 +515,11 @@ fn bundled_scenes_are_complete_transient_scenes() {
                 let direction = camera.pixel_ray(row, col, 0.5, 0.5);
                 let Some(r) = first_hit(&scene, camera.origin(), direction) else { continue };
                 hits += 1;
-                assert!(2.0 * r >= start && 2.0 * r < start + bins * width, "{name}: pixel ({row}, {col}) OPL {}", 2.0 * r);
+                assert!(
+                    2.0 * r >= start && 2.0 * r < start + bins * width,
+                    "{name}: pixel ({row}, {col}) OPL {}",
+                    2.0 * r
+                );
             }
         }
         // The object and its floor fill most of the frame (above the horizon is empty).

@@ -39,8 +39,10 @@ print(json.dumps(out))
 
 fn scene_files() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let mut files: Vec<PathBuf> =
-        ["toy_loader", "suzanne_floor", "bunny", "teapot"].iter().map(|n| root.join("scenes").join(n).join("scene.xml")).collect();
+    let mut files: Vec<PathBuf> = ["toy_loader", "suzanne_floor", "bunny", "teapot"]
+        .iter()
+        .map(|n| root.join("scenes").join(n).join("scene.xml"))
+        .collect();
     files.push(util::fixture("mitsuba/corner/corner.xml"));
     files.push(util::fixture("mitsuba/plane/plane.xml"));
     files
@@ -57,12 +59,24 @@ fn scenes_load_as_in_real_mitsuba() {
     for file in &files {
         let reference = &json[file.to_str().unwrap()];
         let scene = scene2nerf::scene::load(file, &[]).unwrap();
-        let vec3 = |v: &serde_json::Value| glam::Vec3::new(v[0].as_f64().unwrap() as f32, v[1].as_f64().unwrap() as f32, v[2].as_f64().unwrap() as f32);
+        let vec3 = |v: &serde_json::Value| {
+            glam::Vec3::new(v[0].as_f64().unwrap() as f32, v[1].as_f64().unwrap() as f32, v[2].as_f64().unwrap() as f32)
+        };
         let (lo, hi) = scene.bounds();
         // Both store float32 world positions computed from the same XML transforms; Mitsuba
         // composes in float32, we in f64: a few ulps of coordinates up to 4 m, ≤ 2e-6.
-        assert!((lo - vec3(&reference["min"])).abs().max_element() < 2e-6, "{}: {lo} vs {}", file.display(), reference["min"]);
-        assert!((hi - vec3(&reference["max"])).abs().max_element() < 2e-6, "{}: {hi} vs {}", file.display(), reference["max"]);
+        assert!(
+            (lo - vec3(&reference["min"])).abs().max_element() < 2e-6,
+            "{}: {lo} vs {}",
+            file.display(),
+            reference["min"]
+        );
+        assert!(
+            (hi - vec3(&reference["max"])).abs().max_element() < 2e-6,
+            "{}: {hi} vs {}",
+            file.display(),
+            reference["max"]
+        );
         // (Mitsuba's `cube` does not keep its id: such meshes are left out.)
         for (id, faces) in reference["meshes"].as_object().unwrap().iter().filter(|(id, _)| !id.is_empty()) {
             let mesh = scene.mesh(id).unwrap_or_else(|| panic!("{}: no mesh {id}", file.display()));
@@ -71,6 +85,9 @@ fn scenes_load_as_in_real_mitsuba() {
         let sensor = &scene.sensors[0];
         let origin = sensor.camera.origin().as_vec3();
         assert!((origin - vec3(&reference["origin"])).abs().max_element() < 1e-6, "{}", file.display());
-        assert_eq!([sensor.film.width as u64, sensor.film.height as u64], [reference["film"][0].as_u64().unwrap(), reference["film"][1].as_u64().unwrap()]);
+        assert_eq!(
+            [sensor.film.width as u64, sensor.film.height as u64],
+            [reference["film"][0].as_u64().unwrap(), reference["film"][1].as_u64().unwrap()]
+        );
     }
 }
