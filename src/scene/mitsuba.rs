@@ -704,3 +704,32 @@ fn spectrum_luminance(wavelengths_nm: &[f64], values: &[f64]) -> f64 {
     }
     num / den
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cie_y_fit_peaks_near_555_nm() {
+        // The photopic curve peaks at 555 nm with ȳ = 1; the fit is within 1.5 % of that there.
+        let peak = (360..=830).max_by(|&a, &b| cie_y(a as f64).total_cmp(&cie_y(b as f64))).unwrap();
+        assert!((550..=560).contains(&peak), "{peak}");
+        assert!((cie_y(555.0) - 1.0).abs() < 0.015, "{}", cie_y(555.0));
+        assert!(cie_y(400.0) < 0.01 && cie_y(700.0) < 0.01);
+    }
+
+    #[test]
+    fn spectrum_luminance_of_flat_and_step_spectra() {
+        // A flat spectrum is its own luminance (values beyond the ends are held).
+        assert!((spectrum_luminance(&[400.0, 700.0], &[0.5, 0.5]) - 0.5).abs() < 1e-12);
+        // All reflectance above 555 nm: about half the ȳ weight (the fit is slightly skewed).
+        let step = spectrum_luminance(&[554.5, 555.5], &[0.0, 1.0]);
+        assert!((step - 0.5).abs() < 0.1, "{step}");
+    }
+
+    #[test]
+    fn conductor_table_has_mitsubas_default() {
+        assert_eq!(conductor_f0("none"), Some([1.0; 3]));
+        assert!(conductor_f0("Unobtainium").is_none());
+    }
+}

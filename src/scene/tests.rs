@@ -593,3 +593,104 @@ fn bundled_real_mesh_scenes_are_scaled_onto_the_floor() {
         assert!(all_close(&geometric_normals(scene.mesh("floor").unwrap()), Vec3::Y));
     }
 }
+
+/// Each triangle as its three corner positions, sorted, for comparing meshes whose vertex
+/// order differs (tobj de-indexes per corner; PLY keeps the file's order).
+fn triangle_soup(scene: &Scene) -> Vec<[[u32; 3]; 3]> {
+    let mut soup: Vec<[[u32; 3]; 3]> = scene
+        .meshes
+        .iter()
+        .flat_map(|m| m.triangles.iter().map(move |t| t.map(|i| m.positions[i as usize].to_array().map(f32::to_bits))))
+        .collect();
+    soup.sort();
+    soup
+}
+
+#[test]
+fn stanford_layout_ply_in_ascii_and_binary_equals_the_obj() {
+    let ascii_path = fixture("scenes_extra/teapot_stanford.ply");
+    let from_ply = load(&ascii_path, &[]).unwrap();
+    let from_obj = load(&fixture("scenes/teapot.obj"), &[]).unwrap();
+    assert_eq!(from_ply.triangle_count(), 992);
+    // The same decimal strings parse to the same floats: exact equality.
+    assert_eq!(triangle_soup(&from_ply), triangle_soup(&from_obj));
+    // The same mesh re-encoded as binary little and big endian (same header, binary body).
+    let mesh = &from_ply.meshes[0];
+    let text = std::fs::read_to_string(&ascii_path).unwrap();
+    let header = &text[..text.find("end_header\n").unwrap() + "end_header\n".len()];
+    let dir = tempfile::tempdir().unwrap();
+    for (format, big) in [("binary_little_endian", false), ("binary_big_endian", true)] {
+        let mut bytes = header.replace("format ascii 1.0", &format!("format {format} 1.0")).into_bytes();
+        let f32s = |bytes: &mut Vec<u8>, v: f32| bytes.extend(if big { v.to_be_bytes() } else { v.to_le_bytes() });
+        for p in &mesh.positions {
+            for v in [p.x, p.y, p.z, 1.0, 0.5] {
+                f32s(&mut bytes, v);
+            }
+        }
+        for t in &mesh.triangles {
+            bytes.push(3);
+            for &i in t {
+                bytes.extend(if big { (i as i32).to_be_bytes() } else { (i as i32).to_le_bytes() });
+            }
+        }
+        let path = dir.path().join(format!("{format}.ply"));
+        std::fs::write(&path, bytes).unwrap();
+        let binary = load(&path, &[]).unwrap();
+        assert_eq!(binary.meshes[0].positions, mesh.positions, "{format}");
+        assert_eq!(binary.meshes[0].triangles, mesh.triangles, "{format}");
+    }
+}
+
+#[test]
+fn gltf_textures_decode_lazily_and_node_transforms_apply() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut white = crate::io::Image::new(1, 1, 3);
+    white.data = vec![1.0; 3];
+    crate::io::write_png(&dir.path().join("used.png"), &white).unwrap();
+    std::fs::write(dir.path().join("corrupt.png"), b"not a png").unwrap();
+    // One triangle (0,0,0), (1,0,0), (0,1,0) (CCW, facing +Z) with uvs, indices u16.
+    let mut data = Vec::new();
+    for v in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0] {
+        data.extend(v.to_le_bytes());
+    }
+    for i in [0u16, 1, 2, 0] {
+        data.extend(i.to_le_bytes());
+    }
+    std::fs::write(dir.path().join("data.bin"), &data).unwrap();
+    let json = r#"{
+  "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+  "nodes": [{"name": "parent", "translation": [0, 0, 1], "children": [1]},
+            {"name": "quad", "mesh": 0, "scale": [-1, 1, 1]}],
+  "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0}]}],
+  "materials": [
+    {"name": "used", "pbrMetallicRoughness": {"baseColorFactor": [0.5, 1, 1, 1], "baseColorTexture": {"index": 0}}},
+    {"name": "unused", "pbrMetallicRoughness": {"baseColorTexture": {"index": 1}}}],
+  "textures": [{"source": 0}, {"source": 1}],
+  "images": [{"uri": "used.png"}, {"uri": "corrupt.png"}],
+  "buffers": [{"uri": "data.bin", "byteLength": 68}],
+  "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}, {"buffer": 0, "byteOffset": 36, "byteLength": 24},
+                  {"buffer": 0, "byteOffset": 60, "byteLength": 6}],
+  "accessors": [
+    {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
+    {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC2"},
+    {"bufferView": 2, "componentType": 5123, "count": 3, "type": "SCALAR"}]
+}"#;
+    let path = dir.path().join("scene.gltf");
+    std::fs::write(&path, json).unwrap();
+    let before = texture::decoded_on_this_thread();
+    let scene = load(&path, &[]).unwrap();
+    assert_eq!(texture::decoded_on_this_thread() - before, 1, "only the used texture is decoded");
+    let mesh = scene.mesh("quad").unwrap();
+    // Parent translation then child mirror: x negated, z = 1.
+    assert_eq!(mesh.positions, vec![Vec3::new(0.0, 0.0, 1.0), Vec3::new(-1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 1.0)]);
+    // glTF reverses the winding under a mirror, so the triangle still faces +Z.
+    assert!(all_close(&geometric_normals(mesh), Vec3::Z));
+    // glTF's v is down: the first vertex's (0, 0) is our (0, 1).
+    assert_eq!(mesh.uvs.as_ref().unwrap()[0], Vec2::new(0.0, 1.0));
+    match &scene.materials[mesh.material] {
+        Material::Diffuse { reflectance: Texture::Bitmap(image), twosided: false } => {
+            assert_eq!(image.data, vec![0.5, 1.0, 1.0], "factor × white texture");
+        }
+        other => panic!("{other:?}"),
+    }
+}
