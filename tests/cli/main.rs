@@ -3,3 +3,5 @@
 
 mod scene;
 mod util;
+mod convert;
+mod sweep;
