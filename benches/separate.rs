@@ -1,0 +1,51 @@
+//! Separation methods on the Mitsuba references (fixtures/mitsuba/{plane,corner}): the error of
+//! each method against the exact split (direct = Σ_t transient_direct, indirect = Σ_t all − that)
+//! and its time, as a table. Run: `cargo bench --bench separate`. Timings on a shared machine are
+//! pessimistic.
+
+use std::path::Path;
+use std::time::Instant;
+
+use scene2nerf::io::{self, Image};
+use scene2nerf::transient::cube::Cube;
+use scene2nerf::transient::separation::{self, Detector, Method, Noise};
+
+fn load(scene: &str) -> (Cube, Image, Image) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/mitsuba").join(scene);
+    let all = io::read_npy(&root.join("transient_all.npy")).unwrap();
+    let direct = io::read_npy(&root.join("transient_direct.npy")).unwrap();
+    let (h, w, t) = (all.shape[0], all.shape[1], all.shape[2]);
+    let sums = |a: &[f32]| -> Vec<f32> { a.chunks_exact(t).map(|c| c.iter().map(|&v| v as f64).sum::<f64>() as f32).collect() };
+    let d = sums(&direct.data);
+    let i: Vec<f32> = sums(&all.data).iter().zip(&d).map(|(a, d)| a - d).collect();
+    let img = |data: Vec<f32>| Image { width: w, height: h, channels: 1, data };
+    (Cube::from_data(h, w, t, all.data).unwrap(), img(d), img(i))
+}
+
+fn main() {
+    let mut methods = vec![];
+    for k in [0, 5, 10, 15] {
+        methods.push((format!("peak-window K={k}"), Method::PeakWindow { after: k, before: 0 }));
+    }
+    methods.push(("first-return".into(), Method::FirstReturn(Detector::default())));
+    methods.push(("pulse-fit".into(), Method::PulseFit(Detector::default())));
+    println!("{:<8} {:<22} {:>9} {:>9} {:>8} {:>8} {:>9}", "scene", "method", "dir dB", "ind dB", "dir SSIM", "ind SSIM", "ms");
+    for scene in ["plane", "corner"] {
+        let (cube, d, i) = load(scene);
+        let steady: Vec<f32> = d.data.iter().zip(&i.data).map(|(a, b)| a + b).collect();
+        let white = separation::white_level(&steady);
+        for (name, m) in &methods {
+            let clock = Instant::now();
+            let reps = 5;
+            let mut out = None;
+            for _ in 0..reps {
+                out = Some(separation::split_cube(m, &cube, &Noise::CLEAN));
+            }
+            let ms = clock.elapsed().as_secs_f64() * 1e3 / reps as f64;
+            let (ed, ei) = out.unwrap();
+            let (sd, si) = (separation::score(&ed, &d, white), separation::score(&ei, &i, white));
+            let db = |p: Option<f64>| p.map_or("inf".to_string(), |x| format!("{x:.2}"));
+            println!("{:<8} {:<22} {:>9} {:>9} {:>8.4} {:>8.4} {:>9.2}", scene, name, db(sd.psnr), db(si.psnr), sd.ssim, si.ssim, ms);
+        }
+    }
+}

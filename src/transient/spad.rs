@@ -1,0 +1,309 @@
+//! The SPAD sensor model: what a single-photon camera records from a clean transient render, and
+//! Coates' correction of its pile-up.
+//!
+//! The stage before is a clean [`Cube`] (radiance a bin); the stage after is the same layout with
+//! photon counts, which `separate` reads unchanged (it scales counts back with the
+//! [`SensorRecord`] this module writes into render.json).
+//!
+//! The model, per pixel and bin k (expected counts over the whole acquisition):
+//! 1. Photon budget: `λ_k = gain · (g ⊛ x)_k + dark`, where `gain` makes the mean over all views'
+//!    pixels of the detected signal photons equal the budget `photons` (one exposure for the whole
+//!    dataset, so views keep their relative brightness).
+//! 2. Timing jitter: `g` is a Gaussian of σ = `jitter_ps`·1e-12·c metres of OPL (c = 299 792 458
+//!    m/s, scene units metres), integrated over each bin. Displacing every photon of a Poisson
+//!    process independently gives a Poisson process of the convolved rate, so convolving the rate
+//!    and then drawing counts is exact. Photons pushed outside the time window are lost, as in a
+//!    real TDC window; inside it, jitter preserves the count.
+//! 3. Dark counts: `dark = dark_rate · (bin_width_opl / c) · cycles` a bin, uniform in time.
+//! 4. Counts: Poisson(λ_k) independently per bin — or, with pile-up, the first-photon histogram of
+//!    a detector that registers at most one photon per laser cycle (dead time longer than the
+//!    window): with `μ_k = λ_k / cycles` photons per cycle, bin k fires in a cycle with
+//!    probability `(1 − e^{−μ_k}) · Π_{j<k} e^{−μ_j}`, so over `cycles` cycles
+//!    `n_k ~ Binomial(cycles − Σ_{j<k} n_j, 1 − e^{−μ_k})` in turn.
+//!
+//! Coates' correction (Coates 1968, "The correction for photon 'pile-up' in the measurement of
+//! radiative lifetimes"): `μ̂_k = −ln(1 − n_k / (cycles − Σ_{j<k} n_j))` is the maximum-likelihood
+//! estimate of the per-cycle rate, so `cycles · μ̂_k` estimates λ_k without the pile-up bias.
+
+use anyhow::{ensure, Result};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::cube::Cube;
+use super::rng::Stream;
+use super::SPEED_OF_LIGHT_M_PER_S;
+
+/// What the sensor does; the command line's flags.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SpadOptions {
+    /// Mean detected signal photons per pixel (over all views' pixels), dark counts excluded.
+    pub photons: f64,
+    /// Gaussian timing jitter, standard deviation in picoseconds.
+    pub jitter_ps: f64,
+    /// Dark count rate per pixel, counts per second while the detector is gated on.
+    pub dark_rate_hz: f64,
+    /// Simulate pile-up (at most one detection per laser cycle).
+    pub pile_up: bool,
+    /// Laser repetition rate: the time window must fit in one period.
+    pub rep_rate_hz: f64,
+    /// Laser cycles in the acquisition (sets the dark counts and the pile-up flux per cycle).
+    pub cycles: u64,
+    pub seed: u64,
+}
+
+impl Default for SpadOptions {
+    fn default() -> SpadOptions {
+        SpadOptions { photons: 1000.0, jitter_ps: 0.0, dark_rate_hz: 0.0, pile_up: false, rep_rate_hz: 10e6, cycles: 100_000, seed: 0 }
+    }
+}
+
+/// What `spad` records in render.json (`"spad": {...}`) so that `separate` can undo the scaling,
+/// subtract the dark counts, apply Coates' correction and set noise-aware thresholds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SensorRecord {
+    pub options: SpadOptions,
+    /// Counts per unit of clean histogram value: counts = gain · radiance (+ noise).
+    pub gain: f64,
+    /// Expected dark counts a bin.
+    pub dark_counts_per_bin: f64,
+    /// The jitter's σ as OPL in scene units (metres).
+    pub jitter_opl: f64,
+    /// Acquisition time, cycles / rep_rate, in seconds.
+    pub exposure_s: f64,
+}
+
+/// Checks the options against a render's time window and derives the record; `mean_pixel_total`
+/// is the mean over all views' pixels of Σ_k x_k of the clean cubes.
+pub fn sensor_record(options: &SpadOptions, bins: usize, bin_width_opl: f64, mean_pixel_total: f64) -> Result<SensorRecord> {
+    let o = options;
+    ensure!(o.photons.is_finite() && o.photons > 0.0, "--photons must be a positive number, got {}", o.photons);
+    ensure!(o.jitter_ps.is_finite() && o.jitter_ps >= 0.0, "--jitter-ps must be ≥ 0, got {}", o.jitter_ps);
+    ensure!(o.dark_rate_hz.is_finite() && o.dark_rate_hz >= 0.0, "--dark-rate must be ≥ 0, got {}", o.dark_rate_hz);
+    ensure!(o.rep_rate_hz.is_finite() && o.rep_rate_hz > 0.0, "--rep-rate must be positive, got {}", o.rep_rate_hz);
+    ensure!(o.cycles > 0, "--cycles must be at least 1");
+    let bin_s = bin_width_opl / SPEED_OF_LIGHT_M_PER_S;
+    let window_s = bins as f64 * bin_s;
+    ensure!(
+        window_s * o.rep_rate_hz <= 1.0,
+        "the time window ({} bins × {bin_width_opl} OPL = {:.4} ns) is longer than one laser period at --rep-rate {} Hz ({:.4} ns)",
+        bins,
+        window_s * 1e9,
+        o.rep_rate_hz,
+        1e9 / o.rep_rate_hz
+    );
+    ensure!(
+        mean_pixel_total > 0.0 && mean_pixel_total.is_finite(),
+        "the render is black (mean pixel total {mean_pixel_total}): there is no light to detect"
+    );
+    Ok(SensorRecord {
+        options: *o,
+        gain: o.photons / mean_pixel_total,
+        dark_counts_per_bin: o.dark_rate_hz * bin_s * o.cycles as f64,
+        jitter_opl: o.jitter_ps * 1e-12 * SPEED_OF_LIGHT_M_PER_S,
+        exposure_s: o.cycles as f64 / o.rep_rate_hz,
+    })
+}
+
+/// The jitter kernel over bin offsets −r..=r (r = ⌈5σ⌉ bins), each weight the Gaussian mass of
+/// one bin width around that offset, normalised to sum to 1. `[1]` for σ = 0.
+pub fn jitter_kernel(sigma_bins: f64) -> Vec<f64> {
+    if sigma_bins <= 0.0 {
+        return vec![1.0];
+    }
+    let r = (5.0 * sigma_bins).ceil() as i64;
+    let cdf = |x: f64| 0.5 * (1.0 + erf(x / (sigma_bins * std::f64::consts::SQRT_2)));
+    let weights: Vec<f64> = (-r..=r).map(|j| cdf(j as f64 + 0.5) - cdf(j as f64 - 0.5)).collect();
+    let total: f64 = weights.iter().sum();
+    weights.into_iter().map(|w| w / total).collect()
+}
+
+/// `values` convolved with `kernel` (centred), keeping the window: mass beyond either end is lost.
+pub fn convolve(values: &[f32], kernel: &[f64]) -> Vec<f64> {
+    let r = (kernel.len() / 2) as i64;
+    let n = values.len() as i64;
+    let mut out = vec![0.0f64; values.len()];
+    for (k, &v) in values.iter().enumerate() {
+        if v == 0.0 {
+            continue;
+        }
+        for (j, &w) in kernel.iter().enumerate() {
+            let to = k as i64 + j as i64 - r;
+            if (0..n).contains(&to) {
+                out[to as usize] += v as f64 * w;
+            }
+        }
+    }
+    out
+}
+
+/// The expected counts a bin of one clean histogram (steps 1–3 of the model).
+pub fn expected_counts(hist: &[f32], record: &SensorRecord, bin_width_opl: f64) -> Vec<f64> {
+    let kernel = jitter_kernel(record.jitter_opl / bin_width_opl);
+    convolve(hist, &kernel).into_iter().map(|x| record.gain * x + record.dark_counts_per_bin).collect()
+}
+
+/// Draws one pixel's recorded histogram from its expected counts.
+pub fn draw_counts(expected: &[f64], options: &SpadOptions, stream: &mut Stream) -> Vec<f32> {
+    if !options.pile_up {
+        return expected.iter().map(|&l| stream.poisson(l) as f32).collect();
+    }
+    let cycles = options.cycles as f64;
+    let mut remaining = options.cycles;
+    expected
+        .iter()
+        .map(|&l| {
+            // -expm1(-μ) = 1 − e^{−μ}, accurate for the tiny per-cycle rates of most bins.
+            let fire = -(-(l / cycles)).exp_m1();
+            let n = stream.binomial(remaining, fire);
+            remaining -= n;
+            n as f32
+        })
+        .collect()
+}
+
+/// Simulates the sensor on a whole view: pixel p draws from stream (seed, view, p), so the result
+/// does not depend on threads. Fails on a negative value (a rate cannot be negative).
+pub fn simulate(clean: &Cube, record: &SensorRecord, bin_width_opl: f64, view: u64) -> Result<Cube> {
+    if let Some(at) = clean.data.iter().position(|&v| v < 0.0) {
+        let (p, k) = (at / clean.bins, at % clean.bins);
+        anyhow::bail!(
+            "pixel (row {}, col {}) bin {k} is negative ({}): a SPAD needs non-negative radiance",
+            p / clean.width,
+            p % clean.width,
+            clean.data[at]
+        );
+    }
+    let data: Vec<f32> = (0..clean.pixels())
+        .into_par_iter()
+        .flat_map_iter(|p| {
+            let expected = expected_counts(clean.histogram(p), record, bin_width_opl);
+            let mut stream = Stream::new(record.options.seed, view, p as u64);
+            draw_counts(&expected, &record.options, &mut stream)
+        })
+        .collect();
+    Cube::from_data(clean.height, clean.width, clean.bins, data)
+}
+
+/// Coates' estimate of the pile-up-free expected counts a bin from a first-photon histogram of
+/// `cycles` cycles. A bin that fired in every remaining cycle has no finite estimate; it is given
+/// μ̂ = ln(remaining + 1), the estimate had one of those cycles not fired, so the result is finite.
+pub fn coates(counts: &[f32], cycles: u64) -> Vec<f64> {
+    let mut remaining = cycles as f64;
+    counts
+        .iter()
+        .map(|&n| {
+            let n = n.max(0.0) as f64;
+            let rate = if remaining <= 0.0 {
+                0.0
+            } else if n >= remaining {
+                (remaining + 1.0).ln()
+            } else {
+                -(-n / remaining).ln_1p()
+            };
+            remaining -= n;
+            rate * cycles as f64
+        })
+        .collect()
+}
+
+/// erf by Abramowitz & Stegun 7.1.26 (absolute error below 1.5e-7, ample for kernel weights
+/// that are renormalised anyway).
+pub fn erf(x: f64) -> f64 {
+    let sign = x.signum();
+    let x = x.abs();
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t * (0.254_829_592 + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let y = 1.0 - poly * (-x * x).exp();
+    sign * y
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(options: SpadOptions, mean_total: f64) -> SensorRecord {
+        sensor_record(&options, 300, 0.03, mean_total).unwrap()
+    }
+
+    #[test]
+    fn units_convert_with_c() {
+        // 100 ps of jitter is 100e-12 s · 299 792 458 m/s = 0.029979 m of OPL; 1 kHz of dark counts
+        // over a 0.03 m bin (1.0007e-10 s) and 1e5 cycles is 1e3 · 1.0007e-10 · 1e5 = 1.0007e-2.
+        let r = record(SpadOptions { jitter_ps: 100.0, dark_rate_hz: 1e3, ..Default::default() }, 2.0);
+        assert!((r.jitter_opl - 0.029_979_245_8).abs() < 1e-12);
+        assert!((r.dark_counts_per_bin - 1e3 * 0.03 / SPEED_OF_LIGHT_M_PER_S * 1e5).abs() < 1e-15);
+        assert!((r.gain - 500.0).abs() < 1e-12);
+        assert!((r.exposure_s - 0.01).abs() < 1e-15);
+    }
+
+    #[test]
+    fn bad_options_are_refused() {
+        for (o, want) in [
+            (SpadOptions { photons: 0.0, ..Default::default() }, "--photons"),
+            (SpadOptions { photons: f64::NAN, ..Default::default() }, "--photons"),
+            (SpadOptions { jitter_ps: -1.0, ..Default::default() }, "--jitter-ps"),
+            (SpadOptions { cycles: 0, ..Default::default() }, "--cycles"),
+            // 300 bins of 0.03 m are 30 ns: a 100 MHz laser's 10 ns period is too short.
+            (SpadOptions { rep_rate_hz: 100e6, ..Default::default() }, "longer than one laser period"),
+        ] {
+            let err = sensor_record(&o, 300, 0.03, 1.0).unwrap_err().to_string();
+            assert!(err.contains(want), "{err}");
+        }
+        assert!(sensor_record(&SpadOptions::default(), 300, 0.03, 0.0).unwrap_err().to_string().contains("black"));
+    }
+
+    #[test]
+    fn erf_matches_known_values() {
+        // erf(0.5) = 0.5204998778, erf(1) = 0.8427007929, erf(2) = 0.9953222650 (tables).
+        for (x, want) in [(0.5, 0.520_499_877_8), (1.0, 0.842_700_792_9), (2.0, 0.995_322_265_0), (-1.0, -0.842_700_792_9)] {
+            assert!((erf(x) - want).abs() < 2e-7, "erf({x}) = {}", erf(x));
+        }
+    }
+
+    #[test]
+    fn jitter_preserves_the_total_inside_the_window_and_spreads_as_sigma() {
+        let mut h = vec![0.0f32; 200];
+        h[100] = 1000.0;
+        h[60] = 5.0;
+        for sigma in [0.3, 1.0, 4.0, 12.5] {
+            let out = convolve(&h, &jitter_kernel(sigma));
+            let total: f64 = out.iter().sum();
+            // The kernel is normalised, so only float rounding (≪ 1e-9 relative) differs.
+            assert!((total - 1005.0).abs() < 1e-9, "σ={sigma}: total {total}");
+            // The variance of the spike's spread is σ² + 1/12 (the bin-width box) to within
+            // the truncation at 5σ and the 1/12 approximation of integrating a Gaussian over bins.
+            let near: Vec<(f64, f64)> = (80..121).map(|k| (k as f64 - 100.0, out[k])).collect();
+            if sigma <= 4.0 {
+                let mass: f64 = near.iter().map(|p| p.1).sum();
+                let var = near.iter().map(|(x, w)| x * x * w).sum::<f64>() / mass;
+                assert!((var - (sigma * sigma + 1.0 / 12.0)).abs() < 0.02 * (sigma * sigma) + 0.01, "σ={sigma}: var {var}");
+            }
+        }
+        assert_eq!(jitter_kernel(0.0), vec![1.0]);
+    }
+
+    #[test]
+    fn coates_inverts_the_expected_pile_up_histogram() {
+        // Feed Coates the *expected* first-photon histogram; it must return λ exactly.
+        let cycles = 10_000u64;
+        let lambda: Vec<f64> = (0..50).map(|k| 2000.0 * (-((k as f64 - 10.0) / 4.0).powi(2)).exp() + 5.0).collect();
+        let mut survive = 1.0;
+        let expected: Vec<f32> = lambda
+            .iter()
+            .map(|&l| {
+                let fire = 1.0 - (-l / cycles as f64).exp();
+                let n = cycles as f64 * survive * fire;
+                survive *= 1.0 - fire;
+                n as f32
+            })
+            .collect();
+        let back = coates(&expected, cycles);
+        for (k, (b, l)) in back.iter().zip(&lambda).enumerate() {
+            // f32 storage of counts up to ~2000 carries ~1e-4 relative rounding.
+            assert!((b - l).abs() < 1e-3 * l.max(1.0), "bin {k}: {b} vs {l}");
+        }
+        // Saturated and exhausted bins stay finite.
+        let sat = coates(&[10.0, 0.0, 3.0], 10);
+        assert!(sat.iter().all(|v| v.is_finite()), "{sat:?}");
+    }
+}
