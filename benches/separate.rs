@@ -28,7 +28,9 @@ fn main() {
         methods.push((format!("peak-window K={k}"), Method::PeakWindow { after: k, before: 0 }));
     }
     methods.push(("first-return".into(), Method::FirstReturn(Detector::default())));
-    methods.push(("pulse-fit".into(), Method::PulseFit(Detector::default())));
+    for r in [1, 2, 3] {
+        methods.push((format!("spatial-window r={r}"), Method::SpatialWindow { detector: Detector::default(), radius: r }));
+    }
     println!("{:<8} {:<22} {:>9} {:>9} {:>8} {:>8} {:>9}", "scene", "method", "dir dB", "ind dB", "dir SSIM", "ind SSIM", "ms");
     for scene in ["plane", "corner"] {
         let (cube, d, i) = load(scene);

@@ -9,21 +9,20 @@
 //! - [`Method::PeakWindow`] — the paper's heuristic (seed/paper.txt §3.2): the highest bin is the
 //!   direct peak; it, the `before` bins ahead of it and the `after` bins behind it are direct,
 //!   the rest indirect. Ties go to the earliest bin; an all-zero pixel is zero in both.
-//! - [`Method::FirstReturn`] — a first-return detector with a noise-aware threshold, followed to
-//!   the end of the first pulse: the first valley that the signal climbs out of by more than the
-//!   prominence (and the noise), or the point where it falls back under the threshold. A direct
-//!   pulse at 32×32 spans the pixel's whole depth range (a median of 8–17 bins on the fixture
-//!   scenes, and its highest bin is rarely its first), so a window that follows the pulse beats
-//!   any fixed width.
-//! - [`Method::PulseFit`] — the first-return window, then the expected direct pulse shape instead
-//!   of a hard cut. A pixel's direct pulse is the distribution of 2·range over its footprint: for
-//!   a locally planar surface that is the convolution of two boxes (the depth gradient along the
-//!   pixel's two sides), a trapezoid symmetric about the OPL of the pixel's centre. Indirect light
-//!   arrives after the first surface's direct light (a two-bounce path is longer than the
-//!   one-bounce path to the same first vertex), so the rising half of the pulse is clean; the
-//!   falling half is where indirect light mixes in. PulseFit takes the pulse's centre, mirrors the
-//!   clean rising half onto the falling half (never above the measured signal), and calls the
-//!   rest indirect.
+//! - [`Method::FirstReturn`] — a first-return detector with a noise-aware threshold and a window
+//!   sized from the pulse itself. A direct pulse at 32×32 spans the depth range of the pixel's
+//!   footprint (a median of 8–17 bins on the fixture scenes) and, for a locally planar surface,
+//!   is the convolution of two boxes: a trapezoid, symmetric about the OPL of the pixel centre.
+//!   Indirect light arrives after the first surface's direct light (a two-bounce path is longer
+//!   than the one-bounce path to the same first vertex), so the rising edge is clean. The window
+//!   runs from the first bin above threshold to that start mirrored about the pulse's
+//!   half-maximum centre (the midpoint of its rising and falling half-maximum crossings, exact for
+//!   any symmetric pulse), the last bin counted by the fraction the window covers.
+//! - [`Method::SpatialWindow`] — the first-return window, with its length replaced by the median
+//!   of the first-return lengths over the pixel's (2r+1)² neighbourhood. The length is set by
+//!   the depth gradient, which is smooth over a surface; indirect light arriving under a pulse
+//!   (near concave edges, where the second surface is adjacent) inflates that pixel's own
+//!   half-maximum and length, and the median discards it. The best on the fixture scenes.
 //!
 //! Time is in bins here (bin k covers [k, k+1) in bin units); OPL only enters through the noise
 //! model and the sensor's jitter.
@@ -67,7 +66,7 @@ impl Noise {
     }
 }
 
-/// The first-return detector's settings (shared by [`Method::FirstReturn`] and [`Method::PulseFit`]).
+/// The first-return detector's settings (shared by [`Method::FirstReturn`] and [`Method::SpatialWindow`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Detector {
     /// A bin is signal when it exceeds this many noise standard deviations.
@@ -85,7 +84,7 @@ pub struct Detector {
 
 impl Default for Detector {
     fn default() -> Detector {
-        Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.1, smooth_bins: 0 }
+        Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.05, smooth_bins: 0 }
     }
 }
 
@@ -95,7 +94,7 @@ impl Default for Detector {
 pub enum Method {
     PeakWindow { after: usize, before: usize },
     FirstReturn(Detector),
-    PulseFit(Detector),
+    SpatialWindow { detector: Detector, radius: usize },
 }
 
 impl Method {
@@ -107,12 +106,15 @@ impl Method {
         match self {
             Method::PeakWindow { .. } => "peak-window",
             Method::FirstReturn(_) => "first-return",
-            Method::PulseFit(_) => "pulse-fit",
+            Method::SpatialWindow { .. } => "spatial-window",
         }
     }
 
     /// Every method name `--method` accepts.
-    pub const NAMES: [&'static str; 3] = ["peak-window", "first-return", "pulse-fit"];
+    pub const NAMES: [&'static str; 3] = ["peak-window", "first-return", "spatial-window"];
+
+    /// The spatial window with its default 5×5 neighbourhood.
+    pub const SPATIAL_RADIUS: usize = 2;
 }
 
 /// The per-pixel result: how much of the histogram is direct and how much indirect.
@@ -137,54 +139,69 @@ pub fn peak_window(hist: &[f32], after: usize, before: usize) -> Option<Range<us
     Some(k.saturating_sub(before)..(k + after + 1).min(hist.len()))
 }
 
-/// The first pulse of a histogram as the detector sees it: `start..end` in bins.
-pub fn first_return_window(hist: &[f32], detector: &Detector, noise: &Noise) -> Option<Range<usize>> {
+/// The first pulse of a histogram as the detector sees it. Positions are in bin-centre
+/// coordinates (bin k's centre is k, it covers [k − ½, k + ½)).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pulse {
+    /// The first bin above the threshold.
+    pub start: usize,
+    /// The bin of the pulse's top (its first prominent maximum).
+    pub top: usize,
+    /// The pulse's centre: the midpoint of its rising and falling half-maximum crossings, which
+    /// is the centre of any symmetric pulse and is set by the clean rising edge and the steep
+    /// part of the falling edge, where indirect light is still weak.
+    pub centre: f64,
+    /// The pulse's far end, the start mirrored about the centre: `2·centre − (start − ½)`.
+    pub end: f64,
+}
+
+/// Finds the first pulse: the first bin above a noise-aware threshold, the top it climbs to,
+/// and its half-maximum centre. None when no bin rises above the threshold (e.g. all zero).
+pub fn first_pulse(hist: &[f32], detector: &Detector, noise: &Noise) -> Option<Pulse> {
     let smoothed = box_smooth(hist, detector.smooth_bins);
     let peak = smoothed.iter().copied().fold(0.0f32, f32::max);
     if peak <= 0.0 {
         return None;
     }
     // The noise of a box average of 2r+1 bins is sqrt(2r+1) times smaller.
-    let width = (2 * detector.smooth_bins + 1) as f32;
+    let width = ((2 * detector.smooth_bins + 1) as f32).sqrt();
     let floor = (detector.relative_threshold * peak as f64) as f32;
     let z = detector.threshold_sigmas as f32;
-    let threshold = |k: usize| floor.max(z * noise.sigma(smoothed[k]) / width.sqrt());
+    let threshold = |k: usize| floor.max(z * noise.sigma(smoothed[k]) / width);
     let start = (0..hist.len()).find(|&k| smoothed[k] > threshold(k))?;
 
-    // Climb to the pulse's top, then descend; the pulse ends at the valley the signal climbs out
-    // of by more than the prominence and the noise, or where it falls back under the threshold.
-    let mut top = smoothed[start];
-    let mut valley: Option<(usize, f32)> = None;
-    let mut end = hist.len();
+    // Climb while the signal has not fallen below the top by the prominence (and the noise):
+    // small dips on a long plateau do not end the climb.
+    let mut top = start;
     for k in start + 1..hist.len() {
         let v = smoothed[k];
-        if v <= threshold(k) {
-            end = k;
-            break;
-        }
-        match valley {
-            None if v >= top => top = v,
-            None => {
-                if v < top * (1.0 - detector.prominence as f32) {
-                    valley = Some((k, v));
-                }
-            }
-            Some((at, low)) => {
-                if v < low {
-                    valley = Some((k, v));
-                } else {
-                    let rise = v - low;
-                    let needed = (detector.prominence as f32 * (top - low)).max(z * noise.sigma(low) / width.sqrt());
-                    if rise > needed {
-                        end = at + 1;
-                        break;
-                    }
-                    let _ = at;
-                }
+        if v > smoothed[top] {
+            top = k;
+        } else {
+            let drop = smoothed[top] - v;
+            if drop > (detector.prominence as f32 * smoothed[top]).max(z * noise.sigma(smoothed[top]) / width) {
+                break;
             }
         }
     }
-    Some(start..end)
+    let half = smoothed[top] / 2.0;
+    let value = |k: isize| if k < 0 || k as usize >= hist.len() { 0.0 } else { smoothed[k as usize] };
+    // Linear interpolation of where the signal crosses `half` between bins a and a + 1.
+    let cross = |a: isize| {
+        let (p, q) = (value(a), value(a + 1));
+        if (q - p).abs() < f32::MIN_POSITIVE {
+            a as f64 + 0.5
+        } else {
+            a as f64 + ((half - p) / (q - p)).clamp(0.0, 1.0) as f64
+        }
+    };
+    let rise_bin = (start..=top).find(|&k| smoothed[k] >= half).unwrap_or(top) as isize;
+    let rise = cross(rise_bin - 1);
+    let fall_bin = (top + 1..hist.len()).find(|&k| smoothed[k] < half).unwrap_or(hist.len()) as isize;
+    let fall = cross(fall_bin - 1);
+    let centre = 0.5 * (rise + fall);
+    let end = (2.0 * centre - (start as f64 - 0.5)).max(top as f64 + 0.5);
+    Some(Pulse { start, top, centre, end })
 }
 
 /// Splits one histogram with `method`.
@@ -194,14 +211,15 @@ pub fn split(method: &Method, hist: &[f32], noise: &Noise) -> Split {
         Method::PeakWindow { after, before } => {
             peak_window(hist, *after, *before).map_or(0.0, |w| sum(&hist[w]))
         }
-        Method::FirstReturn(detector) => {
-            first_return_window(hist, detector, noise).map_or(0.0, |w| sum(&hist[w]))
+        // Alone, a pixel has no neighbours: the spatial window is its own first-return window.
+        Method::FirstReturn(detector) | Method::SpatialWindow { detector, .. } => {
+            first_pulse(hist, detector, noise).map_or(0.0, |p| window_sum(hist, &p))
         }
-        Method::PulseFit(detector) => match first_return_window(hist, detector, noise) {
-            Some(w) => pulse_fit_direct(hist, w),
-            None => 0.0,
-        },
     };
+    finish(direct, total)
+}
+
+fn finish(direct: f64, total: f64) -> Split {
     // An all-zero (or all-negative after background subtraction) pixel has no direct pulse.
     if direct <= 0.0 && total <= 0.0 {
         return Split { direct: 0.0, indirect: total.max(0.0) };
@@ -209,39 +227,18 @@ pub fn split(method: &Method, hist: &[f32], noise: &Noise) -> Split {
     Split { direct, indirect: total - direct }
 }
 
-/// The direct share of `hist` under the symmetric-pulse model within the detected `window`.
-fn pulse_fit_direct(hist: &[f32], window: Range<usize>) -> f64 {
-    let w = &hist[window.clone()];
-    let mass: f64 = sum(w);
-    if mass <= 0.0 || w.len() < 3 {
-        return mass.max(0.0);
-    }
-    // The pulse's centre in bin-centre coordinates (bin k's centre is k), from its centroid.
-    let centroid = w.iter().enumerate().map(|(k, &v)| k as f64 * v as f64).sum::<f64>() / mass;
+/// Σ of the bins from the pulse's start to its end, the last bin counted by the fraction of it
+/// the window covers.
+fn window_sum(hist: &[f32], pulse: &Pulse) -> f64 {
     let mut direct = 0.0;
-    for (k, &v) in w.iter().enumerate() {
-        let x = k as f64;
-        if x <= centroid {
-            direct += v as f64;
-        } else {
-            let mirrored = interpolate(w, 2.0 * centroid - x);
-            direct += mirrored.min(v as f64).max(0.0);
+    for (k, &v) in hist.iter().enumerate().skip(pulse.start) {
+        let covered = (pulse.end - (k as f64 - 0.5)).clamp(0.0, 1.0);
+        if covered <= 0.0 {
+            break;
         }
+        direct += covered * v as f64;
     }
     direct
-}
-
-/// Linear interpolation between bin centres; 0 outside.
-fn interpolate(values: &[f32], x: f64) -> f64 {
-    if x < 0.0 || x > (values.len() - 1) as f64 {
-        return 0.0;
-    }
-    let i = x.floor() as usize;
-    let f = x - i as f64;
-    if i + 1 >= values.len() {
-        return values[i] as f64;
-    }
-    values[i] as f64 * (1.0 - f) + values[i + 1] as f64 * f
 }
 
 fn sum(values: &[f32]) -> f64 {
@@ -266,9 +263,44 @@ fn box_smooth(hist: &[f32], r: usize) -> Vec<f32> {
         .collect()
 }
 
+/// The spatial window: every pixel's window spans, from its own first return, the median of the
+/// first-return spans (end − start) in the (2r+1)² neighbourhood around it. The span is set by
+/// the depth range a pixel's footprint covers, which is smooth over a surface, while indirect
+/// light that arrives under a pixel's pulse lengthens that pixel's own span only; the median
+/// ignores those outliers. Pixels without a pulse are not counted; windows keep their own start.
+fn spatial_window(cube: &Cube, detector: &Detector, radius: usize, noise: &Noise) -> Vec<Split> {
+    let pulses: Vec<Option<Pulse>> =
+        (0..cube.pixels()).into_par_iter().map(|p| first_pulse(cube.histogram(p), detector, noise)).collect();
+    let span = |p: &Pulse| p.end - (p.start as f64 - 0.5);
+    (0..cube.pixels())
+        .into_par_iter()
+        .map(|p| {
+            let hist = cube.histogram(p);
+            let total: f64 = sum(hist);
+            let Some(own) = pulses[p] else { return finish(0.0, total) };
+            let (row, col) = (p / cube.width, p % cube.width);
+            let mut spans: Vec<f64> = Vec::with_capacity((2 * radius + 1).pow(2));
+            for r in row.saturating_sub(radius)..(row + radius + 1).min(cube.height) {
+                for c in col.saturating_sub(radius)..(col + radius + 1).min(cube.width) {
+                    if let Some(q) = &pulses[r * cube.width + c] {
+                        spans.push(span(q));
+                    }
+                }
+            }
+            spans.sort_by(f64::total_cmp);
+            let median = spans[spans.len() / 2];
+            let window = Pulse { end: own.start as f64 - 0.5 + median, ..own };
+            finish(window_sum(hist, &window), total)
+        })
+        .collect()
+}
+
 /// The direct and indirect images of a whole cube (H×W, one value a pixel), pixels in parallel.
 pub fn split_cube(method: &Method, cube: &Cube, noise: &Noise) -> (Image, Image) {
-    let splits: Vec<Split> = (0..cube.pixels()).into_par_iter().map(|p| split(method, cube.histogram(p), noise)).collect();
+    let splits: Vec<Split> = match method {
+        Method::SpatialWindow { detector, radius } => spatial_window(cube, detector, *radius, noise),
+        _ => (0..cube.pixels()).into_par_iter().map(|p| split(method, cube.histogram(p), noise)).collect(),
+    };
     let image = |f: fn(&Split) -> f64| Image {
         width: cube.width,
         height: cube.height,
@@ -361,7 +393,7 @@ mod tests {
     fn a_single_non_zero_bin_is_all_direct_and_zero_is_zero() {
         let mut h = [0.0f32; 300];
         h[123] = 7.0;
-        for method in [Method::PAPER, Method::FirstReturn(Detector::default()), Method::PulseFit(Detector::default())] {
+        for method in [Method::PAPER, Method::FirstReturn(Detector::default()), Method::SpatialWindow { detector: Detector::default(), radius: 2 }] {
             let s = split(&method, &h, &Noise::CLEAN);
             assert_eq!(s, Split { direct: 7.0, indirect: 0.0 }, "{}", method.name());
             let z = split(&method, &[0.0; 300], &Noise::CLEAN);
@@ -382,7 +414,15 @@ mod tests {
         for (i, v) in h[17..25].iter_mut().enumerate() {
             *v = 0.4 - 0.04 * (i as f32 - 3.5).abs();
         }
-        assert_eq!(first_return_window(&h, &Detector::default(), &Noise::CLEAN), Some(4..17));
+        let pulse = first_pulse(&h, &Detector::default(), &Noise::CLEAN).unwrap();
+        // Half-maximum crossings at 3.5 (between bins 3 and 4) and 15.5 + 0.5/0.95·... : the
+        // plateau 4..16 is symmetric about 9.5, and the fall from 1.0 to 0.05 crosses ½ at
+        // 15 + 0.5/0.95 = 15.526, so the centre is (3.5 + 15.526)/2 = 9.513.
+        assert!((pulse.centre - 9.513).abs() < 1e-3, "{pulse:?}");
+        assert_eq!((pulse.start, pulse.top), (4, 4));
+        let s = split(&Method::FirstReturn(Detector::default()), &h, &Noise::CLEAN);
+        // The window [3.5, 15.526) holds the 12 plateau bins and 2.6% of bin 16 (0.05).
+        assert!((s.direct - (12.0 + 0.026 * 0.05)).abs() < 1e-3, "{s:?}");
         // Peak-window with K = 5 cuts the plateau after 6 bins.
         assert_eq!(peak_window(&h, 5, 0), Some(4..10));
     }
