@@ -52,7 +52,10 @@ fn blender_obj_and_gltf_give_the_same_world_boxes() {
             // world coordinate up to 4 m carries ≈ 4 ulp(4) ≈ 2e-6 of arithmetic error.
             for (what, mesh) in [("obj", from_obj), ("glb", from_glb)] {
                 let (lo, hi) = mesh.bounds();
-                assert!(close(lo, min, 2e-6) && close(hi, max, 2e-6), "{scene}/{name} {what}: {lo} {hi} vs {min} {max}");
+                assert!(
+                    close(lo, min, 2e-6) && close(hi, max, 2e-6),
+                    "{scene}/{name} {what}: {lo} {hi} vs {min} {max}"
+                );
             }
         }
         let (a, b) = (obj.bounds(), glb.bounds());
@@ -95,7 +98,10 @@ fn real_meshes_have_their_documented_boxes() {
         let (lo, hi) = scene.bounds();
         assert!(close(lo, min, 0.00501) && close(hi, max, 0.00501), "{file}: {lo} {hi}");
         // No MTL: Mitsuba's default albedo.
-        assert!(matches!(scene.materials[scene.meshes[0].material], Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), .. }));
+        assert!(matches!(
+            scene.materials[scene.meshes[0].material],
+            Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), .. }
+        ));
     }
 }
 
@@ -205,7 +211,10 @@ fn mitsuba_corner_matches_the_geometry_in_its_comments() {
     assert!(all_close(&inner, Vec3::X));
     // One shared one-sided grey BSDF.
     assert!(scene.meshes.iter().all(|m| m.material == floor.material));
-    assert!(matches!(scene.materials[floor.material], Material::Diffuse { reflectance: Texture::Constant([0.8, 0.8, 0.8]), twosided: false }));
+    assert!(matches!(
+        scene.materials[floor.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.8, 0.8, 0.8]), twosided: false }
+    ));
     // Film, integrator, emitter as the XML's defaults say.
     assert_eq!(scene.sensors.len(), 1);
     let sensor = &scene.sensors[0];
@@ -288,13 +297,19 @@ fn mitsuba_0_6_camel_case_scene_loads() {
     let (lo, hi) = sphere.bounds();
     // Vertices on the true sphere: the box is centre ± radius up to f32 rounding.
     assert!(close(lo, Vec3::new(0.5, -0.5, -0.5), 1e-6) && close(hi, Vec3::new(1.5, 0.5, 0.5), 1e-6), "{lo} {hi}");
-    assert!(matches!(scene.materials[sphere.material], Material::Diffuse { reflectance: Texture::Constant([0.6, 0.1, 0.1]), .. }));
+    assert!(matches!(
+        scene.materials[sphere.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.6, 0.1, 0.1]), .. }
+    ));
     let disk = &scene.meshes[1];
     assert!(all_close(&geometric_normals(disk), Vec3::Z));
     let (lo, hi) = disk.bounds();
     assert!(close(lo, Vec3::new(-2.0, -2.0, 0.0), 1e-6) && close(hi, Vec3::new(2.0, 2.0, 0.0), 1e-6));
     // No BSDF: Mitsuba's default one-sided diffuse 0.5.
-    assert!(matches!(scene.materials[disk.material], Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), twosided: false }));
+    assert!(matches!(
+        scene.materials[disk.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.5, 0.5, 0.5]), twosided: false }
+    ));
 }
 
 #[test]
@@ -315,7 +330,10 @@ element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0
     let quad = scene.mesh("quad").unwrap();
     let wall = scene.mesh("wall").unwrap();
     assert_eq!(quad.material, wall.material);
-    assert!(matches!(scene.materials[quad.material], Material::Diffuse { reflectance: Texture::Constant([0.3, 0.3, 0.3]), twosided: true }));
+    assert!(matches!(
+        scene.materials[quad.material],
+        Material::Diffuse { reflectance: Texture::Constant([0.3, 0.3, 0.3]), twosided: true }
+    ));
     // The PLY had no normals and face_normals is off: smooth normals, here the face's +Z.
     assert!(all_close(quad.normals.as_ref().unwrap(), Vec3::Z));
     // flip_normals turns the rectangle to face −Z.
@@ -381,7 +399,9 @@ fn mitsuba_plastic_and_conductor_approximations() {
         other => panic!("{other:?}"),
     }
     // Mitsuba's defaults: polypropylene (1.49) in air, F0 = 0.0386; smooth.
-    assert!(matches!(material("smooth"), Material::Plastic { specular, alpha: 0.0, .. } if (specular - 0.0386).abs() < 1e-4));
+    assert!(
+        matches!(material("smooth"), Material::Plastic { specular, alpha: 0.0, .. } if (specular - 0.0386).abs() < 1e-4)
+    );
     assert!(matches!(material("gold"), Material::Conductor { reflectance: [1.0, 0.782, 0.344], alpha: 0.0, .. }));
     match material("metal") {
         Material::Conductor { reflectance, alpha, .. } => {
@@ -447,4 +467,230 @@ fn mitsuba_bad_inputs_name_file_line_and_element() {
     assert!(m.contains("bad.xml") && m.contains("version"), "no version: {m}");
     let m = message("<scene version=\"3.0.0\">\n  <sensor type=\"perspective\">\n    <film type=\"transient_hdr_film\">\n      <float name=\"bin_width_opl\" value=\"-1\"/>\n    </film>\n  </sensor>\n</scene>");
     assert!(m.contains("bad.xml:4") && m.contains("bin_width_opl"), "bad film: {m}");
+}
+
+fn bundled(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes").join(name).join("scene.xml")
+}
+
+/// Every bundled scene: loads, has one transient sensor with the light at its centre, and no
+/// unsupported element; its folder stays small.
+#[test]
+fn bundled_scenes_are_complete_transient_scenes() {
+    for name in ["toy_loader", "suzanne_floor", "bunny", "teapot"] {
+        let scene = load(&bundled(name), &[]).unwrap();
+        assert!(scene.unsupported.is_empty(), "{name}: {:?}", scene.unsupported);
+        assert_eq!(scene.sensors.len(), 1, "{name}");
+        let sensor = &scene.sensors[0];
+        assert!(
+            sensor.film.temporal_bins.is_some()
+                && sensor.film.start_opl.is_some()
+                && sensor.film.bin_width_opl.is_some()
+        );
+        assert_eq!(scene.integrator.unwrap().max_depth, -1);
+        let [Emitter::Point { position, intensity }] = scene.emitters[..] else {
+            panic!("{name}: {:?}", scene.emitters)
+        };
+        assert_eq!(intensity, 1.0);
+        // The XML writes both with the same 6 decimals: the light is exactly at the camera.
+        assert!((position - sensor.camera.origin()).length() < 1e-12, "{name}");
+        assert!(scene.materials.iter().all(|m| matches!(m, Material::Diffuse { twosided: true, .. })));
+        let bytes: u64 = std::fs::read_dir(bundled(name).parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().metadata().unwrap().len())
+            .sum();
+        assert!(bytes < 300_000, "{name}: {bytes} bytes");
+        // Every first hit the camera sees (brute-force ray casting on a 16 × 16 grid of pixel
+        // centres) has its coaxial one-bounce OPL 2r inside the time window.
+        let (start, bins, width) = (
+            sensor.film.start_opl.unwrap(),
+            sensor.film.temporal_bins.unwrap() as f64,
+            sensor.film.bin_width_opl.unwrap(),
+        );
+        let camera = &sensor.camera;
+        let (mut hits, mut rays) = (0, 0);
+        for row in (0..camera.intrinsics.height).step_by((camera.intrinsics.height / 16).max(1) as usize) {
+            for col in (0..camera.intrinsics.width).step_by((camera.intrinsics.width / 16).max(1) as usize) {
+                rays += 1;
+                let direction = camera.pixel_ray(row, col, 0.5, 0.5);
+                let Some(r) = first_hit(&scene, camera.origin(), direction) else { continue };
+                hits += 1;
+                assert!(
+                    2.0 * r >= start && 2.0 * r < start + bins * width,
+                    "{name}: pixel ({row}, {col}) OPL {}",
+                    2.0 * r
+                );
+            }
+        }
+        // The object and its floor fill most of the frame (above the horizon is empty).
+        assert!(2 * hits > rays, "{name}: {hits} of {rays} rays hit");
+    }
+}
+
+/// The distance to the nearest triangle along a ray (Möller–Trumbore, f64, no acceleration).
+fn first_hit(scene: &Scene, origin: DVec3, direction: DVec3) -> Option<f64> {
+    let mut nearest: Option<f64> = None;
+    for mesh in &scene.meshes {
+        for t in &mesh.triangles {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize].as_dvec3());
+            let (e1, e2) = (b - a, c - a);
+            let p = direction.cross(e2);
+            let det = e1.dot(p);
+            if det.abs() < 1e-15 {
+                continue;
+            }
+            let s = origin - a;
+            let u = s.dot(p) / det;
+            let q = s.cross(e1);
+            let v = direction.dot(q) / det;
+            let distance = e2.dot(q) / det;
+            if u >= 0.0 && v >= 0.0 && u + v <= 1.0 && distance > 1e-9 && nearest.is_none_or(|n| distance < n) {
+                nearest = Some(distance);
+            }
+        }
+    }
+    nearest
+}
+
+#[test]
+fn bundled_blender_scenes_keep_blenders_world_boxes() {
+    for name in ["toy_loader", "suzanne_floor"] {
+        let scene = load(&bundled(name), &[]).unwrap();
+        let objects = blender_boxes(name);
+        let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for (_, min, max, _) in &objects {
+            lo = lo.min(*min);
+            hi = hi.max(*max);
+        }
+        let (got_lo, got_hi) = scene.bounds();
+        // Positions pass through Blender's OBJ (6 decimals) once more: ≤ 5e-7 each time.
+        assert!(close(got_lo, lo, 2e-6) && close(got_hi, hi, 2e-6), "{name}: {got_lo} {got_hi} vs {lo} {hi}");
+        let triangles: usize = objects.iter().map(|o| o.3).sum();
+        assert_eq!(scene.triangle_count(), triangles, "{name}");
+    }
+}
+
+#[test]
+fn bundled_real_mesh_scenes_are_scaled_onto_the_floor() {
+    // (name, scale, the README's box before scaling, triangles + the floor's 2).
+    let cases = [
+        ("bunny", 0.05, Vec3::new(-4.96, 0.0, -3.73), Vec3::new(4.95, 9.65, 3.81), 3674 + 2),
+        ("teapot", 0.02, Vec3::new(-16.07, -7.88, -10.0), Vec3::new(16.07, 7.88, 10.0), 992 + 2),
+    ];
+    for (name, scale, min, max, triangles) in cases {
+        let scene = load(&bundled(name), &[]).unwrap();
+        assert_eq!(scene.triangle_count(), triangles, "{name}");
+        let (lo, hi) = scene.mesh(name).unwrap().bounds();
+        // Standing on y = 0 (lifted by its lowest vertex; 1e-6 for the 6 written decimals).
+        assert!(lo.y.abs() < 1e-6, "{name}: {lo}");
+        // Its size is the README's, scaled, to the README's ±0.005 (scaled, plus float slack).
+        let tolerance = 0.00501 * scale as f32;
+        let size = (max - min) * scale as f32;
+        assert!(close(hi - lo, size, 2.0 * tolerance), "{name}: {} vs {size}", hi - lo);
+        // The floor is the 4 m square at y = 0.
+        let floor = scene.mesh("floor").unwrap().bounds();
+        assert!(close(floor.0, Vec3::new(-2.0, 0.0, -2.0), 1e-6) && close(floor.1, Vec3::new(2.0, 0.0, 2.0), 1e-6));
+        assert!(all_close(&geometric_normals(scene.mesh("floor").unwrap()), Vec3::Y));
+    }
+}
+
+/// Each triangle as its three corner positions, sorted, for comparing meshes whose vertex
+/// order differs (tobj de-indexes per corner; PLY keeps the file's order).
+fn triangle_soup(scene: &Scene) -> Vec<[[u32; 3]; 3]> {
+    let mut soup: Vec<[[u32; 3]; 3]> = scene
+        .meshes
+        .iter()
+        .flat_map(|m| m.triangles.iter().map(move |t| t.map(|i| m.positions[i as usize].to_array().map(f32::to_bits))))
+        .collect();
+    soup.sort();
+    soup
+}
+
+#[test]
+fn stanford_layout_ply_in_ascii_and_binary_equals_the_obj() {
+    let ascii_path = fixture("scenes_extra/teapot_stanford.ply");
+    let from_ply = load(&ascii_path, &[]).unwrap();
+    let from_obj = load(&fixture("scenes/teapot.obj"), &[]).unwrap();
+    assert_eq!(from_ply.triangle_count(), 992);
+    // The same decimal strings parse to the same floats: exact equality.
+    assert_eq!(triangle_soup(&from_ply), triangle_soup(&from_obj));
+    // The same mesh re-encoded as binary little and big endian (same header, binary body).
+    let mesh = &from_ply.meshes[0];
+    let text = std::fs::read_to_string(&ascii_path).unwrap();
+    let header = &text[..text.find("end_header\n").unwrap() + "end_header\n".len()];
+    let dir = tempfile::tempdir().unwrap();
+    for (format, big) in [("binary_little_endian", false), ("binary_big_endian", true)] {
+        let mut bytes = header.replace("format ascii 1.0", &format!("format {format} 1.0")).into_bytes();
+        let f32s = |bytes: &mut Vec<u8>, v: f32| bytes.extend(if big { v.to_be_bytes() } else { v.to_le_bytes() });
+        for p in &mesh.positions {
+            for v in [p.x, p.y, p.z, 1.0, 0.5] {
+                f32s(&mut bytes, v);
+            }
+        }
+        for t in &mesh.triangles {
+            bytes.push(3);
+            for &i in t {
+                bytes.extend(if big { (i as i32).to_be_bytes() } else { (i as i32).to_le_bytes() });
+            }
+        }
+        let path = dir.path().join(format!("{format}.ply"));
+        std::fs::write(&path, bytes).unwrap();
+        let binary = load(&path, &[]).unwrap();
+        assert_eq!(binary.meshes[0].positions, mesh.positions, "{format}");
+        assert_eq!(binary.meshes[0].triangles, mesh.triangles, "{format}");
+    }
+}
+
+#[test]
+fn gltf_textures_decode_lazily_and_node_transforms_apply() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut white = crate::io::Image::new(1, 1, 3);
+    white.data = vec![1.0; 3];
+    crate::io::write_png(&dir.path().join("used.png"), &white).unwrap();
+    std::fs::write(dir.path().join("corrupt.png"), b"not a png").unwrap();
+    // One triangle (0,0,0), (1,0,0), (0,1,0) (CCW, facing +Z) with uvs, indices u16.
+    let mut data = Vec::new();
+    for v in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0] {
+        data.extend(v.to_le_bytes());
+    }
+    for i in [0u16, 1, 2, 0] {
+        data.extend(i.to_le_bytes());
+    }
+    std::fs::write(dir.path().join("data.bin"), &data).unwrap();
+    let json = r#"{
+  "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+  "nodes": [{"name": "parent", "translation": [0, 0, 1], "children": [1]},
+            {"name": "quad", "mesh": 0, "scale": [-1, 1, 1]}],
+  "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0}]}],
+  "materials": [
+    {"name": "used", "pbrMetallicRoughness": {"baseColorFactor": [0.5, 1, 1, 1], "baseColorTexture": {"index": 0}}},
+    {"name": "unused", "pbrMetallicRoughness": {"baseColorTexture": {"index": 1}}}],
+  "textures": [{"source": 0}, {"source": 1}],
+  "images": [{"uri": "used.png"}, {"uri": "corrupt.png"}],
+  "buffers": [{"uri": "data.bin", "byteLength": 68}],
+  "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}, {"buffer": 0, "byteOffset": 36, "byteLength": 24},
+                  {"buffer": 0, "byteOffset": 60, "byteLength": 6}],
+  "accessors": [
+    {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
+    {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC2"},
+    {"bufferView": 2, "componentType": 5123, "count": 3, "type": "SCALAR"}]
+}"#;
+    let path = dir.path().join("scene.gltf");
+    std::fs::write(&path, json).unwrap();
+    let before = texture::decoded_on_this_thread();
+    let scene = load(&path, &[]).unwrap();
+    assert_eq!(texture::decoded_on_this_thread() - before, 1, "only the used texture is decoded");
+    let mesh = scene.mesh("quad").unwrap();
+    // Parent translation then child mirror: x negated, z = 1.
+    assert_eq!(mesh.positions, vec![Vec3::new(0.0, 0.0, 1.0), Vec3::new(-1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 1.0)]);
+    // glTF reverses the winding under a mirror, so the triangle still faces +Z.
+    assert!(all_close(&geometric_normals(mesh), Vec3::Z));
+    // glTF's v is down: the first vertex's (0, 0) is our (0, 1).
+    assert_eq!(mesh.uvs.as_ref().unwrap()[0], Vec2::new(0.0, 1.0));
+    match &scene.materials[mesh.material] {
+        Material::Diffuse { reflectance: Texture::Bitmap(image), twosided: false } => {
+            assert_eq!(image.data, vec![0.5, 1.0, 1.0], "factor × white texture");
+        }
+        other => panic!("{other:?}"),
+    }
 }
