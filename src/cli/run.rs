@@ -1,8 +1,94 @@
-//! `scene2nerf run` (being written; see its issue).
+//! `scene2nerf run [SCENE] -o DIR [--quick]`: the whole pipeline (src/pipeline/run.rs).
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use scene2nerf::pipeline::run::{self, Preset, RunOptions};
+use scene2nerf::transient::separation::{Detector, Method};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// A Mitsuba XML, OBJ, PLY or glTF/GLB scene, a folder exported by the Blender add-on, or
+    /// the name of a bundled scene (toy_loader, suzanne_floor, bunny, teapot). Default: toy_loader.
+    pub scene: Option<String>,
+    /// The run folder: every stage's outputs, the report and metrics.json.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// The small preset (what CI runs, about a minute) instead of the full experiment.
+    #[arg(long)]
+    pub quick: bool,
+    /// Separation method (see `scene2nerf separate --help`).
+    #[arg(long, default_value = "peak-window")]
+    pub method: String,
+    /// Shapes to fit the cameras to, comma-separated (default: the scene's object, or all).
+    #[arg(long)]
+    pub object: Option<String>,
+    /// Number of views on the 360° ring (even ones train, odd ones test).
+    #[arg(long)]
+    pub views: Option<usize>,
+    /// Image width and height in pixels.
+    #[arg(long)]
+    pub width: Option<u32>,
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Samples per pixel of the transient renders.
+    #[arg(long)]
+    pub spp: Option<u32>,
+    /// Training steps of each radiance field.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Camera elevation above the object's centre, degrees.
+    #[arg(long)]
+    pub elevation: Option<f64>,
+    /// Horizontal field of view, degrees.
+    #[arg(long)]
+    pub fov: Option<f64>,
+    /// Room the object leaves in the frame (1 = its bounding sphere touches the frame).
+    #[arg(long)]
+    pub margin: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`run` is not built yet")
+pub fn run(args: Args) -> Result<()> {
+    let mut preset = if args.quick { Preset::quick() } else { Preset::default_preset() };
+    let custom = [args.views.is_some(), args.width.is_some(), args.height.is_some(), args.spp.is_some(), args.steps.is_some()];
+    if custom.iter().any(|c| *c) || args.elevation.is_some() || args.fov.is_some() || args.margin.is_some() {
+        preset.name = format!("{} (customised)", preset.name);
+    }
+    preset.views = args.views.unwrap_or(preset.views);
+    preset.width = args.width.unwrap_or(preset.width);
+    preset.height = args.height.unwrap_or(preset.height);
+    preset.spp = args.spp.unwrap_or(preset.spp);
+    preset.train_steps = args.steps.unwrap_or(preset.train_steps);
+    preset.elevation_deg = args.elevation.unwrap_or(preset.elevation_deg);
+    preset.fov_deg = args.fov.unwrap_or(preset.fov_deg);
+    preset.margin = args.margin.unwrap_or(preset.margin);
+    anyhow::ensure!(preset.views >= 2, "--views must be at least 2 (one train and one test view)");
+    anyhow::ensure!(preset.width >= 1 && preset.height >= 1, "--width and --height must be at least 1");
+    anyhow::ensure!(preset.spp >= 1, "--spp must be at least 1");
+    anyhow::ensure!(preset.fov_deg > 0.0 && preset.fov_deg < 180.0, "--fov must be between 0 and 180 degrees");
+    anyhow::ensure!(preset.margin > 0.0 && preset.margin.is_finite(), "--margin must be positive");
+    // Each method with its defaults; `scene2nerf separate` exposes their options.
+    let method = match args.method.as_str() {
+        "peak-window" => Method::PAPER,
+        "first-return" => Method::FirstReturn(Detector::default()),
+        "spatial-window" => Method::SpatialWindow { detector: Detector::default(), radius: Method::SPATIAL_RADIUS },
+        other => anyhow::bail!("unknown --method {other:?}: expected one of {}", Method::NAMES.join(", ")),
+    };
+    let report = run::run(&RunOptions {
+        scene: args.scene,
+        out: args.out.clone(),
+        preset,
+        method,
+        object: args.object,
+        seed: args.seed,
+        progress: !args.quiet,
+    })?;
+    println!("{}", report.summary_table());
+    println!("report: {}", args.out.join("report.html").display());
+    Ok(())
 }

@@ -93,6 +93,23 @@ impl Report {
         Ok(())
     }
 
+    /// The Fig. 5 table as plain text, for the terminal.
+    pub fn summary_table(&self) -> String {
+        let mut text = format!("{:<16} {:<10} {:>10} {:>7}\n", "scene", "component", "PSNR (dB)", "SSIM");
+        for row in &self.components {
+            let _ = writeln!(text, "{:<16} {:<10} {:>10.2} {:>7.3}", self.scene, row.component, row.psnr, row.ssim);
+        }
+        if let Some(sep) = &self.separation {
+            let _ = writeln!(
+                text,
+                "separation ({}): direct {:.2} dB, indirect {:.2} dB against the exact split",
+                sep.method, sep.direct_psnr, sep.indirect_psnr
+            );
+        }
+        let _ = write!(text, "total {:.1} s", self.total_seconds);
+        text
+    }
+
     /// The report as Markdown (figures linked as files next to it).
     pub fn markdown(&self) -> String {
         let mut md = String::new();

@@ -1,0 +1,94 @@
+//! `scene2nerf export`: a run's direct and indirect datasets in the layout external NeRF tools
+//! load — `OUT/<component>/transforms_train.json`, `transforms_test.json`, `train/`, `test/`.
+//!
+//! Images: the run's datasets are linear EXR with a white level (see `run`). Every tool gets
+//! 8-bit PNGs of `srgb(clip(value / white_level))`, the encoding NeRF tools assume for PNGs;
+//! instant-ngp, which reads EXR as linear, also gets EXRs scaled by `1 / white_level` (so that
+//! 1.0 is white) and its transforms point at them, keeping the full dynamic range. NeRF-synthetic
+//! `file_path`s carry no extension (its loaders append `.png`); instant-ngp and nerfstudio ones
+//! do. Transforms come from the converters crate, so the poses are exactly those of the run.
+
+use std::path::Path;
+
+use anyhow::{bail, ensure, Context, Result};
+use serde_json::{json, Value};
+
+use super::run::COMPONENTS;
+use crate::converters::nerf::{self as nerf_format, Flavor};
+use crate::io::{self, Image};
+
+/// What `export` wrote for one component and split.
+#[derive(Clone, Debug)]
+pub struct Exported {
+    pub component: String,
+    pub split: String,
+    pub frames: usize,
+}
+
+/// Exports `run_dir`'s datasets as `flavor` into `out`.
+pub fn export(run_dir: &Path, flavor: Flavor, out: &Path) -> Result<Vec<Exported>> {
+    let datasets = run_dir.join("datasets");
+    ensure!(
+        datasets.is_dir(),
+        "{}: not a finished run folder (no datasets/; run `scene2nerf run` first, at least to its datasets stage)",
+        run_dir.display()
+    );
+    let mut written = Vec::new();
+    for component in COMPONENTS {
+        for split in ["train", "test"] {
+            let source = datasets.join(component).join(format!("transforms_{split}.json"));
+            written.push(export_split(&source, flavor, component, split, &out.join(component))?);
+        }
+    }
+    Ok(written)
+}
+
+fn export_split(source: &Path, flavor: Flavor, component: &str, split: &str, out: &Path) -> Result<Exported> {
+    let text = std::fs::read_to_string(source).with_context(|| format!("reading {}", source.display()))?;
+    let original: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", source.display()))?;
+    let white = original["white_level"].as_f64().filter(|w| *w > 0.0 && w.is_finite()).with_context(|| {
+        format!("{}: no positive white_level (written by `run`'s datasets stage)", source.display())
+    })? as f32;
+    let cameras = nerf_format::read(source, None).with_context(|| format!("reading the poses of {}", source.display()))?;
+    let frames = original["frames"].as_array().with_context(|| format!("{}: no frames", source.display()))?;
+    ensure!(frames.len() == cameras.len(), "{}: frames and cameras differ in number", source.display());
+    let base = source.parent().unwrap_or(Path::new("."));
+
+    let mut json = nerf_format::to_json(flavor, &cameras, split)?;
+    for (i, (frame, camera)) in frames.iter().zip(&cameras).enumerate() {
+        let file = frame["file_path"].as_str().with_context(|| format!("{}: frame {i} has no file_path", source.display()))?;
+        let image = io::read_exr(&base.join(file)).with_context(|| format!("{}: frame {i}", source.display()))?.to_rgb();
+        let name = nerf_format::frame_name(&camera.name);
+        let png = display_encoded(&image, white);
+        io::write_png(&out.join(split).join(format!("{name}.png")), &png)?;
+        if flavor == Flavor::InstantNgp {
+            let mut scaled = image.clone();
+            scaled.data.iter_mut().for_each(|v| *v /= white);
+            io::write_exr(&out.join(split).join(format!("{name}.exr")), &scaled)?;
+            json["frames"][i]["file_path"] = json!(format!("./{split}/{name}.exr"));
+        }
+    }
+    let path = out.join(format!("transforms_{split}.json"));
+    io::write_json_atomic(&path, &json)?;
+    Ok(Exported { component: component.into(), split: split.into(), frames: cameras.len() })
+}
+
+/// `srgb(clip(v / white))`: what a PNG of a NeRF dataset holds.
+fn display_encoded(image: &Image, white: f32) -> Image {
+    let mut out = image.clone();
+    for v in &mut out.data {
+        let x = if v.is_finite() { (*v / white).clamp(0.0, 1.0) } else { 0.0 };
+        *v = io::srgb_encode(x);
+    }
+    out
+}
+
+/// The flavour named on the command line.
+pub fn parse_flavor(name: &str) -> Result<Flavor> {
+    Ok(match name {
+        "nerf-synthetic" => Flavor::NerfSynthetic,
+        "instant-ngp" => Flavor::InstantNgp,
+        "nerfstudio" => Flavor::Nerfstudio,
+        other => bail!("unknown export format {other:?}: expected nerf-synthetic, instant-ngp or nerfstudio"),
+    })
+}

@@ -1,0 +1,200 @@
+//! The report's figures, built from the stages' own outputs: a pixel's transient histogram with
+//! the direct window marked, render error against time, NeRF PSNR against time, and ground
+//! truth next to the NeRF for a few test views.
+
+use std::path::Path;
+
+use anyhow::{ensure, Context, Result};
+
+use super::plot::{Band, LineChart, Series, PALETTE};
+use super::report::{side_by_side, Figure};
+use crate::io::{self, Image};
+
+/// Reads a CSV with a header into (header, rows of numbers); unparsable cells are NaN.
+pub fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header: Vec<String> = lines.next().with_context(|| format!("{}: empty", path.display()))?.split(',').map(|s| s.trim().to_string()).collect();
+    let rows = lines.map(|l| l.split(',').map(|c| c.trim().parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
+    Ok((header, rows))
+}
+
+/// The column `name` of a CSV read by [`read_csv`].
+pub fn column(header: &[String], rows: &[Vec<f64>], name: &str) -> Option<Vec<f64>> {
+    let at = header.iter().position(|h| h == name)?;
+    Some(rows.iter().map(|r| r.get(at).copied().unwrap_or(f64::NAN)).collect())
+}
+
+/// The histogram of the brightest direct pixel of a view, against OPL, with the bins the
+/// paper's peak window (`before` bins before the highest, `after` after it) marks as direct.
+pub fn histogram_figure(
+    view_dir: &Path,
+    start_opl: f64,
+    bin_width_opl: f64,
+    before: usize,
+    after: usize,
+) -> Result<Figure> {
+    let cube = io::read_npy(&view_dir.join("transient.npy"))?;
+    ensure!(cube.shape.len() >= 3, "{}: expected an H×W×T cube", view_dir.display());
+    let (h, w, t) = (cube.shape[0], cube.shape[1], cube.shape[2]);
+    let direct = io::read_exr(&view_dir.join("direct_gt.exr"))?;
+    // The pixel with the most direct light: a surface facing the camera.
+    let (mut best, mut best_value) = ((h / 2, w / 2), f32::MIN);
+    for y in 0..h {
+        for x in 0..w {
+            let v = direct.pixel(y, x)[0];
+            if v.is_finite() && v > best_value {
+                best = (y, x);
+                best_value = v;
+            }
+        }
+    }
+    let at = (best.0 * w + best.1) * t;
+    let hist = &cube.data[at..at + t];
+    let peak = hist.iter().enumerate().fold((0, f32::MIN), |acc, (k, &v)| if v > acc.1 { (k, v) } else { acc }).0;
+    let opl = |k: f64| start_opl + k * bin_width_opl;
+    // Only the bins that hold light, with a little room either side.
+    let first = hist.iter().position(|v| *v > 0.0).unwrap_or(0).saturating_sub(3);
+    let last = (hist.iter().rposition(|v| *v > 0.0).unwrap_or(t - 1) + 4).min(t);
+    let points: Vec<(f64, f64)> =
+        (first..last).flat_map(|k| [(opl(k as f64), hist[k] as f64), (opl(k as f64 + 1.0), hist[k] as f64)]).collect();
+    let chart = LineChart {
+        title: format!("transient of pixel (row {}, col {})", best.0, best.1),
+        x_label: "optical path length (scene units)".into(),
+        y_label: "radiance per bin".into(),
+        series: vec![Series { name: "histogram".into(), points, color: PALETTE[0] }],
+        bands: vec![Band {
+            x0: opl(peak.saturating_sub(before) as f64),
+            x1: opl((peak + after + 1).min(t) as f64),
+            color: [255, 226, 196],
+            label: format!("peak window (+{after} bins)"),
+        }],
+        log_x: false,
+        log_y: false,
+    };
+    Ok(Figure {
+        caption: format!(
+            "The transient histogram of the brightest direct pixel of {}; shaded, the bins the paper's peak-window heuristic calls direct (the peak and the {after} after it).",
+            view_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+        ),
+        image: chart.render(640, 320),
+        file: "figures/histogram.png".into(),
+    })
+}
+
+/// Render error against time from `error_vs_time.csv` (log–log).
+pub fn render_error_figure(csv: &Path) -> Result<Figure> {
+    let (header, rows) = read_csv(csv)?;
+    let seconds = column(&header, &rows, "seconds").context("error_vs_time.csv has no seconds column")?;
+    let mut series = Vec::new();
+    for (i, name) in ["relative_rmse", "relative_l1"].iter().enumerate() {
+        if let Some(values) = column(&header, &rows, name) {
+            series.push(Series { name: name.replace('_', " "), points: seconds.iter().copied().zip(values).collect(), color: PALETTE[i] });
+        }
+    }
+    let chart = LineChart {
+        title: "render error against time (one view, vs a 4x spp reference)".into(),
+        x_label: "seconds".into(),
+        y_label: "error".into(),
+        series,
+        bands: Vec::new(),
+        log_x: true,
+        log_y: true,
+    };
+    Ok(Figure {
+        caption: "Transient render error against run time (log–log): the cube's relative RMSE and L1 against a render at four times the samples; Monte Carlo error falls as 1/√time.".into(),
+        image: chart.render(640, 320),
+        file: "figures/render_error_vs_time.png".into(),
+    })
+}
+
+/// NeRF PSNR against training time, one line per component, from the models' `.log.csv`.
+pub fn psnr_figure(logs: &[(&str, &Path)]) -> Result<Figure> {
+    let mut series = Vec::new();
+    for (i, (name, path)) in logs.iter().enumerate() {
+        let (header, rows) = read_csv(path)?;
+        let seconds = column(&header, &rows, "seconds").with_context(|| format!("{}: no seconds column", path.display()))?;
+        let psnr = column(&header, &rows, "psnr").with_context(|| format!("{}: no psnr column", path.display()))?;
+        series.push(Series { name: name.to_string(), points: seconds.into_iter().zip(psnr).collect(), color: PALETTE[i] });
+    }
+    let chart = LineChart {
+        title: "NeRF training PSNR against time (training rays)".into(),
+        x_label: "seconds".into(),
+        y_label: "PSNR (dB)".into(),
+        series,
+        bands: Vec::new(),
+        log_x: false,
+        log_y: false,
+    };
+    Ok(Figure {
+        caption: "PSNR of each radiance field on a fixed subset of training rays against training time.".into(),
+        image: chart.render(640, 320),
+        file: "figures/nerf_psnr_vs_time.png".into(),
+    })
+}
+
+/// Ground truth | NeRF for one test view of one component, both divided by the white level and
+/// sRGB-encoded, enlarged by pixel repetition so small renders stay visible.
+pub fn comparison_figure(component: &str, view: &str, truth: &Image, nerf: &Image, white: f32, file: String) -> Figure {
+    let show = |image: &Image| enlarge(&display(image, white), (256 / image.width.max(1)).max(1));
+    Figure {
+        caption: format!("{component}, test view {view}: ground truth (left) and the {component} NeRF (right)."),
+        image: side_by_side(&[&show(truth), &show(nerf)]),
+        file,
+    }
+}
+
+fn display(image: &Image, white: f32) -> Image {
+    let mut out = image.to_rgb();
+    for v in &mut out.data {
+        *v = io::srgb_encode(if v.is_finite() { (*v / white).clamp(0.0, 1.0) } else { 0.0 });
+    }
+    out
+}
+
+/// Nearest-neighbour enlargement by an integer factor.
+fn enlarge(image: &Image, factor: usize) -> Image {
+    let mut out = Image::new(image.width * factor, image.height * factor, image.channels);
+    for y in 0..out.height {
+        for x in 0..out.width {
+            let at = (y * out.width + x) * image.channels;
+            out.data[at..at + image.channels].copy_from_slice(image.pixel(y / factor, x / factor));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_histogram_figure_marks_the_peak_window_of_the_brightest_pixel() {
+        let dir = tempfile::tempdir().unwrap();
+        // 2×2 pixels, 10 bins; pixel (1, 0) is the brightest with its peak in bin 4.
+        let mut cube = vec![0.0f32; 2 * 2 * 10];
+        for (k, v) in [(3, 0.2), (4, 1.0), (5, 0.5), (8, 0.1)] {
+            cube[(2 * 10) + k] = v;
+        }
+        cube[7] = 0.3;
+        io::write_npy(&dir.path().join("transient.npy"), &[2, 2, 10], &cube).unwrap();
+        let direct = Image { width: 2, height: 2, channels: 1, data: vec![0.3, 0.0, 1.7, 0.0] };
+        io::write_exr(&dir.path().join("direct_gt.exr"), &direct).unwrap();
+        let figure = histogram_figure(dir.path(), 2.0, 0.5, 0, 5).unwrap();
+        assert!(figure.caption.contains("the 5 after it"));
+        assert_eq!((figure.image.width, figure.image.height), (640, 320));
+        assert!(figure.image.data.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn csv_columns_are_read_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.csv");
+        std::fs::write(&path, "step,seconds,loss,psnr\n0,0.5,0.1,10\n100,1.5,0.01,20.5\n").unwrap();
+        let (header, rows) = read_csv(&path).unwrap();
+        assert_eq!(column(&header, &rows, "psnr").unwrap(), vec![10.0, 20.5]);
+        assert!(column(&header, &rows, "ssim").is_none());
+        let figure = psnr_figure(&[("direct", &path)]).unwrap();
+        assert_eq!(figure.file, "figures/nerf_psnr_vs_time.png");
+    }
+}

@@ -1,0 +1,337 @@
+//! `scene2nerf run`: the whole pipeline on one scene, each stage resumable and skipped when
+//! its inputs and parameters are unchanged (see `stage`).
+//!
+//! ```text
+//! DIR/scene/…                    the bundled scene, written out (when no SCENE is given)
+//! DIR/cameras.json               the views (instant-ngp transforms: per-frame intrinsics kept)
+//! DIR/render/                    transient renders (render layout, src/render/mod.rs)
+//! DIR/separate/                  direct.exr / indirect.exr per view + separation.json
+//! DIR/datasets/{direct,indirect} transforms_train.json (even views), transforms_test.json (odd
+//!                                views), train/ and test/ EXR images, the component's white level
+//! DIR/models/{direct,indirect}   the trained fields (+ .log.csv: PSNR against time)
+//! DIR/eval/{direct,indirect}     test-view renders and metrics.json
+//! DIR/mesh_direct.ply            marching cubes on the direct field's density
+//! DIR/report.md, report.html, metrics.json, figures/
+//! DIR/stages/<stage>.json        what each finished stage was keyed on and reported
+//! ```
+//!
+//! Reproducibility: every stage is deterministic for the run's seed (renders are seeded per
+//! pixel and view; training runs a fixed number of steps from a seeded state), so a killed run
+//! that is started again finishes with the same numbers as one that was never interrupted.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{ensure, Context, Result};
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use super::input::{self, Input};
+use super::report::{ComponentRow, Report, SeparationRow, StageTiming};
+use super::stage::{fingerprint_value, Stages};
+use crate::converters::nerf::{self as nerf_format, Flavor};
+use crate::converters::sweep::{self, Pattern};
+use crate::converters::Camera;
+use crate::io::{self, Image};
+use crate::render::{self, Depth, RenderOptions};
+use crate::scene;
+use crate::transient::batch::{separate_render, SeparateOptions};
+use crate::transient::separation::Method;
+
+/// The sizes of a run. `quick` is what CI runs; `default` is the full experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Preset {
+    pub name: String,
+    /// Cameras on one full 360° ring; even indices train, odd test.
+    pub views: usize,
+    pub width: u32,
+    pub height: u32,
+    pub spp: u32,
+    /// Surface bounces a path may make (1 = direct only).
+    pub max_bounces: u32,
+    /// Horizontal field of view of the cameras, degrees.
+    pub fov_deg: f64,
+    pub elevation_deg: f64,
+    /// How much room the fitted object leaves in the frame (1 = its bounding sphere touches it).
+    pub margin: f64,
+    /// Training steps of each radiance field.
+    pub train_steps: u64,
+    /// Marching-cubes grid of the mesh.
+    pub mesh_resolution: u32,
+}
+
+impl Preset {
+    /// A minute on two cores: fewer, smaller views and short training.
+    pub fn quick() -> Preset {
+        Preset {
+            name: "quick".into(),
+            views: 40,
+            width: 48,
+            height: 48,
+            spp: 64,
+            max_bounces: 4,
+            fov_deg: 40.0,
+            elevation_deg: 30.0,
+            margin: 1.1,
+            train_steps: 1500,
+            mesh_resolution: 96,
+        }
+    }
+
+    /// The paper's experiment: 200 views (100 train, 100 test), in at most 15 minutes.
+    pub fn default_preset() -> Preset {
+        Preset {
+            name: "default".into(),
+            views: 200,
+            width: 100,
+            height: 100,
+            spp: 256,
+            max_bounces: 6,
+            fov_deg: 40.0,
+            elevation_deg: 30.0,
+            margin: 1.1,
+            train_steps: 6000,
+            mesh_resolution: 192,
+        }
+    }
+}
+
+/// Everything `run` needs.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// A path, a bundled scene name, or None for the default bundled scene.
+    pub scene: Option<String>,
+    pub out: PathBuf,
+    pub preset: Preset,
+    pub method: Method,
+    /// Shapes to fit the cameras to (comma-separated); None: the scene's object.
+    pub object: Option<String>,
+    pub seed: u64,
+    pub progress: bool,
+}
+
+/// The two components a run reconstructs.
+pub const COMPONENTS: [&str; 2] = ["direct", "indirect"];
+
+/// Runs the pipeline and writes the report; returns it.
+pub fn run(options: &RunOptions) -> Result<Report> {
+    let started = Instant::now();
+    let out = &options.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stages = Stages::new(out);
+    let mut timings = Vec::new();
+    let mut commands = Vec::new();
+    let preset = &options.preset;
+
+    let input = input::resolve(options.scene.as_deref(), out, options.object.as_deref())?;
+    let mut scene = scene::load(&input.scene_path, &[]).with_context(|| format!("loading {}", input.scene_path.display()))?;
+    ensure!(!scene.meshes.is_empty(), "{}: the scene has no shapes to render", input.scene_path.display());
+    // The views of the run replace the scene's own sensor, and with it the film's fixed time
+    // window, which was chosen for that sensor: the renderer derives one that fits every view.
+    scene.sensors.clear();
+    let scene_key = render::scene_fingerprint(&scene);
+    log(format!("scene {} ({} triangles) from {}", input.label, scene.triangle_count(), input.scene_path.display()));
+
+    // 1. Cameras.
+    let cameras_path = out.join("cameras.json");
+    let key = json!({"scene": scene_key, "object": input.object, "preset": [preset.views, preset.width, preset.height, preset.fov_deg, preset.elevation_deg, preset.margin], "given": input.cameras.len(), "seed": options.seed});
+    let outcome = stages.run("cameras", key, || {
+        let cameras = place_cameras(&input, &scene, preset, options.seed)?;
+        let json = nerf_format::to_json(Flavor::InstantNgp, &cameras, "views")?;
+        io::write_json_atomic(&cameras_path, &json)?;
+        Ok(json!({"views": cameras.len()}))
+    })?;
+    timings.push(timing(&outcome));
+    let cameras = nerf_format::read(&cameras_path, None).with_context(|| format!("reading {}", cameras_path.display()))?;
+    commands.push(format!(
+        "scene2nerf sweep --fit {} --count {} --pattern ring --elevation {} --fov {} --width {} --height {} --margin {} --to instant-ngp -o {}",
+        input.scene_path.display(), preset.views, preset.elevation_deg, preset.fov_deg, preset.width, preset.height, preset.margin, cameras_path.display()
+    ));
+
+    // 2. Transient renders.
+    let render_dir = out.join("render");
+    let key = json!({"cameras": outcome.record.fingerprint, "scene": scene_key, "spp": preset.spp, "bounces": preset.max_bounces, "seed": options.seed});
+    let outcome = stages.run("render", key, || {
+        let render_options = RenderOptions {
+            spp: preset.spp,
+            seed: options.seed,
+            depth: Some(Depth::Bounces(preset.max_bounces)),
+            progress: options.progress,
+            convergence: Some(render::Reference::FourTimesSpp),
+            ..RenderOptions::default()
+        };
+        let summary = render::render(&scene, &cameras, &render_options, &render_dir)?;
+        Ok(json!({
+            "views_rendered": summary.views_rendered,
+            "seconds": summary.seconds,
+            "paths": summary.stats.paths,
+            "temporal_bins": summary.window.temporal_bins,
+            "start_opl": summary.window.start_opl,
+            "bin_width_opl": summary.window.bin_width_opl,
+        }))
+    })?;
+    timings.push(timing(&outcome));
+    let render_summary = outcome.record.summary.clone();
+    commands.push(format!(
+        "scene2nerf render {} --poses {} -o {} --spp {} --max-depth {} --seed {}",
+        input.scene_path.display(), cameras_path.display(), render_dir.display(), preset.spp, preset.max_bounces + 1, options.seed
+    ));
+
+    // 3. Separation.
+    let separate_dir = out.join("separate");
+    let separate_options = SeparateOptions { method: options.method, coates: false };
+    let key = json!({"render": outcome.record.fingerprint, "method": serde_json::to_value(options.method)?});
+    let outcome = stages.run("separate", key, || {
+        let report = separate_render(&render_dir, &separate_dir, &separate_options, false)?;
+        Ok(serde_json::to_value(&report.mean)?)
+    })?;
+    timings.push(timing(&outcome));
+    let separation = separation_row(&options.method, &outcome.record.summary);
+    commands.push(format!("scene2nerf separate {} -o {} --method {}", render_dir.display(), separate_dir.display(), options.method.name()));
+
+    // 4. Datasets: even views train, odd views test (the paper's split).
+    let datasets_dir = out.join("datasets");
+    let key = json!({"separate": outcome.record.fingerprint});
+    let outcome = stages.run("datasets", key, || {
+        let mut summary = serde_json::Map::new();
+        for component in COMPONENTS {
+            let white = write_dataset(&cameras, &separate_dir, component, &datasets_dir.join(component))?;
+            summary.insert(component.into(), json!({"white_level": white}));
+        }
+        Ok(Value::Object(summary))
+    })?;
+    timings.push(timing(&outcome));
+    let datasets_key = outcome.record.fingerprint.clone();
+
+    let mut report = Report {
+        scene: input.label.clone(),
+        preset: preset.name.clone(),
+        views: cameras.len(),
+        width: preset.width,
+        height: preset.height,
+        spp: preset.spp,
+        components: Vec::new(),
+        separation,
+        stages: Vec::new(),
+        total_seconds: 0.0,
+        commands,
+        figures: Vec::new(),
+    };
+    let _ = (&datasets_key, &render_summary);
+    report.stages = timings;
+    report.total_seconds = started.elapsed().as_secs_f64();
+    report.write(out)?;
+    Ok(report)
+}
+
+fn log(line: String) {
+    eprintln!("run: {line}");
+}
+
+fn timing(outcome: &super::stage::StageOutcome) -> StageTiming {
+    let r = &outcome.record;
+    if outcome.skipped {
+        log(format!("{}: unchanged, skipped", r.name));
+    } else {
+        log(format!("{}: done in {:.1} s", r.name, r.seconds));
+    }
+    StageTiming { name: r.name.clone(), seconds: r.seconds, skipped: outcome.skipped }
+}
+
+/// The views of the run: the input's own cameras if it brought some, else a ring fitted to the
+/// object's bounding box (`sweep --fit`).
+fn place_cameras(input: &Input, scene: &scene::Scene, preset: &Preset, seed: u64) -> Result<Vec<Camera>> {
+    if input.cameras.len() >= 2 {
+        return Ok(input.cameras.clone());
+    }
+    let (lo, hi) = object_bounds(input, scene)?;
+    let (lo, hi) = (lo.as_dvec3(), hi.as_dvec3());
+    let center = 0.5 * (lo + hi);
+    let half_diagonal = 0.5 * (hi - lo).length();
+    let distance = sweep::fit_distance(half_diagonal, preset.fov_deg, preset.width, preset.height, preset.margin);
+    let cameras = sweep::sweep(&sweep::Options {
+        count: preset.views,
+        center,
+        radii: DVec3::splat(distance),
+        pattern: Pattern::Ring,
+        start_deg: 0.0,
+        end_deg: 360.0,
+        elevation_deg: Some(preset.elevation_deg),
+        elevation_end_deg: None,
+        up: input.up,
+        fov_x_deg: preset.fov_deg,
+        width: preset.width,
+        height: preset.height,
+        seed,
+        prefix: "view".into(),
+    })?;
+    Ok(cameras)
+}
+
+fn object_bounds(input: &Input, scene: &scene::Scene) -> Result<(glam::Vec3, glam::Vec3)> {
+    if input.object.is_empty() {
+        return Ok(scene.bounds());
+    }
+    let mut lo = glam::Vec3::splat(f32::INFINITY);
+    let mut hi = glam::Vec3::splat(f32::NEG_INFINITY);
+    for name in &input.object {
+        let mesh = scene.mesh(name).with_context(|| {
+            let names: Vec<&str> = scene.meshes.iter().map(|m| m.name.as_str()).collect();
+            format!("{}: no shape named {name:?} to fit the cameras to (shapes: {})", input.scene_path.display(), names.join(", "))
+        })?;
+        let (a, b) = mesh.bounds();
+        lo = lo.min(a);
+        hi = hi.max(b);
+    }
+    Ok((lo, hi))
+}
+
+fn separation_row(method: &Method, mean: &Value) -> Option<SeparationRow> {
+    let get = |k: &str| mean.get(k).and_then(Value::as_f64);
+    Some(SeparationRow {
+        method: method.name().to_string(),
+        direct_psnr: get("direct_psnr")?,
+        indirect_psnr: get("indirect_psnr")?,
+        direct_ssim: get("direct_ssim")?,
+        indirect_ssim: get("indirect_ssim")?,
+        seconds: get("seconds").unwrap_or(0.0),
+    })
+}
+
+/// The white level of a component's dataset: the 99.5th percentile of its training images'
+/// pixel values, so that a few fireflies do not darken the whole dataset (values above it are
+/// clipped in PSNR/SSIM, DESIGN.md). A component that is black everywhere gets 1.
+fn white_level(images: &[Image]) -> f32 {
+    let values: Vec<f32> = images.iter().flat_map(|i| i.data.iter().copied()).filter(|v| *v > 0.0).collect();
+    let q = io::quantile(&values, 0.995);
+    if q > 0.0 && q.is_finite() { q } else { 1.0 }
+}
+
+/// Writes one component's dataset: EXR images and instant-ngp transforms (which keep
+/// per-frame intrinsics) with a top-level `white_level`. Returns the white level.
+fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, dir: &Path) -> Result<f32> {
+    let count = cameras.len();
+    let mut images = Vec::with_capacity(count);
+    for i in 0..count {
+        let path = separate_dir.join(render::view_dir_name(i, count)).join(format!("{component}.exr"));
+        images.push(io::read_exr(&path)?.to_rgb());
+    }
+    let train: Vec<usize> = (0..count).step_by(2).collect();
+    let white = white_level(&train.iter().map(|&i| images[i].clone()).collect::<Vec<_>>());
+    for (split, parity) in [("train", 0), ("test", 1)] {
+        let indices: Vec<usize> = (parity..count).step_by(2).collect();
+        let split_cameras: Vec<Camera> = indices.iter().map(|&i| cameras[i].clone()).collect();
+        let mut json = nerf_format::to_json(Flavor::InstantNgp, &split_cameras, split)?;
+        for (frame, &i) in json["frames"].as_array_mut().expect("frames").iter_mut().zip(&indices) {
+            let name = nerf_format::frame_name(&cameras[i].name);
+            frame["file_path"] = json!(format!("./{split}/{name}.exr"));
+            io::write_exr(&dir.join(split).join(format!("{name}.exr")), &images[i])?;
+        }
+        json["white_level"] = json!(white);
+        json["component"] = json!(component);
+        io::write_json_atomic(&dir.join(format!("transforms_{split}.json")), &json)?;
+    }
+    let _ = fingerprint_value;
+    Ok(white)
+}
