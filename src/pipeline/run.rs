@@ -50,6 +50,10 @@ pub struct Preset {
     pub spp: u32,
     /// Surface bounces a path may make (1 = direct only).
     pub max_bounces: u32,
+    /// Histogram bin width as a fraction of the object's bounding-box half-diagonal: the time
+    /// resolution scales with the scene, so a scene in millimetres gets the same histograms as
+    /// one in metres. The renderer derives the start and the bin count so every path fits.
+    pub bin_width_rel: f64,
     /// Horizontal field of view of the cameras, degrees.
     pub fov_deg: f64,
     pub elevation_deg: f64,
@@ -70,7 +74,8 @@ impl Preset {
             width: 48,
             height: 48,
             spp: 64,
-            max_bounces: 4,
+            max_bounces: 3,
+            bin_width_rel: 0.08,
             fov_deg: 40.0,
             elevation_deg: 30.0,
             margin: 1.1,
@@ -87,7 +92,8 @@ impl Preset {
             width: 100,
             height: 100,
             spp: 256,
-            max_bounces: 6,
+            max_bounces: 4,
+            bin_width_rel: 0.04,
             fov_deg: 40.0,
             elevation_deg: 30.0,
             margin: 1.1,
@@ -131,13 +137,21 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     // window, which was chosen for that sensor: the renderer derives one that fits every view.
     scene.sensors.clear();
     let scene_key = render::scene_fingerprint(&scene);
+    let (object_lo, object_hi) = object_bounds(&input, &scene)?;
+    let half_diagonal = 0.5 * (object_hi - object_lo).as_dvec3().length();
+    ensure!(
+        half_diagonal.is_finite() && half_diagonal > 0.0,
+        "{}: the object to fit has an empty bounding box",
+        input.scene_path.display()
+    );
+    let bin_width_opl = preset.bin_width_rel * half_diagonal;
     log(format!("scene {} ({} triangles) from {}", input.label, scene.triangle_count(), input.scene_path.display()));
 
     // 1. Cameras.
     let cameras_path = out.join("cameras.json");
     let key = json!({"scene": scene_key, "object": input.object, "preset": [preset.views, preset.width, preset.height, preset.fov_deg, preset.elevation_deg, preset.margin], "given": input.cameras.len(), "seed": options.seed});
     let outcome = stages.run("cameras", key, || {
-        let cameras = place_cameras(&input, &scene, preset, options.seed)?;
+        let cameras = place_cameras(&input, (object_lo, object_hi), preset, options.seed)?;
         let json = nerf_format::to_json(Flavor::InstantNgp, &cameras, "views")?;
         io::write_json_atomic(&cameras_path, &json)?;
         Ok(json!({"views": cameras.len()}))
@@ -151,12 +165,13 @@ pub fn run(options: &RunOptions) -> Result<Report> {
 
     // 2. Transient renders.
     let render_dir = out.join("render");
-    let key = json!({"cameras": outcome.record.fingerprint, "scene": scene_key, "spp": preset.spp, "bounces": preset.max_bounces, "seed": options.seed});
+    let key = json!({"cameras": outcome.record.fingerprint, "scene": scene_key, "spp": preset.spp, "bounces": preset.max_bounces, "bin_width_opl": bin_width_opl, "seed": options.seed});
     let outcome = stages.run("render", key, || {
         let render_options = RenderOptions {
             spp: preset.spp,
             seed: options.seed,
             depth: Some(Depth::Bounces(preset.max_bounces)),
+            window: render::WindowSpec { bin_width_opl: Some(bin_width_opl), ..Default::default() },
             progress: options.progress,
             convergence: Some(render::Reference::FourTimesSpp),
             ..RenderOptions::default()
@@ -174,7 +189,7 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     timings.push(timing(&outcome));
     let render_summary = outcome.record.summary.clone();
     commands.push(format!(
-        "scene2nerf render {} --poses {} -o {} --spp {} --max-depth {} --seed {}",
+        "scene2nerf render {} --poses {} -o {} --spp {} --max-depth {} --bin-width {bin_width_opl} --seed {}",
         input.scene_path.display(), cameras_path.display(), render_dir.display(), preset.spp, preset.max_bounces + 1, options.seed
     ));
 
@@ -241,11 +256,10 @@ fn timing(outcome: &super::stage::StageOutcome) -> StageTiming {
 
 /// The views of the run: the input's own cameras if it brought some, else a ring fitted to the
 /// object's bounding box (`sweep --fit`).
-fn place_cameras(input: &Input, scene: &scene::Scene, preset: &Preset, seed: u64) -> Result<Vec<Camera>> {
+fn place_cameras(input: &Input, (lo, hi): (glam::Vec3, glam::Vec3), preset: &Preset, seed: u64) -> Result<Vec<Camera>> {
     if input.cameras.len() >= 2 {
         return Ok(input.cameras.clone());
     }
-    let (lo, hi) = object_bounds(input, scene)?;
     let (lo, hi) = (lo.as_dvec3(), hi.as_dvec3());
     let center = 0.5 * (lo + hi);
     let half_diagonal = 0.5 * (hi - lo).length();
