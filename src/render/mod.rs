@@ -19,3 +19,9 @@
 //!
 //! Bin k covers optical path length [start_opl + k·bin_width_opl, start_opl + (k+1)·bin_width_opl)
 //! in scene units (time = OPL / c). Images are monochrome; EXRs store R = G = B.
+
+pub mod accel;
+pub mod bsdf;
+pub mod integrator;
+pub mod sampling;
+pub mod window;
