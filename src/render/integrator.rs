@@ -314,6 +314,10 @@ impl<'a> Integrator<'a> {
         acc: &mut PixelAccumulator,
         stats: &mut TraceStats,
     ) {
+        if self.settings.max_bounces == Some(0) {
+            // Mitsuba's max_depth 1: only emitters seen directly, and a point source never is.
+            return;
+        }
         let intensity = self.settings.intensity;
         let mut opl_camera = hit.t as f64;
         let mut beta = 1.0f32;
