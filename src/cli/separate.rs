@@ -1,8 +1,111 @@
-//! `scene2nerf separate` (being written; see its issue).
+//! `scene2nerf separate RENDER_DIR -o OUT_DIR [--method NAME] [options]`: direct and indirect
+//! images from transient renders (or SPAD output), with their error against the exact split.
+//! `--compare` runs every method and prints the table a paper would print. The work is in
+//! `transient::batch`; this file parses and validates the flags.
+
+use std::path::PathBuf;
+
+use anyhow::{ensure, Result};
+use clap::ValueEnum;
+
+use scene2nerf::transient::batch::{self, SeparateOptions};
+use scene2nerf::transient::separation::{Detector, Method};
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum MethodName {
+    /// The paper's heuristic: the highest bin and the K after it.
+    PeakWindow,
+    /// First return above a noise-aware threshold, window mirrored about the half-maximum centre.
+    FirstReturn,
+    /// The first-return window with the neighbourhood's median length (the best).
+    SpatialWindow,
+}
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// A render folder (render.json + view folders), clean or written by `scene2nerf spad`.
+    pub render_dir: PathBuf,
+    /// Where the images and separation.json go.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[arg(long, value_enum, default_value = "peak-window")]
+    pub method: MethodName,
+    /// peak-window: bins after the peak counted as direct.
+    #[arg(long, default_value_t = 5)]
+    pub after: usize,
+    /// peak-window: bins before the peak counted as direct.
+    #[arg(long, default_value_t = 0)]
+    pub before: usize,
+    /// first-return/spatial-window: a bin is signal above this many noise σ (SPAD input).
+    #[arg(long, default_value_t = Detector::default().threshold_sigmas)]
+    pub threshold_sigmas: f64,
+    /// first-return/spatial-window: ... and above this fraction of the pixel's highest bin.
+    #[arg(long, default_value_t = Detector::default().relative_threshold)]
+    pub relative_threshold: f64,
+    /// first-return/spatial-window: a dip of this fraction below the top ends the climb.
+    #[arg(long, default_value_t = Detector::default().prominence)]
+    pub prominence: f64,
+    /// first-return/spatial-window: half-width in bins of the box filter used for detection
+    /// [default: 0 for clean renders, 1 for SPAD output].
+    #[arg(long)]
+    pub smooth_bins: Option<usize>,
+    /// spatial-window: neighbourhood radius in pixels ((2r+1)² pixels).
+    #[arg(long, default_value_t = Method::SPATIAL_RADIUS)]
+    pub radius: usize,
+    /// Undo pile-up with Coates' correction first (SPAD output simulated with --pile-up).
+    #[arg(long)]
+    pub coates: bool,
+    /// Run every method into OUT_DIR/compare/<method>/, print a table, write OUT_DIR/compare.json.
+    #[arg(long)]
+    pub compare: bool,
+    /// No per-view progress lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`separate` is not built yet")
+fn detector(args: &Args, spad: bool) -> Result<Detector> {
+    ensure!(args.threshold_sigmas.is_finite() && args.threshold_sigmas >= 0.0, "--threshold-sigmas must be ≥ 0");
+    ensure!(
+        args.relative_threshold.is_finite() && (0.0..1.0).contains(&args.relative_threshold),
+        "--relative-threshold must be in [0, 1)"
+    );
+    ensure!(args.prominence.is_finite() && (0.0..1.0).contains(&args.prominence), "--prominence must be in [0, 1)");
+    Ok(Detector {
+        threshold_sigmas: args.threshold_sigmas,
+        relative_threshold: args.relative_threshold,
+        prominence: args.prominence,
+        smooth_bins: args.smooth_bins.unwrap_or(if spad { 1 } else { 0 }),
+    })
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let render = scene2nerf::transient::layout::RenderDir::open(&args.render_dir)?;
+    let detector = detector(&args, render.sensor.is_some())?;
+    let all = [
+        Method::PeakWindow { after: args.after, before: args.before },
+        Method::FirstReturn(detector),
+        Method::SpatialWindow { detector, radius: args.radius },
+    ];
+    if args.compare {
+        let rows = batch::compare(&args.render_dir, &args.output, &all, args.coates, !args.quiet)?;
+        print!("{}", batch::compare_table(&rows));
+        return Ok(());
+    }
+    let method = match args.method {
+        MethodName::PeakWindow => all[0],
+        MethodName::FirstReturn => all[1],
+        MethodName::SpatialWindow => all[2],
+    };
+    let report = batch::separate_render(&args.render_dir, &args.output, &SeparateOptions { method, coates: args.coates }, !args.quiet)?;
+    let db = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2} dB"));
+    println!(
+        "{}: {} views, mean direct PSNR {}, indirect PSNR {}, {:.3} s; wrote {}",
+        report.method,
+        report.views.len(),
+        db(report.mean.direct_psnr),
+        db(report.mean.indirect_psnr),
+        report.seconds_total,
+        args.output.join("separation.json").display()
+    );
+    Ok(())
 }

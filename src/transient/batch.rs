@@ -319,6 +319,7 @@ pub fn spad_render(input: &Path, out: &Path, options: &SpadOptions, verbose: boo
     let mut total = 0.0f64;
     for view in &render.views {
         let cube = Cube::read(&render.view_dir(view).join("transient.npy"), &view.name, render.dims())?;
+        spad::check_non_negative(&cube).with_context(|| format!("view {}", view.name))?;
         total += cube.data.par_iter().map(|&v| v as f64).sum::<f64>();
     }
     let mean_pixel_total = total / (render.views.len() * render.width * render.height) as f64;

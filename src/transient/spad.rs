@@ -164,15 +164,7 @@ pub fn draw_counts(expected: &[f64], options: &SpadOptions, stream: &mut Stream)
 /// Simulates the sensor on a whole view: pixel p draws from stream (seed, view, p), so the result
 /// does not depend on threads. Fails on a negative value (a rate cannot be negative).
 pub fn simulate(clean: &Cube, record: &SensorRecord, bin_width_opl: f64, view: u64) -> Result<Cube> {
-    if let Some(at) = clean.data.iter().position(|&v| v < 0.0) {
-        let (p, k) = (at / clean.bins, at % clean.bins);
-        anyhow::bail!(
-            "pixel (row {}, col {}) bin {k} is negative ({}): a SPAD needs non-negative radiance",
-            p / clean.width,
-            p % clean.width,
-            clean.data[at]
-        );
-    }
+    check_non_negative(clean)?;
     let data: Vec<f32> = (0..clean.pixels())
         .into_par_iter()
         .flat_map_iter(|p| {
@@ -182,6 +174,20 @@ pub fn simulate(clean: &Cube, record: &SensorRecord, bin_width_opl: f64, view: u
         })
         .collect();
     Cube::from_data(clean.height, clean.width, clean.bins, data)
+}
+
+/// Fails on the first negative value, naming its pixel and bin: a rate cannot be negative.
+pub fn check_non_negative(clean: &Cube) -> Result<()> {
+    if let Some(at) = clean.data.iter().position(|&v| v < 0.0) {
+        let (p, k) = (at / clean.bins, at % clean.bins);
+        anyhow::bail!(
+            "pixel (row {}, col {}) bin {k} is negative ({}): a SPAD needs non-negative radiance",
+            p / clean.width,
+            p % clean.width,
+            clean.data[at]
+        );
+    }
+    Ok(())
 }
 
 /// Coates' estimate of the pile-up-free expected counts a bin from a first-photon histogram of
@@ -262,18 +268,20 @@ mod tests {
 
     #[test]
     fn jitter_preserves_the_total_inside_the_window_and_spreads_as_sigma() {
-        let mut h = vec![0.0f32; 200];
-        h[100] = 1000.0;
-        h[60] = 5.0;
+        // Both spikes sit more than 5σ (63 bins at σ = 12.5) from the window's ends.
+        let mut h = vec![0.0f32; 400];
+        h[200] = 1000.0;
+        h[140] = 5.0;
         for sigma in [0.3, 1.0, 4.0, 12.5] {
             let out = convolve(&h, &jitter_kernel(sigma));
             let total: f64 = out.iter().sum();
             // The kernel is normalised, so only float rounding (≪ 1e-9 relative) differs.
             assert!((total - 1005.0).abs() < 1e-9, "σ={sigma}: total {total}");
-            // The variance of the spike's spread is σ² + 1/12 (the bin-width box) to within
-            // the truncation at 5σ and the 1/12 approximation of integrating a Gaussian over bins.
-            let near: Vec<(f64, f64)> = (80..121).map(|k| (k as f64 - 100.0, out[k])).collect();
-            if sigma <= 4.0 {
+            // For σ ≥ 1 bin the variance of the spread spike is σ² + 1/12 (Sheppard's correction
+            // for integrating over a bin width) to within the truncation at 5σ; below a bin the
+            // discretisation dominates and no such closed form holds.
+            let near: Vec<(f64, f64)> = (175..226).map(|k| (k as f64 - 200.0, out[k])).collect();
+            if (1.0..=4.0).contains(&sigma) {
                 let mass: f64 = near.iter().map(|p| p.1).sum();
                 let var = near.iter().map(|(x, w)| x * x * w).sum::<f64>() / mass;
                 assert!((var - (sigma * sigma + 1.0 / 12.0)).abs() < 0.02 * (sigma * sigma) + 0.01, "σ={sigma}: var {var}");

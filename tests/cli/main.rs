@@ -2,3 +2,5 @@
 //! the small fixtures in `fixtures/`. One binary, one module a subcommand.
 
 mod util;
+mod separate;
+mod spad;

@@ -1,0 +1,183 @@
+//! `scene2nerf separate` on small render folders built from the real Mitsuba references
+//! (fixtures/mitsuba/{plane,corner}): transient = transient_all.npy, exact direct =
+//! Σ_t transient_direct.npy, exact indirect = Σ_t (all − direct).
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use serde_json::{json, Value};
+
+use scene2nerf::io::{self, Image};
+
+use crate::util::{fixture, run_err, run_ok, scene2nerf};
+
+/// Writes a render folder of `views` copies of the Mitsuba reference `scene` under `root`,
+/// with the film of its meta.json; `gt` adds the exact split.
+pub fn mitsuba_render(root: &Path, scene: &str, views: usize, gt: bool) -> PathBuf {
+    let src = fixture(&format!("mitsuba/{scene}"));
+    let meta: Value = serde_json::from_str(&fs::read_to_string(src.join("meta.json")).unwrap()).unwrap();
+    let film = &meta["film"];
+    let all = io::read_npy(&src.join("transient_all.npy")).unwrap();
+    let direct = io::read_npy(&src.join("transient_direct.npy")).unwrap();
+    let (h, w, t) = (all.shape[0], all.shape[1], all.shape[2]);
+    let sums = |a: &[f32]| -> Vec<f32> { a.chunks_exact(t).map(|c| c.iter().map(|&v| v as f64).sum::<f64>() as f32).collect() };
+    let d = sums(&direct.data);
+    let i: Vec<f32> = sums(&all.data).iter().zip(&d).map(|(a, d)| a - d).collect();
+    let dir = root.join(format!("render_{scene}"));
+    let mut list = vec![];
+    for v in 0..views {
+        let name = format!("view_{v:04}");
+        let vd = dir.join(&name);
+        fs::create_dir_all(&vd).unwrap();
+        // mitransient's H×W×T×1 layout, as the renderer may also write it.
+        fs::copy(src.join("transient_all.npy"), vd.join("transient.npy")).unwrap();
+        if gt {
+            io::write_exr(&vd.join("direct_gt.exr"), &Image { width: w, height: h, channels: 1, data: d.clone() }).unwrap();
+            io::write_exr(&vd.join("indirect_gt.exr"), &Image { width: w, height: h, channels: 1, data: i.clone() }).unwrap();
+        }
+        fs::write(vd.join("view.json"), json!({"index": v, "seconds": 1.0}).to_string()).unwrap();
+        list.push(json!({"index": v, "name": name, "dir": name, "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}));
+    }
+    let render = json!({
+        "width": w, "height": h, "temporal_bins": t,
+        "start_opl": film["start_opl"], "bin_width_opl": film["bin_width_opl"],
+        "views": list, "source": format!("fixtures/mitsuba/{scene}")
+    });
+    fs::write(dir.join("render.json"), serde_json::to_string_pretty(&render).unwrap()).unwrap();
+    dir
+}
+
+fn read_json(path: &Path) -> Value {
+    serde_json::from_str(&fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+#[test]
+fn paper_window_reproduces_the_issue_figure_and_writes_the_layout() {
+    let tmp = tempfile::tempdir().unwrap();
+    let render = mitsuba_render(tmp.path(), "corner", 1, true);
+    let out = tmp.path().join("sep");
+    run_ok(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out).arg("--quiet"));
+    let report = read_json(&out.join("separation.json"));
+    assert_eq!(report["method"], "peak-window");
+    // The issue measured ≈ 16.6 dB for K = 5 on corner; our white level (q99 of the exact steady
+    // image) reproduces it to the second decimal. Direct and indirect errors are equal and
+    // opposite per pixel (they sum to the same total) and share the white level, so the PSNRs
+    // coincide.
+    let d = report["mean"]["direct_psnr"].as_f64().unwrap();
+    let i = report["mean"]["indirect_psnr"].as_f64().unwrap();
+    assert!((d - 16.60).abs() < 0.05, "direct {d}");
+    assert!((i - d).abs() < 1e-6, "indirect {i}");
+    for f in ["direct.exr", "indirect.exr", "direct.png", "indirect.png", "view.json"] {
+        assert!(out.join("view_0000").join(f).is_file(), "{f}");
+    }
+    // direct + indirect is the whole histogram.
+    let (de, ie) = (io::read_exr(&out.join("view_0000/direct.exr")).unwrap(), io::read_exr(&out.join("view_0000/indirect.exr")).unwrap());
+    let steady = io::read_npy(&fixture("mitsuba/corner/steady_all.npy")).unwrap();
+    let total: f64 = de.data.chunks(4).zip(ie.data.chunks(4)).map(|(a, b)| (a[0] + b[0]) as f64).sum();
+    let want: f64 = steady.data.iter().map(|&v| v as f64).sum::<f64>() * 0.998_526_6;
+    // steady_all includes the 0.147% of light beyond the time window (meta.json).
+    assert!((total - want).abs() < 1e-3 * want, "{total} vs {want}");
+}
+
+#[test]
+fn compare_ranks_the_methods_on_both_fixture_scenes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut best = vec![];
+    for scene in ["plane", "corner"] {
+        let render = mitsuba_render(tmp.path(), scene, 1, true);
+        let out = tmp.path().join(format!("cmp_{scene}"));
+        let stdout = run_ok(scene2nerf(tmp.path()).args(["separate", "--compare", "--quiet"]).arg(&render).arg("-o").arg(&out)).stdout;
+        let table = String::from_utf8(stdout).unwrap();
+        eprintln!("{scene}:\n{table}");
+        for m in ["peak-window", "first-return", "spatial-window"] {
+            assert!(table.contains(m), "{table}");
+            assert!(out.join("compare").join(m).join("separation.json").is_file());
+        }
+        let rows = read_json(&out.join("compare.json"))["rows"].as_array().unwrap().clone();
+        let psnr = |m: &str| rows.iter().find(|r| r["method"] == m).unwrap()["mean"]["direct_psnr"].as_f64().unwrap();
+        best.push((scene, psnr("peak-window"), psnr("first-return"), psnr("spatial-window")));
+    }
+    // Measured (clean Mitsuba references, 32×32): plane 7.53 / 42.32 / 51.15 dB, corner
+    // 16.60 / 28.23 / 29.53 dB for peak-window K=5 / first-return / spatial-window. The bounds
+    // sit 0.1–1 dB under them: the methods are deterministic, so only a change of method moves
+    // them. The issue's goal is 30 dB on corner; the spatial window reaches 29.5 (see the report).
+    let (_, pw, fr, sw) = best[0];
+    assert!(pw < 8.0 && fr > 42.0 && sw > 51.0, "plane {best:?}");
+    let (_, pw, fr, sw) = best[1];
+    assert!((pw - 16.6).abs() < 0.05 && fr > 28.1 && sw > 29.4, "corner {best:?}");
+    assert!(sw > fr && fr > pw);
+}
+
+#[test]
+fn views_are_resumed_and_redone_when_the_options_change() {
+    let tmp = tempfile::tempdir().unwrap();
+    let render = mitsuba_render(tmp.path(), "plane", 2, true);
+    let out = tmp.path().join("sep");
+    run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
+    let first = read_json(&out.join("separation.json"));
+    let again = run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
+    let log = String::from_utf8_lossy(&again.stderr);
+    assert_eq!(log.matches("already separated").count(), 2, "{log}");
+    assert_eq!(read_json(&out.join("separation.json"))["views"], first["views"]);
+    // A finished view's record is what is reused: delete one view's record and only it is redone.
+    fs::remove_file(out.join("view_0001/view.json")).unwrap();
+    let third = run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
+    assert_eq!(String::from_utf8_lossy(&third.stderr).matches("already separated").count(), 1);
+    // Other options: redone.
+    let other = run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "peak-window"]).arg(&render).arg("-o").arg(&out));
+    assert!(!String::from_utf8_lossy(&other.stderr).contains("already separated"));
+    assert_eq!(read_json(&out.join("separation.json"))["method"], "peak-window");
+}
+
+#[test]
+fn without_the_exact_split_there_are_images_but_no_metrics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let render = mitsuba_render(tmp.path(), "plane", 1, false);
+    let out = tmp.path().join("sep");
+    run_ok(scene2nerf(tmp.path()).args(["separate", "-q"]).arg(&render).arg("-o").arg(&out));
+    let report = read_json(&out.join("separation.json"));
+    assert!(report["white_level"].is_null() && report["mean"]["direct_psnr"].is_null(), "{report}");
+    assert_eq!(report["mean"]["views_scored"], 0);
+    assert!(out.join("view_0000/direct.exr").is_file());
+}
+
+#[test]
+fn bad_input_fails_clearly_and_writes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("sep");
+
+    // No render.json.
+    fs::create_dir_all(tmp.path().join("empty")).unwrap();
+    let err = run_err(scene2nerf(tmp.path()).args(["separate", "empty", "-o"]).arg(&out));
+    assert!(err.contains("render.json"), "{err}");
+    assert!(!out.exists());
+
+    // A cube of the wrong shape in the second view.
+    let render = mitsuba_render(tmp.path(), "plane", 2, true);
+    io::write_npy(&render.join("view_0001/transient.npy"), &[32, 32, 299], &vec![0.0; 32 * 32 * 299]).unwrap();
+    let err = run_err(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out));
+    assert!(err.contains("view view_0001") && err.contains("[32, 32, 299]") && err.contains("300"), "{err}");
+    assert!(!out.exists(), "partial output after a shape error");
+
+    // NaN in a histogram: the view and the pixel are named.
+    let render = mitsuba_render(tmp.path(), "corner", 1, true);
+    let path = render.join("view_0000/transient.npy");
+    let mut cube = io::read_npy(&path).unwrap();
+    cube.data[(5 * 32 + 7) * 300 + 42] = f32::NAN;
+    io::write_npy(&path, &cube.shape, &cube.data).unwrap();
+    let err = run_err(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out));
+    assert!(err.contains("view view_0000") && err.contains("row 5, col 7") && err.contains("bin 42"), "{err}");
+    assert!(!out.exists(), "partial output after a NaN");
+
+    // An incomplete view (no view.json).
+    let render = mitsuba_render(tmp.path(), "plane", 1, true);
+    fs::remove_file(render.join("view_0000/view.json")).unwrap();
+    let err = run_err(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out));
+    assert!(err.contains("incomplete"), "{err}");
+
+    // --coates on a clean render.
+    let render = mitsuba_render(tmp.path(), "corner", 1, false);
+    let err = run_err(scene2nerf(tmp.path()).args(["separate", "--coates"]).arg(&render).arg("-o").arg(&out));
+    assert!(err.contains("--coates") && err.contains("spad"), "{err}");
+    assert!(!out.exists());
+}
