@@ -155,7 +155,5 @@ pub fn write_string(format: Format, cameras: &[Camera], folder: &str) -> Result<
 }
 
 fn pretty(v: &serde_json::Value) -> String {
-    let mut s = serde_json::to_string_pretty(v).expect("JSON values serialise");
-    s.push('\n');
-    s
+    crate::json::to_string(v)
 }

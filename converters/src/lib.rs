@@ -16,6 +16,7 @@ pub mod blender;
 pub mod camera;
 pub mod error;
 pub mod formats;
+pub mod json;
 pub mod mitsuba;
 pub mod nerf;
 pub mod sweep;
