@@ -460,6 +460,59 @@ mod tests {
         }
     }
 
+    fn record(data: &str, render: &str, matrix: &str) -> Result<CameraRecord> {
+        let text = format!(r#"{{"cameras": [{{"name": "c", "matrix_world": {matrix}, "data": {data}, "render": {render}}}]}}"#);
+        parse(&text).map(|mut f| f.cameras.remove(0))
+    }
+
+    const IDENTITY: &str = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+
+    #[test]
+    fn values_are_clamped_as_blenders_rna_clamps_them() {
+        let r = record(
+            r#"{"type": "PERSP", "lens": 0.5, "sensor_width": 0.2, "sensor_height": 24, "sensor_fit": "HORIZONTAL", "clip_start": 0}"#,
+            r#"{"resolution_x": 2, "resolution_y": 100000, "resolution_percentage": 0, "pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#,
+            IDENTITY,
+        )
+        .unwrap();
+        let p = &r.params;
+        assert_eq!((p.lens_mm, p.sensor_width_mm, p.clip_start), (1.0, 1.0, 1e-6));
+        assert_eq!((p.resolution_x, p.resolution_y, p.resolution_percentage), (4, 65536, 1));
+        assert_eq!((p.pixel_aspect_x, p.pixel_aspect_y), (1.0, 200.0));
+    }
+
+    #[test]
+    fn lens_extremes_and_scaled_matrices() {
+        for lens in [1.0, 5000.0] {
+            let r = record(
+                &format!(r#"{{"type": "PERSP", "lens": {lens}, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}}"#),
+                r#"{"resolution_x": 1000, "resolution_y": 500}"#,
+                "[[2,0,0,1],[0,0,-3,2],[0,0.5,0,3],[0,0,0,1]]",
+            )
+            .unwrap();
+            let c = r.camera().unwrap();
+            // fl = lens / 36 mm · 1000 px (AUTO, landscape: the width is fitted).
+            assert!((c.intrinsics.fl_x - lens / 36.0 * 1000.0).abs() < 1e-9 * c.intrinsics.fl_x);
+            // The scaled matrix_world is normalised: a rotation, translation kept.
+            let m = c.world_from_camera;
+            assert!((m.x_axis.truncate() - DVec3::X).length() < 1e-15);
+            assert!((m.y_axis.truncate() - DVec3::Z).length() < 1e-15);
+            assert!((m.z_axis.truncate() - DVec3::NEG_Y).length() < 1e-15);
+            assert_eq!(m.w_axis.truncate(), DVec3::new(1.0, 2.0, 3.0));
+        }
+    }
+
+    #[test]
+    fn ortho_and_bad_values_are_errors_naming_the_camera() {
+        let ortho = record(r#"{"type": "ORTHO", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "ortho_scale": 4}"#, r#"{"resolution_x": 400, "resolution_y": 200}"#, IDENTITY).unwrap();
+        assert!(matches!(ortho.params.projection(), Projection::Orthographic { half_x, half_y, .. } if half_x == 2.0 && half_y == 1.0));
+        assert_eq!(ortho.camera().unwrap_err().kind(), ErrorKind::Unsupported);
+        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "DIAGONAL"}"#, "{}", IDENTITY).unwrap_err();
+        assert!(e.to_string().contains("camera 0 \"c\": unknown sensor_fit \"DIAGONAL\""), "{e}");
+        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#, r#"{"resolution_x": 4, "resolution_y": 4}"#, "[[0,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]").unwrap().camera().unwrap_err();
+        assert!(e.to_string().contains("singular"), "{e}");
+    }
+
     #[test]
     fn missing_fields_name_the_camera() {
         let e = parse(r#"{"cameras":[{"name":"A","matrix_world":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]],"render":{}}]}"#).unwrap_err();

@@ -271,11 +271,12 @@ fn assert_no_output(dir: &Path) {
 fn bad_inputs_name_file_and_line_and_leave_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let cases: [(&str, &str, &str, &[&str]); 6] = [
+    let cases: [(&str, &str, &str, &[&str]); 7] = [
         ("in_bad.json", "{\"cameras\": [\n  {\"name\": \"a\",\n  ]}", "mitsuba-vec", &["in_bad.json:3", "malformed JSON"]),
         ("in_missing.json", r#"{"cameras": [{"name": "cam", "matrix_world": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], "data": {"type": "PERSP"}, "render": {}}]}"#, "nerfstudio", &["in_missing.json", "camera 0 \"cam\"", "missing field \"data."]),
         ("in_bad.xml", "<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n</scene>", "blender", &["in_bad.xml:3", "malformed XML"]),
         ("in_axis.xml", "<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n  <float name=\"fov\" value=\"40\"/>\n  <string name=\"fov_axis\" value=\"sideways\"/>\n</sensor>\n</scene>", "blender", &["in_axis.xml:4", "unknown fov_axis \"sideways\""]),
+        ("in_inf.xml", "<scene version=\"3.0.0\">\n<sensor type=\"perspective\" id=\"cam\">\n  <float name=\"fov\" value=\"inf\"/>\n</sensor>\n</scene>", "nerfstudio", &["in_inf.xml:3", "camera 0 \"cam\"", "not finite"]),
         ("in_short.txt", "0 0 2 0 0 0 0 1 0 40 0.01 100 32 32 0\n0 0 2 0 0 0 0 1 0 40 0.01 100 32 32\n", "blender", &["in_short.txt:2", "camera 1", "expected 15 numbers", "found 14"]),
         ("in_nan.json", r#"{"frames": [{"file_path": "a", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,"NaN"],[0,0,0,1]]}], "fl_x": 10, "w": 10, "h": 10}"#, "blender", &["in_nan.json", "camera 0 \"a\"", "must be a number"]),
     ];
