@@ -137,7 +137,7 @@ pub fn read(path: &Path, format: Format, opts: &ReadOptions) -> Result<Vec<Camer
             }
             Ok(out)
         }
-        Format::MitsubaXml => Ok(mitsuba::sensor::read_sensors(path, &opts.overrides)?.into_iter().map(|s| s.camera).collect()),
+        Format::MitsubaXml => mitsuba::sensor::cameras(&mitsuba::parse_file(path, &opts.overrides)?),
         Format::MitsubaVec => vec::read(path),
         Format::NerfSynthetic | Format::InstantNgp | Format::Nerfstudio => nerf::read(path, opts.image_size),
     }

@@ -11,6 +11,9 @@
 //! (camera placements around an object). Errors are one typed [`Error`] naming the file, line
 //! and camera at fault.
 
+// `!(x > 0.0)` is how this crate rejects NaN together with out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod axes;
 pub mod blender;
 pub mod camera;

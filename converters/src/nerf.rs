@@ -11,6 +11,7 @@
 //! - nerfstudio: `camera_model` (`OPENCV` written; `PINHOLE`/`OPENCV` read without distortion),
 //!   `fl_x, fl_y, cx, cy, w, h`, frames with `file_path` (with extension); per-frame intrinsics
 //!   override the top-level ones.
+//!
 //! Writers put the intrinsics shared by every camera at the top and per frame only those that
 //! differ. Frame names derive from camera names; reading takes the camera name from the
 //! `file_path` stem. Clip ranges are not stored (read back as 0.1 … 1000, Blender's defaults).

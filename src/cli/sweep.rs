@@ -10,6 +10,9 @@
 //! from the scene loader's meshes for Mitsuba XML, OBJ, PLY and glTF (their own world, Y up).
 //! `--up` defaults to the input's convention: z for blender JSON and for `--center`, y otherwise.
 
+// `!(x > 0.0)` rejects NaN together with out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};

@@ -127,7 +127,7 @@ pub fn x_fov_deg(fov_deg: f64, axis: FovAxis, aspect: f64) -> Result<f64> {
         }
         FovAxis::Smaller | FovAxis::Larger => unreachable!("resolved above"),
     };
-    if !(x > 0.0 && x < 180.0) || !fov_deg.is_finite() {
+    if !(x > 0.0 && x < 180.0 && fov_deg.is_finite()) {
         return Err(invalid(format!(
             "the horizontal field of view must be in (0, 180) degrees (fov {fov_deg} along {} gives {x})",
             axis.as_str()
@@ -184,9 +184,16 @@ pub struct Sensor {
 impl Film {
     /// Reads the sensor's `<film>` child (Mitsuba's `hdrfilm` 768 × 576 when absent).
     pub fn from_sensor(sensor: &Element) -> Result<Film> {
+        let (mut film, f) = Film::borrowed(sensor)?;
+        film.element = f.cloned();
+        Ok(film)
+    }
+
+    /// The film without a copy of its element, and the element itself.
+    fn borrowed(sensor: &Element) -> Result<(Film, Option<&Element>)> {
         let Some(f) = sensor.child_tagged("film") else {
             let (w, h) = DEFAULT_FILM_SIZE;
-            return Ok(Film { kind: "hdrfilm".into(), width: w, height: h, crop_offset: (0, 0), crop_size: (w, h), element: None });
+            return Ok((Film { kind: "hdrfilm".into(), width: w, height: h, crop_offset: (0, 0), crop_size: (w, h), element: None }, None));
         };
         let dim = |name: &str, default: u32| -> Result<u32> {
             match f.integer(name)? {
@@ -212,20 +219,30 @@ impl Film {
                 crop_size.0, crop_size.1, crop_offset.0, crop_offset.1
             ))));
         }
-        Ok(Film {
-            kind: f.kind().unwrap_or("hdrfilm").to_string(),
-            width,
-            height,
-            crop_offset,
-            crop_size,
-            element: Some(f.clone()),
-        })
+        Ok((
+            Film { kind: f.kind().unwrap_or("hdrfilm").to_string(), width, height, crop_offset, crop_size, element: None },
+            Some(f),
+        ))
     }
 }
 
 impl Sensor {
     /// Reads one `<sensor>` element; `index` names it when it has no `id`.
     pub fn from_element(e: &Element, index: usize) -> Result<Sensor> {
+        let mut s = Sensor::read_borrowed(e, index)?;
+        s.film.element = e.child_tagged("film").cloned();
+        s.element = e.clone();
+        Ok(s)
+    }
+
+    /// Only the [`Camera`] of a `<sensor>` (no copies of its elements: the fast path of the
+    /// pose formats).
+    pub fn camera_from_element(e: &Element, index: usize) -> Result<Camera> {
+        Sensor::read_borrowed(e, index).map(|s| s.camera)
+    }
+
+    /// Everything but the element copies (`element` is an empty placeholder until filled).
+    fn read_borrowed(e: &Element, index: usize) -> Result<Sensor> {
         let name = e.id().map(str::to_string).unwrap_or_else(|| format!("sensor_{index}"));
         Sensor::read(e, &name).map_err(|err| e.error(err.for_camera(index, name.clone())))
     }
@@ -237,7 +254,7 @@ impl Sensor {
                 "sensor type \"{kind}\" is not a pinhole camera (perspective or thinlens)"
             ))));
         }
-        let film = Film::from_sensor(e)?;
+        let (film, _) = Film::borrowed(e)?;
         let aspect = film.width as f64 / film.height as f64;
         let x_fov_deg = match (e.property("fov")?, e.property("focal_length")?) {
             (Some(p), Some(_)) => {
@@ -310,7 +327,7 @@ impl Sensor {
             to_world,
             x_fov_deg,
             film,
-            element: e.clone(),
+            element: Element { tag: String::new(), attributes: Vec::new(), children: Vec::new(), file: e.file.clone(), line: e.line, span: 0..0 },
         })
     }
 }
@@ -327,6 +344,21 @@ pub fn sensors(doc: &Document) -> Result<Vec<Sensor>> {
             }
         } else {
             out.push(Sensor::from_element(e, out.len())?);
+        }
+    }
+    Ok(out)
+}
+
+/// The cameras of every `<sensor>` (as [`sensors`], without copying elements).
+pub fn cameras(doc: &Document) -> Result<Vec<Camera>> {
+    let mut out = Vec::new();
+    for e in doc.root.children_tagged("sensor") {
+        if e.kind() == Some("batch") {
+            for inner in e.children_tagged("sensor") {
+                out.push(Sensor::camera_from_element(inner, out.len())?);
+            }
+        } else {
+            out.push(Sensor::camera_from_element(e, out.len())?);
         }
     }
     Ok(out)

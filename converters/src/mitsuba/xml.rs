@@ -416,7 +416,7 @@ fn substitute(e: &mut Element, params: &[(String, String)]) -> Result<()> {
         return Ok(());
     }
     let mut order: Vec<&(String, String)> = params.iter().collect();
-    order.sort_by(|a, b| b.0.len().cmp(&a.0.len()));
+    order.sort_by_key(|p| std::cmp::Reverse(p.0.len()));
     let (file, line) = (e.file.clone(), e.line);
     for (key, value) in e.attributes.iter_mut() {
         if !value.contains('$') {
