@@ -350,6 +350,14 @@ fn camera_record(c: &Value, name: &str) -> Result<CameraRecord> {
         pixel_aspect_x: opt(r, "pixel_aspect_x", 1.0)?.clamp(1.0, 200.0),
         pixel_aspect_y: opt(r, "pixel_aspect_y", 1.0)?.clamp(1.0, 200.0),
     };
+    let (w, h) = params.image_size();
+    if w == 0 || h == 0 {
+        // Blender refuses to render this too ("image too small").
+        return Err(invalid(format!(
+            "the rendered image is {w} × {h} px (resolution {} × {} at {} %): under one pixel",
+            params.resolution_x, params.resolution_y, params.resolution_percentage
+        )));
+    }
     Ok(CameraRecord { name: name.to_string(), matrix_world, params })
 }
 
@@ -479,6 +487,14 @@ mod tests {
         assert_eq!((p.lens_mm, p.sensor_width_mm, p.clip_start), (1.0, 1.0, 1e-6));
         assert_eq!((p.resolution_x, p.resolution_y, p.resolution_percentage), (4, 65536, 1));
         assert_eq!((p.pixel_aspect_x, p.pixel_aspect_y), (1.0, 200.0));
+        // 4 px at 1 % is under one pixel: Blender cannot render it, the reader says so.
+        let e = record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#,
+            r#"{"resolution_x": 4, "resolution_y": 400, "resolution_percentage": 1}"#,
+            IDENTITY,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("0 × 4 px"), "{e}");
     }
 
     #[test]

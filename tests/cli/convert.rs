@@ -300,3 +300,88 @@ fn bad_inputs_name_file_and_line_and_leave_nothing() {
     assert!(err.contains("camera 0 \"shifted\"") && err.contains("principal point"), "{err}");
     assert_no_output(d);
 }
+
+#[test]
+fn blender_rules_match_real_blender_on_random_cameras() {
+    // Real Blender (bpy) builds 150 cameras with random lens (including below its 1 mm minimum),
+    // sensor sizes and fit, shifts, resolutions, percentages and pixel aspects (some outside
+    // the RNA ranges), and reports the *requested* values plus its projection matrix
+    // (`calc_matrix_camera` at the rendered size). The converter reads the requested values,
+    // clamps them as Blender does, and must give the intrinsics of Blender's matrix. Blender's
+    // matrices are float32: 1e-5 relative.
+    let Some(python) = python_with("bpy") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let script = r#"
+import sys, json, random, bpy
+random.seed(12345)
+scene = bpy.context.scene
+cams = []
+for i in range(150):
+    data = bpy.data.cameras.new(f"c{i}")
+    ob = bpy.data.objects.new(f"c{i}", data)
+    scene.collection.objects.link(ob)
+    req = {
+        "type": "PERSP",
+        "lens": random.choice([0.5, 1.0, 5000.0, random.uniform(1, 300)]),
+        "sensor_width": random.choice([0.5, random.uniform(1, 60)]),
+        "sensor_height": random.uniform(1, 60),
+        "sensor_fit": random.choice(["AUTO", "HORIZONTAL", "VERTICAL"]),
+        "shift_x": random.uniform(-1.5, 1.5),
+        "shift_y": random.uniform(-1.5, 1.5),
+        "clip_start": 0.1, "clip_end": 100.0,
+    }
+    ren = {
+        "resolution_x": random.choice([2, 4, random.randint(4, 3000)]),
+        "resolution_y": random.choice([3, random.randint(4, 3000)]),
+        "resolution_percentage": random.choice([1, 25, 50, 100, 150, random.randint(1, 300)]),
+        "pixel_aspect_x": random.choice([0.5, 1.0, random.uniform(1, 3)]),
+        "pixel_aspect_y": random.choice([1.0, random.uniform(1, 3), 250.0]),
+    }
+    for k, v in req.items():
+        if k != "type":
+            setattr(data, k, v)
+    for k, v in ren.items():
+        setattr(scene.render, k, v)
+    r = scene.render
+    w = r.resolution_x * r.resolution_percentage // 100
+    h = r.resolution_y * r.resolution_percentage // 100
+    if w == 0 or h == 0:
+        continue  # Blender cannot render under one pixel; the reader rejects it (unit test)
+    bpy.context.view_layer.update()
+    p = ob.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=w, y=h, scale_x=r.pixel_aspect_x, scale_y=r.pixel_aspect_y)
+    cams.append({"name": ob.name, "matrix_world": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], "data": req, "render": ren,
+                 "blender": {"w": w, "h": h, "p": [[p[a][b] for b in range(4)] for a in range(4)]}})
+json.dump({"cameras": cams}, open(sys.argv[1], "w"))
+"#;
+    let path = dir.path().join("random.json");
+    let out = std::process::Command::new(&python)
+        .args(["-c", script])
+        .arg(&path)
+        .env("HOME", dir.path())
+        .env("BLENDER_USER_RESOURCES", dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "bpy failed: {}", String::from_utf8_lossy(&out.stderr));
+    let raw = json(&path);
+    let ours = blender::read(&path).unwrap();
+    assert!(ours.cameras.len() > 100, "{} cameras", ours.cameras.len());
+    for (rec, g) in ours.cameras.iter().zip(raw["cameras"].as_array().unwrap()) {
+        let b = &g["blender"];
+        let (w, h) = (b["w"].as_f64().unwrap(), b["h"].as_f64().unwrap());
+        let p = |r: usize, c: usize| b["p"][r][c].as_f64().unwrap();
+        // OpenGL projection of Blender's view plane: x_ndc = P00·x/(−z) − P02, u = (x_ndc + 1)·W/2;
+        // v (top-left) = (1 − y_ndc)·H/2.
+        let want = [p(0, 0) * w / 2.0, p(1, 1) * h / 2.0, (1.0 - p(0, 2)) * w / 2.0, (1.0 + p(1, 2)) * h / 2.0];
+        let k = rec.camera().unwrap().intrinsics;
+        assert_eq!((k.width as f64, k.height as f64), (w, h), "{}", rec.name);
+        // Blender builds the view plane in float32: a principal point far off the image (large
+        // shift × large pixel aspect) loses precision in r − l, about 2 ε₃₂ |shift offset| / W
+        // relative. The tolerance grows with that offset (ε₃₂ = 6e-8, ×5 for the other terms).
+        let off = (k.cx - w / 2.0).abs() / w + (k.cy - h / 2.0).abs() / h;
+        let tol = 1e-5 + 6e-7 * off;
+        for (got, want, what) in [(k.fl_x, want[0], "fl_x"), (k.fl_y, want[1], "fl_y"), (k.cx, want[2], "cx"), (k.cy, want[3], "cy")] {
+            let scale = want.abs().max(w.max(h));
+            assert!((got - want).abs() <= tol * scale, "{} {what}: ours {got}, Blender {want}\n{}", rec.name, g);
+        }
+    }
+}
