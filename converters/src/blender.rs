@@ -479,13 +479,27 @@ mod tests {
     fn values_are_clamped_as_blenders_rna_clamps_them() {
         let r = record(
             r#"{"type": "PERSP", "lens": 0.5, "sensor_width": 0.2, "sensor_height": 24, "sensor_fit": "HORIZONTAL", "clip_start": 0}"#,
-            r#"{"resolution_x": 2, "resolution_y": 100000, "resolution_percentage": 0, "pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#,
+            r#"{"resolution_x": 2, "resolution_y": 100000, "resolution_percentage": 100, "pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#,
             IDENTITY,
         )
         .unwrap();
         let p = &r.params;
         assert_eq!((p.lens_mm, p.sensor_width_mm, p.clip_start), (1.0, 1.0, 1e-6));
-        assert_eq!((p.resolution_x, p.resolution_y, p.resolution_percentage), (4, 65536, 1));
+        assert_eq!((p.resolution_x, p.resolution_y, p.resolution_percentage), (4, 65536, 100));
+        let r = record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#,
+            r#"{"resolution_x": 1000, "resolution_y": 800, "resolution_percentage": 0}"#,
+            IDENTITY,
+        )
+        .unwrap();
+        assert_eq!((r.params.resolution_percentage, r.params.image_size()), (1, (10, 8)));
+        let p = &record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#,
+            r#"{"resolution_x": 100, "resolution_y": 100, "pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#,
+            IDENTITY,
+        )
+        .unwrap()
+        .params;
         assert_eq!((p.pixel_aspect_x, p.pixel_aspect_y), (1.0, 200.0));
         // 4 px at 1 % is under one pixel: Blender cannot render it, the reader says so.
         let e = record(
