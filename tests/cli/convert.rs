@@ -385,3 +385,28 @@ json.dump({"cameras": cams}, open(sys.argv[1], "w"))
         }
     }
 }
+
+#[test]
+fn width_height_rescale_and_mitsuba_parameters_apply() {
+    let dir = tempfile::tempdir().unwrap();
+    // --width/--height on a sized input: the same view at another resolution.
+    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/nerf_ring.json")).args(["--to", "instant-ngp", "-o", "half.json", "--width", "400", "--height", "200"]));
+    let v = json(&dir.path().join("half.json"));
+    // 800 px at fl 1111.11 → 400 px: fl_x halves; 800 → 200 rows: fl_y quarters (non-square).
+    assert!((v["fl_x"].as_f64().unwrap() - 1111.111068725586 / 2.0).abs() < 1e-3);
+    assert!((v["fl_y"].as_f64().unwrap() - 1111.111068725586 / 4.0).abs() < 1e-3);
+    assert_eq!((v["w"].as_u64(), v["h"].as_u64(), v["cx"].as_f64(), v["cy"].as_f64()), (Some(400), Some(200), Some(200.0), Some(100.0)));
+    // A version 0.6.0 scene with camelCase names and a $parameter, overridden with -D.
+    std::fs::write(
+        dir.path().join("in_old.xml"),
+        "<scene version=\"0.6.0\">\n<default name=\"fov\" value=\"30\"/>\n<sensor type=\"perspective\">\n  <float name=\"fov\" value=\"$fov\"/>\n  <string name=\"fovAxis\" value=\"y\"/>\n  <float name=\"nearClip\" value=\"0.5\"/>\n  <transform name=\"toWorld\"><lookAt origin=\"0,0,5\" target=\"0,0,0\" up=\"0,1,0\"/></transform>\n  <film type=\"hdrfilm\"><integer name=\"width\" value=\"20\"/><integer name=\"height\" value=\"10\"/></film>\n</sensor>\n</scene>\n",
+    )
+    .unwrap();
+    run_ok(scene2nerf(dir.path()).args(["convert", "in_old.xml", "--to", "nerfstudio", "-o", "old.json", "-D", "fov=60"]));
+    let v = json(&dir.path().join("old.json"));
+    // fov 60° along y on a 10 px high image: fl = 5 / tan 30°.
+    assert!((v["fl_y"].as_f64().unwrap() - 5.0 / 30f64.to_radians().tan()).abs() < 1e-9);
+    let m = blender::matrix(&v["frames"][0]["transform_matrix"]).unwrap();
+    assert_eq!(m.w_axis.truncate(), DVec3::new(0.0, 0.0, 5.0));
+    assert!((m.z_axis.truncate() - DVec3::Z).length() < 1e-15, "looking down −z: camera +z axis is world +z");
+}
