@@ -11,7 +11,8 @@
 //! (linear) times `baseColorTexture` (sRGB, decoded only when a drawn primitive uses it) —
 //! two-sided when the material is `doubleSided`. glTF's texture v points down; ours points up,
 //! so v is stored as 1 − v. Primitives that are not triangle lists (points, lines, strips,
-//! fans) are reported by the caller as unsupported.
+//! fans), extensions, cameras and metallic materials (read as their base colour) are reported in
+//! [`Loaded::unsupported`].
 //! The stage before is the file; after is the renderer.
 
 use std::collections::HashMap;
@@ -50,6 +51,12 @@ pub fn load(path: &Path) -> Result<Loaded> {
     let Some(scene) = scene else {
         return Ok(loaded);
     };
+    for extension in document.extensions_used() {
+        loaded.unsupported.push(format!("glTF extension {extension}"));
+    }
+    if document.cameras().next().is_some() {
+        loaded.unsupported.push("glTF camera (the renderer places its own)".into());
+    }
     let mut visit = Visit { path, base, buffers: &buffers, slots: &mut slots, loaded: &mut loaded };
     for node in scene.nodes() {
         visit.node(&node, DMat4::IDENTITY)?;
@@ -90,8 +97,13 @@ impl Visit<'_> {
                 out.material = match self.slots.get(&key) {
                     Some(&slot) => slot,
                     None => {
-                        let material =
-                            convert_material(&primitive.material(), self.base, self.buffers).with_context(context)?;
+                        let material = convert_material(
+                            &primitive.material(),
+                            self.base,
+                            self.buffers,
+                            &mut self.loaded.unsupported,
+                        )
+                        .with_context(context)?;
                         self.loaded.materials.push(material);
                         self.slots.insert(key, self.loaded.materials.len() - 1);
                         self.loaded.materials.len() - 1
@@ -135,8 +147,19 @@ fn read_primitive(primitive: &gltf::Primitive, buffers: &[gltf::buffer::Data]) -
     })
 }
 
-fn convert_material(material: &gltf::Material, base: &Path, buffers: &[gltf::buffer::Data]) -> Result<Material> {
+fn convert_material(
+    material: &gltf::Material,
+    base: &Path,
+    buffers: &[gltf::buffer::Data],
+    unsupported: &mut Vec<String>,
+) -> Result<Material> {
     let pbr = material.pbr_metallic_roughness();
+    if material.index().is_some() && (pbr.metallic_factor() > 0.0 || pbr.metallic_roughness_texture().is_some()) {
+        let what = "glTF metallic material (read as diffuse base colour)".to_owned();
+        if !unsupported.contains(&what) {
+            unsupported.push(what);
+        }
+    }
     let [r, g, b, _alpha] = pbr.base_color_factor();
     let factor = if material.index().is_none() { DEFAULT_ALBEDO } else { [r, g, b] };
     let twosided = material.double_sided() || material.index().is_none();

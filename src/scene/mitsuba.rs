@@ -118,8 +118,15 @@ struct Loader<'d> {
 
 impl<'d> Loader<'d> {
     fn new(doc: &'d Document) -> Result<Loader<'d>> {
+        // Ids are global in Mitsuba: a BSDF nested in one shape can be referenced by another.
         let mut by_id: HashMap<&str, &Element> = HashMap::new();
-        for e in &doc.root.children {
+        for e in doc
+            .root
+            .descendants()
+            .into_iter()
+            .skip(1)
+            .filter(|e| e.tag != "ref" && !mi::xml::PROPERTY_TAGS.contains(&e.tag.as_str()))
+        {
             if let Some(id) = e.id() {
                 if let Some(first) = by_id.insert(id, e) {
                     bail!("{}: the id \"{id}\" is already used at line {}", at(e), first.line);
@@ -183,17 +190,19 @@ impl<'d> Loader<'d> {
         Ok(())
     }
 
-    /// The folder that relative file names of `e` resolve against: its own file's folder.
-    fn folder(&self, e: &Element) -> PathBuf {
-        e.file.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."))
-    }
-
+    /// A file named by property `name` of `e`: relative names resolve against the folder of the
+    /// file that holds `e` (an included file's own folder), then against the main scene's
+    /// folder (Mitsuba's file resolver searches the scene's folder). A name found in neither
+    /// is returned in the first, for the error message.
     fn file_property(&self, e: &Element, name: &str) -> Result<PathBuf> {
         let file = e
             .string(name)
             .map_err(converted)?
             .with_context(|| format!("{}: needs a <string name=\"{name}\">", at(e)))?;
-        Ok(self.folder(e).join(file))
+        let folder_of = |path: &Path| path.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+        let own = folder_of(&e.file).join(file);
+        let main = folder_of(&self.doc.path).join(file);
+        Ok(if !own.exists() && main.exists() { main } else { own })
     }
 
     fn shape(&mut self, e: &'d Element) -> Result<()> {
@@ -294,22 +303,19 @@ impl<'d> Loader<'d> {
     }
 
     /// The slot of the material that `e` (a `<bsdf>` or a `<ref>` to one) describes.
+    /// BSDFs with an id are built once and shared by every shape that uses them.
     fn material_slot(&mut self, e: &'d Element) -> Result<usize> {
-        if e.tag == "ref" {
-            let target = self.resolve_ref(e, "bsdf")?;
-            let id = target.id().expect("referenced elements have ids");
-            if let Some(&slot) = self.material_of_id.get(id) {
-                return Ok(slot);
-            }
-            let material = self.material(target)?;
-            self.scene.materials.push(material);
-            let slot = self.scene.materials.len() - 1;
-            self.material_of_id.insert(id, slot);
+        let target = if e.tag == "ref" { self.resolve_ref(e, "bsdf")? } else { e };
+        if let Some(&slot) = target.id().and_then(|id| self.material_of_id.get(id)) {
             return Ok(slot);
         }
-        let material = self.material(e)?;
+        let material = self.material(target)?;
         self.scene.materials.push(material);
-        Ok(self.scene.materials.len() - 1)
+        let slot = self.scene.materials.len() - 1;
+        if let Some(id) = target.id() {
+            self.material_of_id.insert(id, slot);
+        }
+        Ok(slot)
     }
 
     /// The top-level element with `<ref id>`'s id, which must have tag `tag`.

@@ -694,3 +694,88 @@ fn gltf_textures_decode_lazily_and_node_transforms_apply() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn mitsuba_point_emitters_and_referenced_textures() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut grey = crate::io::Image::new(1, 1, 1);
+    grey.data = vec![188.0 / 255.0];
+    crate::io::write_png(&dir.path().join("grey.png"), &grey).unwrap();
+    let xml = r#"<scene version="3.0.0">
+  <texture type="bitmap" id="tex"><string name="filename" value="grey.png"/></texture>
+  <bsdf type="diffuse" id="d"><ref name="reflectance" id="tex"/></bsdf>
+  <shape type="rectangle"><ref id="d"/></shape>
+  <emitter type="point">
+    <transform name="to_world"><translate x="1" y="2" z="3"/></transform>
+    <rgb name="intensity" value="1, 2, 3"/>
+  </emitter>
+  <emitter type="point"><spectrum name="intensity" value="4"/></emitter>
+</scene>"#;
+    std::fs::write(dir.path().join("s.xml"), xml).unwrap();
+    let scene = load(&dir.path().join("s.xml"), &[]).unwrap();
+    // Y = 0.2126·1 + 0.7152·2 + 0.0722·3 = 1.8596.
+    let expected = [
+        Emitter::Point { position: DVec3::new(1.0, 2.0, 3.0), intensity: 0.2126 + 0.7152 * 2.0 + 0.0722 * 3.0 },
+        Emitter::Point { position: DVec3::ZERO, intensity: 4.0 },
+    ];
+    assert_eq!(scene.emitters, expected);
+    match &scene.materials[scene.meshes[0].material] {
+        // Code value 188 is sRGB: linear ≈ 0.5 (grey replicated to RGB).
+        Material::Diffuse { reflectance: Texture::Bitmap(image), .. } => {
+            assert!(image.data.iter().all(|v| (v - 0.5).abs() < 0.005), "{:?}", image.data)
+        }
+        other => panic!("{other:?}"),
+    }
+    let both = r#"<scene version="3.0.0"><emitter type="point"><point name="position" x="1"/>
+  <transform name="to_world"><translate x="1"/></transform></emitter></scene>"#;
+    let (_dir, scene) = load_written(&[("both.xml", both)]);
+    let m = format!("{:#}", scene.unwrap_err());
+    assert!(m.contains("both.xml:1") && m.contains("not both"), "{m}");
+}
+
+#[test]
+fn obj_scene_textures_decode_only_for_used_materials() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut white = crate::io::Image::new(1, 1, 3);
+    white.data = vec![1.0; 3];
+    crate::io::write_png(&dir.path().join("used.png"), &white).unwrap();
+    std::fs::write(dir.path().join("corrupt.png"), b"not a png").unwrap();
+    std::fs::write(
+        dir.path().join("m.mtl"),
+        "newmtl used\nKd 1 1 1\nmap_Kd used.png\nnewmtl unused\nKd 1 1 1\nmap_Kd corrupt.png\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("s.obj"),
+        "mtllib m.mtl\no tri\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl used\nf 1/1 2/2 3/3\n",
+    )
+    .unwrap();
+    let before = texture::decoded_on_this_thread();
+    let scene = load(&dir.path().join("s.obj"), &[]).unwrap();
+    assert_eq!(texture::decoded_on_this_thread() - before, 1);
+    let mesh = scene.mesh("tri").unwrap();
+    assert_eq!(mesh.uvs.as_ref().unwrap()[2], Vec2::new(0.0, 1.0));
+    assert!(matches!(
+        &scene.materials[mesh.material],
+        Material::Diffuse { reflectance: Texture::Bitmap(_), twosided: true }
+    ));
+}
+
+#[test]
+fn mitsuba_nested_bsdf_ids_are_global() {
+    let xml = r#"<scene version="3.0.0">
+  <shape type="rectangle" id="a"><bsdf type="diffuse" id="inner"><rgb name="reflectance" value="0.25"/></bsdf></shape>
+  <shape type="disk" id="b"><ref id="inner"/></shape>
+</scene>"#;
+    let (_dir, scene) = load_written(&[("s.xml", xml)]);
+    let scene = scene.unwrap();
+    assert_eq!(scene.mesh("a").unwrap().material, scene.mesh("b").unwrap().material);
+    assert_eq!(scene.materials.len(), 1);
+    let duplicate = r#"<scene version="3.0.0">
+  <bsdf type="diffuse" id="x"/>
+  <shape type="rectangle"><bsdf type="diffuse" id="x"/></shape>
+</scene>"#;
+    let (_dir, scene) = load_written(&[("d.xml", duplicate)]);
+    let m = format!("{:#}", scene.unwrap_err());
+    assert!(m.contains("d.xml:3") && m.contains("already used at line 2"), "{m}");
+}
