@@ -10,7 +10,12 @@
 //! tessellated here so that the renderer sees triangles only. Materials keep RGB; the renderer is
 //! monochrome (as mitransient's `*_mono` variants) and reduces RGB to luminance
 //! Y = 0.2126 R + 0.7152 G + 0.0722 B, which is what Mitsuba's mono variants do with `rgb` values.
-
+//!
+//! Front sides: a triangle's winding (p1 − p0) × (p2 − p0) is its geometric normal and, for
+//! shapes without shading normals, its front. Shading normals ([`Mesh::normals`]) are the file's,
+//! or for Mitsuba's `obj`/`ply` shapes without them Mitsuba's own angle-weighted smooth normals
+//! (none with `face_normals`); OBJ and glTF files loaded directly keep what the file has (none:
+//! flat). Coordinates are the file's: Blender's OBJ and glTF exports are Y up.
 //!
 //! Entry point: [`load`] dispatches on the extension. Mitsuba specifics (supported plugins,
 //! approximations, errors) are documented in [`mitsuba`]; OBJ in [`obj`], PLY in [`ply`], glTF in
