@@ -1,0 +1,158 @@
+//! `scene2nerf run` end to end, its resumption, and `scene2nerf export` against the schemas
+//! of the tools it writes for.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use crate::util::{run_err, run_ok, scene2nerf};
+
+fn read_json(path: &Path) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A small run: 12 views of 24×24, short training. Small enough to run twice in a test.
+fn small_run(dir: &Path, out: &str) -> Command {
+    let mut cmd = scene2nerf(dir);
+    cmd.args(["run", "--quick", "-o", out, "--views", "12", "--width", "24", "--height", "24", "--spp", "16", "--steps", "300", "--quiet"]);
+    cmd
+}
+
+fn component(metrics: &Value, name: &str) -> (f64, f64) {
+    let row = metrics["components"].as_array().unwrap().iter().find(|r| r["component"] == name).unwrap_or_else(|| panic!("no {name} row"));
+    (row["psnr"].as_f64().unwrap(), row["ssim"].as_f64().unwrap())
+}
+
+#[test]
+fn run_quick_end_to_end_on_the_bundled_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = run_ok(scene2nerf(dir.path()).args(["run", "--quick", "-o", "quick", "--quiet"]));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("direct"), "{stdout}");
+    let run = dir.path().join("quick");
+    let metrics = read_json(&run.join("metrics.json"));
+    let (direct_psnr, direct_ssim) = component(&metrics, "direct");
+    let (indirect_psnr, indirect_ssim) = component(&metrics, "indirect");
+    for v in [direct_psnr, direct_ssim, indirect_psnr, indirect_ssim] {
+        assert!(v.is_finite(), "{metrics:#}");
+    }
+    // The paper's finding: the direct field is reconstructed better than the indirect one.
+    assert!(direct_psnr > indirect_psnr, "direct {direct_psnr} dB vs indirect {indirect_psnr} dB");
+    // Thresholds: the quick preset (20 train views of 48×48, short training) reconstructs the
+    // direct component at ≥ 20 dB and the indirect at ≥ 15 dB; a field that learned nothing
+    // (a black image) scores about 10–14 dB on these datasets, so these fail on a broken model.
+    assert!(direct_psnr >= 20.0, "direct {direct_psnr} dB");
+    assert!(indirect_psnr >= 15.0, "indirect {indirect_psnr} dB");
+    assert!(direct_ssim > 0.5 && indirect_ssim > 0.3, "SSIM direct {direct_ssim}, indirect {indirect_ssim}");
+    let sep = &metrics["separation"];
+    assert!(sep["direct_psnr"].as_f64().unwrap().is_finite());
+    for file in ["report.md", "report.html", "mesh_direct.ply", "figures/histogram.png", "figures/nerf_psnr_vs_time.png", "figures/render_error_vs_time.png"] {
+        assert!(run.join(file).exists(), "{file} missing");
+    }
+    let html = std::fs::read_to_string(run.join("report.html")).unwrap();
+    assert!(html.contains("data:image/png;base64,"), "figures embedded");
+    assert!(!html.contains("src=\"figures/"), "report.html is self-contained");
+
+    // A second run changes nothing and is quick: every stage is skipped.
+    let started = Instant::now();
+    run_ok(scene2nerf(dir.path()).args(["run", "--quick", "-o", "quick", "--quiet"]));
+    assert!(started.elapsed() < Duration::from_secs(30));
+    let again = read_json(&run.join("metrics.json"));
+    assert_eq!(again["components"], metrics["components"]);
+    assert!(again["stages"].as_array().unwrap().iter().filter(|s| s["name"] != "report").all(|s| s["skipped"] == true), "{again:#}");
+
+    // Export for each tool: the files each tool's loader needs, with paths that resolve.
+    for format in ["nerf-synthetic", "instant-ngp", "nerfstudio"] {
+        let target = format!("export-{format}");
+        run_ok(scene2nerf(dir.path()).args(["export", "quick", "--format", format, "-o", &target]));
+        for component in ["direct", "indirect"] {
+            for split in ["train", "test"] {
+                let root = dir.path().join(&target).join(component);
+                let json = read_json(&root.join(format!("transforms_{split}.json")));
+                check_transforms_schema(format, &json, &root);
+            }
+        }
+    }
+}
+
+/// Checks a transforms.json against what `format`'s loader requires: the fields it reads, 4×4
+/// matrices with a last row (0, 0, 0, 1) and an orthonormal rotation, and images that exist.
+fn check_transforms_schema(format: &str, json: &Value, root: &Path) {
+    let frames = json["frames"].as_array().expect("frames");
+    assert!(!frames.is_empty());
+    match format {
+        "nerf-synthetic" => assert!(json["camera_angle_x"].as_f64().unwrap() > 0.0),
+        "instant-ngp" => {
+            for key in ["fl_x", "fl_y", "cx", "cy", "w", "h", "aabb_scale"] {
+                assert!(json[key].is_number(), "instant-ngp needs {key}");
+            }
+        }
+        "nerfstudio" => {
+            assert!(json["camera_model"].is_string());
+            for key in ["fl_x", "fl_y", "cx", "cy", "w", "h"] {
+                assert!(json[key].is_number(), "nerfstudio needs {key}");
+            }
+        }
+        _ => unreachable!(),
+    }
+    for frame in frames {
+        let m = frame["transform_matrix"].as_array().expect("transform_matrix");
+        assert_eq!(m.len(), 4);
+        let rows: Vec<Vec<f64>> = m.iter().map(|r| r.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()).collect();
+        assert!(rows.iter().all(|r| r.len() == 4));
+        assert_eq!(rows[3], vec![0.0, 0.0, 0.0, 1.0]);
+        for i in 0..3 {
+            for j in 0..3 {
+                let dot: f64 = (0..3).map(|k| rows[k][i] * rows[k][j]).sum();
+                assert!((dot - if i == j { 1.0 } else { 0.0 }).abs() < 1e-9, "rotation not orthonormal");
+            }
+        }
+        let file = frame["file_path"].as_str().unwrap();
+        // NeRF-synthetic loaders append ".png"; the others name the file.
+        let file = if format == "nerf-synthetic" { format!("{file}.png") } else { file.to_string() };
+        assert!(root.join(&file).exists(), "{format}: {file} does not resolve under {}", root.display());
+    }
+}
+
+#[test]
+fn a_killed_run_resumes_and_finishes_with_the_same_numbers() {
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(&mut small_run(dir.path(), "whole"));
+    let whole = read_json(&dir.path().join("whole/metrics.json"));
+
+    // Start the same run elsewhere and kill it once training has begun.
+    let mut child = small_run(dir.path(), "killed").stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let started = Instant::now();
+    let marker = dir.path().join("killed/stages/datasets.json");
+    while !marker.exists() && started.elapsed() < Duration::from_secs(120) {
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let _ = child.kill();
+    let _ = child.wait();
+    run_ok(&mut small_run(dir.path(), "killed"));
+    let resumed = read_json(&dir.path().join("killed/metrics.json"));
+    assert_eq!(resumed["components"], whole["components"], "resumed numbers differ");
+    assert_eq!(resumed["separation"], whole["separation"]);
+}
+
+#[test]
+fn bad_run_inputs_fail_clearly_and_leave_no_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = run_err(scene2nerf(dir.path()).args(["run", "no_such_scene", "-o", "out"]));
+    assert!(err.contains("no_such_scene") && err.contains("toy_loader"), "{err}");
+    std::fs::write(dir.path().join("broken.xml"), "<scene version=\"3.0.0\"><shape type=\"obj\">\n</scene>").unwrap();
+    let err = run_err(scene2nerf(dir.path()).args(["run", "broken.xml", "-o", "out2"]));
+    assert!(err.contains("broken.xml"), "{err}");
+    assert!(!dir.path().join("out2/report.html").exists());
+    let err = run_err(scene2nerf(dir.path()).args(["run", "--quick", "-o", "out3", "--object", "nope"]));
+    assert!(err.contains("nope") && err.contains("shapes:"), "{err}");
+    let err = run_err(scene2nerf(dir.path()).args(["export", "out3", "--format", "colmap", "-o", "x"]));
+    assert!(err.contains("colmap"), "{err}");
+}
