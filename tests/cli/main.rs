@@ -6,4 +6,5 @@ mod scene;
 mod separate;
 mod spad;
 mod sweep;
+mod run;
 mod util;
