@@ -1,8 +1,131 @@
-//! `scene2nerf train` (being written; see its issue).
+//! `scene2nerf train TRANSFORMS_JSON -o MODEL`: trains a radiance field on a NeRF-synthetic
+//! style dataset (see `nerf::dataset` for the format and HDR normalisation, `nerf::trainer` for
+//! the loop, checkpoints and `MODEL.log.csv`). Re-running the same command resumes an
+//! interrupted run; a finished one is left alone.
+
+use std::path::PathBuf;
+
+use anyhow::{ensure, Context, Result};
+
+use scene2nerf::nerf::{dataset, model::ModelConfig, trainer};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The training transforms json (e.g. transforms_train.json).
+    pub transforms: PathBuf,
+    /// The model file to write (also the checkpoint an interrupted run resumes from).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Training steps (default 3000 when no time budget is given).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Stop after this many seconds of training (counted across resumed runs).
+    #[arg(long)]
+    pub time_budget: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Background colour behind the scene, as R,G,B on the normalised scale (RGBA images are
+    /// composited onto it).
+    #[arg(long, default_value = "0,0,0", value_parser = parse_rgb)]
+    pub background: [f32; 3],
+    /// Peak learning rate of Adam.
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// Samples a step aims at.
+    #[arg(long)]
+    pub batch_samples: Option<usize>,
+    /// log2 of the hash table size (default: chosen from the dataset).
+    #[arg(long)]
+    pub log2_table: Option<u32>,
+    /// Finest hash-grid resolution (default: chosen from the dataset).
+    #[arg(long)]
+    pub finest_resolution: Option<f32>,
+    /// Hash levels.
+    #[arg(long)]
+    pub levels: Option<usize>,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value_t = 30.0)]
+    pub checkpoint_every: f64,
+    /// A log row (and training-subset PSNR) every this many steps.
+    #[arg(long, default_value_t = 100)]
+    pub log_every: u64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`train` is not built yet")
+pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
+    let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>().map_err(|e| format!("{x:?}: {e}"))).collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [r, g, b] if v.iter().all(|x| x.is_finite()) => Ok([*r, *g, *b]),
+        [g] if g.is_finite() => Ok([*g; 3]),
+        _ => Err(format!("expected R,G,B (or one grey value), got {s:?}")),
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    ensure!(args.steps.is_none_or(|s| s > 0), "--steps must be positive");
+    ensure!(args.time_budget.is_none_or(|t| t > 0.0 && t.is_finite()), "--time-budget must be a positive number of seconds");
+    let data = dataset::load(&args.transforms, args.background, None)
+        .with_context(|| format!("loading the dataset {}", args.transforms.display()))?;
+    let mut model = ModelConfig::for_dataset(&data, args.background);
+    if let Some(t) = args.log2_table {
+        model.field.grid.log2_table_size = t;
+    }
+    if let Some(r) = args.finest_resolution {
+        model.field.grid.finest_resolution = r;
+    }
+    if let Some(l) = args.levels {
+        model.field.grid.levels = l;
+    }
+    model.field.validate()?;
+    let mut config = trainer::TrainConfig {
+        steps: args.steps,
+        time_budget_s: args.time_budget,
+        seed: args.seed,
+        checkpoint_every_s: args.checkpoint_every,
+        log_every: args.log_every.max(1),
+        ..trainer::TrainConfig::default()
+    };
+    if args.steps.is_none() && args.time_budget.is_none() {
+        config.steps = trainer::TrainConfig::default().steps;
+    }
+    if let Some(lr) = args.lr {
+        ensure!(lr > 0.0, "--lr must be positive");
+        config.adam.lr = lr;
+    }
+    if let Some(b) = args.batch_samples {
+        ensure!(b >= 256, "--batch-samples must be at least 256");
+        config.target_samples = b;
+    }
+    if !args.quiet {
+        eprintln!(
+            "{} views of {}×{}, white level {} ({}), box side {:.3}, hash 16×2 up to {} at 2^{}, step {:.4}",
+            data.views.len(),
+            data.views[0].camera.intrinsics.width,
+            data.views[0].camera.intrinsics.height,
+            data.white_level,
+            data.white_level_source,
+            model.scene.size,
+            model.field.grid.finest_resolution,
+            model.field.grid.log2_table_size,
+            model.render.march.step
+        );
+    }
+    let summary = trainer::train(&data, &args.output, model, config, !args.quiet)?;
+    let last = summary.state.log.last();
+    if summary.already_done {
+        println!("{} is already trained ({} steps); nothing to do", args.output.display(), summary.state.step);
+    } else {
+        println!(
+            "trained {} steps in {:.1} s{}: training-subset PSNR {:.2} dB; model {}, log {}",
+            summary.state.step,
+            summary.state.seconds,
+            summary.resumed_from.map(|s| format!(" (resumed from step {s})")).unwrap_or_default(),
+            last.map_or(f64::NAN, |r| r.psnr),
+            args.output.display(),
+            trainer::log_path(&args.output).display()
+        );
+    }
+    Ok(())
 }

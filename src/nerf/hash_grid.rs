@@ -1,0 +1,329 @@
+//! The multiresolution hash encoding of Instant-NGP (Müller et al. 2022, "Instant neural graphics
+//! primitives with a multiresolution hash encoding", §3).
+//!
+//! Input: positions normalised to the unit cube [0, 1]³ (the scene box, see `field`). Output:
+//! `levels × features_per_level` values a position, laid out feature-major over a batch: row
+//! `level · F + k` holds feature k of that level for every sample (the layout the MLP kernels
+//! read). Level l has resolution N_l = N_min · b^l with b = (N_max / N_min)^(1/(L−1)); the
+//! position scaled by N_l is trilinearly interpolated between the 8 surrounding grid vertices.
+//! A level whose (⌊N_l⌋ + 2)³ vertices fit in the table is indexed densely (no collisions);
+//! finer levels hash vertex (x, y, z) as (x·1 ⊕ y·2654435761 ⊕ z·805459861) mod T, T = 2^log2_T.
+//!
+//! The parameters of all levels are one flat f32 slice: level l's table starts at
+//! `level_offset(l)` and stores entry e's F features at `offset + e·F ..`. Forward and backward
+//! both run one level a task (rayon): each level's table is touched by one thread only, so the
+//! gradient scatter needs no atomics and sums in a fixed order (deterministic for any thread
+//! count), and the level's table stays in that core's cache while it streams the batch.
+
+use rayon::prelude::*;
+
+use super::mlp::CHUNK;
+use serde::{Deserialize, Serialize};
+
+/// Hash-encoding hyperparameters (paper Table 1 names in brackets).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HashGridConfig {
+    /// Number of levels [L].
+    pub levels: usize,
+    /// Features stored a table entry [F].
+    pub features_per_level: usize,
+    /// log2 of the per-level table size [log2 T].
+    pub log2_table_size: u32,
+    /// Coarsest resolution [N_min], vertices a unit length.
+    pub base_resolution: f32,
+    /// Finest resolution [N_max].
+    pub finest_resolution: f32,
+}
+
+impl Default for HashGridConfig {
+    /// The paper's full-size NeRF configuration: 16 levels × 2 features, 2^19 entries, 16 → 2048.
+    fn default() -> HashGridConfig {
+        HashGridConfig {
+            levels: 16,
+            features_per_level: 2,
+            log2_table_size: 19,
+            base_resolution: 16.0,
+            finest_resolution: 2048.0,
+        }
+    }
+}
+
+/// One level's geometry.
+#[derive(Clone, Debug)]
+struct Level {
+    /// Positions in [0,1] are multiplied by this before flooring.
+    scale: f32,
+    /// Vertices a side when dense (0 when hashed).
+    dense_side: u32,
+    /// Entries in this level's table.
+    entries: u32,
+    /// Offset of the table in the flat parameter slice (in f32 values).
+    offset: usize,
+}
+
+/// The encoding's geometry (no parameters: those live in the model's flat parameter vector).
+#[derive(Clone, Debug)]
+pub struct HashGrid {
+    pub config: HashGridConfig,
+    levels: Vec<Level>,
+    n_params: usize,
+}
+
+const PRIME_Y: u32 = 2_654_435_761;
+const PRIME_Z: u32 = 805_459_861;
+
+impl HashGrid {
+    pub fn new(config: &HashGridConfig) -> HashGrid {
+        let l = config.levels;
+        let growth = if l > 1 {
+            ((config.finest_resolution / config.base_resolution).ln() / (l - 1) as f32).exp()
+        } else {
+            1.0
+        };
+        let table = 1u64 << config.log2_table_size;
+        let mut offset = 0;
+        let levels = (0..l)
+            .map(|i| {
+                let scale = config.base_resolution * growth.powi(i as i32);
+                let side = scale.floor() as u64 + 2;
+                let dense = side.pow(3) <= table;
+                let entries = if dense { side.pow(3) } else { table } as u32;
+                let level =
+                    Level { scale, dense_side: if dense { side as u32 } else { 0 }, entries, offset };
+                offset += entries as usize * config.features_per_level;
+                level
+            })
+            .collect();
+        HashGrid { config: config.clone(), levels, n_params: offset }
+    }
+
+    /// Number of f32 parameters of all tables together.
+    pub fn n_params(&self) -> usize {
+        self.n_params
+    }
+
+    /// Values a position: levels × features.
+    pub fn output_dim(&self) -> usize {
+        self.config.levels * self.config.features_per_level
+    }
+
+    /// The resolution (scale) of each level.
+    pub fn level_scales(&self) -> Vec<f32> {
+        self.levels.iter().map(|l| l.scale).collect()
+    }
+
+    /// Table entries and trilinear weights of the 8 vertices around `x` ∈ [0,1]³ at `level`.
+    #[inline(always)]
+    fn corners(&self, level: usize, x: [f32; 3]) -> ([u32; 8], [f32; 8]) {
+        let lv = &self.levels[level];
+        let mut base = [0u32; 3];
+        let mut frac = [0f32; 3];
+        for a in 0..3 {
+            let p = x[a].clamp(0.0, 1.0) * lv.scale;
+            let f = p.floor();
+            base[a] = f as u32;
+            frac[a] = p - f;
+        }
+        let mut idx = [0u32; 8];
+        let mut w = [0f32; 8];
+        for c in 0..8 {
+            let (dx, dy, dz) = ((c & 1) as u32, ((c >> 1) & 1) as u32, ((c >> 2) & 1) as u32);
+            let (vx, vy, vz) = (base[0] + dx, base[1] + dy, base[2] + dz);
+            idx[c] = if lv.dense_side > 0 {
+                let s = lv.dense_side;
+                vx + s * (vy + s * vz)
+            } else {
+                (vx ^ vy.wrapping_mul(PRIME_Y) ^ vz.wrapping_mul(PRIME_Z)) & (lv.entries - 1)
+            };
+            let wx = if dx == 1 { frac[0] } else { 1.0 - frac[0] };
+            let wy = if dy == 1 { frac[1] } else { 1.0 - frac[1] };
+            let wz = if dz == 1 { frac[2] } else { 1.0 - frac[2] };
+            w[c] = wx * wy * wz;
+        }
+        (idx, w)
+    }
+
+    /// Encodes `positions` (unit cube) into `out`, chunk-major: chunk c (samples c·CHUNK ..) is
+    /// the `rows × CHUNK` matrix at `out[c · rows · CHUNK ..]`, row `level · F + k` holding
+    /// feature k of that level (`rows ≥ output_dim()`; extra rows are left alone). Serial: the
+    /// callers parallelise over chunks.
+    #[inline(always)]
+    pub fn encode(&self, params: &[f32], positions: &[[f32; 3]], out: &mut [f32], rows: usize) {
+        debug_assert!(params.len() == self.n_params && rows >= self.output_dim());
+        let f = self.config.features_per_level;
+        // Level by level: consecutive samples (along a ray) then reuse the cache lines of the
+        // same table, where sample by sample would cycle through all tables.
+        for (level, lv) in self.levels.iter().enumerate() {
+            let table = &params[lv.offset..][..lv.entries as usize * f];
+            for (i, &x) in positions.iter().enumerate() {
+                let base = (i / CHUNK) * rows * CHUNK + i % CHUNK;
+                let (idx, w) = self.corners(level, x);
+                for k in 0..f {
+                    let mut acc = 0.0;
+                    for c in 0..8 {
+                        acc += w[c] * table[idx[c] as usize * f + k];
+                    }
+                    out[base + (level * f + k) * CHUNK] = acc;
+                }
+            }
+        }
+    }
+
+    /// Accumulates into `d_params` the gradient of a loss whose gradient with respect to the
+    /// encoding is `d_enc` (the chunk-major layout of [`HashGrid::encode`]). Parallel over
+    /// levels (see the module documentation).
+    pub fn backward(&self, positions: &[[f32; 3]], d_enc: &[f32], rows: usize, d_params: &mut [f32]) {
+        debug_assert!(d_params.len() == self.n_params);
+        let f = self.config.features_per_level;
+        let mut rest = d_params;
+        let mut slices = Vec::with_capacity(self.levels.len());
+        for lv in &self.levels {
+            let (head, tail) = rest.split_at_mut(lv.entries as usize * f);
+            slices.push(head);
+            rest = tail;
+        }
+        slices.into_par_iter().enumerate().for_each(|(level, d_table)| {
+            for (i, &x) in positions.iter().enumerate() {
+                let base = (i / CHUNK) * rows * CHUNK + i % CHUNK + level * f * CHUNK;
+                let g: [f32; 8] = std::array::from_fn(|k| if k < f { d_enc[base + k * CHUNK] } else { 0.0 });
+                if g[..f].iter().all(|&v| v == 0.0) {
+                    continue;
+                }
+                let (idx, w) = self.corners(level, x);
+                for c in 0..8 {
+                    let e = idx[c] as usize * f;
+                    for k in 0..f {
+                        d_table[e + k] += w[c] * g[k];
+                    }
+                }
+            }
+        });
+    }
+
+    /// Uniform initialisation in [−1e-4, 1e-4] (the paper's choice: small enough that the
+    /// initial field is smooth, non-zero so that the MLP's gradients are not all equal).
+    pub fn init_params(&self, rng: &mut super::rng::Rng) -> Vec<f32> {
+        (0..self.n_params).map(|_| (rng.uniform() * 2.0 - 1.0) * 1e-4).collect()
+    }
+}
+
+/// The f64 reference encoding of one position (tests): the same vertices and weights, computed
+/// in double precision straight from the definition.
+#[cfg(test)]
+pub fn encode_reference(grid: &HashGrid, params: &[f64], x: [f64; 3]) -> Vec<f64> {
+    let f = grid.config.features_per_level;
+    let mut out = Vec::new();
+    for lv in &grid.levels {
+        let p: Vec<f64> = x.iter().map(|&v| v.clamp(0.0, 1.0) * lv.scale as f64).collect();
+        for k in 0..f {
+            let mut acc = 0.0;
+            for c in 0..8u32 {
+                let d = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+                let mut w = 1.0;
+                let mut v = [0u32; 3];
+                for a in 0..3 {
+                    let fl = p[a].floor();
+                    v[a] = fl as u32 + d[a];
+                    w *= if d[a] == 1 { p[a] - fl } else { 1.0 - (p[a] - fl) };
+                }
+                let e = if lv.dense_side > 0 {
+                    let s = lv.dense_side as u64;
+                    (v[0] as u64 + s * (v[1] as u64 + s * v[2] as u64)) as usize
+                } else {
+                    let h = (v[0] as u64) ^ (v[1] as u64 * PRIME_Y as u64) ^ (v[2] as u64 * PRIME_Z as u64);
+                    (h % lv.entries as u64) as usize
+                };
+                acc += w * params[lv.offset + e * f + k];
+            }
+            out.push(acc);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nerf::rng::Rng;
+
+    fn small() -> HashGrid {
+        // 4 levels, 2 features, 2^8 entries: levels 0–1 dense, 2–3 hashed (8³ > 256).
+        HashGrid::new(&HashGridConfig {
+            levels: 4,
+            features_per_level: 2,
+            log2_table_size: 8,
+            base_resolution: 2.0,
+            finest_resolution: 16.0,
+        })
+    }
+
+    #[test]
+    fn forward_matches_f64_reference() {
+        let grid = small();
+        assert!(grid.levels[0].dense_side > 0 && grid.levels[3].dense_side == 0);
+        let mut rng = Rng::new(3);
+        let params: Vec<f32> = (0..grid.n_params()).map(|_| rng.uniform() - 0.5).collect();
+        let p64: Vec<f64> = params.iter().map(|&v| v as f64).collect();
+        // 100 positions: one full chunk and a partial one; 10 rows (2 padding rows).
+        let xs: Vec<[f32; 3]> = (0..100).map(|_| [rng.uniform(), rng.uniform(), rng.uniform()]).collect();
+        let mut out = vec![0.0; 10 * CHUNK * 2];
+        grid.encode(&params, &xs, &mut out, 10);
+        for (i, x) in xs.iter().enumerate() {
+            let r = encode_reference(&grid, &p64, x.map(|v| v as f64));
+            for (row, want) in r.iter().enumerate() {
+                // Eight products of values ≤ 0.5 in f32: error ≲ 8 · 2^-24 ≈ 5e-7.
+                let got = out[(i / CHUNK) * 10 * CHUNK + row * CHUNK + i % CHUNK];
+                assert!((got as f64 - want).abs() < 2e-6, "{row} {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_matches_f64_finite_differences() {
+        // Loss = Σ_i Σ_row g[row][i] · enc[row][i] for random g; its gradient with respect to a
+        // parameter is checked by central differences of the f64 reference (h = 1e-6: the
+        // encoding is linear in the parameters, so only rounding, ~1e-10, remains).
+        let grid = small();
+        let mut rng = Rng::new(5);
+        let params: Vec<f32> = (0..grid.n_params()).map(|_| rng.uniform() - 0.5).collect();
+        let n = 20;
+        let rows = grid.output_dim();
+        let xs: Vec<[f32; 3]> = (0..n).map(|_| [rng.uniform(), rng.uniform(), rng.uniform()]).collect();
+        let g: Vec<f32> = (0..rows * CHUNK).map(|_| rng.uniform() - 0.5).collect();
+        let mut d = vec![0.0; grid.n_params()];
+        grid.backward(&xs, &g, rows, &mut d);
+        let loss = |p: &[f64]| -> f64 {
+            xs.iter()
+                .enumerate()
+                .map(|(i, x)| {
+                    let e = encode_reference(&grid, p, x.map(|v| v as f64));
+                    e.iter().enumerate().map(|(row, v)| v * g[row * CHUNK + i] as f64).sum::<f64>()
+                })
+                .sum()
+        };
+        let mut p64: Vec<f64> = params.iter().map(|&v| v as f64).collect();
+        let mut checked = 0;
+        for j in (0..grid.n_params()).step_by(7) {
+            let h = 1e-6;
+            p64[j] += h;
+            let up = loss(&p64);
+            p64[j] -= 2.0 * h;
+            let down = loss(&p64);
+            p64[j] += h;
+            let fd = (up - down) / (2.0 * h);
+            // The f32 backward sums ≤ 20·8 products of magnitude ≤ 0.5: absolute error ≲ 1e-5.
+            assert!((d[j] as f64 - fd).abs() < 1e-5, "param {j}: backward {} vs fd {fd}", d[j]);
+            checked += (fd != 0.0) as usize;
+        }
+        assert!(checked > 20, "too few parameters were touched: {checked}");
+    }
+
+    #[test]
+    fn default_config_sizes() {
+        let grid = HashGrid::new(&HashGridConfig::default());
+        // Coarse levels are dense and smaller than the table; no level exceeds 2^19 entries.
+        assert!(grid.n_params() <= 16 * 2 * (1 << 19));
+        assert_eq!(grid.levels[0].entries, 18u32.pow(3));
+        assert!((grid.levels[15].scale - 2048.0).abs() < 0.5);
+    }
+}

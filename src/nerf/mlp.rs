@@ -1,0 +1,326 @@
+//! The fully connected layers of the NeRF's two tiny MLPs, forward and backward by hand, and the
+//! matrix kernel they all run on.
+//!
+//! Layout: activations are feature-major over a chunk of [`CHUNK`] samples — row r of a
+//! `features × CHUNK` matrix holds feature r of every sample — so that the inner loops run
+//! along samples, contiguous, one SIMD lane a sample. Weights of a layer `n_in → n_out` are
+//! row-major `n_out × n_in`, without biases (tiny-cuda-nn's fully fused MLPs have none either).
+//!
+//! Everything is one kernel, `C (+)= A · B` with B and C of width m (a multiple of the kernel's
+//! column block):
+//! - forward:  Y = W · X            (A = W, B = X, m = CHUNK)
+//! - input gradient: dX = Wᵀ · dY    (A = Wᵀ, B = dY)
+//! - weight gradient: dW += dY · Xᵀ  (A = dY, B = Xᵀ, m = n_in)
+//!
+//! The kernel keeps an R × MS block of C in registers and streams A and B once; [`Gemm`] picks
+//! R and MS per instruction set (AVX-512: 8 × 32 floats in 16 zmm registers; AVX2: 4 × 16 in
+//! 8 ymm) and whether multiply-adds are fused. Callers compile the whole per-chunk work inside a
+//! `#[target_feature]` function (see `field`), so the inlined kernel is vectorised by LLVM for
+//! the detected instruction set; `benches/nerf.rs` measures the result.
+
+/// Samples a chunk: the width of every activation matrix.
+pub const CHUNK: usize = 64;
+
+/// A matrix kernel tuned for one instruction set.
+pub trait Gemm {
+    /// `c[n×m] = a[n×k] · b[k×m]`, or `+=` when `accumulate`; all row-major and dense.
+    fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool);
+}
+
+/// Any CPU: separate multiply and add (a fused `mul_add` without hardware FMA is a libm call).
+pub struct Portable;
+/// x86-64 with AVX2 and FMA.
+pub struct Avx2;
+/// x86-64 with AVX-512F.
+pub struct Avx512;
+
+impl Gemm for Portable {
+    #[inline(always)]
+    fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool) {
+        gemm_kernel::<4, 16, false>(a, b, c, n, k, m, accumulate)
+    }
+}
+
+impl Gemm for Avx2 {
+    #[inline(always)]
+    fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool) {
+        gemm_kernel::<4, 16, true>(a, b, c, n, k, m, accumulate)
+    }
+}
+
+impl Gemm for Avx512 {
+    #[inline(always)]
+    fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool) {
+        gemm_kernel::<8, 32, true>(a, b, c, n, k, m, accumulate)
+    }
+}
+
+#[inline(always)]
+fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// `C (+)= A · B` with an R × MS register block (see the module documentation).
+#[inline(always)]
+fn gemm_kernel<const R: usize, const MS: usize, const FMA: bool>(
+    a: &[f32],
+    b: &[f32],
+    c: &mut [f32],
+    n: usize,
+    k: usize,
+    m: usize,
+    accumulate: bool,
+) {
+    assert!(m % MS == 0 && a.len() >= n * k && b.len() >= k * m && c.len() >= n * m);
+    for col in (0..m).step_by(MS) {
+        let mut row = 0;
+        while row + R <= n {
+            let mut acc = [[0f32; MS]; R];
+            if accumulate {
+                for r in 0..R {
+                    acc[r].copy_from_slice(&c[(row + r) * m + col..][..MS]);
+                }
+            }
+            for i in 0..k {
+                let bv: &[f32; MS] = b[i * m + col..][..MS].try_into().unwrap();
+                for r in 0..R {
+                    let av = a[(row + r) * k + i];
+                    for s in 0..MS {
+                        acc[r][s] = madd::<FMA>(av, bv[s], acc[r][s]);
+                    }
+                }
+            }
+            for r in 0..R {
+                c[(row + r) * m + col..][..MS].copy_from_slice(&acc[r]);
+            }
+            row += R;
+        }
+        while row < n {
+            let mut acc = [0f32; MS];
+            if accumulate {
+                acc.copy_from_slice(&c[row * m + col..][..MS]);
+            }
+            for i in 0..k {
+                let bv: &[f32; MS] = b[i * m + col..][..MS].try_into().unwrap();
+                let av = a[row * k + i];
+                for s in 0..MS {
+                    acc[s] = madd::<FMA>(av, bv[s], acc[s]);
+                }
+            }
+            c[row * m + col..][..MS].copy_from_slice(&acc);
+            row += 1;
+        }
+    }
+}
+
+/// `dst[cols × rows] = srcᵀ` for a row-major `src[rows × cols]`.
+#[inline(always)]
+pub fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    for r in 0..rows {
+        for c in 0..cols {
+            dst[c * rows + r] = src[r * cols + c];
+        }
+    }
+}
+
+/// A chain of dense layers `dims[0] → dims[1] → … → dims.last()`, ReLU between layers and none
+/// after the last (the caller applies the output activation). Its parameters are the weight
+/// matrices, one after another, in one flat slice.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp {
+    pub dims: Vec<usize>,
+}
+
+impl Mlp {
+    pub fn new(dims: Vec<usize>) -> Mlp {
+        assert!(dims.len() >= 2);
+        Mlp { dims }
+    }
+
+    pub fn n_layers(&self) -> usize {
+        self.dims.len() - 1
+    }
+
+    pub fn n_params(&self) -> usize {
+        self.dims.windows(2).map(|w| w[0] * w[1]).sum()
+    }
+
+    /// The offset of layer l's weights in the flat slice.
+    pub fn layer_offset(&self, l: usize) -> usize {
+        self.dims.windows(2).take(l).map(|w| w[0] * w[1]).sum()
+    }
+
+    /// Xavier-uniform initialisation, U(±√(6/(fan_in + fan_out))), as tiny-cuda-nn does.
+    pub fn init_params(&self, rng: &mut super::rng::Rng) -> Vec<f32> {
+        let mut out = Vec::with_capacity(self.n_params());
+        for w in self.dims.windows(2) {
+            let bound = (6.0 / (w[0] + w[1]) as f32).sqrt();
+            out.extend((0..w[0] * w[1]).map(|_| (rng.uniform() * 2.0 - 1.0) * bound));
+        }
+        out
+    }
+
+    /// The transposed weights of every layer (for the input-gradient products), same layout.
+    pub fn transposed(&self, params: &[f32]) -> Vec<f32> {
+        let mut out = vec![0.0; params.len()];
+        for l in 0..self.n_layers() {
+            let (o, i, at) = (self.dims[l + 1], self.dims[l], self.layer_offset(l));
+            transpose(&params[at..at + o * i], o, i, &mut out[at..at + o * i]);
+        }
+        out
+    }
+}
+
+/// Forward through one layer on a chunk: `y = W · x`, then ReLU when `relu`.
+#[inline(always)]
+pub fn dense_forward<G: Gemm>(w: &[f32], x: &[f32], y: &mut [f32], n_in: usize, n_out: usize, relu: bool) {
+    G::gemm(w, x, y, n_out, n_in, CHUNK, false);
+    if relu {
+        for v in &mut y[..n_out * CHUNK] {
+            *v = v.max(0.0);
+        }
+    }
+}
+
+/// Backward through one layer on a chunk. `dy` is the gradient at the layer's output after the
+/// activation; when `relu` it is masked in place by `y > 0` (ReLU's derivative). Accumulates
+/// `dw += dy · xᵀ` (`xt` is x transposed, CHUNK × n_in, `scratch` is n_out × n_in) and, when
+/// `dx` is given, writes `dx = Wᵀ · dy`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn dense_backward<G: Gemm>(
+    w_t: &[f32],
+    xt: &[f32],
+    y: &[f32],
+    dy: &mut [f32],
+    dx: Option<&mut [f32]>,
+    dw: &mut [f32],
+    n_in: usize,
+    n_out: usize,
+    relu: bool,
+) {
+    if relu {
+        for (g, &v) in dy[..n_out * CHUNK].iter_mut().zip(&y[..n_out * CHUNK]) {
+            if v <= 0.0 {
+                *g = 0.0;
+            }
+        }
+    }
+    G::gemm(dy, xt, dw, n_out, CHUNK, n_in, true);
+    if let Some(dx) = dx {
+        G::gemm(w_t, dy, dx, n_in, n_out, CHUNK, false);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nerf::rng::Rng;
+
+    /// The f64 reference of one layer on one sample: y = act(W · x).
+    fn layer_reference(w: &[f64], x: &[f64], n_out: usize, relu: bool) -> Vec<f64> {
+        (0..n_out)
+            .map(|o| {
+                let s: f64 = x.iter().enumerate().map(|(i, xi)| w[o * x.len() + i] * xi).sum();
+                if relu {
+                    s.max(0.0)
+                } else {
+                    s
+                }
+            })
+            .collect()
+    }
+
+    fn random(n: usize, rng: &mut Rng) -> Vec<f32> {
+        (0..n).map(|_| rng.uniform() * 2.0 - 1.0).collect()
+    }
+
+    #[test]
+    fn gemm_matches_naive_for_every_kernel() {
+        let mut rng = Rng::new(1);
+        for (n, k, m) in [(3, 64, 64), (16, 64, 64), (64, 32, 64), (13, 7, 32), (8, 64, 32)] {
+            let a = random(n * k, &mut rng);
+            let b = random(k * m, &mut rng);
+            let c0 = random(n * m, &mut rng);
+            let naive: Vec<f64> = (0..n * m)
+                .map(|e| {
+                    let (r, col) = (e / m, e % m);
+                    c0[e] as f64 + (0..k).map(|i| a[r * k + i] as f64 * b[i * m + col] as f64).sum::<f64>()
+                })
+                .collect();
+            let mut cs = [c0.clone(), c0.clone(), c0.clone()];
+            Portable::gemm(&a, &b, &mut cs[0], n, k, m, true);
+            Avx2::gemm(&a, &b, &mut cs[1], n, k, m, true);
+            Avx512::gemm(&a, &b, &mut cs[2], n, k, m, true);
+            for c in &cs {
+                for (x, y) in c.iter().zip(&naive) {
+                    // k ≤ 64 products of values in [−1, 1] summed in f32: error ≲ 64 · 6e-8 · 8.
+                    assert!((*x as f64 - y).abs() < 1e-4, "{n}×{k}×{m}");
+                }
+            }
+        }
+    }
+
+    /// Checks one layer's backward (weights and inputs) against central differences of the f64
+    /// reference, for loss = Σ g ⊙ y with random g.
+    fn check_layer(n_in: usize, n_out: usize, relu: bool) {
+        let mut rng = Rng::new((n_in * 31 + n_out) as u64);
+        let w = random(n_out * n_in, &mut rng);
+        let x = random(n_in * CHUNK, &mut rng);
+        let g = random(n_out * CHUNK, &mut rng);
+        let mut y = vec![0.0; n_out * CHUNK];
+        dense_forward::<Portable>(&w, &x, &mut y, n_in, n_out, relu);
+        let mut wt = vec![0.0; w.len()];
+        transpose(&w, n_out, n_in, &mut wt);
+        let mut xt = vec![0.0; x.len()];
+        transpose(&x, n_in, CHUNK, &mut xt);
+        let mut dy = g.clone();
+        let mut dx = vec![0.0; x.len()];
+        let mut dw = vec![0.0; w.len()];
+        dense_backward::<Portable>(&wt, &xt, &y, &mut dy, Some(&mut dx), &mut dw, n_in, n_out, relu);
+
+        let w64: Vec<f64> = w.iter().map(|&v| v as f64).collect();
+        let loss = |w: &[f64], x: &[f64], s: usize| -> f64 {
+            let ys = layer_reference(w, x, n_out, relu);
+            ys.iter().enumerate().map(|(o, v)| v * g[o * CHUNK + s] as f64).sum()
+        };
+        let sample = |s: usize| -> Vec<f64> { (0..n_in).map(|i| x[i * CHUNK + s] as f64).collect() };
+        let h = 1e-6;
+        // Weight gradient: sums over the chunk's samples.
+        for j in (0..w.len()).step_by(5) {
+            let (mut up, mut down) = (w64.clone(), w64.clone());
+            up[j] += h;
+            down[j] -= h;
+            let fd: f64 = (0..CHUNK).map(|s| (loss(&up, &sample(s), s) - loss(&down, &sample(s), s)) / (2.0 * h)).sum();
+            // 64 samples × n_in-term f32 dot products of unit-size values: error ≲ 1e-4; a ReLU
+            // kink within h of a pre-activation would break the check but has probability ~1e-5.
+            assert!((dw[j] as f64 - fd).abs() < 2e-4, "dw[{j}] {} vs {fd}", dw[j]);
+        }
+        for s in [0, 17, 63] {
+            for i in 0..n_in {
+                let (mut up, mut down) = (sample(s), sample(s));
+                up[i] += h;
+                down[i] -= h;
+                let fd = (loss(&w64, &up, s) - loss(&w64, &down, s)) / (2.0 * h);
+                assert!((dx[i * CHUNK + s] as f64 - fd).abs() < 1e-4, "dx[{i}][{s}]");
+            }
+        }
+    }
+
+    #[test]
+    fn density_layers_match_finite_differences() {
+        check_layer(32, 64, true);
+        check_layer(64, 16, false);
+    }
+
+    #[test]
+    fn colour_layers_match_finite_differences() {
+        check_layer(32, 64, true);
+        check_layer(64, 64, true);
+        check_layer(64, 3, false);
+    }
+}

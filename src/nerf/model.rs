@@ -1,0 +1,161 @@
+//! A trained (or training) radiance field with everything needed to render it: the field and its
+//! parameters, the scene box, the occupancy grid, the render settings and the dataset's white
+//! level; and rendering of rays and whole views from it.
+//!
+//! Rendered colours are on the dataset's normalised scale (divide-by-white, see `dataset`);
+//! multiply by `white_level` for the dataset's own units.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::composite::{self, Composited};
+use super::dataset::{self, Dataset};
+use super::field::{query_block, Field, FieldConfig};
+use super::hash_grid::HashGridConfig;
+use super::march::{march, MarchConfig, SceneBox, Samples};
+use super::mlp::CHUNK;
+use super::occupancy::{OccupancyConfig, OccupancyGrid};
+use super::sh::{sh4, SH_DIM};
+use crate::converters::Camera;
+use crate::io::Image;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RenderConfig {
+    pub march: MarchConfig,
+    /// Colour behind the scene box, normalised scale (the renders here have black backgrounds).
+    pub background: [f32; 3],
+    /// Compositing stops below this transmittance (nerfacc's `early_stop_eps`).
+    pub stop_transmittance: f32,
+}
+
+/// Model hyperparameters chosen from a dataset (all can be overridden before training).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub field: FieldConfig,
+    pub render: RenderConfig,
+    pub occupancy: OccupancyConfig,
+    pub scene: SceneBox,
+}
+
+impl ModelConfig {
+    /// Defaults from the images' resolution and the scene's extent. With p the pixel footprint
+    /// at the box centre and n = box side / p the pixels across the box:
+    /// - finest hash resolution 2.5 n (Instant-NGP's 2048 for 800 px NeRF-synthetic is ≈ 2.5 n),
+    ///   clamped to [64, 4096]; base 16; 16 levels × 2 features;
+    /// - table size 2^k with k = round(log2(2 · finest²)) clamped to [14, 19]: surfaces fill
+    ///   ∝ resolution² cells, so a 100 px dataset (finest ≈ 330) gets 2^18, not 2^19 at 2048³;
+    /// - march step p/2 (two samples a pixel footprint), but no finer than √3·side/1024
+    ///   (Instant-NGP's 1024 steps across the cube's diagonal);
+    /// - occupancy grid 64³ up to 256 pixels across the box, 128³ beyond.
+    pub fn for_dataset(data: &Dataset, background: [f32; 3]) -> ModelConfig {
+        let scene = data.scene_box();
+        let footprint = data.pixel_footprint().max(1e-9);
+        let across = scene.size as f64 / footprint;
+        let finest = (2.5 * across).clamp(64.0, 4096.0).round() as f32;
+        let log2_table = (2.0 * (finest as f64).powi(2)).log2().round().clamp(14.0, 19.0) as u32;
+        let field = FieldConfig {
+            grid: HashGridConfig { levels: 16, features_per_level: 2, log2_table_size: log2_table, base_resolution: 16.0, finest_resolution: finest.max(16.0) },
+            ..FieldConfig::default()
+        };
+        let step = (0.5 * footprint).max(3f64.sqrt() * scene.size as f64 / 1024.0) as f32;
+        let max_samples = ((3f32.sqrt() * scene.size / step).ceil() as usize + 1).min(4096);
+        let occupancy = OccupancyConfig { resolution: if across > 256.0 { 128 } else { 64 }, ..OccupancyConfig::default() };
+        ModelConfig {
+            field,
+            render: RenderConfig { march: MarchConfig { step, max_samples, near: 0.0 }, background, stop_transmittance: 1e-4 },
+            occupancy,
+            scene,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub config: ModelConfig,
+    pub field: Field,
+    pub params: Vec<f32>,
+    pub occupancy: OccupancyGrid,
+    /// The dataset's white level: rendered value × white_level = dataset units.
+    pub white_level: f32,
+    pub hdr: bool,
+}
+
+/// What rendering a view gives: colour (normalised scale), opacity and depth images.
+pub struct Rendered {
+    pub colour: Image,
+    pub opacity: Image,
+    pub depth: Image,
+    pub samples: usize,
+}
+
+impl Model {
+    pub fn new(config: ModelConfig, seed: u64, white_level: f32, hdr: bool) -> Model {
+        let field = Field::new(&config.field);
+        let params = field.init_params(seed);
+        let occupancy = OccupancyGrid::new(config.occupancy.resolution);
+        Model { config, field, params, occupancy, white_level, hdr }
+    }
+
+    /// Renders rays (world origin, unit direction); returns per ray the composited result and
+    /// the number of samples evaluated. Parallel over groups of rays; deterministic.
+    pub fn render_rays(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<Composited>, usize) {
+        const GROUP: usize = 256;
+        let results: Vec<(Vec<Composited>, usize)> = rays.par_chunks(GROUP).map(|group| self.render_group(group)).collect();
+        let total = results.iter().map(|r| r.1).sum();
+        (results.into_iter().flat_map(|r| r.0).collect(), total)
+    }
+
+    fn render_group(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<Composited>, usize) {
+        let rc = &self.config.render;
+        let mut samples = Samples::default();
+        let mut spans = Vec::with_capacity(rays.len());
+        let mut sh: Vec<[f32; SH_DIM]> = Vec::new();
+        for &(o, d) in rays {
+            let start = samples.len();
+            let n = march(o, d, &self.config.scene, &self.occupancy, &rc.march, 0.0, &mut samples);
+            spans.push((start, n));
+            sh.extend(std::iter::repeat_n(sh4(d), n));
+        }
+        let n = samples.len();
+        let mut sigma = vec![0.0f32; n];
+        let mut rgb = vec![[0.0f32; 3]; n];
+        // Evaluate in pieces of at most 2048 samples so that activations stay in cache.
+        const PIECE: usize = 32 * CHUNK;
+        for start in (0..n).step_by(PIECE) {
+            let end = (start + PIECE).min(n);
+            let padded = (end - start).div_ceil(CHUNK) * CHUNK;
+            let mut pos = samples.positions[start..end].to_vec();
+            pos.resize(padded, [0.5; 3]);
+            let mut s = sh[start..end].to_vec();
+            s.resize(padded, [0.0; SH_DIM]);
+            let (mut sg, mut c) = (vec![0.0; padded], vec![[0.0; 3]; padded]);
+            query_block(&self.field, &self.params, &pos, &s, &mut sg, &mut c);
+            sigma[start..end].copy_from_slice(&sg[..end - start]);
+            rgb[start..end].copy_from_slice(&c[..end - start]);
+        }
+        let out = spans
+            .iter()
+            .map(|&(s, len)| {
+                let r = s..s + len;
+                composite::forward(&sigma[r.clone()], &rgb[r.clone()], &samples.delta[r.clone()], &samples.t[r], rc.background, rc.stop_transmittance)
+            })
+            .collect();
+        (out, n)
+    }
+
+    /// Renders the view of `camera` at its intrinsics' resolution.
+    pub fn render_view(&self, camera: &Camera) -> Rendered {
+        let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
+        let rays: Vec<_> = (0..h * w).map(|i| dataset::pixel_ray(camera, (i / w) as u32, (i % w) as u32)).collect();
+        let (out, samples) = self.render_rays(&rays);
+        let mut colour = Image::new(w, h, 3);
+        let mut opacity = Image::new(w, h, 1);
+        let mut depth = Image::new(w, h, 1);
+        for (i, o) in out.iter().enumerate() {
+            colour.data[3 * i..3 * i + 3].copy_from_slice(&o.colour);
+            opacity.data[i] = o.opacity;
+            depth.data[i] = o.depth;
+        }
+        Rendered { colour, opacity, depth, samples }
+    }
+}

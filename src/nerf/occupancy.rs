@@ -1,0 +1,155 @@
+//! The occupancy grid that lets ray marching skip empty space (Instant-NGP §4; nerfacc's
+//! `OccGridEstimator` with one level).
+//!
+//! A `resolution³` grid over the unit cube (the normalised scene box). Each cell keeps a running
+//! estimate of the largest opacity σ·Δt of the field in it (Δt = the render step, so values are
+//! comparable to α); a cell is occupied when its value exceeds min(mean of all cells,
+//! `threshold`). Updated every `update_every` steps during training: during the first
+//! `warmup_steps` every cell is probed, later a quarter of the cells at random plus a quarter of
+//! the occupied ones; each probe evaluates the density at a random point of its cell and the
+//! cell keeps max(value · decay, probe).
+
+use serde::{Deserialize, Serialize};
+
+use super::rng::Rng;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OccupancyConfig {
+    /// Cells a side.
+    pub resolution: usize,
+    /// Opacity (σ·Δt) above which a cell is always occupied.
+    pub threshold: f32,
+    /// Exponential decay of a cell's value at each probe.
+    pub decay: f32,
+    pub update_every: u64,
+    pub warmup_steps: u64,
+}
+
+impl Default for OccupancyConfig {
+    /// nerfacc's NeRF-synthetic settings except the resolution: 64³ rather than 128³, which at
+    /// 64–128 px images and a CPU budget probes 8× fewer cells for the same empty-space skipping
+    /// (a cell then spans ~2–3 pixels at the object's distance).
+    fn default() -> OccupancyConfig {
+        OccupancyConfig { resolution: 64, threshold: 0.01, decay: 0.95, update_every: 16, warmup_steps: 256 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct OccupancyGrid {
+    pub resolution: usize,
+    /// Per cell, x fastest: the running opacity estimate.
+    pub values: Vec<f32>,
+    /// Per cell: occupied or not.
+    pub occupied: Vec<bool>,
+}
+
+impl OccupancyGrid {
+    /// A grid with every cell occupied (before the first update nothing is known to be empty).
+    pub fn new(resolution: usize) -> OccupancyGrid {
+        let n = resolution.pow(3);
+        OccupancyGrid { resolution, values: vec![0.0; n], occupied: vec![true; n] }
+    }
+
+    /// The cell holding unit-cube point `p` (clamped into the cube).
+    #[inline(always)]
+    pub fn cell_of(&self, p: [f32; 3]) -> usize {
+        let r = self.resolution;
+        let c = |v: f32| ((v * r as f32) as isize).clamp(0, r as isize - 1) as usize;
+        c(p[0]) + r * (c(p[1]) + r * c(p[2]))
+    }
+
+    #[inline(always)]
+    pub fn is_occupied(&self, p: [f32; 3]) -> bool {
+        self.occupied[self.cell_of(p)]
+    }
+
+    /// The fraction of occupied cells.
+    pub fn occupied_fraction(&self) -> f64 {
+        self.occupied.iter().filter(|&&o| o).count() as f64 / self.occupied.len() as f64
+    }
+
+    /// The cells to probe at training `step` and a random point in each (unit cube).
+    pub fn probes(&self, config: &OccupancyConfig, step: u64, seed: u64) -> (Vec<usize>, Vec<[f32; 3]>) {
+        let n = self.values.len();
+        let mut rng = Rng::stream(seed, 0x0CC, step);
+        let cells: Vec<usize> = if step < config.warmup_steps {
+            (0..n).collect()
+        } else {
+            let occupied: Vec<usize> = (0..n).filter(|&c| self.occupied[c]).collect();
+            let mut cells: Vec<usize> = (0..n / 4).map(|_| rng.below(n as u64) as usize).collect();
+            if !occupied.is_empty() {
+                cells.extend((0..n / 4).map(|_| occupied[rng.below(occupied.len() as u64) as usize]));
+            }
+            cells
+        };
+        let r = self.resolution;
+        let points = cells
+            .iter()
+            .map(|&c| {
+                let (x, y, z) = (c % r, (c / r) % r, c / (r * r));
+                [x, y, z].map(|v| (v as f32 + rng.uniform()) / r as f32)
+            })
+            .collect();
+        (cells, points)
+    }
+
+    /// Folds probe results (opacity σ·Δt at each probed cell) in and re-thresholds the grid.
+    pub fn apply(&mut self, config: &OccupancyConfig, cells: &[usize], opacity: &[f32]) {
+        for (&c, &o) in cells.iter().zip(opacity) {
+            // A non-finite probe (overflowing density) counts as opaque, never as NaN.
+            let o = if o.is_nan() { f32::MAX } else { o.min(f32::MAX) };
+            self.values[c] = (self.values[c] * config.decay).max(o);
+        }
+        let mean = self.values.iter().map(|&v| v as f64).sum::<f64>() / self.values.len() as f64;
+        let threshold = (mean as f32).min(config.threshold);
+        for (occ, &v) in self.occupied.iter_mut().zip(&self.values) {
+            *occ = v > threshold;
+        }
+    }
+
+    /// The distance along unit-cube direction `d` from `p` to the boundary of `p`'s cell,
+    /// in the units of `d` (infinite if `d` is zero).
+    #[inline(always)]
+    pub fn distance_to_cell_exit(&self, p: [f32; 3], d: [f32; 3]) -> f32 {
+        let r = self.resolution as f32;
+        let mut t = f32::INFINITY;
+        for a in 0..3 {
+            if d[a] != 0.0 {
+                let cell = (p[a] * r).floor();
+                let boundary = if d[a] > 0.0 { cell + 1.0 } else { cell } / r;
+                t = t.min((boundary - p[a]) / d[a]);
+            }
+        }
+        t.max(0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn apply_thresholds_against_the_mean_and_the_cap() {
+        let config = OccupancyConfig { resolution: 2, ..OccupancyConfig::default() };
+        let mut grid = OccupancyGrid::new(2);
+        // Values 0 … 0, 0.5 at cell 3: mean 0.0625 > cap 0.01, so the threshold is 0.01.
+        grid.apply(&config, &[3], &[0.5]);
+        assert_eq!(grid.occupied.iter().filter(|&&o| o).count(), 1);
+        assert!(grid.occupied[3]);
+        // A NaN probe is treated as opaque.
+        grid.apply(&config, &[0], &[f32::NAN]);
+        assert!(grid.occupied[0] && grid.values.iter().all(|v| !v.is_nan()));
+        // Decay: the value at cell 3 after a zero probe is 0.5 · 0.95.
+        grid.apply(&config, &[3], &[0.0]);
+        assert!((grid.values[3] - 0.475).abs() < 1e-7);
+    }
+
+    #[test]
+    fn cell_exit_distance() {
+        let grid = OccupancyGrid::new(4);
+        // From x = 0.3 (cell [0.25, 0.5)) moving +x at unit speed: 0.2 to the boundary.
+        assert!((grid.distance_to_cell_exit([0.3, 0.1, 0.1], [1.0, 0.0, 0.0]) - 0.2).abs() < 1e-6);
+        assert!((grid.distance_to_cell_exit([0.3, 0.1, 0.1], [-1.0, 0.0, 0.0]) - 0.05).abs() < 1e-6);
+        assert_eq!(grid.cell_of([1.0, 1.0, 1.0]), 63);
+    }
+}
