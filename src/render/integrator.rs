@@ -38,14 +38,16 @@
 //!
 //! # Sampling
 //! The pixel position and the first bounce direction are correlated multi-jittered over the
-//! pixel's `spp` samples; later dimensions come from the pixel's PCG32 stream. Both are keyed
-//! by (pixel, view, seed), so images do not depend on threads or tiles.
+//! pixel's `spp` samples (one pattern each per render seed, toroidally shifted by a random
+//! offset per pixel, Cranley–Patterson, and paired by a random per-pixel offset); later
+//! dimensions come from the pixel's PCG32 stream. All are keyed by (pixel, view, seed), so
+//! images do not depend on threads or tiles.
 
 use glam::Vec3;
 
 use super::accel::{offset_origin, Accel, Hit};
 use super::bsdf::{Bsdf, MonoMaterial};
-use super::sampling::{cmj_2d, pixel_key, Pcg32};
+use super::sampling::{cmj_2d, mix64, pixel_key, Pcg32, ONE_MINUS_EPSILON};
 use super::window::TimeWindow;
 use crate::converters::Camera;
 
@@ -210,6 +212,19 @@ struct Spot {
     power: f32,
 }
 
+/// The spp-point stratified 2D patterns of a tile, for the pixel position and the first bounce.
+struct StratifiedPatterns {
+    pixel: Vec<[f32; 2]>,
+    bounce: Vec<[f32; 2]>,
+}
+
+/// `u` shifted by `shift` on the unit torus.
+#[inline]
+fn rotate(u: [f32; 2], shift: [f32; 2]) -> [f32; 2] {
+    let wrap = |v: f32| if v >= 1.0 { (v - 1.0).min(ONE_MINUS_EPSILON) } else { v };
+    [wrap(u[0] + shift[0]), wrap(u[1] + shift[1])]
+}
+
 /// Per-pixel accumulation: f64 bins plus the touched range, reused across pixels.
 struct PixelAccumulator {
     bins: Vec<f64>,
@@ -242,11 +257,19 @@ impl<'a> Integrator<'a> {
         };
         let mut acc = PixelAccumulator { bins: vec![0.0; bins], lo: usize::MAX, hi: 0, direct: 0.0, indirect: 0.0 };
         let inv_spp = 1.0 / spp.max(1) as f64;
+        // The stratified patterns are computed once per tile; each pixel rotates them by its
+        // own random toroidal shift (Cranley–Patterson), which keeps the stratification.
+        let spp = spp.max(1);
+        let seed_pattern = mix64(seed) as u32;
+        let patterns = StratifiedPatterns {
+            pixel: (0..spp).map(|s| cmj_2d(s, spp, seed_pattern)).collect(),
+            bounce: (0..spp).map(|s| cmj_2d(s, spp, seed_pattern ^ 0x9e37_79b9)).collect(),
+        };
         let mut p = 0;
         for row in tile.row0..tile.row1 {
             for col in tile.col0..tile.col1 {
                 let pixel = row as u64 * camera.width as u64 + col as u64;
-                self.render_pixel(camera, row, col, pixel, spp, seed, &mut acc, &mut result.stats);
+                self.render_pixel(camera, row, col, pixel, &patterns, seed, &mut acc, &mut result.stats);
                 let out = &mut result.transient[p * bins..(p + 1) * bins];
                 let mut sum = 0.0f64;
                 if acc.lo <= acc.hi {
@@ -277,18 +300,21 @@ impl<'a> Integrator<'a> {
         row: u32,
         col: u32,
         pixel: u64,
-        spp: u32,
+        patterns: &StratifiedPatterns,
         seed: u64,
         acc: &mut PixelAccumulator,
         stats: &mut TraceStats,
     ) {
         let key = pixel_key(pixel, camera.view_index, seed);
         let mut rng = Pcg32::new(key, 0);
-        let pattern_pixel = (key >> 32) as u32;
-        let pattern_bounce = key as u32 ^ 0x9e37_79b9;
+        let spp = patterns.pixel.len();
+        let shift_pixel = rng.next_2d();
+        let shift_bounce = rng.next_2d();
+        // Pair pixel positions with bounce directions differently in every pixel.
+        let pairing = (rng.next_u32() as usize) % spp;
         for s in 0..spp {
             stats.paths += 1;
-            let [du, dv] = cmj_2d(s, spp, pattern_pixel);
+            let [du, dv] = rotate(patterns.pixel[s], shift_pixel);
             let (dir, len) = camera.ray(col as f32 + du, row as f32 + dv);
             stats.rays += 1;
             // Near and far clip are planar depths: along a ray at 1/cos θ = len they are scaled.
@@ -296,7 +322,7 @@ impl<'a> Integrator<'a> {
                 continue;
             };
             let omega_pixel = 1.0 / (camera.fl_x * camera.fl_y * len * len * len);
-            let u_bounce = cmj_2d(s, spp, pattern_bounce);
+            let u_bounce = rotate(patterns.bounce[(s + pairing) % spp], shift_bounce);
             self.trace_path(camera.origin, dir, first, omega_pixel, u_bounce, &mut rng, acc, stats);
         }
     }
