@@ -1,8 +1,225 @@
-//! `scene2nerf render` (being written; see its issue).
+//! `scene2nerf render SCENE [--poses POSES] -o DIR …`: transient renders of a scene.
+//!
+//! Stage: a scene (Mitsuba XML, OBJ, PLY, glTF/GLB) and cameras (the scene's own sensors, or a
+//! pose file in any format `convert` reads) in; the render layout of `scene2nerf::render` out
+//! (`DIR/render.json`, `DIR/view_NNNN/{transient.npy, steady.exr, direct_gt.exr,
+//! indirect_gt.exr, *.png, view.json}`). Arguments are validated here into
+//! `render::RenderOptions`; the work is in the library.
+//!
+//! Precedence: flags, then the scene (its film's window and resolution, its integrator's
+//! `max_depth`/`rr_depth`, its point emitter's intensity), then defaults. Without `--poses` the
+//! scene's sensors are rendered; a scene without sensors (OBJ, glTF, PLY) needs `--poses`.
+//!
+//! `--max-depth` counts bounces (surface vertices of a path): 1 = direct light only, −1 =
+//! unbounded. Mitsuba's `max_depth` counts one more (2 = direct only); a scene's integrator
+//! value is converted, so `max_depth = 2` in the XML and `--max-depth 1` mean the same.
+//!
+//! On a cluster, render slices as array jobs (see `scene2nerf::render` for a Slurm example):
+//! `--views $A..$((A + 10))`; re-running skips the complete views.
+
+use std::ops::Range;
+use std::path::PathBuf;
+
+use anyhow::{bail, ensure, Context, Result};
+use scene2nerf::converters::formats::{self, Format, ReadOptions};
+use scene2nerf::converters::Camera;
+use scene2nerf::render::{self, Depth, Illumination, Reference, RenderOptions, WindowSpec};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The scene: Mitsuba XML (0.6 or 3.x), OBJ, PLY, glTF or GLB.
+    pub scene: PathBuf,
+    /// Cameras to render instead of the scene's sensors: any pose file `convert` reads
+    /// (blender JSON, Mitsuba XML, 15-number vectors, transforms.json).
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// The pose file's format (default: detected from its extension and content).
+    #[arg(long, value_parser = parse_format)]
+    pub poses_format: Option<Format>,
+    /// The output folder.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Image width in pixels (intrinsics are scaled; the height follows the aspect ratio
+    /// unless --height is given).
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Image height in pixels (see --width).
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Samples (camera paths) per pixel, stratified.
+    #[arg(long, default_value_t = 256)]
+    pub spp: u32,
+    /// The random seed; results are identical for any thread count.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Number of time bins (default: the scene film's, else derived; see render::window).
+    #[arg(long)]
+    pub bins: Option<u32>,
+    /// Bin width as optical path length in scene units (default: the film's, else derived).
+    #[arg(long, value_name = "OPL")]
+    pub bin_width: Option<f64>,
+    /// Start of bin 0 as optical path length (default: the film's, else derived).
+    #[arg(long, value_name = "OPL", allow_hyphen_values = true)]
+    pub start: Option<f64>,
+    /// Bounces per path: 1 = direct light only, −1 = unbounded (Mitsuba's max_depth minus
+    /// one; default: the scene integrator's, else unbounded).
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_depth: Option<i32>,
+    /// Russian roulette starts after this many bounces (default: the scene's rr_depth, else 5).
+    #[arg(long)]
+    pub rr_depth: Option<u32>,
+    /// coaxial: a pulsed point source at the camera centre; confocal: a laser spot lighting
+    /// exactly what each pixel sees.
+    #[arg(long, value_enum, default_value_t = IlluminationArg::Coaxial)]
+    pub illumination: IlluminationArg,
+    /// Source radiant intensity in W/sr (default: the scene's point emitter's, else 1).
+    #[arg(long)]
+    pub intensity: Option<f32>,
+    /// Render a slice of the views: A..B (half-open), A..=B, A.., ..B or a single index.
+    #[arg(long, value_name = "A..B")]
+    pub views: Option<String>,
+    /// A Mitsuba `$name` value, NAME=VALUE (repeatable), like `mitsuba -D`.
+    #[arg(short = 'D', value_name = "NAME=VALUE")]
+    pub define: Vec<String>,
+    /// Tile edge in pixels (the unit of parallel work and of memory).
+    #[arg(long, default_value_t = 16)]
+    pub tile_size: u32,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Write DIR/error_vs_time.csv for the first view of the slice, against a 4× spp render.
+    #[arg(long)]
+    pub error_vs_time: bool,
+    /// Write DIR/error_vs_time.csv against this reference instead: a render folder or a .npy
+    /// cube of the same shape (Mitsuba's (H, W, T, 1) is accepted).
+    #[arg(long, value_name = "REF")]
+    pub reference: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`render` is not built yet")
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum IlluminationArg {
+    Coaxial,
+    Confocal,
+}
+
+fn parse_format(name: &str) -> Result<Format, String> {
+    Format::parse(name).ok_or_else(|| format!("unknown pose format {name:?} (one of {})", formats::names()))
+}
+
+fn parse_defines(defines: &[String]) -> Result<Vec<(String, String)>> {
+    defines
+        .iter()
+        .map(|d| match d.split_once('=') {
+            Some((k, v)) if !k.trim().is_empty() => Ok((k.trim().to_string(), v.to_string())),
+            _ => bail!("-D {d:?}: expected NAME=VALUE"),
+        })
+        .collect()
+}
+
+/// The depth from `--max-depth` (bounces; −1 unbounded).
+pub fn depth_from_flag(max_depth: i32) -> Result<Depth> {
+    match max_depth {
+        -1 => Ok(Depth::Unbounded),
+        d if d >= 1 => Ok(Depth::Bounces(d as u32)),
+        d => bail!("--max-depth {d}: expected a bounce count ≥ 1 (1 = direct only) or −1 (unbounded)"),
+    }
+}
+
+/// `camera` with its image resized to `width`×`height` (intrinsics scaled per axis).
+fn resized(mut camera: Camera, width: Option<u32>, height: Option<u32>) -> Camera {
+    let k = camera.intrinsics;
+    let (w, h) = match (width, height) {
+        (Some(w), Some(h)) => (w, h),
+        (Some(w), None) => (w, ((k.height as f64 * w as f64 / k.width as f64).round() as u32).max(1)),
+        (None, Some(h)) => (((k.width as f64 * h as f64 / k.height as f64).round() as u32).max(1), h),
+        (None, None) => return camera,
+    };
+    let (sx, sy) = (w as f64 / k.width as f64, h as f64 / k.height as f64);
+    camera.intrinsics.width = w;
+    camera.intrinsics.height = h;
+    camera.intrinsics.fl_x *= sx;
+    camera.intrinsics.cx *= sx;
+    camera.intrinsics.fl_y *= sy;
+    camera.intrinsics.cy *= sy;
+    camera
+}
+
+pub fn run(args: Args) -> Result<()> {
+    ensure!(args.spp >= 1, "--spp must be at least 1");
+    ensure!(args.tile_size >= 1, "--tile-size must be at least 1");
+    ensure!(args.width != Some(0) && args.height != Some(0), "--width and --height must be at least 1");
+    let depth = args.max_depth.map(depth_from_flag).transpose()?;
+    let params = parse_defines(&args.define)?;
+    let scene = scene2nerf::scene::load(&args.scene, &params).with_context(|| format!("loading scene {}", args.scene.display()))?;
+
+    let cameras: Vec<Camera> = match &args.poses {
+        Some(poses) => {
+            let format = match args.poses_format {
+                Some(f) => f,
+                None => formats::detect(poses).with_context(|| format!("reading poses {}", poses.display()))?,
+            };
+            let opts = ReadOptions {
+                image_size: args.width.zip(args.height),
+                overrides: if format == Format::MitsubaXml { params.clone() } else { Vec::new() },
+                ..ReadOptions::default()
+            };
+            let cameras = formats::read(poses, format, &opts).with_context(|| format!("reading poses {}", poses.display()))?;
+            ensure!(!cameras.is_empty(), "{}: the pose file has no cameras", poses.display());
+            cameras
+        }
+        None => {
+            ensure!(
+                !scene.sensors.is_empty(),
+                "{}: the scene has no sensors; pass --poses with the cameras to render",
+                args.scene.display()
+            );
+            scene.sensors.iter().map(|s| s.camera.clone()).collect()
+        }
+    };
+    let cameras: Vec<Camera> = cameras.into_iter().map(|c| resized(c, args.width, args.height)).collect();
+    let views: Option<Range<usize>> = args.views.as_deref().map(|v| render::parse_view_range(v, cameras.len())).transpose()?;
+    let convergence = match (&args.reference, args.error_vs_time) {
+        (Some(path), _) => {
+            ensure!(path.exists(), "--reference {}: no such file or folder", path.display());
+            Some(Reference::Path(path.clone()))
+        }
+        (None, true) => Some(Reference::FourTimesSpp),
+        (None, false) => None,
+    };
+    let options = RenderOptions {
+        spp: args.spp,
+        seed: args.seed,
+        depth,
+        rr_depth: args.rr_depth,
+        illumination: match args.illumination {
+            IlluminationArg::Coaxial => Illumination::Coaxial,
+            IlluminationArg::Confocal => Illumination::Confocal,
+        },
+        intensity: args.intensity,
+        window: WindowSpec { temporal_bins: args.bins, start_opl: args.start, bin_width_opl: args.bin_width },
+        views,
+        tile_size: args.tile_size,
+        progress: !args.no_progress,
+        convergence,
+    };
+    let mut pool = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = args.threads {
+        ensure!(n >= 1, "--threads must be at least 1");
+        pool = pool.num_threads(n);
+    }
+    let pool = pool.build().context("starting the worker threads")?;
+    let summary = pool.install(|| render::render(&scene, &cameras, &options, &args.output))?;
+    println!(
+        "{}: {} views rendered, {} already complete; {} bins of {} from OPL {}",
+        args.output.display(),
+        summary.views_rendered,
+        summary.views_skipped,
+        summary.window.temporal_bins,
+        summary.window.bin_width_opl,
+        summary.window.start_opl
+    );
+    Ok(())
 }

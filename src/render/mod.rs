@@ -364,6 +364,7 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
         let mut body = serde_json::Map::new();
         body.insert("index".into(), json!(i));
         body.insert("name".into(), json!(cameras[i].name));
+        body.insert("settings_fingerprint".into(), json!(output::settings_fingerprint(&settings[i])));
         body.insert("settings".into(), settings[i].clone());
         let dir = out_dir.join(view_dir_name(i, cameras.len()));
         let report = output::render_view_to_dir(

@@ -277,6 +277,16 @@ pub fn render_view_to_dir(
     Ok(report)
 }
 
+/// The FNV-1a hash (hex) of the settings' canonical JSON text, stored in `view.json`.
+pub fn settings_fingerprint(settings: &serde_json::Value) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in settings.to_string().bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
 /// The files a complete view folder has besides `view.json`.
 pub const VIEW_FILES: [&str; 7] =
     ["transient.npy", "steady.exr", "direct_gt.exr", "indirect_gt.exr", "steady.png", "direct_gt.png", "indirect_gt.png"];
@@ -286,7 +296,8 @@ pub const VIEW_FILES: [&str; 7] =
 pub fn complete_view(dir: &Path, settings: &serde_json::Value) -> Option<ViewReport> {
     let text = fs::read_to_string(dir.join("view.json")).ok()?;
     let json: serde_json::Value = serde_json::from_str(&text).ok()?;
-    if json.get("settings") != Some(settings) {
+    // Compared by fingerprint: floats need not survive a JSON round trip bit for bit.
+    if json.get("settings_fingerprint").and_then(|v| v.as_str()) != Some(settings_fingerprint(settings).as_str()) {
         return None;
     }
     if !VIEW_FILES.iter().all(|f| dir.join(f).is_file()) {
