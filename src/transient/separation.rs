@@ -426,4 +426,89 @@ mod tests {
         // Peak-window with K = 5 cuts the plateau after 6 bins.
         assert_eq!(peak_window(&h, 5, 0), Some(4..10));
     }
+
+    fn all_methods() -> [Method; 3] {
+        let d = Detector::default();
+        [Method::PAPER, Method::FirstReturn(d), Method::SpatialWindow { detector: d, radius: 2 }]
+    }
+
+    #[test]
+    fn stiff_histograms_split_into_finite_parts_that_sum_to_the_total() {
+        let mut outlier = vec![1.0f32; 200];
+        outlier[77] = 1e30;
+        let mut late = vec![0.0f32; 4096];
+        late[4090] = 2.0;
+        late[4095] = 1.0;
+        let cases: Vec<(&str, Vec<f32>)> = vec![
+            ("one bin", vec![3.0]),
+            ("4096 bins", (0..4096).map(|k| (-((k as f32 - 1000.0) / 30.0).powi(2)).exp()).collect()),
+            ("late in 4096", late),
+            ("all equal", vec![0.5; 300]),
+            ("huge outlier", outlier),
+            ("negative after background", vec![-0.1; 50]),
+        ];
+        for (name, h) in &cases {
+            let total: f64 = h.iter().map(|&v| v as f64).sum();
+            for m in all_methods() {
+                let cube = Cube::from_data(1, 1, h.len(), h.clone()).unwrap();
+                let (d, i) = split_cube(&m, &cube, &Noise::CLEAN);
+                let (d, i) = (d.data[0] as f64, i.data[0] as f64);
+                assert!(d.is_finite() && i.is_finite(), "{name}/{}: {d} {i}", m.name());
+                if total > 0.0 {
+                    assert!(((d + i) - total).abs() <= 1e-6 * total.abs(), "{name}/{}: {d} + {i} ≠ {total}", m.name());
+                }
+            }
+        }
+        // One bin is all direct; all-equal bins are one pulse covering the whole window for the
+        // first-return methods, and the first 6 bins for the paper's window (ties → earliest).
+        assert_eq!(split(&Method::PAPER, &[3.0], &Noise::CLEAN), Split { direct: 3.0, indirect: 0.0 });
+        let flat = vec![0.5f32; 300];
+        assert_eq!(split(&Method::PAPER, &flat, &Noise::CLEAN), Split { direct: 3.0, indirect: 147.0 });
+        let s = split(&Method::FirstReturn(Detector::default()), &flat, &Noise::CLEAN);
+        assert!((s.direct - 150.0).abs() < 1e-9, "{s:?}");
+        // The outlier is the peak and its window holds it.
+        let s = split(&Method::PAPER, &cases[4].1, &Noise::CLEAN);
+        assert!(s.direct >= 1e30 && s.indirect.abs() < 1e30 * 1e-6, "{s:?}");
+    }
+
+    #[test]
+    fn noise_raises_the_threshold_so_dark_counts_are_not_a_first_return() {
+        // Counts of background ~9 a bin (σ = 3) scaled by 1/100, with a pulse of 200 counts at
+        // bins 40–44; one background bin fluctuates to 18 counts (3σ above) at bin 10.
+        let gain = 100.0;
+        let mut h: Vec<f32> = vec![0.0; 80];
+        h[10] = 9.0 / gain as f32;
+        for v in &mut h[40..45] {
+            *v = 200.0 / gain as f32;
+        }
+        let noise = Noise { counts_per_unit: gain, background_counts: 9.0 };
+        let clean = first_pulse(&h, &Detector::default(), &Noise::CLEAN).unwrap();
+        assert_eq!(clean.start, 10, "without a noise model the fluctuation is a return");
+        let noisy = first_pulse(&h, &Detector::default(), &noise).unwrap();
+        assert_eq!((noisy.start, noisy.top), (40, 40));
+        // σ of a value x: sqrt(x·gain + background)/gain = sqrt(9 + 9)/100 for bin 10.
+        assert!((noise.sigma(0.09) - (18.0f32).sqrt() / 100.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_spatial_window_uses_the_neighbourhood_span() {
+        // A 3×3 image of 6-bin pulses, the centre pixel with indirect light right behind its
+        // pulse: its own window grows, the neighbourhood median keeps 6 bins.
+        let bins = 40;
+        let mut cube = Cube::zeros(3, 3, bins);
+        for p in 0..9 {
+            let h = &mut cube.data[p * bins..(p + 1) * bins];
+            for v in &mut h[10..16] {
+                *v = 1.0;
+            }
+        }
+        for v in &mut cube.data[4 * bins + 16..4 * bins + 20] {
+            *v = 0.8;
+        }
+        let own = split(&Method::FirstReturn(Detector::default()), cube.histogram(4), &Noise::CLEAN);
+        let (d, i) = split_cube(&Method::SpatialWindow { detector: Detector::default(), radius: 1 }, &cube, &Noise::CLEAN);
+        assert!(own.direct > 6.5, "the centre's own window swallows indirect light: {own:?}");
+        assert!((d.data[4] - 6.0).abs() < 1e-5 && (i.data[4] - 3.2).abs() < 1e-5, "{} {}", d.data[4], i.data[4]);
+        assert!((d.data[0] - 6.0).abs() < 1e-5);
+    }
 }

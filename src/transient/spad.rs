@@ -314,4 +314,155 @@ mod tests {
         let sat = coates(&[10.0, 0.0, 3.0], 10);
         assert!(sat.iter().all(|v| v.is_finite()), "{sat:?}");
     }
+
+    /// A small cube: pixel p holds a pulse of height 1 + p at bin 10 + 3p, 4 bins wide, on a faint
+    /// tail of 0.01 a bin, so bins span three orders of magnitude.
+    fn pulses(height: usize, width: usize, bins: usize) -> Cube {
+        let mut cube = Cube::zeros(height, width, bins);
+        for p in 0..height * width {
+            let h = &mut cube.data[p * bins..(p + 1) * bins];
+            for (k, v) in h.iter_mut().enumerate() {
+                *v = if (10 + 3 * p..14 + 3 * p).contains(&k) { 1.0 + p as f32 } else { 0.01 };
+            }
+        }
+        cube
+    }
+
+    fn mean_total(cube: &Cube) -> f64 {
+        cube.data.iter().map(|&v| v as f64).sum::<f64>() / cube.pixels() as f64
+    }
+
+    #[test]
+    fn the_mean_over_seeds_is_the_clean_histogram_scaled_to_the_budget() {
+        let clean = pulses(2, 3, 40);
+        let options = SpadOptions { photons: 300.0, ..Default::default() };
+        let mut rec = sensor_record(&options, 40, 0.03, mean_total(&clean)).unwrap();
+        let seeds = 400;
+        let mut sum = vec![0.0f64; clean.data.len()];
+        for seed in 0..seeds {
+            rec.options.seed = seed;
+            let noisy = simulate(&clean, &rec, 0.03, 0).unwrap();
+            for (s, v) in sum.iter_mut().zip(&noisy.data) {
+                *s += *v as f64;
+            }
+        }
+        for (i, (s, x)) in sum.iter().zip(&clean.data).enumerate() {
+            let lambda = rec.gain * *x as f64;
+            let mean = s / seeds as f64;
+            // The mean of 400 Poisson draws has standard error sqrt(λ/400); 5 of them keep the
+            // chance that any of the 240 bins fails a correct sampler below 1e-4, while a wrong
+            // gain or a sampler bias of a few percent fails the pulse bins (λ ≈ 20–100) at once.
+            assert!((mean - lambda).abs() < 5.0 * (lambda / seeds as f64).sqrt() + 1e-9, "value {i}: {mean} vs {lambda}");
+        }
+        // The budget: the expected signal photons a pixel average to `photons` exactly.
+        let expected: f64 = clean.data.iter().map(|&x| rec.gain * x as f64).sum::<f64>() / clean.pixels() as f64;
+        assert!((expected - 300.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn jitter_preserves_total_counts_and_dark_counts_add_uniformly() {
+        let clean = pulses(1, 4, 120);
+        let base = SpadOptions { photons: 2000.0, ..Default::default() };
+        let jittered = SpadOptions { jitter_ps: 200.0, dark_rate_hz: 5e4, ..base };
+        let bw = 0.03;
+        let r0 = sensor_record(&base, 120, bw, mean_total(&clean)).unwrap();
+        let r1 = sensor_record(&jittered, 120, bw, mean_total(&clean)).unwrap();
+        // 200 ps = 0.05996 m = 2 bins of σ: the pulses (bins 10–25) stay > 5σ from the ends.
+        let seeds = 200;
+        let (mut t0, mut t1) = (0.0, 0.0);
+        for seed in 0..seeds {
+            let (mut a, mut b) = (r0, r1);
+            a.options.seed = seed;
+            b.options.seed = seed;
+            t0 += simulate(&clean, &a, bw, 1).unwrap().data.iter().map(|&v| v as f64).sum::<f64>();
+            t1 += simulate(&clean, &b, bw, 1).unwrap().data.iter().map(|&v| v as f64).sum::<f64>();
+        }
+        let (t0, t1) = (t0 / seeds as f64, t1 / seeds as f64);
+        let signal = 2000.0 * 4.0;
+        let dark = r1.dark_counts_per_bin * 120.0 * 4.0;
+        // Totals are Poisson with means 8000 and 8000 + dark: standard error of the mean of 200
+        // is sqrt(8000/200) ≈ 6.3 counts; 5 of them.
+        assert!((t0 - signal).abs() < 5.0 * (signal / seeds as f64).sqrt(), "no jitter: {t0}");
+        assert!((t1 - signal - dark).abs() < 5.0 * ((signal + dark) / seeds as f64).sqrt(), "jitter: {t1} (dark {dark})");
+        // And the jitter really moved photons: the expected histogram is spread.
+        let e0 = expected_counts(clean.histogram(0), &r0, bw);
+        let e1 = expected_counts(clean.histogram(0), &r1, bw);
+        assert!(e1[12] < 0.9 * e0[12] && e1[8] > 10.0 * e0[8], "{} {} / {} {}", e0[12], e1[12], e0[8], e1[8]);
+    }
+
+    #[test]
+    fn coates_removes_the_pile_up_bias_in_expectation() {
+        // One pixel, 2.0 photons a cycle in a pulse at bins 5–9 plus 0.02 a cycle in each
+        // later bin: heavy pile-up (the later bins see only the cycles the pulse left, e^{-2} ≈ 14%).
+        let cycles = 1000u64;
+        let lambda: Vec<f64> = (0..30).map(|k| if (5..10).contains(&k) { 400.0 } else { 20.0 }).collect();
+        let options = SpadOptions { pile_up: true, cycles, ..Default::default() };
+        let seeds = 500;
+        let (mut raw, mut corr) = (vec![vec![]; 30], vec![vec![]; 30]);
+        for seed in 0..seeds {
+            let mut stream = Stream::new(seed, 0, 0);
+            let counts = draw_counts(&lambda, &options, &mut stream);
+            for (k, (c, e)) in counts.iter().zip(coates(&counts, cycles)).enumerate() {
+                raw[k].push(*c as f64);
+                corr[k].push(e);
+            }
+        }
+        let stats = |xs: &[f64]| {
+            let m = xs.iter().sum::<f64>() / xs.len() as f64;
+            let v = xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (xs.len() - 1) as f64;
+            (m, (v / xs.len() as f64).sqrt())
+        };
+        for k in 0..30 {
+            let (rm, rse) = stats(&raw[k]);
+            let (cm, cse) = stats(&corr[k]);
+            // Coates is the maximum-likelihood estimate: unbiased up to O(1/remaining cycles),
+            // ≤ 1% here, plus 5 standard errors of the mean of 500 corrected histograms.
+            assert!((cm - lambda[k]).abs() < 5.0 * cse + 0.01 * lambda[k], "bin {k}: Coates {cm} vs {}", lambda[k]);
+            if k >= 10 {
+                // Behind the pulse only e^{-2} ≈ 14% of the cycles (fewer further on) are left to
+                // register anything, so the raw histogram is biased by far more than its noise.
+                assert!(lambda[k] - rm > 20.0 * rse, "bin {k}: raw {rm} vs {} (se {rse})", lambda[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn stiff_cubes_simulate_without_surprises() {
+        // One bin, 4096 bins, all-equal bins, one huge outlier, and a near-zero budget.
+        let one = Cube::from_data(2, 2, 1, vec![1.0, 2.0, 0.0, 3.0]).unwrap();
+        let flat = Cube::from_data(1, 2, 4096, vec![0.25; 2 * 4096]).unwrap();
+        let mut outlier = Cube::from_data(1, 3, 64, vec![1e-3; 3 * 64]).unwrap();
+        outlier.data[70] = 1e30;
+        for (name, cube, photons) in [("one bin", &one, 100.0), ("4096 bins", &flat, 5000.0), ("outlier", &outlier, 1e4), ("near zero", &flat, 1e-6)] {
+            for pile_up in [false, true] {
+                let o = SpadOptions { photons, pile_up, jitter_ps: 50.0, dark_rate_hz: 100.0, cycles: 10_000, rep_rate_hz: 1e3, ..Default::default() };
+                let rec = sensor_record(&o, cube.bins, 0.03, mean_total(cube)).unwrap();
+                let noisy = simulate(cube, &rec, 0.03, 0).unwrap();
+                assert!(noisy.data.iter().all(|v| v.is_finite() && *v >= 0.0), "{name}");
+                let total: f64 = noisy.data.iter().map(|&v| v as f64).sum();
+                if pile_up {
+                    assert!(total <= (cube.pixels() as u64 * o.cycles) as f64, "{name}: at most one count a cycle");
+                } else if photons <= 1e-6 {
+                    // Expected signal is 2e-6 photons in total; dark counts 100 Hz × 0.1 ns × 1e4
+                    // cycles × 8192 bins ≈ 0.8: a handful of counts at most.
+                    assert!(total < 20.0, "{name}: {total}");
+                }
+                let back = coates(noisy.histogram(0), o.cycles);
+                assert!(back.iter().all(|v| v.is_finite()), "{name}: Coates");
+            }
+        }
+        // The outlier takes the whole budget: its bin gets ~3e4 counts (the mean pixel total is
+        // dominated by it), the rest nearly nothing.
+        let rec = sensor_record(&SpadOptions { photons: 1e4, ..Default::default() }, 64, 0.03, mean_total(&outlier)).unwrap();
+        let noisy = simulate(&outlier, &rec, 0.03, 0).unwrap();
+        assert!((noisy.data[70] - 3e4).abs() < 5.0 * 3e4f32.sqrt(), "{}", noisy.data[70]);
+    }
+
+    #[test]
+    fn negative_radiance_is_refused_with_its_pixel() {
+        let mut cube = Cube::zeros(2, 3, 4);
+        cube.data[(1 * 3 + 2) * 4 + 1] = -0.5;
+        let err = check_non_negative(&cube).unwrap_err().to_string();
+        assert!(err.contains("row 1, col 2") && err.contains("bin 1"), "{err}");
+    }
 }
