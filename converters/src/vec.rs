@@ -2,7 +2,9 @@
 //!
 //! `origin.xyz, target.xyz, up.xyz, fov_degrees, near_clip, far_clip, width, height, fov_axis`
 //! with fov_axis coded 0 = x, 1 = y, 2 = diagonal, 3 = smaller, 4 = larger. Numbers are
-//! separated by commas or white space; `#` starts a comment; blank lines are skipped.
+//! separated by commas or white space; `#` starts a comment; blank lines are skipped. The
+//! writer puts each camera's name in a trailing comment (`… 0  # view_007`), and the reader
+//! takes a single-word trailing comment as the name (else `view_<index>`).
 //!
 //! A line means what Mitsuba makes of `<lookat origin target up/>` with that `fov` and
 //! `fov_axis` on a `width × height` film, so the pose is
@@ -21,7 +23,7 @@ use crate::error::{invalid, unsupported, Error, Result};
 use crate::mitsuba::props::{look_at, parse_f64};
 use crate::mitsuba::sensor::{x_fov_deg, FovAxis, MITSUBA_FROM_OPENGL_CAMERA};
 
-/// Reads a file of camera vectors; cameras are named `vec_<line>`.
+/// Reads a file of camera vectors (names from trailing comments, else `view_<index>`).
 pub fn read(path: &Path) -> Result<Vec<Camera>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e, "reading camera vectors"))?;
     parse(&text).map_err(|e| e.in_file(path))
@@ -31,19 +33,25 @@ pub fn read(path: &Path) -> Result<Vec<Camera>> {
 pub fn parse(text: &str) -> Result<Vec<Camera>> {
     let mut out = Vec::new();
     for (i, raw) in text.lines().enumerate() {
-        let line = raw.split('#').next().unwrap_or("");
+        let (line, comment) = raw.split_once('#').unwrap_or((raw, ""));
         let fields: Vec<&str> = line.split(|c: char| c == ',' || c.is_whitespace()).filter(|t| !t.is_empty()).collect();
         if fields.is_empty() {
             continue;
         }
         let index = out.len();
-        let cam = parse_line(&fields, i + 1).map_err(|e| e.at_line(i + 1).for_camera(index, format!("vec_{}", i + 1)))?;
+        let comment: Vec<&str> = comment.split_whitespace().collect();
+        let name = match comment.as_slice() {
+            [one] => one.to_string(),
+            _ => format!("view_{index:03}"),
+        };
+        let mut cam = parse_line(&fields).map_err(|e| e.at_line(i + 1).for_camera(index, name.clone()))?;
+        cam.name = name;
         out.push(cam);
     }
     Ok(out)
 }
 
-fn parse_line(fields: &[&str], line: usize) -> Result<Camera> {
+fn parse_line(fields: &[&str]) -> Result<Camera> {
     if fields.len() != 15 {
         return Err(invalid(format!(
             "expected 15 numbers (origin xyz, target xyz, up xyz, fov_degrees, near_clip, far_clip, width, height, fov_axis), found {}",
@@ -76,7 +84,7 @@ fn parse_line(fields: &[&str], line: usize) -> Result<Camera> {
     let world_from_camera = orthonormal_pose(&(to_world * MITSUBA_FROM_OPENGL_CAMERA)).map_err(crate::blender::pose_error)?;
     let fov_x = x_fov_deg(n[9], axis, width as f64 / height as f64)?;
     Ok(Camera {
-        name: format!("vec_{line}"),
+        name: String::new(),
         world_from_camera,
         intrinsics: Intrinsics::from_fov_x(width, height, fov_x.to_radians()),
         near_clip,
@@ -130,6 +138,10 @@ pub fn to_string(cameras: &[Camera]) -> Result<String> {
             // `{}` on f64 prints the shortest text that parses back to the same number.
             let _ = write!(s, "{x}");
         }
+        // The name as a trailing comment when it is one word (the reader takes it back).
+        if !c.name.is_empty() && !c.name.contains(char::is_whitespace) && !c.name.contains('#') {
+            let _ = write!(s, "  # {}", c.name);
+        }
         s.push('\n');
     }
     Ok(s)
@@ -142,16 +154,16 @@ mod tests {
 
     #[test]
     fn design_example_and_errors() {
-        let c = parse("# comment\n\n0,0,2, 0,0,0, 0,1,0, 40, 0.01, 100, 32, 16, 0\n").unwrap();
-        assert_eq!(c.len(), 1);
-        assert_eq!(c[0].name, "vec_3");
+        let c = parse("# comment\n\n0,0,2, 0,0,0, 0,1,0, 40, 0.01, 100, 32, 16, 0\n0 0 2 0 0 0 0 1 0 40 0.01 100 32 16 0 # front\n").unwrap();
+        assert_eq!(c.len(), 2);
+        assert_eq!((c[0].name.as_str(), c[1].name.as_str()), ("view_000", "front"));
         assert!((c[0].forward() - DVec3::NEG_Z).length() < 1e-15);
         assert!((c[0].intrinsics.fov_x_rad() - 40f64.to_radians()).abs() < 1e-15);
         let e = parse("0 0 2 0 0 0 0 1 0 40 0.01 100 32 16\n").unwrap_err();
         assert_eq!(e.line(), Some(1));
         assert!(e.to_string().contains("expected 15 numbers") && e.to_string().contains("found 14"), "{e}");
         let e = parse("\n0 0 2 0 0 0 0 1 0 40 0.01 100 32 16 7\n").unwrap_err();
-        assert!(e.to_string().starts_with("line 2: camera 0 \"vec_2\": unknown fov_axis 7"), "{e}");
+        assert!(e.to_string().starts_with("line 2: camera 0 \"view_000\": unknown fov_axis 7"), "{e}");
         let e = parse("0 0 2 0 0 0 0 0 1 40 0.01 100 32 16 0").unwrap_err();
         assert!(e.to_string().contains("parallel"), "{e}");
         assert_eq!(parse("0 0 2 0 0 0 0 1 0 nan 0.01 100 32 16 0").unwrap_err().kind(), ErrorKind::NonFinite);

@@ -25,6 +25,8 @@ fn read(format: Format, path: &Path, size: (u32, u32)) -> Vec<Camera> {
 }
 
 fn check(a: &Camera, b: &Camera, scale: f64, what: &str) {
+    // Names survive every format (ids, file_path stems, trailing comments).
+    assert_eq!(a.name, b.name, "{what}");
     let (ma, mb) = (a.world_from_camera, b.world_from_camera);
     for c in 0..3 {
         let d = (ma.col(c) - mb.col(c)).truncate().abs().max_element();

@@ -14,6 +14,7 @@
 //!   .point(name) .vector(name) .transform(name) -> Option<DMat4>   // to_world etc.
 //! props::transform_chain(&elem) / transform_op / rotate / look_at / coordinate_system
 //! sensor::sensors(&doc) -> Result<Vec<Sensor>>; sensor::read_sensors(path, &overrides)
+//! sensor::cameras(&doc) -> Result<Vec<Camera>>          // cameras only, no element copies
 //! Sensor { camera: Camera, kind, to_world, x_fov_deg, film: Film, element }
 //! Film { kind, width, height, crop_offset, crop_size, element }   // other film props via element
 //! sensor::FovAxis, x_fov_deg, fov_along_axis_deg, MITSUBA_FROM_OPENGL_CAMERA
