@@ -2,27 +2,40 @@
 //! every pair of pose formats, end to end through files: read file A, write file B. Prints a
 //! table of seconds (rows: from, columns: to) and the per-format read and write times.
 //!
-//! Run with `cargo bench --bench convert`. Times are wall clock on whatever else the machine is
-//! doing; the poses are a seeded random sweep (`random` pattern), the same on every run.
+//! Run with `cargo bench --bench convert`. Each cell shows CPU seconds of this (single-threaded)
+//! process, from Linux's `/proc/self/schedstat`, which stays meaningful on a shared machine, and
+//! the wall-clock seconds after a slash. The poses are a seeded random sweep (`random` pattern),
+//! the same on every run.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// CPU time of this process's main thread in seconds (Linux), or NaN where unavailable.
+fn cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|t| t.parse::<f64>().ok()))
+        .map_or(f64::NAN, |ns| ns * 1e-9)
+}
+
+/// (CPU, wall) seconds of `f`.
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64, f64) {
+    let (c, t) = (cpu_seconds(), Instant::now());
+    let out = f();
+    (out, cpu_seconds() - c, t.elapsed().as_secs_f64())
+}
 
 use scene2nerf::converters::formats::{self, Format, ReadOptions};
 use scene2nerf::converters::sweep::{self, Pattern};
 use scene2nerf::converters::Camera;
 
-fn write(format: Format, cams: &[Camera], path: &Path) -> f64 {
-    let t = Instant::now();
+fn write(format: Format, cams: &[Camera], path: &Path) {
     let text = formats::write_string(format, cams, "images").expect("writable poses");
     std::fs::write(path, text).expect("writing the bench file");
-    t.elapsed().as_secs_f64()
 }
 
-fn read(format: Format, path: &Path, size: (u32, u32)) -> (Vec<Camera>, f64) {
-    let t = Instant::now();
-    let cams = formats::read(path, format, &ReadOptions { image_size: Some(size), ..Default::default() }).expect("readable");
-    (cams, t.elapsed().as_secs_f64())
+fn read(format: Format, path: &Path, size: (u32, u32)) -> Vec<Camera> {
+    formats::read(path, format, &ReadOptions { image_size: Some(size), ..Default::default() }).expect("readable")
 }
 
 fn main() {
@@ -32,32 +45,31 @@ fn main() {
     let dir = tempfile::tempdir().expect("temp dir");
     let file = |f: Format, tag: &str| -> PathBuf { dir.path().join(format!("{tag}_{}.{}", f.name(), f.extension())) };
 
-    println!("{n} poses, end to end through files (seconds; shared CPU, wall clock)\n");
-    let mut sizes = Vec::new();
+    println!("{n} poses, end to end through files: CPU s / wall s (single thread, shared machine)\n");
+    println!("{:<16} {:>15} {:>15} {:>9}", "format", "write", "read", "MB");
     for f in Format::ALL {
-        let secs = write(f, &cams, &file(f, "src"));
-        let (_, rsecs) = read(f, &file(f, "src"), (800, 600));
+        let ((), wc, ww) = timed(|| write(f, &cams, &file(f, "src")));
+        let (got, rc, rw) = timed(|| read(f, &file(f, "src"), (800, 600)));
+        assert_eq!(got.len(), n);
         let bytes = std::fs::metadata(file(f, "src")).map(|m| m.len()).unwrap_or(0);
-        sizes.push((f, secs, rsecs, bytes));
+        println!("{:<16} {:>15} {:>15} {:>9.1}", f.name(), format!("{wc:.2} / {ww:.2}"), format!("{rc:.2} / {rw:.2}"), bytes as f64 / 1e6);
     }
-    println!("{:<16} {:>9} {:>9} {:>10}", "format", "write s", "read s", "MB");
-    for (f, w, r, b) in &sizes {
-        println!("{:<16} {:>9.2} {:>9.2} {:>10.1}", f.name(), w, r, *b as f64 / 1e6);
-    }
-    println!("\nconvert A → B (read A + write B), seconds");
+    println!("\nconvert A → B (read file A, write file B): CPU s / wall s");
     print!("{:<16}", "from \\ to");
     for t in Format::ALL {
-        print!(" {:>14}", t.name());
+        print!(" {:>15}", t.name());
     }
     println!();
     for a in Format::ALL {
         print!("{:<16}", a.name());
         for b in Format::ALL {
-            let t = Instant::now();
-            let (got, _) = read(a, &file(a, "src"), (800, 600));
-            write(b, &got, &file(b, "dst"));
+            let (got, c, w) = timed(|| {
+                let got = read(a, &file(a, "src"), (800, 600));
+                write(b, &got, &file(b, "dst"));
+                got
+            });
             assert_eq!(got.len(), n);
-            print!(" {:>14.2}", t.elapsed().as_secs_f64());
+            print!(" {:>15}", format!("{c:.2} / {w:.2}"));
         }
         println!();
     }
