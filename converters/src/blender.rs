@@ -361,6 +361,29 @@ fn camera_record(c: &Value, name: &str) -> Result<CameraRecord> {
     Ok(CameraRecord { name: name.to_string(), matrix_world, params })
 }
 
+/// The blender JSON text of `cameras` (as [`to_json`], written directly: one camera is a few
+/// lines, and a million cameras write in seconds).
+pub fn to_string(cameras: &[Camera]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::with_capacity(64 + cameras.len() * 640);
+    s.push_str("{\n  \"cameras\": [");
+    for (i, c) in cameras.iter().enumerate() {
+        let p = CameraParams::from_intrinsics(&c.intrinsics, c.near_clip, c.far_clip);
+        s.push_str(if i > 0 { ",\n    {\"name\": " } else { "\n    {\"name\": " });
+        crate::json::push_str_literal(&mut s, &c.name);
+        s.push_str(",\n     \"matrix_world\": ");
+        crate::json::push_matrix(&mut s, &c.world_from_camera);
+        let _ = write!(
+            s,
+            ",\n     \"data\": {{\"type\": \"PERSP\", \"lens\": {}, \"sensor_width\": {}, \"sensor_height\": {}, \"sensor_fit\": \"{}\", \"shift_x\": {}, \"shift_y\": {}, \"clip_start\": {}, \"clip_end\": {}}},\n     \"render\": {{\"resolution_x\": {}, \"resolution_y\": {}, \"resolution_percentage\": {}, \"pixel_aspect_x\": {}, \"pixel_aspect_y\": {}}}}}",
+            p.lens_mm, p.sensor_width_mm, p.sensor_height_mm, p.sensor_fit.as_str(), p.shift_x, p.shift_y, p.clip_start, p.clip_end,
+            p.resolution_x, p.resolution_y, p.resolution_percentage, p.pixel_aspect_x, p.pixel_aspect_y
+        );
+    }
+    s.push_str("\n  ]\n}\n");
+    s
+}
+
 /// The blender JSON of `cameras` (the add-on's layout: name, matrix_world, data, render).
 pub fn to_json(cameras: &[Camera], objects: &[Object]) -> Value {
     let cams: Vec<Value> = cameras
@@ -541,6 +564,18 @@ mod tests {
         assert!(e.to_string().contains("camera 0 \"c\": unknown sensor_fit \"DIAGONAL\""), "{e}");
         let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#, r#"{"resolution_x": 4, "resolution_y": 4}"#, "[[0,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]").unwrap().camera().unwrap_err();
         assert!(e.to_string().contains("singular"), "{e}");
+    }
+
+    #[test]
+    fn direct_text_equals_the_json_value() {
+        let k = Intrinsics { width: 64, height: 48, fl_x: 50.5, fl_y: 60.25, cx: 30.0, cy: 20.0 };
+        let m = DMat4::from_rotation_z(0.3) * DMat4::from_translation(DVec3::new(1e-7, -3.0, 1e5));
+        let cams = vec![
+            Camera { name: "a \"quoted\"".into(), world_from_camera: m, intrinsics: k, near_clip: 0.1, far_clip: 100.0 },
+            Camera { name: "b".into(), world_from_camera: DMat4::IDENTITY, intrinsics: k, near_clip: 1e-6, far_clip: 1e9 },
+        ];
+        // Same records (numbers compare as f64: the direct text writes 100 where serde writes 100.0).
+        assert_eq!(parse(&to_string(&cams)).unwrap(), parse(&to_json(&cams, &[]).to_string()).unwrap());
     }
 
     #[test]

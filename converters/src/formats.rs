@@ -147,7 +147,7 @@ pub fn read(path: &Path, format: Format, opts: &ReadOptions) -> Result<Vec<Camer
 /// [`mitsuba::write::scene_from_template`]). `folder` names the images of NeRF frames.
 pub fn write_string(format: Format, cameras: &[Camera], folder: &str) -> Result<String> {
     match format {
-        Format::Blender => Ok(pretty(&blender::to_json(cameras, &[]))),
+        Format::Blender => Ok(blender::to_string(cameras)),
         Format::MitsubaXml => mitsuba::write::sensors_scene(cameras),
         Format::MitsubaVec => vec::to_string(cameras),
         f => Ok(pretty(&nerf::to_json(f.flavor().expect("a NeRF format"), cameras, folder)?)),

@@ -61,6 +61,23 @@ fn write_value(v: &Value, depth: usize, out: &mut String) {
     }
 }
 
+/// Appends a JSON string literal.
+pub fn push_str_literal(out: &mut String, s: &str) {
+    out.push_str(&serde_json::to_string(s).expect("strings serialise"));
+}
+
+/// Appends a row-major 4×4 matrix as four inline rows (`[[..], [..], [..], [..]]`). Rust's
+/// `{}` prints the shortest text that reads back as the same f64, never an exponent, so it
+/// is valid JSON for the finite values poses hold.
+pub fn push_matrix(out: &mut String, m: &glam::DMat4) {
+    out.push('[');
+    for r in 0..4 {
+        let row = m.row(r);
+        let _ = write!(out, "{}[{}, {}, {}, {}]", if r > 0 { ", " } else { "" }, row.x, row.y, row.z, row.w);
+    }
+    out.push(']');
+}
+
 fn indent(depth: usize, out: &mut String) {
     for _ in 0..depth {
         out.push_str("  ");
