@@ -52,7 +52,52 @@ fn read(path: &Path) -> Result<Parsed> {
     if !path.is_file() {
         bail!("{}: no such OBJ file", path.display());
     }
-    tobj::load_obj(path, &options()).map_err(|e| anyhow!("{}: invalid OBJ ({e})", path.display()))
+    tobj::load_obj(path, &options()).map_err(|e| match locate_error(path) {
+        Some(place) => anyhow!("{}:{place} (invalid OBJ: {e})", path.display()),
+        None => anyhow!("{}: invalid OBJ ({e})", path.display()),
+    })
+}
+
+/// tobj's errors carry no line: find the first line of `v`/`vt`/`vn`/`f` data that does not
+/// parse, or a face corner that refers to a missing vertex, as `"LINE: what"`.
+fn locate_error(path: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut vertices = 0i64;
+    for (index, line) in text.lines().enumerate() {
+        let mut words = line.split_whitespace();
+        let (Some(tag), rest) = (words.next(), words) else { continue };
+        let fields: Vec<&str> = rest.collect();
+        let line_number = index + 1;
+        match tag {
+            "v" | "vn" | "vt" => {
+                let needed = if tag == "vt" { 1 } else { 3 };
+                if fields.len() < needed {
+                    return Some(format!("{line_number}: `{tag}` needs {needed} numbers: {line:?}"));
+                }
+                if let Some(bad) = fields.iter().find(|w| w.parse::<f32>().map_or(true, |v| !v.is_finite())) {
+                    return Some(format!("{line_number}: {bad:?} is not a finite number"));
+                }
+                vertices += (tag == "v") as i64;
+            }
+            "f" => {
+                for corner in &fields {
+                    let position = corner.split('/').next().unwrap_or("");
+                    let Ok(i) = position.parse::<i64>() else {
+                        return Some(format!("{line_number}: face corner {corner:?} is not a vertex index"));
+                    };
+                    // OBJ indices are 1-based, negative ones count back from the last vertex.
+                    let resolved = if i < 0 { vertices + i + 1 } else { i };
+                    if resolved < 1 || resolved > vertices {
+                        return Some(format!(
+                            "{line_number}: face corner {corner:?} refers to a missing vertex ({vertices} so far)"
+                        ));
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 /// One mesh with every object of the file merged (Mitsuba's `obj` shape); materials are ignored,

@@ -141,7 +141,10 @@ fn bad_files_name_the_file() {
     let bad_obj = dir.path().join("bad.obj");
     std::fs::write(&bad_obj, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n").unwrap();
     let m = message(&bad_obj);
-    assert!(m.contains("bad.obj"), "{m}");
+    assert!(m.contains("bad.obj:4") && m.contains("missing vertex"), "{m}");
+    std::fs::write(&bad_obj, "v 0 0 0\nv 1 zero 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let m = message(&bad_obj);
+    assert!(m.contains("bad.obj:2") && m.contains("\"zero\""), "{m}");
     let bad_glb = dir.path().join("bad.glb");
     std::fs::write(&bad_glb, "glTF but not really").unwrap();
     let m = message(&bad_glb);
