@@ -45,7 +45,7 @@ pub const PALETTE: [[u8; 3]; 6] =
 
 const MARGIN_LEFT: i64 = 72;
 const MARGIN_RIGHT: i64 = 16;
-const MARGIN_TOP: i64 = 28;
+const MARGIN_TOP: i64 = 40;
 const MARGIN_BOTTOM: i64 = 44;
 
 impl LineChart {
@@ -94,7 +94,7 @@ impl LineChart {
         canvas.text(frame.0, 8, &self.title, [0, 0, 0]);
         let xl = &self.x_label;
         canvas.text((frame.0 + frame.2) / 2 - 4 * xl.len() as i64, height as i64 - 16, xl, [0, 0, 0]);
-        canvas.text(4, frame.1 - 12, &self.y_label, [0, 0, 0]);
+        canvas.text(4, 24, &self.y_label, [0, 0, 0]);
         let entries: Vec<(&str, [u8; 3])> = self
             .series
             .iter()

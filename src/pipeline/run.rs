@@ -29,12 +29,14 @@ use serde_json::{json, Value};
 
 use super::input::{self, Input};
 use super::report::{ComponentRow, Report, SeparationRow, StageTiming};
-use super::stage::{fingerprint_value, Stages};
+use super::figures;
+use super::stage::{fingerprint_files, Stages};
 use crate::converters::nerf::{self as nerf_format, Flavor};
 use crate::converters::sweep::{self, Pattern};
 use crate::converters::Camera;
 use crate::io::{self, Image};
 use crate::render::{self, Depth, RenderOptions};
+use crate::nerf;
 use crate::scene;
 use crate::transient::batch::{separate_render, SeparateOptions};
 use crate::transient::separation::Method;
@@ -219,25 +221,134 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     timings.push(timing(&outcome));
     let datasets_key = outcome.record.fingerprint.clone();
 
-    let mut report = Report {
+    // 5–6. One radiance field per component, trained on the even views and evaluated on the
+    // odd ones.
+    let mut components = Vec::new();
+    let mut logs = Vec::new();
+    for component in COMPONENTS {
+        let dataset_dir = datasets_dir.join(component);
+        let model_path = out.join("models").join(format!("{component}.model"));
+        let key = json!({"datasets": datasets_key, "steps": preset.train_steps, "seed": options.seed});
+        let outcome = stages.run(&format!("train-{component}"), key, || {
+            let data = nerf::dataset::load(&dataset_dir.join("transforms_train.json"), [0.0; 3], None)?;
+            let model_config = nerf::model::ModelConfig::for_dataset(&data, [0.0; 3]);
+            let config = nerf::trainer::TrainConfig {
+                steps: Some(preset.train_steps),
+                seed: options.seed,
+                ..nerf::trainer::TrainConfig::default()
+            };
+            let summary = nerf::trainer::train(&data, &model_path, model_config, config, options.progress)?;
+            Ok(json!({"steps": summary.state.step, "seconds": summary.state.seconds}))
+        })?;
+        timings.push(timing(&outcome));
+        let trained = outcome.record.summary.clone();
+        commands.push(format!(
+            "scene2nerf train {} -o {} --steps {} --seed {}",
+            dataset_dir.join("transforms_train.json").display(), model_path.display(), preset.train_steps, options.seed
+        ));
+        logs.push((component, nerf::trainer::log_path(&model_path)));
+
+        let eval_dir = out.join("eval").join(component);
+        let key = json!({"model": outcome.record.fingerprint});
+        let outcome = stages.run(&format!("eval-{component}"), key, || {
+            let m = nerf::evaluate::evaluate(&model_path, &dataset_dir.join("transforms_test.json"), &eval_dir, 1, false)?;
+            Ok(json!({"psnr": m.mean_psnr, "ssim": m.mean_ssim, "views": m.views.len()}))
+        })?;
+        timings.push(timing(&outcome));
+        commands.push(format!(
+            "scene2nerf eval {} {} -o {}",
+            model_path.display(), dataset_dir.join("transforms_test.json").display(), eval_dir.display()
+        ));
+        let e = &outcome.record.summary;
+        components.push(ComponentRow {
+            component: component.to_string(),
+            psnr: e["psnr"].as_f64().unwrap_or(f64::NAN),
+            ssim: e["ssim"].as_f64().unwrap_or(f64::NAN),
+            test_views: e["views"].as_u64().unwrap_or(0) as usize,
+            train_seconds: trained["seconds"].as_f64().unwrap_or(f64::NAN),
+            train_steps: trained["steps"].as_u64().unwrap_or(0),
+        });
+    }
+
+    // 7. A mesh from the direct field's density.
+    let mesh_path = out.join("mesh_direct.ply");
+    let direct_model = out.join("models").join("direct.model");
+    let key = json!({"model": fingerprint_files(&[direct_model.clone()])?, "resolution": preset.mesh_resolution});
+    let outcome = stages.run("mesh", key, || {
+        let (model, _) = nerf::checkpoint::load(&direct_model)?;
+        let threshold = nerf::mesh::default_threshold(&model);
+        let resolution = preset.mesh_resolution as usize;
+        let density = nerf::mesh::sample_density(&model, resolution);
+        let scene_box = model.config.scene;
+        let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(u));
+        nerf::mesh::write(&mesh_path, &mesh)?;
+        Ok(json!({"vertices": mesh.vertices.len(), "triangles": mesh.triangles.len(), "threshold": threshold}))
+    })?;
+    timings.push(timing(&outcome));
+    commands.push(format!("scene2nerf mesh {} -o {} --resolution {}", direct_model.display(), mesh_path.display(), preset.mesh_resolution));
+
+    // 8. The report.
+    let report_started = Instant::now();
+    let mut figures = Vec::new();
+    let count = cameras.len();
+    let window = (render_summary["start_opl"].as_f64(), render_summary["bin_width_opl"].as_f64());
+    if let (Some(start), Some(width)) = window {
+        // A test view (odd index), as the report is about held-out views.
+        let view_dir = render_dir.join(render::view_dir_name(1.min(count - 1), count));
+        let (before, after) = match options.method {
+            Method::PeakWindow { after, before } => (before, after),
+            _ => (0, 5),
+        };
+        figures.push(figures::histogram_figure(&view_dir, start, width, before, after)?);
+    }
+    let error_csv = render_dir.join("error_vs_time.csv");
+    if error_csv.exists() {
+        figures.push(figures::render_error_figure(&error_csv)?);
+    }
+    let log_refs: Vec<(&str, &Path)> = logs.iter().map(|(c, p)| (*c, p.as_path())).collect();
+    figures.push(figures::psnr_figure(&log_refs)?);
+    for component in COMPONENTS {
+        let dataset = datasets_dir.join(component);
+        let white = read_white_level(&dataset.join("transforms_test.json"))?;
+        let test: Vec<usize> = (1..count).step_by(2).collect();
+        let picks = [0, test.len() / 3, 2 * test.len() / 3];
+        let mut seen = Vec::new();
+        for &p in &picks {
+            let Some(&i) = test.get(p) else { continue };
+            if seen.contains(&i) {
+                continue;
+            }
+            seen.push(i);
+            let name = nerf_format::frame_name(&cameras[i].name);
+            let truth = io::read_exr(&dataset.join("test").join(format!("{name}.exr")))?;
+            let nerf_image = io::read_exr(&out.join("eval").join(component).join(format!("{name}.exr")))?;
+            figures.push(figures::comparison_figure(component, &name, &truth, &nerf_image, white, format!("figures/{component}_{name}.png")));
+        }
+    }
+    timings.push(StageTiming { name: "report".into(), seconds: report_started.elapsed().as_secs_f64(), skipped: false });
+
+    let report = Report {
         scene: input.label.clone(),
         preset: preset.name.clone(),
-        views: cameras.len(),
+        views: count,
         width: preset.width,
         height: preset.height,
         spp: preset.spp,
-        components: Vec::new(),
+        components,
         separation,
-        stages: Vec::new(),
-        total_seconds: 0.0,
+        stages: timings,
+        total_seconds: started.elapsed().as_secs_f64(),
         commands,
-        figures: Vec::new(),
+        figures,
     };
-    let _ = (&datasets_key, &render_summary);
-    report.stages = timings;
-    report.total_seconds = started.elapsed().as_secs_f64();
     report.write(out)?;
     Ok(report)
+}
+
+fn read_white_level(transforms: &Path) -> Result<f32> {
+    let text = std::fs::read_to_string(transforms).with_context(|| format!("reading {}", transforms.display()))?;
+    let json: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", transforms.display()))?;
+    json["white_level"].as_f64().map(|w| w as f32).with_context(|| format!("{}: no white_level", transforms.display()))
 }
 
 fn log(line: String) {
@@ -346,6 +457,5 @@ fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, dir: 
         json["component"] = json!(component);
         io::write_json_atomic(&dir.join(format!("transforms_{split}.json")), &json)?;
     }
-    let _ = fingerprint_value;
     Ok(white)
 }
