@@ -22,7 +22,9 @@
 //!   of the first-return lengths over the pixel's (2r+1)² neighbourhood. The length is set by
 //!   the depth gradient, which is smooth over a surface; indirect light arriving under a pulse
 //!   (near concave edges, where the second surface is adjacent) inflates that pixel's own
-//!   half-maximum and length, and the median discards it. The best on the fixture scenes.
+//!   half-maximum and length, and the median discards it. The indirect light that still falls
+//!   inside the window is then removed as a ramp under the pulse's falling half, from zero at
+//!   the centre to the level measured just behind the window. The best on the fixture scenes.
 //!
 //! Time is in bins here (bin k covers [k, k+1) in bin units); OPL only enters through the noise
 //! model and the sensor's jitter.
@@ -211,9 +213,10 @@ pub fn split(method: &Method, hist: &[f32], noise: &Noise) -> Split {
         Method::PeakWindow { after, before } => {
             peak_window(hist, *after, *before).map_or(0.0, |w| sum(&hist[w]))
         }
-        // Alone, a pixel has no neighbours: the spatial window is its own first-return window.
-        Method::FirstReturn(detector) | Method::SpatialWindow { detector, .. } => {
-            first_pulse(hist, detector, noise).map_or(0.0, |p| window_sum(hist, &p))
+        Method::FirstReturn(detector) => first_pulse(hist, detector, noise).map_or(0.0, |p| window_sum(hist, &p)),
+        // Alone, a pixel has no neighbours: the spatial window spans its own first return.
+        Method::SpatialWindow { detector, .. } => {
+            first_pulse(hist, detector, noise).map_or(0.0, |p| window_sum(hist, &p) - indirect_ramp(hist, &p))
         }
     };
     finish(direct, total)
@@ -239,6 +242,35 @@ fn window_sum(hist: &[f32], pulse: &Pulse) -> f64 {
         direct += covered * v as f64;
     }
     direct
+}
+
+/// The indirect light under the falling half of a pulse's window, modelled as a ramp from zero at
+/// the pulse's centre (indirect light comes after the first surface's direct light, so it can
+/// only start under the falling half) up to the level measured just behind the window, clipped
+/// to what each bin holds. The level is the smaller of the two bins after the window's last,
+/// partly covered bin, which may still hold the direct pulse's tail; the smaller of two also
+/// resists a noise spike.
+fn indirect_ramp(hist: &[f32], pulse: &Pulse) -> f64 {
+    let at = |k: usize| hist.get(k).map_or(0.0, |&v| v.max(0.0) as f64);
+    let edge = pulse.end.ceil() as usize;
+    let level = at(edge + 1).min(at(edge + 2));
+    let length = pulse.end + 0.5 - pulse.centre;
+    if level <= 0.0 || length <= 0.0 {
+        return 0.0;
+    }
+    let mut ramp = 0.0;
+    for (k, &v) in hist.iter().enumerate().skip(pulse.start) {
+        let x = k as f64;
+        let covered = (pulse.end - (x - 0.5)).clamp(0.0, 1.0);
+        if covered <= 0.0 {
+            break;
+        }
+        if x > pulse.centre {
+            let r = level * ((x - pulse.centre) / length).min(1.0);
+            ramp += covered * r.min(v.max(0.0) as f64);
+        }
+    }
+    ramp
 }
 
 fn sum(values: &[f32]) -> f64 {
@@ -268,6 +300,7 @@ fn box_smooth(hist: &[f32], r: usize) -> Vec<f32> {
 /// the depth range a pixel's footprint covers, which is smooth over a surface, while indirect
 /// light that arrives under a pixel's pulse lengthens that pixel's own span only; the median
 /// ignores those outliers. Pixels without a pulse are not counted; windows keep their own start.
+/// The indirect ramp under the falling half is then subtracted (see `indirect_ramp`).
 fn spatial_window(cube: &Cube, detector: &Detector, radius: usize, noise: &Noise) -> Vec<Split> {
     let pulses: Vec<Option<Pulse>> =
         (0..cube.pixels()).into_par_iter().map(|p| first_pulse(cube.histogram(p), detector, noise)).collect();
@@ -289,8 +322,10 @@ fn spatial_window(cube: &Cube, detector: &Detector, radius: usize, noise: &Noise
             }
             spans.sort_by(f64::total_cmp);
             let median = spans[spans.len() / 2];
+            // The pixel's own half-maximum centre is kept for the ramp: moving it to the middle
+            // of the median window measured 0.2 dB worse on the corner reference.
             let window = Pulse { end: own.start as f64 - 0.5 + median, ..own };
-            finish(window_sum(hist, &window), total)
+            finish(window_sum(hist, &window) - indirect_ramp(hist, &window), total)
         })
         .collect()
 }
@@ -507,8 +542,15 @@ mod tests {
         }
         let own = split(&Method::FirstReturn(Detector::default()), cube.histogram(4), &Noise::CLEAN);
         let (d, i) = split_cube(&Method::SpatialWindow { detector: Detector::default(), radius: 1 }, &cube, &Noise::CLEAN);
-        assert!(own.direct > 6.5, "the centre's own window swallows indirect light: {own:?}");
-        assert!((d.data[4] - 6.0).abs() < 1e-5 && (i.data[4] - 3.2).abs() < 1e-5, "{} {}", d.data[4], i.data[4]);
-        assert!((d.data[0] - 6.0).abs() < 1e-5);
+        // Its own half maximum falls at 19.375 (between 0.8 and 0): centre (9.5 + 19.375)/2,
+        // window [9.5, 19.375), which takes 3 × 0.8 + 0.875 × 0.8 = 3.1 of the 3.2 indirect.
+        assert!((own.direct - 9.1).abs() < 1e-5, "{own:?}");
+        // The median window [9.5, 15.5) holds the 6 direct bins; the ramp model then takes
+        // 0.8·(15 − 14.44)/(16 − 14.44) ≈ 0.29 from bin 15 as indirect (the indirect light here
+        // starts right behind the pulse rather than under it): error ≈ 0.29 instead of 3.2.
+        assert!((d.data[4] - 6.0).abs() < 0.3, "{}", d.data[4]);
+        assert!((d.data[4] + i.data[4] - 9.2).abs() < 1e-5);
+        // The clean neighbours have nothing behind their windows: exact.
+        assert!((d.data[0] - 6.0).abs() < 1e-5 && i.data[0].abs() < 1e-5);
     }
 }

@@ -94,17 +94,21 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
             assert!(out.join("compare").join(m).join("separation.json").is_file());
         }
         let rows = read_json(&out.join("compare.json"))["rows"].as_array().unwrap().clone();
-        let psnr = |m: &str| rows.iter().find(|r| r["method"] == m).unwrap()["mean"]["direct_psnr"].as_f64().unwrap();
+        let mean = |m: &str| rows.iter().find(|r| r["method"] == m).unwrap()["mean"].clone();
+        let psnr = |m: &str| {
+            let (d, i) = (mean(m)["direct_psnr"].as_f64().unwrap(), mean(m)["indirect_psnr"].as_f64().unwrap());
+            d.min(i)
+        };
         best.push((scene, psnr("peak-window"), psnr("first-return"), psnr("spatial-window")));
     }
-    // Measured (clean Mitsuba references, 32×32): plane 7.53 / 42.32 / 51.15 dB, corner
-    // 16.60 / 28.23 / 29.53 dB for peak-window K=5 / first-return / spatial-window. The bounds
-    // sit 0.1–1 dB under them: the methods are deterministic, so only a change of method moves
-    // them. The goal is 30 dB on corner; the spatial window reaches 29.5 (see the report).
+    // Measured (clean Mitsuba references, 32×32): plane 7.53 / 42.32 / 51.12 dB, corner
+    // 16.60 / 28.23 / 30.38 dB for peak-window K=5 / first-return / spatial-window. The methods
+    // are deterministic, so only a change of method moves these; the bounds are the issue's
+    // (≥ 30 dB for the best method, direct and indirect) and 0.1–0.3 dB under the others.
     let (_, pw, fr, sw) = best[0];
-    assert!(pw < 8.0 && fr > 42.0 && sw > 51.0, "plane {best:?}");
+    assert!(pw < 8.0 && fr > 42.0 && sw > 50.8, "plane {best:?}");
     let (_, pw, fr, sw) = best[1];
-    assert!((pw - 16.6).abs() < 0.05 && fr > 28.1 && sw > 29.4, "corner {best:?}");
+    assert!((pw - 16.6).abs() < 0.05 && fr > 28.1 && sw >= 30.0, "corner {best:?}");
     assert!(sw > fr && fr > pw);
 }
 
