@@ -46,7 +46,7 @@ pub struct Args {
     #[arg(long, default_value_t = Detector::default().prominence)]
     pub prominence: f64,
     /// first-return/spatial-window: half-width in bins of the box filter used for detection
-    /// [default: 0 for clean renders, 1 for SPAD output].
+    /// [default: 0 for clean renders; for SPAD output the jitter's σ in bins, at least 1].
     #[arg(long)]
     pub smooth_bins: Option<usize>,
     /// spatial-window: neighbourhood radius in pixels ((2r+1)² pixels).
@@ -63,7 +63,8 @@ pub struct Args {
     pub quiet: bool,
 }
 
-fn detector(args: &Args, spad: bool) -> Result<Detector> {
+/// `sensor_sigma_bins`: the SPAD's timing jitter σ in bins, None for a clean render.
+fn detector(args: &Args, sensor_sigma_bins: Option<f64>) -> Result<Detector> {
     ensure!(args.threshold_sigmas.is_finite() && args.threshold_sigmas >= 0.0, "--threshold-sigmas must be ≥ 0");
     ensure!(
         args.relative_threshold.is_finite() && (0.0..1.0).contains(&args.relative_threshold),
@@ -74,13 +75,16 @@ fn detector(args: &Args, spad: bool) -> Result<Detector> {
         threshold_sigmas: args.threshold_sigmas,
         relative_threshold: args.relative_threshold,
         prominence: args.prominence,
-        smooth_bins: args.smooth_bins.unwrap_or(if spad { 1 } else { 0 }),
+        // Noise is averaged over about one jitter σ, the width below which the pulse's shape is
+        // already blurred; a clean render is not smoothed at all.
+        smooth_bins: args.smooth_bins.unwrap_or_else(|| sensor_sigma_bins.map_or(0, |s| (s.round() as usize).max(1))),
     })
 }
 
 pub fn run(args: Args) -> Result<()> {
     let render = scene2nerf::transient::layout::RenderDir::open(&args.render_dir)?;
-    let detector = detector(&args, render.sensor.is_some())?;
+    let sigma_bins = render.sensor.map(|s| s.jitter_opl / render.bin_width_opl);
+    let detector = detector(&args, sigma_bins)?;
     let all = [
         Method::PeakWindow { after: args.after, before: args.before },
         Method::FirstReturn(detector),

@@ -92,6 +92,16 @@ fn pile_up_with_coates_separates_and_bad_options_are_refused() {
         assert!(err.contains(want), "{args:?}: {err}");
         assert!(!out.exists(), "{args:?}: partial output");
     }
+    // A near-zero budget: almost every bin is empty; separation still gives finite images.
+    let faint = tmp.path().join("faint");
+    run_ok(scene2nerf(tmp.path()).args(["spad", "-q", "--photons", "0.001", "--dark-rate", "10"]).arg(&render).arg("-o").arg(&faint));
+    let out = tmp.path().join("faint_sep");
+    run_ok(scene2nerf(tmp.path()).args(["separate", "-q", "--compare"]).arg(&faint).arg("-o").arg(&out));
+    for m in ["peak-window", "first-return", "spatial-window"] {
+        let d = io::read_exr(&out.join("compare").join(m).join("view_0000/direct.exr")).unwrap();
+        assert!(d.data.iter().all(|v| v.is_finite()), "{m}");
+    }
+
     // SPAD output is not simulated twice.
     let err = run_err(scene2nerf(tmp.path()).arg("spad").arg(&noisy).arg("-o").arg(tmp.path().join("twice")));
     assert!(err.contains("already SPAD output"), "{err}");
