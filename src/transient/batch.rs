@@ -166,6 +166,11 @@ fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 /// when `verbose`.
 pub fn separate_render(input: &Path, out: &Path, options: &SeparateOptions, verbose: bool) -> Result<SeparationReport> {
     let render = RenderDir::open(input)?;
+    ensure!(
+        fs::canonicalize(input).ok() != fs::canonicalize(out).ok(),
+        "the output folder must differ from the render folder {} (separate would overwrite its view.json files)",
+        input.display()
+    );
     render.check_views()?;
     let (noise, sensor) = input_transform(&render, options.coates)?;
     let exact = read_exact(&render)?;

@@ -461,7 +461,8 @@ mod tests {
     #[test]
     fn negative_radiance_is_refused_with_its_pixel() {
         let mut cube = Cube::zeros(2, 3, 4);
-        cube.data[(1 * 3 + 2) * 4 + 1] = -0.5;
+        // Pixel (row 1, col 2) of a 3-wide image is pixel 3 + 2; its bin 1.
+        cube.data[(3 + 2) * 4 + 1] = -0.5;
         let err = check_non_negative(&cube).unwrap_err().to_string();
         assert!(err.contains("row 1, col 2") && err.contains("bin 1"), "{err}");
     }

@@ -179,6 +179,11 @@ fn bad_input_fails_clearly_and_writes_nothing() {
     let err = run_err(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out));
     assert!(err.contains("incomplete"), "{err}");
 
+    // Writing into the render folder itself would overwrite the renderer's view.json files.
+    let render = mitsuba_render(tmp.path(), "plane", 1, true);
+    let err = run_err(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&render));
+    assert!(err.contains("must differ"), "{err}");
+
     // --coates on a clean render.
     let render = mitsuba_render(tmp.path(), "corner", 1, false);
     let err = run_err(scene2nerf(tmp.path()).args(["separate", "--coates"]).arg(&render).arg("-o").arg(&out));
