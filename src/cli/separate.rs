@@ -58,6 +58,10 @@ pub struct Args {
     /// Run every method into OUT_DIR/compare/<method>/, print a table, write OUT_DIR/compare.json.
     #[arg(long)]
     pub compare: bool,
+    /// Separate the views whose render is complete and skip the others (listed in
+    /// separation.json), instead of failing on them: for a render still running.
+    #[arg(long)]
+    pub complete_only: bool,
     /// No per-view progress lines.
     #[arg(long, short)]
     pub quiet: bool,
@@ -91,7 +95,7 @@ pub fn run(args: Args) -> Result<()> {
         Method::SpatialWindow { detector, radius: args.radius },
     ];
     if args.compare {
-        let rows = batch::compare(&args.render_dir, &args.output, &all, args.coates, !args.quiet)?;
+        let rows = batch::compare(&args.render_dir, &args.output, &all, args.coates, args.complete_only, !args.quiet)?;
         print!("{}", batch::compare_table(&rows));
         return Ok(());
     }
@@ -100,7 +104,11 @@ pub fn run(args: Args) -> Result<()> {
         MethodName::FirstReturn => all[1],
         MethodName::SpatialWindow => all[2],
     };
-    let report = batch::separate_render(&args.render_dir, &args.output, &SeparateOptions { method, coates: args.coates }, !args.quiet)?;
+    let options = SeparateOptions { method, coates: args.coates };
+    let report = batch::separate_render(&args.render_dir, &args.output, &options, args.complete_only, !args.quiet)?;
+    if !report.views_incomplete.is_empty() {
+        eprintln!("skipped {} incomplete views: {}", report.views_incomplete.len(), report.views_incomplete.join(", "));
+    }
     let db = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2} dB"));
     println!(
         "{}: {} views, mean direct PSNR {}, indirect PSNR {}, {:.3} s; wrote {}",

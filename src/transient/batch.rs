@@ -76,6 +76,8 @@ pub struct SeparationReport {
     pub white_level: Option<f32>,
     pub white_level_definition: String,
     pub views: Vec<ViewResult>,
+    /// Views skipped because their render was not complete (`--complete-only`).
+    pub views_incomplete: Vec<String>,
     pub mean: Means,
     /// Seconds summed over views, including views done by an earlier run.
     pub seconds_total: f64,
@@ -163,9 +165,16 @@ fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 }
 
 /// Separates every view of `input` into `out` (see the module docs), printing one line a view
-/// when `verbose`.
-pub fn separate_render(input: &Path, out: &Path, options: &SeparateOptions, verbose: bool) -> Result<SeparationReport> {
-    let render = RenderDir::open(input)?;
+/// when `verbose`. An incomplete view is an error unless `complete_only`, which skips it.
+pub fn separate_render(
+    input: &Path,
+    out: &Path,
+    options: &SeparateOptions,
+    complete_only: bool,
+    verbose: bool,
+) -> Result<SeparationReport> {
+    let mut render = RenderDir::open(input)?;
+    let views_incomplete = if complete_only { render.drop_incomplete()? } else { Vec::new() };
     ensure!(
         fs::canonicalize(input).ok() != fs::canonicalize(out).ok(),
         "the output folder must differ from the render folder {} (separate would overwrite its view.json files)",
@@ -246,6 +255,7 @@ pub fn separate_render(input: &Path, out: &Path, options: &SeparateOptions, verb
             separation::WHITE_QUANTILE
         ),
         views: results,
+        views_incomplete,
         mean,
         seconds_total,
     };
@@ -264,11 +274,18 @@ pub struct CompareRow {
 
 /// Runs every method on the same renders (each into `out/compare/<method>/`, resumable) and
 /// writes `out/compare.json`.
-pub fn compare(input: &Path, out: &Path, methods: &[Method], coates: bool, verbose: bool) -> Result<Vec<CompareRow>> {
+pub fn compare(
+    input: &Path,
+    out: &Path,
+    methods: &[Method],
+    coates: bool,
+    complete_only: bool,
+    verbose: bool,
+) -> Result<Vec<CompareRow>> {
     let mut rows = Vec::new();
     for method in methods {
         let options = SeparateOptions { method: *method, coates };
-        let report = separate_render(input, &out.join("compare").join(method.name()), &options, verbose)?;
+        let report = separate_render(input, &out.join("compare").join(method.name()), &options, complete_only, verbose)?;
         rows.push(CompareRow { method: report.method, options, mean: report.mean, seconds_total: report.seconds_total });
     }
     io::write_json_atomic(&out.join("compare.json"), &json!({ "input": input, "rows": rows }))?;
@@ -306,6 +323,7 @@ pub struct SpadReport {
 }
 
 /// Turns the clean render `input` into SPAD output `out` with the same layout (see spad.rs).
+/// Every view must be complete: the photon budget is spread over all of them.
 pub fn spad_render(input: &Path, out: &Path, options: &SpadOptions, verbose: bool) -> Result<SpadReport> {
     let clock = Instant::now();
     let render = RenderDir::open(input)?;

@@ -87,7 +87,7 @@ impl RenderDir {
                 "views[{i}]: `dir` must be a folder inside the render folder, found {:?}",
                 parsed.dir
             );
-            let name = parsed.name.unwrap_or_else(|| parsed.dir.clone());
+            let name = parsed.name.filter(|n| !n.is_empty()).unwrap_or_else(|| parsed.dir.clone());
             views.push(View { index: parsed.index, name, dir: parsed.dir });
         }
         ensure!(!views.is_empty(), "`views` is empty: nothing to process");
@@ -111,6 +111,17 @@ impl RenderDir {
     /// (H, W, T) as render.json gives them.
     pub fn dims(&self) -> (usize, usize, usize) {
         (self.height, self.width, self.temporal_bins)
+    }
+
+    /// Drops the views whose render is not complete yet (no view.json) and returns their names:
+    /// `separate --complete-only` processes the finished part of a render still running (as
+    /// slices on a cluster). Fails when no view is complete.
+    pub fn drop_incomplete(&mut self) -> Result<Vec<String>> {
+        let (done, pending): (Vec<View>, Vec<View>) =
+            self.views.drain(..).partition(|v| self.root.join(&v.dir).join("view.json").is_file());
+        ensure!(!done.is_empty(), "no view of {} is complete yet (none has a view.json)", self.root.display());
+        self.views = done;
+        Ok(pending.into_iter().map(|v| v.name).collect())
     }
 
     /// Checks, before any output is written, that every view is complete and that its

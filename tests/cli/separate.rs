@@ -134,6 +134,20 @@ fn views_are_resumed_and_redone_when_the_options_change() {
 }
 
 #[test]
+fn complete_only_separates_the_finished_part_of_a_running_render() {
+    let tmp = tempfile::tempdir().unwrap();
+    let render = mitsuba_render(tmp.path(), "corner", 3, true);
+    fs::remove_file(render.join("view_0001/view.json")).unwrap();
+    let out = tmp.path().join("sep");
+    run_ok(scene2nerf(tmp.path()).args(["separate", "-q", "--complete-only", "--method", "spatial-window"]).arg(&render).arg("-o").arg(&out));
+    let report = read_json(&out.join("separation.json"));
+    assert_eq!(report["views_incomplete"], json!(["view_0001"]));
+    assert_eq!(report["views"].as_array().unwrap().len(), 2);
+    assert!(!out.join("view_0001").exists());
+    assert!(out.join("view_0002/direct.exr").is_file());
+}
+
+#[test]
 fn without_the_exact_split_there_are_images_but_no_metrics() {
     let tmp = tempfile::tempdir().unwrap();
     let render = mitsuba_render(tmp.path(), "plane", 1, false);
@@ -178,6 +192,9 @@ fn bad_input_fails_clearly_and_writes_nothing() {
     fs::remove_file(render.join("view_0000/view.json")).unwrap();
     let err = run_err(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out));
     assert!(err.contains("incomplete"), "{err}");
+    let err = run_err(scene2nerf(tmp.path()).args(["separate", "--complete-only"]).arg(&render).arg("-o").arg(&out));
+    assert!(err.contains("no view") && err.contains("complete"), "{err}");
+    assert!(!out.exists());
 
     // Writing into the render folder itself would overwrite the renderer's view.json files.
     let render = mitsuba_render(tmp.path(), "plane", 1, true);
