@@ -553,4 +553,44 @@ mod tests {
         // The clean neighbours have nothing behind their windows: exact.
         assert!((d.data[0] - 6.0).abs() < 1e-5 && i.data[0].abs() < 1e-5);
     }
+
+    /// The paper's window, written as plainly as possible: the reference the fast one is checked
+    /// against.
+    fn peak_window_reference(hist: &[f32], after: usize, before: usize) -> Option<Range<usize>> {
+        let max = hist.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        if !(max > 0.0) {
+            return None;
+        }
+        let peak = hist.iter().position(|&v| v == max).unwrap();
+        let first = if peak >= before { peak - before } else { 0 };
+        let last = std::cmp::min(peak + after, hist.len() - 1);
+        Some(first..last + 1)
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn peak_window_matches_its_reference(
+            hist in proptest::collection::vec(proptest::prop_oneof![proptest::strategy::Just(0.0f32), 0.0f32..4.0, proptest::strategy::Just(2.0f32)], 1..60),
+            after in 0usize..80,
+            before in 0usize..10,
+        ) {
+            proptest::prop_assert_eq!(peak_window(&hist, after, before), peak_window_reference(&hist, after, before));
+        }
+
+        #[test]
+        fn every_method_conserves_the_total(
+            hist in proptest::collection::vec(0.0f32..10.0, 1..120),
+            noisy in proptest::bool::ANY,
+        ) {
+            let total: f64 = hist.iter().map(|&v| v as f64).sum();
+            let noise = if noisy { Noise { counts_per_unit: 50.0, background_counts: 2.0 } } else { Noise::CLEAN };
+            for m in all_methods() {
+                let s = split(&m, &hist, &noise);
+                proptest::prop_assert!(s.direct.is_finite() && s.indirect.is_finite());
+                proptest::prop_assert!((s.direct + s.indirect - total).abs() <= 1e-9 * total.max(1.0));
+                // Direct light is a part of what was measured.
+                proptest::prop_assert!(s.direct >= -1e-9 && s.direct <= total + 1e-9, "{} {s:?} of {total}", m.name());
+            }
+        }
+    }
 }
