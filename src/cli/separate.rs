@@ -17,7 +17,8 @@ pub enum MethodName {
     PeakWindow,
     /// First return above a noise-aware threshold, window mirrored about the half-maximum centre.
     FirstReturn,
-    /// The first-return window with the neighbourhood's median length (the best).
+    /// The first-return window with the neighbourhood's median length, minus the indirect ramp
+    /// under its falling half (the best).
     SpatialWindow,
 }
 
