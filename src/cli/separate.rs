@@ -17,7 +17,8 @@ pub enum MethodName {
     PeakWindow,
     /// First return above a noise-aware threshold, window mirrored about the half-maximum centre.
     FirstReturn,
-    /// The first-return window with the neighbourhood's median length (the best).
+    /// The first-return window with the neighbourhood's median length, minus the indirect ramp
+    /// under its falling half (the best).
     SpatialWindow,
 }
 
@@ -46,7 +47,7 @@ pub struct Args {
     #[arg(long, default_value_t = Detector::default().prominence)]
     pub prominence: f64,
     /// first-return/spatial-window: half-width in bins of the box filter used for detection
-    /// [default: 0 for clean renders, 1 for SPAD output].
+    /// [default: 0 for clean renders; for SPAD output the jitter's σ in bins, at least 1].
     #[arg(long)]
     pub smooth_bins: Option<usize>,
     /// spatial-window: neighbourhood radius in pixels ((2r+1)² pixels).
@@ -58,12 +59,17 @@ pub struct Args {
     /// Run every method into OUT_DIR/compare/<method>/, print a table, write OUT_DIR/compare.json.
     #[arg(long)]
     pub compare: bool,
+    /// Separate the views whose render is complete and skip the others (listed in
+    /// separation.json), instead of failing on them: for a render still running.
+    #[arg(long)]
+    pub complete_only: bool,
     /// No per-view progress lines.
     #[arg(long, short)]
     pub quiet: bool,
 }
 
-fn detector(args: &Args, spad: bool) -> Result<Detector> {
+/// `sensor_sigma_bins`: the SPAD's timing jitter σ in bins, None for a clean render.
+fn detector(args: &Args, sensor_sigma_bins: Option<f64>) -> Result<Detector> {
     ensure!(args.threshold_sigmas.is_finite() && args.threshold_sigmas >= 0.0, "--threshold-sigmas must be ≥ 0");
     ensure!(
         args.relative_threshold.is_finite() && (0.0..1.0).contains(&args.relative_threshold),
@@ -74,20 +80,23 @@ fn detector(args: &Args, spad: bool) -> Result<Detector> {
         threshold_sigmas: args.threshold_sigmas,
         relative_threshold: args.relative_threshold,
         prominence: args.prominence,
-        smooth_bins: args.smooth_bins.unwrap_or(if spad { 1 } else { 0 }),
+        // Noise is averaged over about one jitter σ, the width below which the pulse's shape is
+        // already blurred; a clean render is not smoothed at all.
+        smooth_bins: args.smooth_bins.unwrap_or_else(|| sensor_sigma_bins.map_or(0, |s| (s.round() as usize).max(1))),
     })
 }
 
 pub fn run(args: Args) -> Result<()> {
     let render = scene2nerf::transient::layout::RenderDir::open(&args.render_dir)?;
-    let detector = detector(&args, render.sensor.is_some())?;
+    let sigma_bins = render.sensor.map(|s| s.jitter_opl / render.bin_width_opl);
+    let detector = detector(&args, sigma_bins)?;
     let all = [
         Method::PeakWindow { after: args.after, before: args.before },
         Method::FirstReturn(detector),
         Method::SpatialWindow { detector, radius: args.radius },
     ];
     if args.compare {
-        let rows = batch::compare(&args.render_dir, &args.output, &all, args.coates, !args.quiet)?;
+        let rows = batch::compare(&args.render_dir, &args.output, &all, args.coates, args.complete_only, !args.quiet)?;
         print!("{}", batch::compare_table(&rows));
         return Ok(());
     }
@@ -96,7 +105,11 @@ pub fn run(args: Args) -> Result<()> {
         MethodName::FirstReturn => all[1],
         MethodName::SpatialWindow => all[2],
     };
-    let report = batch::separate_render(&args.render_dir, &args.output, &SeparateOptions { method, coates: args.coates }, !args.quiet)?;
+    let options = SeparateOptions { method, coates: args.coates };
+    let report = batch::separate_render(&args.render_dir, &args.output, &options, args.complete_only, !args.quiet)?;
+    if !report.views_incomplete.is_empty() {
+        eprintln!("skipped {} incomplete views: {}", report.views_incomplete.len(), report.views_incomplete.join(", "));
+    }
     let db = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2} dB"));
     println!(
         "{}: {} views, mean direct PSNR {}, indirect PSNR {}, {:.3} s; wrote {}",
