@@ -91,3 +91,127 @@ fn scenes_load_as_in_real_mitsuba() {
         );
     }
 }
+
+/// Analytic shapes under rotations, non-uniform and mirroring scales and `flip_normals`, plus a
+/// flipped OBJ: rays cast by the real Mitsuba (`scene.ray_intersect`) and by brute force on our
+/// tessellation hit the same surfaces at the same distances with the same normal orientation —
+/// which is what decides a one-sided BSDF's front.
+const SHAPES_XML: &str = r#"<scene version="3.0.0">
+  <shape type="rectangle" id="rect">
+    <transform name="to_world"><scale x="0.8" y="0.5"/><rotate x="1" angle="-60"/><translate x="-2" y="0" z="0"/></transform>
+  </shape>
+  <shape type="rectangle" id="rect_flipped">
+    <boolean name="flip_normals" value="true"/>
+    <transform name="to_world"><scale value="0.6"/><rotate y="1" angle="30"/><translate x="2" y="0" z="0"/></transform>
+  </shape>
+  <shape type="cube" id="cube">
+    <transform name="to_world"><scale x="0.3" y="0.6" z="0.2"/><rotate z="1" angle="25"/><rotate x="1" angle="15"/><translate x="0" y="1.5" z="0"/></transform>
+  </shape>
+  <shape type="sphere" id="sphere"><point name="center" x="0" y="-1.5" z="0"/><float name="radius" value="0.7"/></shape>
+  <shape type="disk" id="disk_mirrored">
+    <transform name="to_world"><scale x="-0.5" y="0.5" z="0.5"/><rotate x="1" angle="20"/><translate x="-2" y="-1.8" z="0"/></transform>
+  </shape>
+  <shape type="obj" id="quad_flipped">
+    <string name="filename" value="quad.obj"/>
+    <boolean name="flip_normals" value="true"/>
+    <transform name="to_world"><translate x="1.2" y="-2.2" z="-0.2"/></transform>
+  </shape>
+</scene>"#;
+
+const RAYS_SCRIPT: &str = r#"
+import json, sys
+import mitsuba as mi
+mi.set_variant('scalar_rgb')
+scene = mi.load_file(sys.argv[1])
+out = []
+for o, d in json.load(open(sys.argv[2])):
+    si = scene.ray_intersect(mi.Ray3f(mi.Point3f(*o), mi.Vector3f(*d)))
+    out.append([float(si.t), [float(v) for v in si.n]] if si.is_valid() else None)
+print(json.dumps(out))
+"#;
+
+#[test]
+fn analytic_shapes_intersect_as_in_real_mitsuba() {
+    let Some(python) = util::python_with("mitsuba") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("shapes.xml"), SHAPES_XML).unwrap();
+    std::fs::write(dir.path().join("quad.obj"), "v 0 0 0\nv 0.8 0 0\nv 0.8 0.8 0\nv 0 0.8 0\nf 1 2 3 4\n").unwrap();
+    let scene = scene2nerf::scene::load(&dir.path().join("shapes.xml"), &[]).unwrap();
+    // Rays from a few viewpoints toward a grid over the scene, front and back.
+    let mut rays = Vec::new();
+    for eye in [glam::DVec3::new(0.3, 0.2, 6.0), glam::DVec3::new(-0.4, 0.3, -6.0), glam::DVec3::new(5.0, 1.0, 2.0)] {
+        for i in 0..40 {
+            for j in 0..40 {
+                let target =
+                    glam::DVec3::new(-3.0 + 6.0 * (j as f64 + 0.5) / 40.0, -3.0 + 6.0 * (i as f64 + 0.5) / 40.0, 0.0);
+                rays.push((eye, (target - eye).normalize()));
+            }
+        }
+    }
+    let json: Vec<[[f64; 3]; 2]> = rays.iter().map(|(o, d)| [o.to_array(), d.to_array()]).collect();
+    std::fs::write(dir.path().join("rays.json"), serde_json::to_string(&json).unwrap()).unwrap();
+    let out = Command::new(python)
+        .arg("-c")
+        .arg(RAYS_SCRIPT)
+        .arg(dir.path().join("shapes.xml"))
+        .arg(dir.path().join("rays.json"))
+        .output()
+        .expect("running Python");
+    assert!(out.status.success(), "Mitsuba failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let reference: Vec<Option<(f64, [f64; 3])>> =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    let (mut both, mut disagree) = (0, 0);
+    for ((origin, direction), mitsuba) in rays.iter().zip(&reference) {
+        let ours = first_hit(&scene, *origin, *direction);
+        match (ours, mitsuba) {
+            (None, None) => {}
+            (Some((t, n)), Some((t_ref, n_ref))) => {
+                both += 1;
+                // Distances: the sphere's facets are inside the true sphere by at most 6.0e-4
+                // of its radius 0.7 (0.42 mm), which a ray meeting the surface at cos θ sees as
+                // 0.42 mm / cos θ; flat shapes agree to float precision (1e-5 at 6 m).
+                let n_ref = glam::DVec3::from_array(*n_ref).normalize();
+                let cos = n_ref.dot(*direction).abs();
+                let tolerance = 1e-5 + 4.3e-4 / cos.max(0.02);
+                assert!(
+                    (t - t_ref).abs() < tolerance,
+                    "ray {origin} {direction}: t {t} vs Mitsuba {t_ref} (cos {cos})"
+                );
+                // Orientation: the same side (facet vs true sphere normal differ by < 0.05 rad).
+                assert!(n.dot(n_ref) > 0.99, "ray {origin} {direction}: normal {n} vs Mitsuba {n_ref}");
+            }
+            _ => disagree += 1,
+        }
+    }
+    // Hit/miss may differ only for rays grazing the sphere's and disks' polygonal outlines.
+    assert!(both > 1000, "{both} rays hit in both");
+    assert!(disagree * 100 < both, "{disagree} of {both} rays disagree on hit or miss");
+}
+
+/// The nearest triangle along a ray and its geometric (winding) normal, by brute force.
+fn first_hit(
+    scene: &scene2nerf::scene::Scene,
+    origin: glam::DVec3,
+    direction: glam::DVec3,
+) -> Option<(f64, glam::DVec3)> {
+    let mut nearest: Option<(f64, glam::DVec3)> = None;
+    for mesh in &scene.meshes {
+        for t in &mesh.triangles {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize].as_dvec3());
+            let (e1, e2) = (b - a, c - a);
+            let p = direction.cross(e2);
+            let det = e1.dot(p);
+            if det.abs() < 1e-15 {
+                continue;
+            }
+            let s = origin - a;
+            let (u, q) = (s.dot(p) / det, s.cross(e1));
+            let v = direction.dot(q) / det;
+            let distance = e2.dot(q) / det;
+            if u >= 0.0 && v >= 0.0 && u + v <= 1.0 && distance > 1e-9 && nearest.is_none_or(|(n, _)| distance < n) {
+                nearest = Some((distance, e1.cross(e2).normalize()));
+            }
+        }
+    }
+    nearest
+}
