@@ -29,7 +29,8 @@ pub struct Args {
     /// Output format: blender, mitsuba-xml, mitsuba-vec, nerf-synthetic, instant-ngp, nerfstudio.
     #[arg(long, value_parser = parse_format)]
     pub to: Format,
-    /// Output file (or folder, see the module docs).
+    /// Output file; a folder for mitsuba-xml with --template (one scene per camera) and for the
+    /// NeRF formats with --split-every (transforms_train.json, transforms_test.json).
     #[arg(short, long)]
     pub output: PathBuf,
     /// Input format (default: detected from the extension and content).

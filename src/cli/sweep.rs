@@ -30,7 +30,8 @@ pub struct Args {
     /// Output format (see `convert --to`).
     #[arg(long, value_parser = parse_format)]
     pub to: Format,
-    /// Output file or folder (see `convert`).
+    /// Output file; a folder for mitsuba-xml with --template (one scene per camera) and for the
+    /// NeRF formats with --split-every (transforms_train.json, transforms_test.json).
     #[arg(short, long)]
     pub output: PathBuf,
     /// The point the cameras look at, X,Y,Z.
