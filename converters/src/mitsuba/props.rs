@@ -60,7 +60,8 @@ impl Element {
     pub fn property(&self, name: &str) -> Result<Option<&Element>> {
         let mut found: Option<&Element> = None;
         for c in &self.children {
-            if PROPERTY_TAGS.contains(&c.tag.as_str()) && c.name() == Some(name) {
+            // The name test first: it rules out almost every child without comparing tags.
+            if c.name() == Some(name) && PROPERTY_TAGS.contains(&c.tag.as_str()) {
                 if let Some(first) = found {
                     return Err(c.error(invalid(format!(
                         "property \"{name}\" is given twice (first at line {})",
