@@ -91,6 +91,19 @@ fn obj_fit_is_the_blender_fit_through_the_exporter_axes() {
 }
 
 #[test]
+fn gltf_fit_equals_obj_fit() {
+    // Blender's glTF and OBJ exports of one scene are both Y up: fitting to the same object
+    // gives the same sweep (float32 glTF vs 6-decimal OBJ: 1e-5).
+    let dir = tempfile::tempdir().unwrap();
+    let common = ["--count", "8", "--to", "nerfstudio", "--pattern", "hemisphere", "--object", "Suzanne"];
+    run_ok(scene2nerf(dir.path()).arg("sweep").args(common).args(["-o", "g.json", "--fit"]).arg(fixture("bpy/scenes/suzanne_floor.glb")));
+    run_ok(scene2nerf(dir.path()).arg("sweep").args(common).args(["-o", "o.json", "--fit"]).arg(fixture("bpy/scenes/suzanne_floor.obj")));
+    for (a, b) in cameras(&dir.path().join("g.json")).iter().zip(cameras(&dir.path().join("o.json"))) {
+        assert!((a.origin() - b.origin()).length() < 1e-5 && (a.forward() - b.forward()).length() < 1e-5);
+    }
+}
+
+#[test]
 fn straight_above_and_below_are_valid() {
     let dir = tempfile::tempdir().unwrap();
     for (el, up) in [("90", "z"), ("-90", "z"), ("90", "y"), ("-90", "y")] {
