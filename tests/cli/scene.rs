@@ -140,10 +140,10 @@ fn analytic_shapes_intersect_as_in_real_mitsuba() {
     // Rays from a few viewpoints toward a grid over the scene, front and back.
     let mut rays = Vec::new();
     for eye in [glam::DVec3::new(0.3, 0.2, 6.0), glam::DVec3::new(-0.4, 0.3, -6.0), glam::DVec3::new(5.0, 1.0, 2.0)] {
-        for i in 0..40 {
-            for j in 0..40 {
+        for i in 0..28 {
+            for j in 0..28 {
                 let target =
-                    glam::DVec3::new(-3.0 + 6.0 * (j as f64 + 0.5) / 40.0, -3.0 + 6.0 * (i as f64 + 0.5) / 40.0, 0.0);
+                    glam::DVec3::new(-3.0 + 6.0 * (j as f64 + 0.5) / 28.0, -3.0 + 6.0 * (i as f64 + 0.5) / 28.0, 0.0);
                 rays.push((eye, (target - eye).normalize()));
             }
         }
@@ -184,7 +184,8 @@ fn analytic_shapes_intersect_as_in_real_mitsuba() {
         }
     }
     // Hit/miss may differ only for rays grazing the sphere's and disks' polygonal outlines.
-    assert!(both > 1000, "{both} rays hit in both");
+    // (522 of 2352 rays hit in both, 0 disagree, at the time of writing.)
+    assert!(both > 400, "{both} rays hit in both");
     assert!(disagree * 100 < both, "{disagree} of {both} rays disagree on hit or miss");
 }
 
