@@ -87,6 +87,12 @@ fn converted(e: crate::converters::Error) -> anyhow::Error {
     anyhow!(e)
 }
 
+/// A converters error about a property of `e`, with `e` named in front (the converters' own
+/// message gives the property's file and line).
+fn in_element(err: crate::converters::Error, e: &Element) -> anyhow::Error {
+    converted(err).context(at(e))
+}
+
 /// `file:line: <tag type="…" id="…">` — how messages point at an element.
 fn at(e: &Element) -> String {
     let mut s = format!("{}: <{}", e.location(), e.tag);
@@ -197,7 +203,7 @@ impl<'d> Loader<'d> {
     fn file_property(&self, e: &Element, name: &str) -> Result<PathBuf> {
         let file = e
             .string(name)
-            .map_err(converted)?
+            .map_err(|x| in_element(x, e))?
             .with_context(|| format!("{}: needs a <string name=\"{name}\">", at(e)))?;
         let folder_of = |path: &Path| path.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
         let own = folder_of(&e.file).join(file);
@@ -207,8 +213,8 @@ impl<'d> Loader<'d> {
 
     fn shape(&mut self, e: &'d Element) -> Result<()> {
         let kind = e.kind().unwrap_or("");
-        let to_world = e.transform("to_world").map_err(converted)?.unwrap_or(DMat4::IDENTITY);
-        let flip_normals = e.boolean("flip_normals").map_err(converted)?.unwrap_or(false);
+        let to_world = e.transform("to_world").map_err(|x| in_element(x, e))?.unwrap_or(DMat4::IDENTITY);
+        let flip_normals = e.boolean("flip_normals").map_err(|x| in_element(x, e))?.unwrap_or(false);
         let mut mesh = match kind {
             "obj" | "ply" => {
                 let file = self.file_property(e, "filename")?;
@@ -217,12 +223,12 @@ impl<'d> Loader<'d> {
                     _ => ply::load(&file),
                 }
                 .with_context(|| at(e))?;
-                if e.boolean("face_normals").map_err(converted)?.unwrap_or(false) {
+                if e.boolean("face_normals").map_err(|x| in_element(x, e))?.unwrap_or(false) {
                     mesh.normals = None;
                 } else if mesh.normals.is_none() {
                     mesh.normals = Some(shapes::vertex_normals(&mesh));
                 }
-                if !e.boolean("flip_tex_coords").map_err(converted)?.unwrap_or(true) {
+                if !e.boolean("flip_tex_coords").map_err(|x| in_element(x, e))?.unwrap_or(true) {
                     // Mitsuba flips v by default to reach its v-down convention; ours is v up,
                     // so a file read without that flip has its v reversed here.
                     if let Some(uvs) = &mut mesh.uvs {
@@ -238,8 +244,8 @@ impl<'d> Loader<'d> {
                     "cube" => (shapes::cube(), to_world),
                     "disk" => (shapes::disk(), to_world),
                     _ => {
-                        let center = e.point("center").map_err(converted)?.unwrap_or(DVec3::ZERO);
-                        let radius = e.float("radius").map_err(converted)?.unwrap_or(1.0);
+                        let center = e.point("center").map_err(|x| in_element(x, e))?.unwrap_or(DVec3::ZERO);
+                        let radius = e.float("radius").map_err(|x| in_element(x, e))?.unwrap_or(1.0);
                         (
                             shapes::sphere(),
                             to_world * DMat4::from_translation(center) * DMat4::from_scale(DVec3::splat(radius)),
@@ -385,7 +391,7 @@ impl<'d> Loader<'d> {
                 }
             }
             "conductor" | "roughconductor" => {
-                let f0 = match (e.property("eta").map_err(converted)?, e.property("k").map_err(converted)?) {
+                let f0 = match (e.property("eta").map_err(|x| in_element(x, e))?, e.property("k").map_err(|x| in_element(x, e))?) {
                     (Some(_), _) | (_, Some(_)) => {
                         let eta = self.constant_color(e, "eta", [0.0; 3])?;
                         let k = self.constant_color(e, "k", [1.0; 3])?;
@@ -395,7 +401,7 @@ impl<'d> Loader<'d> {
                         })
                     }
                     _ => {
-                        let name = e.string("material").map_err(converted)?.unwrap_or("none");
+                        let name = e.string("material").map_err(|x| in_element(x, e))?.unwrap_or("none");
                         conductor_f0(name).with_context(|| {
                             format!(
                                 "{}: conductor material \"{name}\" is not in the table (none, Au, Ag, Al, Cu, Cr, Ni_palik, Ti, W); give eta and k",
@@ -438,13 +444,13 @@ impl<'d> Loader<'d> {
 
     /// A colour property as linear RGB (spectra reduced to grey luminance).
     fn constant_color(&self, e: &Element, name: &str, default: [f32; 3]) -> Result<[f32; 3]> {
-        let Some(color) = e.color(name).map_err(converted)? else {
-            if let Some(p) = e.property(name).map_err(converted)? {
+        let Some(color) = e.color(name).map_err(|x| in_element(x, e))? else {
+            if let Some(p) = e.property(name).map_err(|x| in_element(x, e))? {
                 bail!("{}: \"{name}\" must be an <rgb> or <spectrum> here", at(p));
             }
             return Ok(default);
         };
-        let p = e.property(name).map_err(converted)?.expect("present");
+        let p = e.property(name).map_err(|x| in_element(x, e))?.expect("present");
         let rgb = match color {
             Color::Rgb(rgb) => rgb.map(|v| v as f32),
             Color::Constant(v) => [v as f32; 3],
@@ -458,18 +464,18 @@ impl<'d> Loader<'d> {
         match t.kind().unwrap_or("") {
             "bitmap" => {
                 let file = self.file_property(t, "filename")?;
-                let raw = t.boolean("raw").map_err(converted)?.unwrap_or(false);
+                let raw = t.boolean("raw").map_err(|x| in_element(x, t))?.unwrap_or(false);
                 for unsupported in ["to_uv"] {
-                    if t.property(unsupported).map_err(converted)?.is_some() {
+                    if t.property(unsupported).map_err(|x| in_element(x, t))?.is_some() {
                         self.report(format!("texture bitmap {unsupported}"), t);
                     }
                 }
-                if let Some(mode) = t.string("wrap_mode").map_err(converted)? {
+                if let Some(mode) = t.string("wrap_mode").map_err(|x| in_element(x, t))? {
                     if mode != "repeat" {
                         self.report(format!("texture bitmap wrap_mode {mode} (repeat is used)"), t);
                     }
                 }
-                if let Some(filter) = t.string("filter_type").map_err(converted)? {
+                if let Some(filter) = t.string("filter_type").map_err(|x| in_element(x, t))? {
                     if filter != "bilinear" {
                         self.report(format!("texture bitmap filter_type {filter} (bilinear is used)"), t);
                     }
@@ -515,21 +521,21 @@ impl<'d> Loader<'d> {
         match sensor.film.kind.as_str() {
             "hdrfilm" => {}
             "transient_hdr_film" => {
-                if let Some(bins) = f.integer("temporal_bins").map_err(converted)? {
+                if let Some(bins) = f.integer("temporal_bins").map_err(|x| in_element(x, f))? {
                     if !(1..=u32::MAX as i64).contains(&bins) {
                         bail!(
                             "{}: temporal_bins {bins} must be at least 1",
-                            at(f.property("temporal_bins").map_err(converted)?.unwrap_or(f))
+                            at(f.property("temporal_bins").map_err(|x| in_element(x, f))?.unwrap_or(f))
                         );
                     }
                     film.temporal_bins = Some(bins as u32);
                 }
-                film.start_opl = f.float("start_opl").map_err(converted)?;
-                film.bin_width_opl = f.float("bin_width_opl").map_err(converted)?;
+                film.start_opl = f.float("start_opl").map_err(|x| in_element(x, f))?;
+                film.bin_width_opl = f.float("bin_width_opl").map_err(|x| in_element(x, f))?;
                 if let Some(width) = film.bin_width_opl.filter(|w| w.is_nan() || *w <= 0.0) {
                     bail!(
                         "{}: bin_width_opl {width} must be positive",
-                        at(f.property("bin_width_opl").map_err(converted)?.unwrap_or(f))
+                        at(f.property("bin_width_opl").map_err(|x| in_element(x, f))?.unwrap_or(f))
                     );
                 }
             }
@@ -554,12 +560,12 @@ impl<'d> Loader<'d> {
             return Ok(());
         }
         let depth = |name: &str| -> Result<Option<i32>> {
-            match e.integer(name).map_err(converted)? {
+            match e.integer(name).map_err(|x| in_element(x, e))? {
                 None => Ok(None),
                 Some(v) if v >= -1 && v <= i32::MAX as i64 => Ok(Some(v as i32)),
                 Some(v) => bail!(
                     "{}: {name} {v} must be −1 (unbounded) or at least 0",
-                    at(e.property(name).map_err(converted)?.unwrap_or(e))
+                    at(e.property(name).map_err(|x| in_element(x, e))?.unwrap_or(e))
                 ),
             }
         };
@@ -574,7 +580,10 @@ impl<'d> Loader<'d> {
             self.report(format!("emitter {kind}"), e);
             return Ok(());
         }
-        let position = match (e.point("position").map_err(converted)?, e.transform("to_world").map_err(converted)?) {
+        let position = match (
+            e.point("position").map_err(|x| in_element(x, e))?,
+            e.transform("to_world").map_err(|x| in_element(x, e))?,
+        ) {
             (Some(_), Some(_)) => {
                 bail!("{}: give either \"position\" or \"to_world\", not both (as Mitsuba requires)", at(e))
             }
@@ -608,13 +617,13 @@ fn is_supported_bsdf(kind: &str) -> bool {
 
 /// An index of refraction: a number or one of Mitsuba's named media we know.
 fn ior(e: &Element, name: &str, default: f64) -> Result<f64> {
-    let value = match e.property(name).map_err(converted)? {
+    let value = match e.property(name).map_err(|x| in_element(x, e))? {
         None => default,
         Some(p) if p.tag == "string" => {
-            let text = p.require_attr("value").map_err(converted)?;
+            let text = p.require_attr("value").map_err(|x| in_element(x, e))?;
             named_ior(text).with_context(|| format!("{}: unknown index of refraction \"{text}\"", at(p)))?
         }
-        Some(_) => e.float(name).map_err(converted)?.expect("present"),
+        Some(_) => e.float(name).map_err(|x| in_element(x, e))?.expect("present"),
     };
     if value.is_nan() || value <= 0.0 {
         bail!("{}: {name} {value} must be positive", at(e));
@@ -644,9 +653,9 @@ fn roughness(e: &Element, rough: bool) -> Result<f32> {
         return Ok(0.0);
     }
     let alpha = match (
-        e.float("alpha").map_err(converted)?,
-        e.float("alpha_u").map_err(converted)?,
-        e.float("alpha_v").map_err(converted)?,
+        e.float("alpha").map_err(|x| in_element(x, e))?,
+        e.float("alpha_u").map_err(|x| in_element(x, e))?,
+        e.float("alpha_v").map_err(|x| in_element(x, e))?,
     ) {
         (Some(a), _, _) => a,
         (None, Some(u), Some(v)) => 0.5 * (u + v),

@@ -457,7 +457,7 @@ fn mitsuba_bad_inputs_name_file_line_and_element() {
     let m = message("<scene version=\"3.0.0\">\n\n  <shape type=\"obj\" id=\"wall\"><string name=\"filename\" value=\"nothere.obj\"/></shape>\n</scene>");
     assert!(m.contains("bad.xml:3") && m.contains("id=\"wall\"") && m.contains("nothere.obj"), "missing mesh: {m}");
     let m = message("<scene version=\"3.0.0\">\n  <shape type=\"sphere\">\n    <float name=\"radius\" value=\"abc\"/>\n  </shape>\n</scene>");
-    assert!(m.contains("bad.xml:3") && m.contains("abc"), "bad number: {m}");
+    assert!(m.contains("bad.xml:3") && m.contains("abc") && m.contains("<shape type=\"sphere\">"), "bad number: {m}");
     let m = message("<scene version=\"3.0.0\">\n  <shape type=\"obj\"><string name=\"filename\" value=\"quad.obj\"/>\n    <bsdf type=\"dielectric\"/>\n  </shape>\n</scene>");
     assert!(m.contains("bad.xml:3") && m.contains("unknown BSDF type \"dielectric\""), "unknown bsdf: {m}");
     let m = message("<scene version=\"3.0.0\">\n  <shape type=\"cube\"><ref id=\"nope\"/></shape>\n</scene>");
