@@ -1,9 +1,11 @@
 """Shared set-up for the add-on's tests in real Blender (the `bpy` module from PyPI).
 
 Importing this module isolates Blender from the real home (HOME and BLENDER_USER_RESOURCES
-point at a temporary folder unless the caller set them), installs the add-on the way a user
-does -- the `blender_addon/` folder as `scripts/addons/scene2nerf` of those user resources --
-and enables it with `addon_utils.enable`. Tests then build scenes and call the operators in
+point at a temporary folder unless the caller set them) and installs the add-on the way a user
+does. `SCENE2NERF_TEST_INSTALL` chooses how: `legacy` (the default) links the `blender_addon/`
+folder as `scripts/addons/scene2nerf` of those user resources and enables it with
+`addon_utils.enable`; `extension` builds the extension zip (build_extension.py) and installs it
+with Blender's own "Install from Disk" operator into the `user_default` repository. Tests then build scenes and call the operators in
 EXEC mode, as a button press does headless. `SCENE2NERF_BIN` is the real `scene2nerf` binary
 that cargo built (tests/cli/blender.rs passes it); tests that need it fail without it.
 """
@@ -14,7 +16,11 @@ import tempfile
 
 ADDON_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REPO_DIR = os.path.dirname(ADDON_DIR)
-MODULE = "scene2nerf"
+INSTALL = os.environ.get("SCENE2NERF_TEST_INSTALL", "legacy")
+if INSTALL not in ("legacy", "extension"):
+    raise RuntimeError(f"SCENE2NERF_TEST_INSTALL must be legacy or extension, not {INSTALL!r}")
+# The add-on's module name, which is also its preferences' key.
+MODULE = "scene2nerf" if INSTALL == "legacy" else "bl_ext.user_default.scene2nerf"
 
 
 def _isolate_from_home():
@@ -32,7 +38,7 @@ def _link_addon():
     """
     addons = os.path.join(os.environ["BLENDER_USER_RESOURCES"], "scripts", "addons")
     os.makedirs(addons, exist_ok=True)
-    link = os.path.join(addons, MODULE)
+    link = os.path.join(addons, "scene2nerf")
     if os.path.islink(link) and os.path.realpath(link) != os.path.realpath(ADDON_DIR):
         os.unlink(link)
     if not os.path.exists(link):
@@ -44,7 +50,7 @@ def _link_addon():
 
 
 _isolate_from_home()
-_ADDONS = _link_addon()
+_ADDONS = _link_addon() if INSTALL == "legacy" else None
 
 import bpy  # noqa: E402  (first: it puts Blender's own modules, addon_utils among them, on sys.path)
 import addon_utils  # noqa: E402
@@ -53,11 +59,13 @@ from mathutils import Matrix, Vector  # noqa: E402,F401
 
 
 def install_and_enable():
-    """Enables the linked add-on the way Preferences > Add-ons does; returns its module."""
-    if os.path.realpath(bpy.utils.user_resource("SCRIPTS", path="addons")) != os.path.realpath(_ADDONS):
-        raise RuntimeError("Blender's user add-on folder is not the one the add-on was linked into")
+    """Installs and enables the add-on as INSTALL says; returns its module."""
     if MODULE in bpy.context.preferences.addons:
         return sys.modules[MODULE]
+    if INSTALL == "extension":
+        return _install_extension()
+    if os.path.realpath(bpy.utils.user_resource("SCRIPTS", path="addons")) != os.path.realpath(_ADDONS):
+        raise RuntimeError("Blender's user add-on folder is not the one the add-on was linked into")
 
     def fail(exc):
         raise exc
@@ -66,6 +74,20 @@ def install_and_enable():
     if module is None:
         raise RuntimeError(f"addon_utils.enable({MODULE!r}) returned None")
     return module
+
+
+def _install_extension():
+    sys.path.insert(0, ADDON_DIR)
+    import build_extension
+
+    sys.path.remove(ADDON_DIR)
+    out = tempfile.mkdtemp(prefix="scene2nerf-extension-")
+    zip_path = build_extension.build(out)
+    result = bpy.ops.extensions.package_install_files(
+        filepath=zip_path, repo="user_default", enable_on_install=True)
+    if result != {"FINISHED"} or MODULE not in bpy.context.preferences.addons:
+        raise RuntimeError(f"installing {zip_path} as an extension failed: {result}")
+    return sys.modules[MODULE]
 
 
 addon = install_and_enable()
