@@ -58,6 +58,26 @@ def _effective_resolution(scene):
             max(1, r.resolution_y * r.resolution_percentage // 100))
 
 
+def _aspect_mismatch(scene, records):
+    """A warning if the CLI's cameras were framed for another image shape than the scene's.
+
+    Render settings are the scene's, not the camera's, in Blender: cameras framed for another
+    aspect ratio (or pixel aspect) would not frame the object as the CLI computed.
+    """
+    r = scene.render
+    scene_aspect = (r.resolution_x * r.pixel_aspect_x) / (r.resolution_y * r.pixel_aspect_y)
+    for record in records:
+        rr = record.get("render") or {}
+        try:
+            aspect = (rr["resolution_x"] * rr.get("pixel_aspect_x", 1.0)) / (rr["resolution_y"] * rr.get("pixel_aspect_y", 1.0))
+        except (KeyError, TypeError, ZeroDivisionError):
+            continue
+        if abs(aspect / scene_aspect - 1) > 1e-6:
+            return (f"camera {record.get('name')} was framed for an image aspect of {aspect:.6g}, the scene "
+                    f"renders {scene_aspect:.6g}: the object will not be framed as computed")
+    return None
+
+
 class SCENE2NERF_OT_export_poses(bpy.types.Operator, ExportHelper):
     """Write the scene's cameras and the world boxes of its objects as scene2nerf's blender JSON"""
 
@@ -148,6 +168,9 @@ class SCENE2NERF_OT_sweep(bpy.types.Operator):
             self.report({"ERROR"}, f"scene2nerf sweep wrote no camera ({shlex.join(argv)})")
             return {"CANCELLED"}
 
+        mismatch = _aspect_mismatch(context.scene, records)
+        if mismatch:
+            self.report({"WARNING"}, mismatch)
         collection = self._collection(context, opt("collection_name"), opt("replace"))
         created = poses.create_cameras(records, collection, prefix=f"{name}_")
         # Remembered so a user (and the tests) can see and re-run exactly what made the cameras.
