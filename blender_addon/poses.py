@@ -126,13 +126,17 @@ def box_record(name, matrix_world, corners_world, vertices, dimensions):
 
 def object_record(obj, depsgraph):
     """The JSON record of one geometry object, or None if it has no vertices."""
+    return _object_record_and_vertices(obj, depsgraph)[0]
+
+
+def _object_record_and_vertices(obj, depsgraph):
     vertices = world_vertices(obj, depsgraph)
     if not len(vertices):
-        return None
+        return None, vertices
     evaluated = obj.evaluated_get(depsgraph)
     m = evaluated.matrix_world
     corners = [list(m @ _vector(c)) for c in evaluated.bound_box]
-    return box_record(obj.name, m, corners, vertices, obj.dimensions)
+    return box_record(obj.name, m, corners, vertices, obj.dimensions), vertices
 
 
 def union_record(name, objects, depsgraph):
@@ -144,11 +148,11 @@ def union_record(name, objects, depsgraph):
     """
     corners, vertices = [], []
     for obj in objects:
-        record = object_record(obj, depsgraph)
+        record, points = _object_record_and_vertices(obj, depsgraph)
         if record is None:
             continue
         corners.extend(record["bound_box_world"])
-        vertices.append(world_vertices(obj, depsgraph))
+        vertices.append(points)
     if not corners:
         return None
     lo = np.min(corners, axis=0)

@@ -57,18 +57,36 @@ class SweepTest(unittest.TestCase):
         return sweep_cameras(kwargs.get("collection_name", "scene2nerf sweep"))
 
     def assert_frames_the_box(self, cams, lo, hi, margin):
-        """Every camera sees the whole box, centred, filling the frame up to the margin."""
+        """Every camera sees the whole box, centred, and fills the frame up to the margin.
+
+        The CLI's fit: the box's bounding sphere, enlarged by `margin`, just fits the smaller
+        field of view. Seen from Blender: the point where that sphere's silhouette cone meets
+        the camera's vertical plane (the shorter side, in these landscape frames) projects
+        onto the frame's top edge, and its horizontal twin inside the frame. Returns each
+        camera's fill: the largest normalised extent of the box corners (1 = edge to edge).
+        """
         centre = Vector(((lo + hi) / 2).tolist())
+        radius = float(np.linalg.norm(hi - lo) / 2)
         corners = box_corners(lo, hi)
         fills = []
         for cam in cams:
-            m = cam.matrix_world
+            m = cam.matrix_world.normalized()
+            eye = m.translation
             forward = -(m.to_3x3() @ Vector((0, 0, 1))).normalized()
-            self.assertGreater(forward.dot((centre - m.translation).normalized()), 1 - 1e-9, f"{cam.name} looks at the centre")
+            up = (m.to_3x3() @ Vector((0, 1, 0))).normalized()
+            right = (m.to_3x3() @ Vector((1, 0, 0))).normalized()
+            distance = (centre - eye).length
+            self.assertGreater(forward.dot((centre - eye).normalized()), 1 - 1e-9, f"{cam.name} looks at the centre")
             c = world_to_camera_view(self.scene, cam, centre)
-            # The centre projects to the middle of the frame (float32 pose: 1e-6 of the frame).
+            # Float32 poses: 1e-6 of the frame.
             self.assertAlmostEqual(c.x, 0.5, delta=1e-6, msg=cam.name)
             self.assertAlmostEqual(c.y, 0.5, delta=1e-6, msg=cam.name)
+            alpha = math.asin(margin * radius / distance)
+            top = eye + (forward * math.cos(alpha) + up * math.sin(alpha)) * distance
+            side = eye + (forward * math.cos(alpha) + right * math.sin(alpha)) * distance
+            self.assertAlmostEqual(world_to_camera_view(self.scene, cam, top).y, 1.0, delta=1e-5,
+                                   msg=f"{cam.name}: the margin sphere touches the top edge")
+            self.assertLess(world_to_camera_view(self.scene, cam, side).x, 1.0, f"{cam.name}: and is inside sideways")
             extent = 0.0
             for corner in corners:
                 p = world_to_camera_view(self.scene, cam, corner)
@@ -77,6 +95,8 @@ class SweepTest(unittest.TestCase):
                     self.assertGreaterEqual(v, -1e-6, f"{cam.name}: corner {tuple(corner)} outside the frame ({p})")
                     self.assertLessEqual(v, 1 + 1e-6, f"{cam.name}: corner {tuple(corner)} outside the frame ({p})")
                 extent = max(extent, abs(p.x - 0.5) * 2, abs(p.y - 0.5) * 2)
+            # Every corner lies inside the sphere, whose silhouette fills 1/margin at most.
+            self.assertLessEqual(extent, 1 / margin + 1e-6, cam.name)
             fills.append(extent)
         return fills
 
@@ -86,11 +106,7 @@ class SweepTest(unittest.TestCase):
         self.assertEqual(len(cams), 12)
         lo, hi = vertex_box([self.suzanne])
         fills = self.assert_frames_the_box(cams, lo, hi, margin)
-        # Filling "up to the margin": the fit leaves the box at most 1/margin of the frame, and
-        # a fit looser than the box's bounding sphere (which every corner view exceeds in some
-        # direction only by sqrt(3) at worst) would waste the frame.
-        self.assertLessEqual(max(fills), 1 / margin + 1e-6)
-        self.assertGreaterEqual(min(fills), 1 / (margin * math.sqrt(3)))
+        print(f"ring fill of the frame by the box corners: {min(fills):.3f}..{max(fills):.3f} (margin {margin})")
         # A ring: one elevation, cameras evenly spaced in azimuth around the centre, up is +Z.
         centre = (lo + hi) / 2
         offsets = [np.array(c.matrix_world.translation) - centre for c in cams]
