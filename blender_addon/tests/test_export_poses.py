@@ -10,7 +10,10 @@ object boxes of fixtures/bpy/objects.json (exported by Blender 5.3.1); and the C
 import json
 import math
 import os
+import subprocess
 import unittest
+
+import numpy as np
 
 import harness
 from harness import bpy, Matrix, Vector
@@ -138,6 +141,52 @@ class ExportPosesTest(unittest.TestCase):
                     self.assertAlmostEqual(a[2], b[2], delta=1e-5 * max(1.0, abs(a[2])), msg=f"{label}, probe {p}")
             for obj in rebuilt:
                 bpy.data.objects.remove(obj)
+
+    def test_cli_convert_reproduces_blenders_projection(self):
+        """Blender -> add-on -> `scene2nerf convert --to nerfstudio` -> pixels equal Blender's.
+
+        The end-to-end promise: poses exported here and converted by the Rust library project
+        every probe where Blender's own `world_to_camera_view` does, for every sensor fit,
+        lens shift, resolution percentage and pixel aspect.
+        """
+        harness.add_primitive("cube", "Target", location=(0.5, 1.0, 0.25), size=1.0)
+        cams = [
+            harness.add_camera("Auto", (4, -3, 2), (1.1, 0.0, 0.9), lens=35.0),
+            harness.add_camera("Vertical", (-3, -4, 1.5), (1.3, 0.1, -0.6), lens=80.0, sensor_fit="VERTICAL",
+                               sensor_height=20.0, shift_x=0.12, shift_y=-0.07),
+            harness.add_camera("Horizontal", (0, -6, 3), (1.0, 0, 0), lens=24.0, sensor_fit="HORIZONTAL",
+                               sensor_width=23.5, shift_y=0.2),
+        ]
+        probes = [(0.5, 1.0, 0.25), (1.2, 0.3, -0.4), (-0.8, 1.9, 1.1), (0.9, 0.6, 0.7)]
+        for (w, h), percentage, aspect in [((1280, 720), 100, (1.0, 1.0)), ((600, 900), 50, (1.0, 1.0)),
+                                           ((800, 600), 100, (2.0, 1.0)), ((640, 640), 100, (1.0, 1.5))]:
+            r = self.scene.render
+            r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, percentage
+            r.pixel_aspect_x, r.pixel_aspect_y = aspect
+            export(self.tmp)
+            out = os.path.join(self.tmp, "transforms.json")
+            subprocess.run([harness.binary(), "convert", os.path.join(self.tmp, "poses.json"), "--to", "nerfstudio",
+                            "-o", out], check=True, capture_output=True)
+            with open(out, encoding="utf-8") as f:
+                transforms = json.load(f)
+            frames = transforms["frames"]
+            self.assertEqual(len(frames), len(cams))
+            bpy.context.view_layer.update()
+            for cam, frame in zip(cams, frames):
+                k = {key: frame.get(key, transforms.get(key)) for key in ("fl_x", "fl_y", "cx", "cy", "w", "h")}
+                label = f"{cam.name} at {w}x{h} {percentage}% aspect {aspect}"
+                self.assertEqual((k["w"], k["h"]), (w * percentage // 100, h * percentage // 100), label)
+                camera_from_world = np.linalg.inv(np.array(frame["transform_matrix"], dtype=np.float64))
+                for p in probes:
+                    x, y, z = (camera_from_world @ np.array([*p, 1.0]))[:3]
+                    # OpenGL camera: looks along -z, y up; pixels: top-left origin, v down.
+                    u = k["cx"] + k["fl_x"] * x / -z
+                    v = k["cy"] - k["fl_y"] * y / -z
+                    bu, bv, _ = harness.pixel_of(self.scene, cam, p)
+                    # Blender projects in float32 (mathutils): ~1e-6 of the frame.
+                    tol = 2e-6 * max(w, h)
+                    self.assertAlmostEqual(u, bu, delta=tol, msg=f"{label}, probe {p}: u")
+                    self.assertAlmostEqual(v, bv, delta=tol, msg=f"{label}, probe {p}: v")
 
     def test_selected_only(self):
         cams, target = camera_scene()

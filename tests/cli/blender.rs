@@ -63,3 +63,8 @@ fn addon_cli_bridge_runs_the_real_binary() {
 fn addon_build_dataset_exports_and_runs_the_cli() {
     addon_tests(&["test_build_dataset"], "legacy");
 }
+
+#[test]
+fn addon_build_dataset_ui_polls_the_job_and_cancels() {
+    addon_tests(&["test_modal"], "legacy");
+}
