@@ -146,7 +146,7 @@ class SCENE2NERF_OT_sweep(bpy.types.Operator):
             count=opt("count"), pattern=pattern,
             start_angle_deg=_f32(opt("start_angle")), end_angle_deg=_f32(opt("end_angle")),
             elevation_deg=_f32(opt("elevation")),
-            elevation_end_deg=_f32(opt("elevation_end")) if pattern == "spiral" else None,
+            elevation_end_deg=_f32(opt("elevation_end")) if pattern in ("spiral", "hemisphere", "random") else None,
             margin=_f32(opt("margin")), fov_deg=_f32(opt("fov")) or None,
             width=width, height=height, up="z",
             seed=opt("seed") if pattern == "random" else None,

@@ -34,7 +34,7 @@ class VIEW3D_PT_scene2nerf(bpy.types.Panel):
         col.prop(sweep, "start_angle")
         col.prop(sweep, "end_angle")
         col.prop(sweep, "elevation")
-        if sweep.pattern == "SPIRAL":
+        if sweep.pattern in {"SPIRAL", "HEMISPHERE", "RANDOM"}:
             col.prop(sweep, "elevation_end")
         if sweep.pattern == "RANDOM":
             col.prop(sweep, "seed")

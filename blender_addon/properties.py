@@ -31,11 +31,11 @@ def sweep_properties():
         "start_angle": FloatProperty(name="Start angle", description="Azimuth of the first camera, degrees", default=0.0),
         "end_angle": FloatProperty(name="End angle", description="End of the azimuth range, degrees", default=360.0),
         "elevation": FloatProperty(
-            name="Elevation", description="Camera elevation above the object's centre, degrees",
+            name="Elevation", description="Camera elevation above the object's centre (the start of a spiral, the lowest of a hemisphere or random band), degrees",
             default=30.0, min=-90.0, max=90.0,
         ),
         "elevation_end": FloatProperty(
-            name="Elevation end", description="Final elevation of a spiral, degrees", default=60.0, min=-90.0, max=90.0,
+            name="Elevation end", description="Final elevation of a spiral, highest of a hemisphere or random band, degrees", default=60.0, min=-90.0, max=90.0,
         ),
         "margin": FloatProperty(
             name="Margin", description="Room around the object in the frame (1.1 leaves 10 %)",

@@ -173,6 +173,8 @@ class ExportPosesTest(unittest.TestCase):
             self.assertEqual(len(frames), len(cams))
             bpy.context.view_layer.update()
             for cam, frame in zip(cams, frames):
+                # Frames keep the cameras' order, and their images are named after them.
+                self.assertIn(cam.name, frame["file_path"])
                 k = {key: frame.get(key, transforms.get(key)) for key in ("fl_x", "fl_y", "cx", "cy", "w", "h")}
                 label = f"{cam.name} at {w}x{h} {percentage}% aspect {aspect}"
                 self.assertEqual((k["w"], k["h"]), (w * percentage // 100, h * percentage // 100), label)

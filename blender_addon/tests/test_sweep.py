@@ -76,7 +76,13 @@ class SweepTest(unittest.TestCase):
             up = (m.to_3x3() @ Vector((0, 1, 0))).normalized()
             right = (m.to_3x3() @ Vector((1, 0, 0))).normalized()
             distance = (centre - eye).length
-            self.assertGreater(forward.dot((centre - eye).normalized()), 1 - 1e-9, f"{cam.name} looks at the centre")
+            # The angle between the view axis and the centre, in float64 from the float32 pose
+            # (a float32 dot product cannot resolve angles below ~3e-4 rad): 1e-6 rad is ~16 ulps.
+            axis = -np.array(m.to_3x3().col[2], dtype=np.float64)
+            to_centre = np.array(centre - eye, dtype=np.float64)
+            sin_angle = np.linalg.norm(np.cross(axis / np.linalg.norm(axis), to_centre / np.linalg.norm(to_centre)))
+            self.assertLess(sin_angle, 1e-6, f"{cam.name} looks at the centre")
+            self.assertGreater(axis @ to_centre, 0, f"{cam.name} faces the centre")
             c = world_to_camera_view(self.scene, cam, centre)
             # Float32 poses: 1e-6 of the frame.
             self.assertAlmostEqual(c.x, 0.5, delta=1e-6, msg=cam.name)

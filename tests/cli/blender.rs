@@ -46,7 +46,12 @@ fn addon_registers_with_panel_and_preferences() {
 
 #[test]
 fn addon_installs_as_an_extension_zip() {
-    addon_tests(&["test_register", "test_export_poses"], "extension");
+    addon_tests(&["test_register", "test_sweep"], "extension");
+}
+
+#[test]
+fn addon_sweep_cameras_frame_the_object() {
+    addon_tests(&["test_sweep"], "legacy");
 }
 
 #[test]
