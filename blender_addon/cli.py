@@ -22,6 +22,10 @@ BINARY_NAME = "scene2nerf"
 # The sweep patterns and up axes `scene2nerf sweep` accepts (its --pattern and --up).
 SWEEP_PATTERNS = ("ring", "arc", "spiral", "hemisphere", "random")
 UP_AXES = ("z", "y")
+# The pose formats `scene2nerf convert --from` reads.
+POSE_FORMATS = ("blender", "mitsuba-xml", "mitsuba-vec", "nerf-synthetic", "instant-ngp", "nerfstudio")
+# `convert --axes` presets that bring a Y-up world (Blender's OBJ/glTF exports) back to Blender's.
+AXES_PRESETS = ("y-up-to-blender", "blender-to-y-up")
 # The dataset layouts `scene2nerf export --format` writes.
 EXPORT_FORMATS = ("nerf-synthetic", "instant-ngp", "nerfstudio")
 
@@ -113,6 +117,28 @@ def sweep_command(binary, scene_json, object_name, output_json, options):
     if options.seed is not None:
         argv += ["--seed", _number(options.seed)]
     argv += ["--to", "blender", "-o", str(output_json)]
+    return argv
+
+
+def import_command(binary, input_path, output_json, from_format=None, axes=None, width=None, height=None):
+    """The argv of `scene2nerf convert` turning any pose file into blender JSON for import.
+
+    `width`/`height` are the image size a NeRF-synthetic file does not store; ORTHO cameras
+    cannot come from the pinhole formats, so none are skipped here.
+    """
+    if from_format is not None and from_format not in POSE_FORMATS:
+        raise ValueError(f"unknown pose format {from_format!r}; expected one of {POSE_FORMATS}")
+    if axes is not None and axes not in AXES_PRESETS:
+        raise ValueError(f"unknown axes preset {axes!r}; expected one of {AXES_PRESETS}")
+    argv = [binary, "convert", str(input_path), "--to", "blender", "-o", str(output_json)]
+    if from_format is not None:
+        argv += ["--from", from_format]
+    if axes is not None:
+        argv += ["--axes", axes]
+    if width is not None:
+        argv += ["--width", _number(width)]
+    if height is not None:
+        argv += ["--height", _number(height)]
     return argv
 
 

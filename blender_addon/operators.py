@@ -1,4 +1,4 @@
-"""The add-on's operators: Export poses, Sweep, Build dataset (and its Cancel).
+"""The add-on's operators: Export poses, Import poses, Sweep, Build dataset (and its Cancel).
 
 Each button runs one operator. From a script (or headless Blender) they run in EXEC mode and
 block until done; from the UI, Build dataset runs its commands in a background process polled
@@ -7,6 +7,7 @@ CLI's `error: ...` line -- become operator reports (in scripts, a RuntimeError).
 the scene. Stage after: the files `poses` and `cli` write.
 """
 
+import json
 import os
 import shlex
 import tempfile
@@ -14,7 +15,7 @@ import tempfile
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
-from bpy_extras.io_utils import ExportHelper
+from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import cli, dataset, poses, properties
 
@@ -121,6 +122,96 @@ class SCENE2NERF_OT_export_poses(bpy.types.Operator, ExportHelper):
             self.report({"WARNING"}, f"skipped {s}")
         self.report({"INFO"}, f"wrote {len(doc['cameras'])} cameras and {len(doc['objects'])} objects to {self.filepath}")
         return {"FINISHED"}
+
+
+class SCENE2NERF_OT_import_poses(bpy.types.Operator, ImportHelper):
+    """Create cameras from any pose file (blender JSON, Mitsuba, transforms.json) via `scene2nerf convert`"""
+
+    bl_idname = "scene2nerf.import_poses"
+    bl_label = "Import poses"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filter_glob: StringProperty(default="*.json;*.xml;*.txt;*.csv", options={"HIDDEN"})
+    from_format: EnumProperty(
+        name="Format",
+        items=[("AUTO", "Detect", "From the extension and content")]
+        + [(f.upper().replace("-", "_"), f, f"scene2nerf convert --from {f}") for f in cli.POSE_FORMATS],
+        default="AUTO",
+    )
+    axes: EnumProperty(
+        name="World axes",
+        items=[("NONE", "As stored", "The file's world is Blender's (Z up)"),
+               ("Y_UP_TO_BLENDER", "Y up", "The file's world is Y up, as Blender's OBJ/glTF exports and most "
+                "NeRF and Mitsuba scenes: (x, y, z) -> (x, -z, y)")],
+        default="NONE",
+    )
+    use_file_resolution: BoolProperty(
+        name="Use the file's resolution",
+        description="Set the scene's render size and pixel aspect to the cameras' (Blender's render "
+        "settings are per scene), so every camera frames exactly what the file says",
+        default=True,
+    )
+    collection_name: StringProperty(name="Collection", description="Empty: the file's name", default="")
+
+    def execute(self, context):
+        scene = context.scene
+        try:
+            binary = _binary(context)
+        except cli.CliError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        from_format = None if self.from_format == "AUTO" else self.from_format.lower().replace("_", "-")
+        axes = "y-up-to-blender" if self.axes == "Y_UP_TO_BLENDER" else None
+        width, height = _effective_resolution(scene)
+        with tempfile.TemporaryDirectory(prefix="scene2nerf-import-") as tmp:
+            out_json = os.path.join(tmp, "cameras.json")
+            # NeRF-synthetic files store no image size: the scene's is the only one there is.
+            sized = from_format == "nerf-synthetic" or (from_format is None and _looks_nerf_synthetic(self.filepath))
+            argv = cli.import_command(binary, self.filepath, out_json, from_format, axes,
+                                      width if sized else None, height if sized else None)
+            try:
+                cli.run_checked(argv, cwd=tmp, timeout=600)
+                records = poses.read_cameras(out_json)
+            except (cli.CliError, poses.PoseFormatError) as e:
+                self.report({"ERROR"}, str(e))
+                return {"CANCELLED"}
+        if not records:
+            self.report({"ERROR"}, f"{self.filepath} has no camera")
+            return {"CANCELLED"}
+        if self.use_file_resolution:
+            _set_resolution(scene, records[0])
+        mismatch = _aspect_mismatch(scene, records)
+        if mismatch:
+            self.report({"WARNING"}, mismatch)
+        name = self.collection_name or os.path.splitext(os.path.basename(self.filepath))[0]
+        collection = bpy.data.collections.new(name)
+        scene.collection.children.link(collection)
+        created = poses.create_cameras(records, collection)
+        collection["scene2nerf_command"] = shlex.join(argv)
+        context.view_layer.update()
+        self.report({"INFO"}, f"imported {len(created)} cameras into collection {collection.name}")
+        return {"FINISHED"}
+
+
+def _looks_nerf_synthetic(path):
+    """A transforms.json with `camera_angle_x` and no pixel size: the NeRF-synthetic layout."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and "camera_angle_x" in doc and "w" not in doc and "fl_x" not in doc
+
+
+def _set_resolution(scene, record):
+    """The scene's render size and pixel aspect from a camera record's `render`."""
+    r = record.get("render") or {}
+    if "resolution_x" in r and "resolution_y" in r:
+        scene.render.resolution_x = int(r["resolution_x"])
+        scene.render.resolution_y = int(r["resolution_y"])
+        scene.render.resolution_percentage = int(r.get("resolution_percentage", 100))
+        scene.render.pixel_aspect_x = float(r.get("pixel_aspect_x", 1.0))
+        scene.render.pixel_aspect_y = float(r.get("pixel_aspect_y", 1.0))
 
 
 class SCENE2NERF_OT_sweep(bpy.types.Operator):
@@ -335,7 +426,7 @@ class SCENE2NERF_OT_cancel_build(bpy.types.Operator):
 properties.with_properties(SCENE2NERF_OT_sweep, properties.sweep_properties())
 properties.with_properties(SCENE2NERF_OT_build_dataset, properties.dataset_properties())
 
-CLASSES = (SCENE2NERF_OT_export_poses, SCENE2NERF_OT_sweep, SCENE2NERF_OT_build_dataset, SCENE2NERF_OT_cancel_build)
+CLASSES = (SCENE2NERF_OT_export_poses, SCENE2NERF_OT_import_poses, SCENE2NERF_OT_sweep, SCENE2NERF_OT_build_dataset, SCENE2NERF_OT_cancel_build)
 
 
 def register():

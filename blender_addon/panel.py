@@ -22,7 +22,9 @@ class VIEW3D_PT_scene2nerf(bpy.types.Panel):
 
         box = layout.box()
         box.label(text="Poses", icon="CAMERA_DATA")
-        box.operator("scene2nerf.export_poses", icon="EXPORT")
+        row = box.row(align=True)
+        row.operator("scene2nerf.export_poses", icon="EXPORT")
+        row.operator("scene2nerf.import_poses", icon="IMPORT")
 
         box = layout.box()
         box.label(text="Sweep", icon="CON_CAMERASOLVER")

@@ -57,6 +57,17 @@ class CommandLineTest(unittest.TestCase):
         with self.assertRaisesRegex(ValueError, "unknown export format"):
             cli.dataset_commands("s", "d", layout, cli.DatasetOptions(mode="stages", export_format="colmap"))
 
+    def test_import_command(self):
+        self.assertEqual(cli.import_command("s", "/d/t.json", "/o/c.json"),
+                         ["s", "convert", "/d/t.json", "--to", "blender", "-o", "/o/c.json"])
+        self.assertEqual(
+            cli.import_command("s", "t.json", "c.json", from_format="nerf-synthetic", axes="y-up-to-blender",
+                               width=800, height=600),
+            ["s", "convert", "t.json", "--to", "blender", "-o", "c.json", "--from", "nerf-synthetic",
+             "--axes", "y-up-to-blender", "--width", "800", "--height", "600"])
+        with self.assertRaisesRegex(ValueError, "unknown pose format 'colmap'"):
+            cli.import_command("s", "a", "b", from_format="colmap")
+
     def test_numbers_are_written_as_the_cli_reads_them(self):
         self.assertEqual(cli._number(3), "3")
         self.assertEqual(cli._number(3.0), "3")

@@ -52,7 +52,7 @@ class RegisterTest(unittest.TestCase):
 
     def test_enabled_with_operators_panel_and_preferences(self):
         self.assertIn(harness.MODULE, bpy.context.preferences.addons)
-        for name in ("export_poses", "sweep", "build_dataset", "cancel_build"):
+        for name in ("export_poses", "import_poses", "sweep", "build_dataset", "cancel_build"):
             self.assertIn(name, dir(bpy.ops.scene2nerf))
         panel = bpy.types.VIEW3D_PT_scene2nerf
         self.assertEqual((panel.bl_space_type, panel.bl_region_type, panel.bl_category), ("VIEW_3D", "UI", "scene2nerf"))
@@ -82,7 +82,7 @@ class RegisterTest(unittest.TestCase):
                 seen.update(layout.calls)
         for expected in (("prop", "elevation_end"), ("prop", "seed"), ("prop", "quick"), ("prop", "spp"),
                          ("operator", "scene2nerf.sweep"), ("operator", "scene2nerf.build_dataset"),
-                         ("operator", "scene2nerf.export_poses")):
+                         ("operator", "scene2nerf.export_poses"), ("operator", "scene2nerf.import_poses")):
             self.assertIn(expected, seen)
         # While a build runs the panel shows its status and a Cancel button instead.
         operators = harness.addon.operators

@@ -50,6 +50,11 @@ fn addon_installs_as_an_extension_zip() {
 }
 
 #[test]
+fn addon_import_poses_through_convert_reproduce_the_views() {
+    addon_tests(&["test_import_poses"], "legacy");
+}
+
+#[test]
 fn addon_sweep_cameras_frame_the_object() {
     addon_tests(&["test_sweep"], "legacy");
 }
