@@ -242,10 +242,13 @@ class SCENE2NERF_OT_sweep(bpy.types.Operator):
             width=width, height=height, up="z",
             seed=opt("seed") if pattern == "random" else None,
         )
+        record = poses.union_record(name, objects, context.evaluated_depsgraph_get())
+        if record is None:
+            self.report({"ERROR"}, f"{name} has no vertices to fit the cameras to")
+            return {"CANCELLED"}
         with tempfile.TemporaryDirectory(prefix="scene2nerf-sweep-") as tmp:
             scene_json = os.path.join(tmp, "scene.json")
             out_json = os.path.join(tmp, "sweep.json")
-            record = poses.union_record(name, objects, context.evaluated_depsgraph_get())
             doc = {"format": poses.FORMAT_NAME, "scene": context.scene.name, "cameras": [], "objects": [record]}
             poses.write_json(scene_json, doc)
             argv = cli.sweep_command(binary, scene_json, name, out_json, options)

@@ -202,6 +202,11 @@ class SweepTest(unittest.TestCase):
         harness.select_only([empty])
         with self.assertRaisesRegex(RuntimeError, "Nothing has no geometry"):
             bpy.ops.scene2nerf.sweep(count=3)
+        hollow = bpy.data.objects.new("Hollow", bpy.data.meshes.new("Hollow"))
+        self.scene.collection.objects.link(hollow)
+        harness.select_only([hollow])
+        with self.assertRaisesRegex(RuntimeError, "Hollow has no vertices"):
+            bpy.ops.scene2nerf.sweep(count=3)
         harness.select_only([self.suzanne])
         harness.preferences().binary_path = os.path.join(self.tmp, "scene2nerf")
         with self.assertRaisesRegex(RuntimeError, "not an executable file"):
