@@ -350,7 +350,38 @@ fn camera_record(c: &Value, name: &str) -> Result<CameraRecord> {
         pixel_aspect_x: opt(r, "pixel_aspect_x", 1.0)?.clamp(1.0, 200.0),
         pixel_aspect_y: opt(r, "pixel_aspect_y", 1.0)?.clamp(1.0, 200.0),
     };
+    let (w, h) = params.image_size();
+    if w == 0 || h == 0 {
+        // Blender refuses to render this too ("image too small").
+        return Err(invalid(format!(
+            "the rendered image is {w} × {h} px (resolution {} × {} at {} %): under one pixel",
+            params.resolution_x, params.resolution_y, params.resolution_percentage
+        )));
+    }
     Ok(CameraRecord { name: name.to_string(), matrix_world, params })
+}
+
+/// The blender JSON text of `cameras` (as [`to_json`], written directly: one camera is a few
+/// lines, and a million cameras write in seconds).
+pub fn to_string(cameras: &[Camera]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::with_capacity(64 + cameras.len() * 640);
+    s.push_str("{\n  \"cameras\": [");
+    for (i, c) in cameras.iter().enumerate() {
+        let p = CameraParams::from_intrinsics(&c.intrinsics, c.near_clip, c.far_clip);
+        s.push_str(if i > 0 { ",\n    {\"name\": " } else { "\n    {\"name\": " });
+        crate::json::push_str_literal(&mut s, &c.name);
+        s.push_str(",\n     \"matrix_world\": ");
+        crate::json::push_matrix(&mut s, &c.world_from_camera);
+        let _ = write!(
+            s,
+            ",\n     \"data\": {{\"type\": \"PERSP\", \"lens\": {}, \"sensor_width\": {}, \"sensor_height\": {}, \"sensor_fit\": \"{}\", \"shift_x\": {}, \"shift_y\": {}, \"clip_start\": {}, \"clip_end\": {}}},\n     \"render\": {{\"resolution_x\": {}, \"resolution_y\": {}, \"resolution_percentage\": {}, \"pixel_aspect_x\": {}, \"pixel_aspect_y\": {}}}}}",
+            p.lens_mm, p.sensor_width_mm, p.sensor_height_mm, p.sensor_fit.as_str(), p.shift_x, p.shift_y, p.clip_start, p.clip_end,
+            p.resolution_x, p.resolution_y, p.resolution_percentage, p.pixel_aspect_x, p.pixel_aspect_y
+        );
+    }
+    s.push_str("\n  ]\n}\n");
+    s
 }
 
 /// The blender JSON of `cameras` (the add-on's layout: name, matrix_world, data, render).
@@ -458,6 +489,93 @@ mod tests {
                 assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{k:?} -> {back:?}");
             }
         }
+    }
+
+    fn record(data: &str, render: &str, matrix: &str) -> Result<CameraRecord> {
+        let text = format!(r#"{{"cameras": [{{"name": "c", "matrix_world": {matrix}, "data": {data}, "render": {render}}}]}}"#);
+        parse(&text).map(|mut f| f.cameras.remove(0))
+    }
+
+    const IDENTITY: &str = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+
+    #[test]
+    fn values_are_clamped_as_blenders_rna_clamps_them() {
+        let r = record(
+            r#"{"type": "PERSP", "lens": 0.5, "sensor_width": 0.2, "sensor_height": 24, "sensor_fit": "HORIZONTAL", "clip_start": 0}"#,
+            r#"{"resolution_x": 2, "resolution_y": 100000, "resolution_percentage": 100, "pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#,
+            IDENTITY,
+        )
+        .unwrap();
+        let p = &r.params;
+        assert_eq!((p.lens_mm, p.sensor_width_mm, p.clip_start), (1.0, 1.0, 1e-6));
+        assert_eq!((p.resolution_x, p.resolution_y, p.resolution_percentage), (4, 65536, 100));
+        let r = record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#,
+            r#"{"resolution_x": 1000, "resolution_y": 800, "resolution_percentage": 0}"#,
+            IDENTITY,
+        )
+        .unwrap();
+        assert_eq!((r.params.resolution_percentage, r.params.image_size()), (1, (10, 8)));
+        let p = &record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#,
+            r#"{"resolution_x": 100, "resolution_y": 100, "pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#,
+            IDENTITY,
+        )
+        .unwrap()
+        .params;
+        assert_eq!((p.pixel_aspect_x, p.pixel_aspect_y), (1.0, 200.0));
+        // 4 px at 1 % is under one pixel: Blender cannot render it, the reader says so.
+        let e = record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#,
+            r#"{"resolution_x": 4, "resolution_y": 400, "resolution_percentage": 1}"#,
+            IDENTITY,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("0 × 4 px"), "{e}");
+    }
+
+    #[test]
+    fn lens_extremes_and_scaled_matrices() {
+        for lens in [1.0, 5000.0] {
+            let r = record(
+                &format!(r#"{{"type": "PERSP", "lens": {lens}, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}}"#),
+                r#"{"resolution_x": 1000, "resolution_y": 500}"#,
+                "[[2,0,0,1],[0,0,-3,2],[0,0.5,0,3],[0,0,0,1]]",
+            )
+            .unwrap();
+            let c = r.camera().unwrap();
+            // fl = lens / 36 mm · 1000 px (AUTO, landscape: the width is fitted).
+            assert!((c.intrinsics.fl_x - lens / 36.0 * 1000.0).abs() < 1e-9 * c.intrinsics.fl_x);
+            // The scaled matrix_world is normalised: a rotation, translation kept.
+            let m = c.world_from_camera;
+            assert!((m.x_axis.truncate() - DVec3::X).length() < 1e-15);
+            assert!((m.y_axis.truncate() - DVec3::Z).length() < 1e-15);
+            assert!((m.z_axis.truncate() - DVec3::NEG_Y).length() < 1e-15);
+            assert_eq!(m.w_axis.truncate(), DVec3::new(1.0, 2.0, 3.0));
+        }
+    }
+
+    #[test]
+    fn ortho_and_bad_values_are_errors_naming_the_camera() {
+        let ortho = record(r#"{"type": "ORTHO", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "ortho_scale": 4}"#, r#"{"resolution_x": 400, "resolution_y": 200}"#, IDENTITY).unwrap();
+        assert!(matches!(ortho.params.projection(), Projection::Orthographic { half_x, half_y, .. } if half_x == 2.0 && half_y == 1.0));
+        assert_eq!(ortho.camera().unwrap_err().kind(), ErrorKind::Unsupported);
+        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "DIAGONAL"}"#, "{}", IDENTITY).unwrap_err();
+        assert!(e.to_string().contains("camera 0 \"c\": unknown sensor_fit \"DIAGONAL\""), "{e}");
+        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#, r#"{"resolution_x": 4, "resolution_y": 4}"#, "[[0,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]").unwrap().camera().unwrap_err();
+        assert!(e.to_string().contains("singular"), "{e}");
+    }
+
+    #[test]
+    fn direct_text_equals_the_json_value() {
+        let k = Intrinsics { width: 64, height: 48, fl_x: 50.5, fl_y: 60.25, cx: 30.0, cy: 20.0 };
+        let m = DMat4::from_rotation_z(0.3) * DMat4::from_translation(DVec3::new(1e-7, -3.0, 1e5));
+        let cams = vec![
+            Camera { name: "a \"quoted\"".into(), world_from_camera: m, intrinsics: k, near_clip: 0.1, far_clip: 100.0 },
+            Camera { name: "b".into(), world_from_camera: DMat4::IDENTITY, intrinsics: k, near_clip: 1e-6, far_clip: 1e9 },
+        ];
+        // Same records (numbers compare as f64: the direct text writes 100 where serde writes 100.0).
+        assert_eq!(parse(&to_string(&cams)).unwrap(), parse(&to_json(&cams, &[]).to_string()).unwrap());
     }
 
     #[test]

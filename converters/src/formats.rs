@@ -137,7 +137,7 @@ pub fn read(path: &Path, format: Format, opts: &ReadOptions) -> Result<Vec<Camer
             }
             Ok(out)
         }
-        Format::MitsubaXml => Ok(mitsuba::sensor::read_sensors(path, &opts.overrides)?.into_iter().map(|s| s.camera).collect()),
+        Format::MitsubaXml => mitsuba::sensor::cameras(&mitsuba::parse_file(path, &opts.overrides)?),
         Format::MitsubaVec => vec::read(path),
         Format::NerfSynthetic | Format::InstantNgp | Format::Nerfstudio => nerf::read(path, opts.image_size),
     }
@@ -147,7 +147,7 @@ pub fn read(path: &Path, format: Format, opts: &ReadOptions) -> Result<Vec<Camer
 /// [`mitsuba::write::scene_from_template`]). `folder` names the images of NeRF frames.
 pub fn write_string(format: Format, cameras: &[Camera], folder: &str) -> Result<String> {
     match format {
-        Format::Blender => Ok(pretty(&blender::to_json(cameras, &[]))),
+        Format::Blender => Ok(blender::to_string(cameras)),
         Format::MitsubaXml => mitsuba::write::sensors_scene(cameras),
         Format::MitsubaVec => vec::to_string(cameras),
         f => Ok(pretty(&nerf::to_json(f.flavor().expect("a NeRF format"), cameras, folder)?)),
@@ -155,7 +155,5 @@ pub fn write_string(format: Format, cameras: &[Camera], folder: &str) -> Result<
 }
 
 fn pretty(v: &serde_json::Value) -> String {
-    let mut s = serde_json::to_string_pretty(v).expect("JSON values serialise");
-    s.push('\n');
-    s
+    crate::json::to_string(v)
 }

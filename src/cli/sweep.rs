@@ -10,6 +10,9 @@
 //! from the scene loader's meshes for Mitsuba XML, OBJ, PLY and glTF (their own world, Y up).
 //! `--up` defaults to the input's convention: z for blender JSON and for `--center`, y otherwise.
 
+// `!(x > 0.0)` rejects NaN together with out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
@@ -31,11 +34,11 @@ pub struct Args {
     #[arg(short, long)]
     pub output: PathBuf,
     /// The point the cameras look at, X,Y,Z.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, conflicts_with = "fit")]
-    pub center: Option<DVec3>,
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "fit")]
+    pub center: Option<String>,
     /// Camera distance R, or RX,RY,RZ per world axis (an elliptical sweep).
-    #[arg(long, value_parser = parse_radius, conflicts_with = "fit")]
-    pub radius: Option<DVec3>,
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "fit")]
+    pub radius: Option<String>,
     /// Fit to an object of this scene (blender JSON, Mitsuba XML, OBJ, PLY, glTF/GLB).
     #[arg(long)]
     pub fit: Option<PathBuf>,
@@ -154,7 +157,11 @@ fn scene_box(path: &std::path::Path, object: Option<&str>) -> Result<((DVec3, DV
 pub fn run(args: Args) -> Result<()> {
     let defaults = sweep::Options::default();
     let fov_x_deg = args.fov.unwrap_or(defaults.fov_x_deg);
-    let (center, radii, input_up) = match (&args.fit, args.center, args.radius) {
+    // Second stage of argument handling: validated here so that bad values are errors of the
+    // command (exit 1, with the value quoted), not usage errors.
+    let center = args.center.as_deref().map(parse_vec3).transpose().map_err(|e| anyhow::anyhow!("--center: {e}"))?;
+    let radius = args.radius.as_deref().map(parse_radius).transpose().map_err(|e| anyhow::anyhow!("--radius: {e}"))?;
+    let (center, radii, input_up) = match (&args.fit, center, radius) {
         (Some(path), _, _) => {
             if !(args.margin > 0.0) {
                 bail!("--margin must be positive, got {}", args.margin);
@@ -193,7 +200,8 @@ pub fn run(args: Args) -> Result<()> {
         prefix: defaults.prefix,
     };
     let cameras = sweep::sweep(&opts)?;
-    let written = write_output(args.to, &cameras, &args.output, &args.out)?;
+    let written = write_output(args.to, &cameras, &args.output, &args.out)
+        .with_context(|| format!("writing {} as {}", args.output.display(), args.to))?;
     eprintln!("{} camera(s) → {}: {}", cameras.len(), args.to, written.join(", "));
     Ok(())
 }

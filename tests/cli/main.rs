@@ -3,3 +3,5 @@
 
 mod util;
 mod blender;
+mod convert;
+mod sweep;
