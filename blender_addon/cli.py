@@ -163,9 +163,12 @@ class DatasetOptions:
 def dataset_commands(binary, export_dir, layout, options):
     """The argv list of every command Build dataset runs, in order, with a short label each.
 
-    `layout` is the export manifest (see `export_layout`): it names the mesh and pose files
-    inside `export_dir`. Outputs go to subfolders of `export_dir`: `run/` for the whole
-    pipeline; `render/`, `separate/` and `dataset/` for the stages.
+    `layout` is the export manifest (dataset.py): it names the mesh and pose files inside
+    `export_dir` and the axes the mesh exporter wrote. Outputs go to subfolders of
+    `export_dir`: `run/` for the whole pipeline; for the stages, `poses_mesh_frame.json` (the
+    poses converted into the mesh file's axes, so meshes and cameras share one world),
+    `render/`, `separate/` and `dataset/`. `extra_args` go to the pipeline commands, not to
+    that conversion.
     """
     extra = shlex.split(options.extra_args) if options.extra_args else []
     d = os.path.abspath(export_dir)
@@ -178,7 +181,11 @@ def dataset_commands(binary, export_dir, layout, options):
         raise ValueError(f"unknown pipeline mode {options.mode!r}; expected run or stages")
     if options.export_format not in EXPORT_FORMATS:
         raise ValueError(f"unknown export format {options.export_format!r}; expected one of {EXPORT_FORMATS}")
-    render = [binary, "render", os.path.join(d, layout["mesh"]), "--poses", os.path.join(d, layout["poses"]),
+    axes = layout["mesh_axes"]
+    poses_mesh_frame = os.path.join(d, "poses_mesh_frame.json")
+    convert = [binary, "convert", os.path.join(d, layout["poses"]), "--to", "blender", "-o", poses_mesh_frame,
+               "--forward", axes["forward"].upper(), "--up", axes["up"].upper()]
+    render = [binary, "render", os.path.join(d, layout["mesh"]), "--poses", poses_mesh_frame,
               "-o", os.path.join(d, "render")]
     if options.width is not None:
         render += ["--width", _number(options.width)]
@@ -188,7 +195,8 @@ def dataset_commands(binary, export_dir, layout, options):
         render += ["--spp", _number(options.spp)]
     separate = [binary, "separate", os.path.join(d, "render"), "-o", os.path.join(d, "separate")]
     export = [binary, "export", d, "--format", options.export_format, "-o", os.path.join(d, "dataset")]
-    return [("render", render + extra), ("separate", separate + extra), ("export", export + extra)]
+    return [("poses", convert), ("render", render + extra), ("separate", separate + extra),
+            ("export", export + extra)]
 
 
 def run_checked(argv, cwd=None, timeout=None):

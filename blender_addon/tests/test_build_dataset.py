@@ -116,8 +116,11 @@ class BuildDatasetTest(unittest.TestCase):
         self.assertIn("exited with status 2", message)
         with open(os.path.join(self.folder(), "scene2nerf_build.log"), encoding="utf-8") as f:
             log = f.read().splitlines()
-        self.assertEqual(log[0], "$ " + shlex.join(expected_argv), "the exact command the add-on ran")
-        self.assertIn(rejected.group(0), log[1:], "the CLI's own output is in the log")
+        # The exact command the add-on ran, its last, followed by the CLI's own words.
+        ran = [i for i, line in enumerate(log) if line.startswith("$ ")]
+        self.assertEqual(log[ran[-1]], "$ " + shlex.join(expected_argv))
+        self.assertIn(rejected.group(0), log[ran[-1] + 1:], "the CLI's own output is in the log")
+        return log, ran
 
     def test_obj_export_and_run(self):
         folder = self.folder()
@@ -172,10 +175,23 @@ class BuildDatasetTest(unittest.TestCase):
         folder = self.folder()
         binary = os.path.abspath(harness.binary())
         bpy.context.scene.render.resolution_percentage = 50
-        self.assert_cli_failure_reported(
-            [binary, "render", os.path.join(folder, "scene.obj"), "--poses", os.path.join(folder, "poses.json"),
+        poses_mesh_frame = os.path.join(folder, "poses_mesh_frame.json")
+        log, ran = self.assert_cli_failure_reported(
+            [binary, "render", os.path.join(folder, "scene.obj"), "--poses", poses_mesh_frame,
              "-o", os.path.join(folder, "render"), "--width", "48", "--height", "32", "--spp", "8", BOGUS],
             mesh_format="OBJ", mode="STAGES", spp=8)
+        self.assertEqual(len(ran), 2, "the pose conversion ran first, then render failed")
+        # The poses render gets are in the OBJ's Y-up frame: Blender's matrix_world with the
+        # exporter's axis change (x, y, z) -> (x, z, -y) applied on the left, so each camera
+        # sees the exported mesh exactly as Blender's camera sees the scene. Float32 input
+        # matrices, converted in float64: 1e-6.
+        with open(poses_mesh_frame, encoding="utf-8") as f:
+            converted = {c["name"]: c for c in json.load(f)["cameras"]}
+        y_up_from_blender = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
+        bpy.context.view_layer.update()
+        for cam in self.cams:
+            expected = y_up_from_blender @ np.array(cam.matrix_world, dtype=np.float64)
+            np.testing.assert_allclose(np.array(converted[cam.name]["matrix_world"]), expected, atol=1e-6)
 
     def test_selected_cameras_and_the_selection_as_target(self):
         harness.select_only([self.cams[1], self.suzanne, self.floor], active=self.suzanne)

@@ -42,15 +42,17 @@ class CommandLineTest(unittest.TestCase):
             cli.sweep_command("s", "a", "b", "c", cli.SweepOptions(up="x"))
 
     def test_dataset_commands(self):
-        layout = {"mesh": "scene.obj", "poses": "poses.json"}
+        layout = {"mesh": "scene.obj", "poses": "poses.json", "mesh_axes": {"forward": "-z", "up": "y"}}
         run = cli.dataset_commands("/b/s", "/d/out", layout, cli.DatasetOptions(mode="run", quick=True))
         self.assertEqual(run, [("run", ["/b/s", "run", "/d/out", "-o", "/d/out/run", "--quick"])])
         stages = cli.dataset_commands("/b/s", "/d/out", layout, cli.DatasetOptions(
             mode="stages", export_format="nerfstudio", width=64, height=48, spp=16, extra_args="--seed 3 --name 'a b'"))
         extra = ["--seed", "3", "--name", "a b"]
         self.assertEqual(stages, [
-            ("render", ["/b/s", "render", "/d/out/scene.obj", "--poses", "/d/out/poses.json", "-o", "/d/out/render",
-                        "--width", "64", "--height", "48", "--spp", "16", *extra]),
+            ("poses", ["/b/s", "convert", "/d/out/poses.json", "--to", "blender", "-o", "/d/out/poses_mesh_frame.json",
+                       "--forward", "-Z", "--up", "Y"]),
+            ("render", ["/b/s", "render", "/d/out/scene.obj", "--poses", "/d/out/poses_mesh_frame.json",
+                        "-o", "/d/out/render", "--width", "64", "--height", "48", "--spp", "16", *extra]),
             ("separate", ["/b/s", "separate", "/d/out/render", "-o", "/d/out/separate", *extra]),
             ("export", ["/b/s", "export", "/d/out", "--format", "nerfstudio", "-o", "/d/out/dataset", *extra]),
         ])
