@@ -90,11 +90,19 @@ def export_folder(context, folder, mesh_format, cameras, geometry, target_name, 
     mesh_name, axes = export_meshes(context, folder, mesh_format, geometry, forward_axis, up_axis)
     doc, skipped = poses.document(context, cameras, geometry)
     depsgraph = context.evaluated_depsgraph_get()
-    if target_name not in {o["name"] for o in doc["objects"]}:
-        target = poses.union_record(target_name, target_objects, depsgraph)
+    names = {o["name"] for o in doc["objects"]}
+    single = len(target_objects) == 1 and target_objects[0].name == target_name
+    if not (single and target_name in names):
+        # A union (an object with children, the selection, the scene) gets its own record,
+        # under a name no object of the file has.
+        name, n = target_name, 1
+        while name in names:
+            name, n = f"{target_name}.union{'' if n == 1 else n}", n + 1
+        target = poses.union_record(name, target_objects, depsgraph)
         if target is None:
             raise RuntimeError(f"the object to fit, {target_name}, has no vertices")
         doc["objects"].append(target)
+        target_name = name
     poses.write_json(os.path.join(folder, "poses.json"), doc)
     manifest = {
         "format": MANIFEST_FORMAT,

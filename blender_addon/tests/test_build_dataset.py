@@ -204,8 +204,26 @@ class BuildDatasetTest(unittest.TestCase):
         both = blender_world_vertices([self.floor, self.suzanne])
         np.testing.assert_allclose(target["vertices_world_min"], both.min(axis=0), atol=1e-6)
         np.testing.assert_allclose(target["vertices_world_max"], both.max(axis=0), atol=1e-6)
+        with open(os.path.join(self.folder(), "scene2nerf_export.json"), encoding="utf-8") as f:
+            self.assertEqual(json.load(f)["object"], "selection")
         # The selection restored after the exporter ran on its own selection.
         self.assertEqual({o.name for o in bpy.context.selected_objects}, {"Cam1", "Suzanne", "Floor"})
+
+    def test_a_union_never_takes_an_object_name(self):
+        """Suzanne with a child: the fit record covers both and does not shadow her own box."""
+        child = harness.add_primitive("cube", "Hat", location=(0.3, -0.2, 2.0), size=0.5)
+        child.parent = self.suzanne
+        harness.select_only([self.suzanne])
+        with self.assertRaises(RuntimeError):
+            self.build(extra_args=BOGUS)
+        with open(os.path.join(self.folder(), "scene2nerf_export.json"), encoding="utf-8") as f:
+            self.assertEqual(json.load(f)["object"], "Suzanne.union")
+        with open(os.path.join(self.folder(), "poses.json"), encoding="utf-8") as f:
+            boxes = {o["name"]: o for o in json.load(f)["objects"]}
+        self.assertEqual(set(boxes), {"Floor", "Suzanne", "Hat", "Suzanne.union"})
+        both = blender_world_vertices([self.suzanne, child])
+        np.testing.assert_allclose(boxes["Suzanne.union"]["vertices_world_max"], both.max(axis=0), atol=1e-6)
+        self.assertLess(boxes["Suzanne"]["vertices_world_max"][2], boxes["Suzanne.union"]["vertices_world_max"][2])
 
     def test_stages_without_cameras_is_a_clear_error(self):
         for cam in self.cams:
