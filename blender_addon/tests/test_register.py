@@ -8,6 +8,7 @@ import os
 import sys
 import tomllib
 import unittest
+import zipfile
 
 import harness
 from harness import bpy
@@ -134,6 +135,19 @@ class RegisterTest(unittest.TestCase):
                        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", None) == "bl_info")
         self.assertEqual(".".join(map(str, bl_info["version"])), manifest["version"])
         self.assertEqual(".".join(map(str, bl_info["blender"])), manifest["blender_version_min"])
+
+    def test_extension_zip_holds_the_add_on_only(self):
+        sys.path.insert(0, harness.ADDON_DIR)
+        try:
+            import build_extension
+        finally:
+            sys.path.remove(harness.ADDON_DIR)
+        path = build_extension.build(harness.temp_dir(self))
+        self.assertTrue(path.endswith("scene2nerf-0.1.0.zip"), path)
+        with zipfile.ZipFile(path) as z:
+            names = set(z.namelist())
+        self.assertEqual(names, {"__init__.py", "blender_manifest.toml", "cli.py", "dataset.py", "operators.py",
+                                 "panel.py", "poses.py", "properties.py"})
 
     def test_disable_and_enable_again(self):
         bpy.context.scene.scene2nerf.sweep.count = 17
