@@ -1,10 +1,11 @@
 //! Integration tests: each runs the real `scene2nerf` executable in a fresh temporary folder on
 //! the small fixtures in `fixtures/`. One binary, one module a subcommand.
 
+mod blender;
 mod convert;
+mod run;
 mod scene;
 mod separate;
 mod spad;
 mod sweep;
-mod run;
 mod util;
