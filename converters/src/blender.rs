@@ -228,6 +228,16 @@ pub fn read(path: &Path) -> Result<File> {
 
 /// Parses blender JSON text (errors name the camera or object index; add the file yourself).
 pub fn parse(text: &str) -> Result<File> {
+    if let Ok(raw) = serde_json::from_str::<RawFile>(text) {
+        if raw.cameras.is_some() || raw.objects.is_some() {
+            let mut cameras = Vec::new();
+            for (i, c) in raw.cameras.unwrap_or_default().into_iter().enumerate() {
+                let name = c.name.clone().unwrap_or_else(|| format!("camera_{i}"));
+                cameras.push(camera_record(c, &name).map_err(|e| e.for_camera(i, name.clone()))?);
+            }
+            return Ok(File { cameras, objects: objects(raw.objects.as_deref().unwrap_or_default())? });
+        }
+    }
     let v: Value = serde_json::from_str(text)
         .map_err(|e| Error::new(ErrorKind::Syntax, format!("malformed JSON: {e}")).at_line(e.line()))?;
     if v.get("cameras").is_none() && v.get("objects").is_none() {
@@ -241,30 +251,38 @@ pub fn parse(text: &str) -> Result<File> {
     let mut cameras = Vec::with_capacity(cams.len());
     for (i, c) in cams.iter().enumerate() {
         let name = c.get("name").and_then(Value::as_str).map(str::to_string).unwrap_or_else(|| format!("camera_{i}"));
-        cameras.push(camera_record(c, &name).map_err(|e| e.for_camera(i, name.clone()))?);
+        let record = raw_camera(c).and_then(|raw| camera_record(raw, &name));
+        cameras.push(record.map_err(|e| e.for_camera(i, name.clone()))?);
     }
+    let objs = match v.get("objects") {
+        None => &empty,
+        Some(o) => o.as_array().ok_or_else(|| invalid("\"objects\" must be an array"))?,
+    };
+    Ok(File { cameras, objects: objects(objs)? })
+}
+
+/// The object records that carry a box.
+fn objects(objs: &[Value]) -> Result<Vec<Object>> {
     let mut objects = Vec::new();
-    if let Some(objs) = v.get("objects").and_then(Value::as_array) {
-        for (i, o) in objs.iter().enumerate() {
-            let name = o.get("name").and_then(Value::as_str).unwrap_or("").to_string();
-            let boxed = |lo: &str, hi: &str| -> Result<Option<(DVec3, DVec3)>> {
-                match (o.get(lo), o.get(hi)) {
-                    (Some(a), Some(b)) => Ok(Some((vec3(a, lo)?, vec3(b, hi)?))),
-                    _ => Ok(None),
-                }
-            };
-            let b = boxed("vertices_world_min", "vertices_world_max")
-                .and_then(|b| match b {
-                    Some(b) => Ok(Some(b)),
-                    None => boxed("world_min", "world_max"),
-                })
-                .map_err(|e| invalid(format!("object {i} \"{name}\": {}", e.message())))?;
-            let Some((world_min, world_max)) = b else { continue };
-            let origin = o.get("matrix_world").map(|m| matrix(m).map(|m| m.w_axis.truncate())).transpose().ok().flatten();
-            objects.push(Object { name, world_min, world_max, origin });
-        }
+    for (i, o) in objs.iter().enumerate() {
+        let name = o.get("name").and_then(Value::as_str).unwrap_or("").to_string();
+        let boxed = |lo: &str, hi: &str| -> Result<Option<(DVec3, DVec3)>> {
+            match (o.get(lo), o.get(hi)) {
+                (Some(a), Some(b)) => Ok(Some((vec3(a, lo)?, vec3(b, hi)?))),
+                _ => Ok(None),
+            }
+        };
+        let b = boxed("vertices_world_min", "vertices_world_max")
+            .and_then(|b| match b {
+                Some(b) => Ok(Some(b)),
+                None => boxed("world_min", "world_max"),
+            })
+            .map_err(|e| invalid(format!("object {i} \"{name}\": {}", e.message())))?;
+        let Some((world_min, world_max)) = b else { continue };
+        let origin = o.get("matrix_world").map(|m| matrix(m).map(|m| m.w_axis.truncate())).transpose().ok().flatten();
+        objects.push(Object { name, world_min, world_max, origin });
     }
-    Ok(File { cameras, objects })
+    Ok(objects)
 }
 
 fn num(v: &Value, what: &str) -> Result<f64> {
@@ -304,51 +322,119 @@ pub fn matrix_json(m: &DMat4) -> Value {
     json!(t)
 }
 
-fn camera_record(c: &Value, name: &str) -> Result<CameraRecord> {
-    let matrix_world = matrix(field(c, "matrix_world", "")?).map_err(|e| invalid(format!("matrix_world: {}", e.message())))?;
+/// A camera record as the file spells it (before Blender's clamping and checks).
+#[derive(serde::Deserialize)]
+struct RawCamera {
+    #[serde(default)]
+    name: Option<String>,
+    matrix_world: [[f64; 4]; 4],
+    data: RawData,
+    render: RawRender,
+}
+
+#[derive(serde::Deserialize)]
+struct RawData {
+    #[serde(rename = "type")]
+    kind: String,
+    lens: f64,
+    sensor_width: f64,
+    sensor_height: f64,
+    sensor_fit: String,
+    shift_x: Option<f64>,
+    shift_y: Option<f64>,
+    clip_start: Option<f64>,
+    clip_end: Option<f64>,
+    ortho_scale: Option<f64>,
+}
+
+#[derive(serde::Deserialize)]
+struct RawRender {
+    resolution_x: i64,
+    resolution_y: i64,
+    resolution_percentage: Option<i64>,
+    pixel_aspect_x: Option<f64>,
+    pixel_aspect_y: Option<f64>,
+}
+
+/// The fast path: the whole file typed at once. Any mismatch falls back to the field-by-field
+/// reader, which names the field at fault.
+#[derive(serde::Deserialize)]
+struct RawFile {
+    cameras: Option<Vec<RawCamera>>,
+    objects: Option<Vec<Value>>,
+}
+
+/// The field-by-field reader: the same record, with an error naming the missing or mistyped field.
+fn raw_camera(c: &Value) -> Result<RawCamera> {
+    let m = matrix(field(c, "matrix_world", "")?).map_err(|e| invalid(format!("matrix_world: {}", e.message())))?;
     let d = field(c, "data", "")?;
     let r = field(c, "render", "")?;
     let f = |v: &Value, k: &str, within: &str| -> Result<f64> { num(field(v, k, within)?, k) };
-    let i = |v: &Value, k: &str, lo: i64, hi: i64| -> Result<u32> {
-        let x = field(v, k, "render.")?;
-        let n = x.as_i64().ok_or_else(|| invalid(format!("\"render.{k}\" must be an integer, found {x}")))?;
-        Ok(n.clamp(lo, hi) as u32)
+    let opt = |v: &Value, k: &str| -> Result<Option<f64>> { v.get(k).map(|x| num(x, k)).transpose() };
+    let int = |x: &Value, k: &str| -> Result<i64> {
+        x.as_i64().ok_or_else(|| invalid(format!("\"render.{k}\" must be an integer, found {x}")))
     };
-    let kind = field(d, "type", "data.")?.as_str().unwrap_or("");
-    let ortho = match kind {
+    let text = |k: &str| -> Result<String> {
+        let x = field(d, k, "data.")?;
+        x.as_str().map(str::to_string).ok_or_else(|| invalid(format!("\"data.{k}\" must be a string, found {x}")))
+    };
+    Ok(RawCamera {
+        name: None,
+        matrix_world: m.transpose().to_cols_array_2d(),
+        data: RawData {
+            kind: text("type")?,
+            lens: f(d, "lens", "data.")?,
+            sensor_width: f(d, "sensor_width", "data.")?,
+            sensor_height: f(d, "sensor_height", "data.")?,
+            sensor_fit: text("sensor_fit")?,
+            shift_x: opt(d, "shift_x")?,
+            shift_y: opt(d, "shift_y")?,
+            clip_start: opt(d, "clip_start")?,
+            clip_end: opt(d, "clip_end")?,
+            ortho_scale: opt(d, "ortho_scale")?,
+        },
+        render: RawRender {
+            resolution_x: int(field(r, "resolution_x", "render.")?, "resolution_x")?,
+            resolution_y: int(field(r, "resolution_y", "render.")?, "resolution_y")?,
+            resolution_percentage: r.get("resolution_percentage").map(|x| int(x, "resolution_percentage")).transpose()?,
+            pixel_aspect_x: opt(r, "pixel_aspect_x")?,
+            pixel_aspect_y: opt(r, "pixel_aspect_y")?,
+        },
+    })
+}
+
+/// Blender's clamping and checks on a raw record.
+fn camera_record(raw: RawCamera, name: &str) -> Result<CameraRecord> {
+    let finite = |x: f64, k: &str| -> Result<f64> {
+        if x.is_finite() { Ok(x) } else { Err(Error::new(ErrorKind::NonFinite, format!("\"{k}\" is not finite"))) }
+    };
+    let matrix_world = DMat4::from_cols_array_2d(&raw.matrix_world).transpose();
+    let (d, r) = (&raw.data, &raw.render);
+    let ortho = match d.kind.as_str() {
         "PERSP" => false,
         "ORTHO" => true,
         other => return Err(unsupported(format!("camera type \"{other}\" (only PERSP and ORTHO)"))),
     };
-    let fit_text = field(d, "sensor_fit", "data.")?.as_str().unwrap_or("");
-    let sensor_fit = SensorFit::parse(fit_text)
-        .ok_or_else(|| invalid(format!("unknown sensor_fit \"{fit_text}\" (AUTO, HORIZONTAL or VERTICAL)")))?;
-    let opt = |v: &Value, k: &str, default: f64| -> Result<f64> {
-        match v.get(k) {
-            Some(x) => num(x, k),
-            None => Ok(default),
-        }
-    };
-    // Blender's RNA ranges (rna_camera.cc): FLT_MIN for ortho_scale.
+    let sensor_fit = SensorFit::parse(&d.sensor_fit)
+        .ok_or_else(|| invalid(format!("unknown sensor_fit \"{}\" (AUTO, HORIZONTAL or VERTICAL)", d.sensor_fit)))?;
+    let res = |v: i64, lo: i64, hi: i64| v.clamp(lo, hi) as u32;
+    // Blender's RNA ranges (rna_camera.cc, rna_scene.cc): FLT_MIN for ortho_scale.
     let params = CameraParams {
         ortho,
-        lens_mm: f(d, "lens", "data.")?.max(1.0),
-        sensor_width_mm: f(d, "sensor_width", "data.")?.max(1.0),
-        sensor_height_mm: f(d, "sensor_height", "data.")?.max(1.0),
+        lens_mm: finite(d.lens, "lens")?.max(1.0),
+        sensor_width_mm: finite(d.sensor_width, "sensor_width")?.max(1.0),
+        sensor_height_mm: finite(d.sensor_height, "sensor_height")?.max(1.0),
         sensor_fit,
-        shift_x: opt(d, "shift_x", 0.0)?,
-        shift_y: opt(d, "shift_y", 0.0)?,
-        clip_start: opt(d, "clip_start", 0.1)?.max(1e-6),
-        clip_end: opt(d, "clip_end", 1000.0)?.max(1e-6),
-        ortho_scale: opt(d, "ortho_scale", 6.0)?.max(f32::MIN_POSITIVE as f64),
-        resolution_x: i(r, "resolution_x", 4, 65536)?,
-        resolution_y: i(r, "resolution_y", 4, 65536)?,
-        resolution_percentage: match r.get("resolution_percentage") {
-            Some(_) => i(r, "resolution_percentage", 1, 32767)?,
-            None => 100,
-        },
-        pixel_aspect_x: opt(r, "pixel_aspect_x", 1.0)?.clamp(1.0, 200.0),
-        pixel_aspect_y: opt(r, "pixel_aspect_y", 1.0)?.clamp(1.0, 200.0),
+        shift_x: finite(d.shift_x.unwrap_or(0.0), "shift_x")?,
+        shift_y: finite(d.shift_y.unwrap_or(0.0), "shift_y")?,
+        clip_start: finite(d.clip_start.unwrap_or(0.1), "clip_start")?.max(1e-6),
+        clip_end: finite(d.clip_end.unwrap_or(1000.0), "clip_end")?.max(1e-6),
+        ortho_scale: finite(d.ortho_scale.unwrap_or(6.0), "ortho_scale")?.max(f32::MIN_POSITIVE as f64),
+        resolution_x: res(r.resolution_x, 4, 65536),
+        resolution_y: res(r.resolution_y, 4, 65536),
+        resolution_percentage: res(r.resolution_percentage.unwrap_or(100), 1, 32767),
+        pixel_aspect_x: finite(r.pixel_aspect_x.unwrap_or(1.0), "pixel_aspect_x")?.clamp(1.0, 200.0),
+        pixel_aspect_y: finite(r.pixel_aspect_y.unwrap_or(1.0), "pixel_aspect_y")?.clamp(1.0, 200.0),
     };
     let (w, h) = params.image_size();
     if w == 0 || h == 0 {
@@ -560,7 +646,7 @@ mod tests {
         let ortho = record(r#"{"type": "ORTHO", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "ortho_scale": 4}"#, r#"{"resolution_x": 400, "resolution_y": 200}"#, IDENTITY).unwrap();
         assert!(matches!(ortho.params.projection(), Projection::Orthographic { half_x, half_y, .. } if half_x == 2.0 && half_y == 1.0));
         assert_eq!(ortho.camera().unwrap_err().kind(), ErrorKind::Unsupported);
-        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "DIAGONAL"}"#, "{}", IDENTITY).unwrap_err();
+        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "DIAGONAL"}"#, r#"{"resolution_x": 4, "resolution_y": 4}"#, IDENTITY).unwrap_err();
         assert!(e.to_string().contains("camera 0 \"c\": unknown sensor_fit \"DIAGONAL\""), "{e}");
         let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#, r#"{"resolution_x": 4, "resolution_y": 4}"#, "[[0,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]").unwrap().camera().unwrap_err();
         assert!(e.to_string().contains("singular"), "{e}");
