@@ -5,7 +5,7 @@
 //! convention (looks along local −Z, +Y up, +X right) and pinhole intrinsics in pixels. Every
 //! format reads into it and writes from it; conventions are documented where they are used:
 //! [`blender`] (the add-on's JSON, Blender's own projection rules), [`mitsuba`] (scene XML:
-//! element tree, transforms, sensors, writers), [`vec`] (15-number camera vectors), [`nerf`]
+//! element tree, transforms, sensors, writers), [`vec`](mod@vec) (15-number camera vectors), [`nerf`]
 //! (transforms.json for NeRF-synthetic, instant-ngp and nerfstudio), [`formats`] (names,
 //! detection), [`axes`] (world-axis conversion as Blender's exporters do it), [`sweep`]
 //! (camera placements around an object). Errors are one typed [`Error`] naming the file, line
