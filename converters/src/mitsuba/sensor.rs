@@ -14,6 +14,8 @@
 //!   to its corner and makes the image the crop's size.
 //! - `near_clip` (default 0.01) and `far_clip` (default 10⁴) are planar depths; `0 < near < far`.
 //!   The film defaults to Mitsuba's `hdrfilm` 768 × 576.
+//! - A `to_world` with scale or shear (which Mitsuba rejects for perspective sensors) is made a
+//!   rigid pose with [`crate::camera::orthonormal_pose`]; `Sensor::to_world` keeps it as written.
 //!
 //! The stage before is [`super::xml`]/[`super::props`]; after it come the pose formats
 //! (`convert`) and the scene loader, which reads the same `Sensor`s with their films.
