@@ -1,0 +1,169 @@
+//! `scene2nerf render` end to end: the layout and the keys later stages rely on, resuming,
+//! slices, the convergence CSV, OBJ scenes with pose files, and bad input.
+
+use std::fs;
+use std::path::Path;
+
+use scene2nerf::io::{read_exr, read_npy};
+use serde_json::Value;
+
+use crate::util::{fixture, run_err, run_ok, scene2nerf};
+
+fn render_json(dir: &Path) -> Value {
+    serde_json::from_str(&fs::read_to_string(dir.join("render.json")).unwrap()).unwrap()
+}
+
+/// The plane fixture at 8×8 and 16 spp: every file of the layout, with consistent contents.
+#[test]
+fn render_writes_the_layout_and_the_keys_separation_reads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let scene = fixture("mitsuba/corner/corner.xml");
+    run_ok(scene2nerf(tmp.path()).args(["render"]).arg(&scene).args(["-o", "out", "-D", "res=8", "--spp", "16", "--no-progress"]));
+    let json = render_json(&out);
+    for key in ["width", "height", "temporal_bins", "start_opl", "bin_width_opl", "views", "spp", "paths_per_second", "timings"] {
+        assert!(json.get(key).is_some(), "render.json lacks {key}");
+    }
+    assert_eq!((json["width"].as_u64(), json["height"].as_u64(), json["temporal_bins"].as_u64()), (Some(8), Some(8), Some(300)));
+    assert_eq!(json["start_opl"].as_f64(), Some(6.0));
+    assert_eq!(json["bin_width_opl"].as_f64(), Some(0.03));
+    let view = &json["views"][0];
+    for key in ["index", "name", "dir", "transform_matrix", "fl_x", "fl_y", "cx", "cy", "w", "h"] {
+        assert!(view.get(key).is_some(), "views[0] lacks {key}");
+    }
+    assert_eq!(view["dir"], "view_0000");
+    assert_eq!(view["complete"], true);
+    // transform_matrix is the camera-to-world pose, rows: the last column is the camera at (3, 2.2, 3.4).
+    let m = &view["transform_matrix"];
+    assert_eq!((m[0][3].as_f64(), m[1][3].as_f64(), m[2][3].as_f64()), (Some(3.0), Some(2.2), Some(3.4)));
+
+    let dir = out.join("view_0000");
+    for f in ["transient.npy", "steady.exr", "direct_gt.exr", "indirect_gt.exr", "steady.png", "direct_gt.png", "indirect_gt.png", "view.json"] {
+        assert!(dir.join(f).is_file(), "missing {f}");
+    }
+    let cube = read_npy(&dir.join("transient.npy")).unwrap();
+    assert_eq!(cube.shape, vec![8, 8, 300]);
+    let steady = read_exr(&dir.join("steady.exr")).unwrap();
+    let direct = read_exr(&dir.join("direct_gt.exr")).unwrap();
+    let indirect = read_exr(&dir.join("indirect_gt.exr")).unwrap();
+    for p in 0..64 {
+        let sum: f64 = cube.data[p * 300..(p + 1) * 300].iter().map(|&v| v as f64).sum();
+        let s = steady.data[p * 4] as f64;
+        // EXR stores f32: Σ_t is the steady image to float precision.
+        assert!((sum - s).abs() <= 1e-6 * s.max(1e-30), "pixel {p}: Σ_t {sum} vs steady {s}");
+        let split = (direct.data[p * 4] + indirect.data[p * 4]) as f64;
+        assert!((split - s).abs() <= 1e-4 * s.max(1e-30), "pixel {p}: direct + indirect {split} vs {s}");
+    }
+    assert!(indirect.data.iter().any(|&v| v > 0.0), "the corner interreflects");
+}
+
+#[test]
+fn rerun_skips_complete_views_and_changed_settings_re_render() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = fixture("mitsuba/plane/plane.xml");
+    let args = ["-o", "out", "-D", "res=4", "--spp", "4", "--no-progress"];
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(args));
+    let marker = tmp.path().join("out/view_0000/view.json");
+    let first = fs::read_to_string(&marker).unwrap();
+    let out = run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(args));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("0 views rendered, 1 already complete"));
+    assert_eq!(fs::read_to_string(&marker).unwrap(), first, "a skipped view is not touched");
+    let out = run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(args).args(["--seed", "3"]));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("1 views rendered"), "another seed re-renders");
+    // A view folder without its marker (a killed run) is rendered again.
+    fs::remove_file(&marker).unwrap();
+    let out = run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(args).args(["--seed", "3"]));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("1 views rendered"));
+}
+
+/// Three cameras in Mitsuba's 15-number format around the OBJ fixture; `--views 1..3` renders
+/// two of them, and render.json lists all three.
+#[test]
+fn obj_scene_with_a_pose_file_and_a_view_slice() {
+    let tmp = tempfile::tempdir().unwrap();
+    let poses = tmp.path().join("poses.txt");
+    fs::write(
+        &poses,
+        "# origin target up fov near far w h axis\n\
+         4 3 4  0 0.5 0  0 1 0  40 0.01 100 6 4 0\n\
+         -4 3 4  0 0.5 0  0 1 0  40 0.01 100 6 4 0\n\
+         0 3 -5  0 0.5 0  0 1 0  40 0.01 100 6 4 0\n",
+    )
+    .unwrap();
+    let scene = fixture("bpy/scenes/suzanne_floor.obj");
+    // Without poses an OBJ has no camera.
+    let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "--no-progress"]));
+    assert!(err.contains("--poses"), "{err}");
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).arg("--poses").arg(&poses).args([
+        "-o", "out", "--spp", "2", "--bins", "32", "--views", "1..3", "--max-depth", "2", "--no-progress",
+    ]));
+    let out = tmp.path().join("out");
+    assert!(!out.join("view_0000").exists());
+    assert!(out.join("view_0001/view.json").is_file() && out.join("view_0002/view.json").is_file());
+    let json = render_json(&out);
+    assert_eq!(json["views"].as_array().unwrap().len(), 3);
+    assert_eq!(json["views"][0]["complete"], false);
+    assert_eq!(json["views"][2]["complete"], true);
+    assert_eq!(json["max_bounces"], 2);
+    assert_eq!(json["mitsuba_max_depth"], 3);
+    assert_eq!(json["window_source"]["start_opl"], "derived");
+    assert_eq!(read_npy(&out.join("view_0001/transient.npy")).unwrap().shape, vec![4, 6, 32]);
+}
+
+#[test]
+fn error_vs_time_csv_has_falling_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = fixture("mitsuba/corner/corner.xml");
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args([
+        "-o", "out", "-D", "res=8", "--spp", "256", "--error-vs-time", "--no-progress",
+    ]));
+    let csv = fs::read_to_string(tmp.path().join("out/error_vs_time.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("spp,seconds,rmse,relative_l1,relative_rmse,steady_relative_l1"));
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.iter().map(|r| r[0] as u32).collect::<Vec<_>>(), vec![4, 16, 64, 256]);
+    // Monte Carlo error falls as 1/√spp: 4× spp halves it; "falls" is the robust claim.
+    for w in rows.windows(2) {
+        assert!(w[1][2] < w[0][2] && w[1][3] < w[0][3], "error does not fall: {rows:?}");
+    }
+    // No scratch file is left behind.
+    let names: Vec<String> = fs::read_dir(tmp.path().join("out")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
+
+    // Against the Mitsuba reference cube itself (shape (H, W, T, 1)).
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "full", "--spp", "64", "--no-progress", "--reference"]).arg(fixture("mitsuba/corner/transient_all.npy")));
+    let csv = fs::read_to_string(tmp.path().join("full/error_vs_time.csv")).unwrap();
+    let last: Vec<f64> = csv.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    // At 64 spp Mitsuba's own relative RMSE is 0.28 (fixtures/mitsuba/README.md); ours is lower.
+    assert!(last[4] < 0.28, "relative RMSE {} at 64 spp", last[4]);
+}
+
+#[test]
+fn bad_input_fails_clearly_and_leaves_no_view_marked_done() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = fixture("mitsuba/plane/plane.xml");
+    let empty = tmp.path().join("empty.txt");
+    fs::write(&empty, "# no cameras here\n").unwrap();
+    let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).arg("--poses").arg(&empty).args(["-o", "out", "--no-progress"]));
+    assert!(err.contains("empty.txt") && err.contains("no cameras"), "{err}");
+    assert!(!tmp.path().join("out/view_0000/view.json").exists());
+
+    let err = run_err(scene2nerf(tmp.path()).args(["render", "missing.xml", "-o", "out"]));
+    assert!(err.contains("missing.xml"), "{err}");
+
+    let broken = tmp.path().join("broken.xml");
+    fs::write(&broken, "<scene version=\"3.0.0\"><shape type=\"obj\"><string name=\"filename\" value=\"nope.obj\"/></shape></scene>").unwrap();
+    let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&broken).args(["-o", "out", "--no-progress"]));
+    assert!(err.contains("nope.obj"), "{err}");
+
+    for (flag, value, needle) in [
+        ("--views", "3..5", "views"),
+        ("--max-depth", "0", "--max-depth"),
+        ("--bin-width", "0", "bin width"),
+        ("--spp", "0", "spp"),
+    ] {
+        let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "-D", "res=4", "--no-progress", flag, value]));
+        assert!(err.contains(needle), "{flag} {value}: {err}");
+    }
+    assert!(!tmp.path().join("out/view_0000/view.json").exists(), "no view is marked done by a failed run");
+}
