@@ -30,6 +30,27 @@
 //! [`accel`] (BVH) → [`bsdf`] → [`integrator`] (paths, bins) with [`sampling`] and [`window`]
 //! → [`output`] (files) → this module (the views loop, `render.json`) → [`convergence`].
 //!
+//! # Against Mitsuba 3 + mitransient (fixtures/mitsuba; tests in `render/tests.rs`)
+//! Same: radiance with a box pixel filter; bin edges [start + k·w, start + (k+1)·w); OPL
+//! includes camera → first hit and last vertex → light; contributions outside the window are
+//! dropped; one-sided diffuse is black from behind; `max_depth` 2 = direct only; Russian
+//! roulette after `rr_depth` with min(throughput, 0.95); luminance for `rgb` values.
+//! Different, on purpose:
+//! - OPL starts at the camera centre. mitransient measures the camera segment from the near
+//!   plane, so its OPL is shorter by near_clip/cos θ (the fixtures use near_clip = 1e-4, 0.05 %
+//!   of a bin). Near/far clips still bound what the camera sees, as planar depths.
+//! - The source of `coaxial` and `confocal` is at the camera centre for every view; a scene's
+//!   `point` emitter contributes its intensity only (a warning says so when it is elsewhere).
+//!   The first vertex needs no shadow ray (it is the camera ray reversed), so geometry inside
+//!   the near clip cannot shadow it, where Mitsuba would trace the shadow ray.
+//! - Sampling: stratified (correlated multi-jittered) pixel positions and first bounces, where
+//!   Mitsuba's `independent` sampler draws them independently: at equal spp our error is
+//!   lower, the expected values are the same.
+//! - `plastic`/`conductor` use Schlick's Fresnel and GGX (see [`bsdf`]); Mitsuba is exact.
+//! Measured at 4096 spp against the 262,144-spp references (all depths): plane steady L1
+//! 0.00002, total-transient correlation 0.99997; corner steady L1 0.003, correlation 0.999996,
+//! median per-pixel correlation 0.9998.
+//!
 //! # Clusters
 //! Views are independent, so a cluster renders slices as array jobs of its scheduler; each job
 //! writes only its own view folders (and refreshes `render.json`), and re-running a job skips
