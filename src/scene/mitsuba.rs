@@ -25,6 +25,7 @@
 //!     perfect mirror, 1. `alpha` as for plastic; anisotropic `alpha_u`/`alpha_v` are averaged.
 //!   - `mask`, `bumpmap`, `normalmap` wrappers: the wrapped BSDF is used and the wrapper is
 //!     reported as unsupported.
+//!
 //!   BSDFs are declared at the top level with an `id` and referenced (`<ref id>`), or nested in
 //!   a shape. A shape without a BSDF gets Mitsuba's default, a one-sided diffuse 0.5.
 //! - `texture` `bitmap`: PNG (sRGB, linearised unless `raw`) or EXR (linear), decoded only when
@@ -117,8 +118,15 @@ struct Loader<'d> {
 
 impl<'d> Loader<'d> {
     fn new(doc: &'d Document) -> Result<Loader<'d>> {
+        // Ids are global in Mitsuba: a BSDF nested in one shape can be referenced by another.
         let mut by_id: HashMap<&str, &Element> = HashMap::new();
-        for e in &doc.root.children {
+        for e in doc
+            .root
+            .descendants()
+            .into_iter()
+            .skip(1)
+            .filter(|e| e.tag != "ref" && !mi::xml::PROPERTY_TAGS.contains(&e.tag.as_str()))
+        {
             if let Some(id) = e.id() {
                 if let Some(first) = by_id.insert(id, e) {
                     bail!("{}: the id \"{id}\" is already used at line {}", at(e), first.line);
@@ -182,17 +190,19 @@ impl<'d> Loader<'d> {
         Ok(())
     }
 
-    /// The folder that relative file names of `e` resolve against: its own file's folder.
-    fn folder(&self, e: &Element) -> PathBuf {
-        e.file.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."))
-    }
-
+    /// A file named by property `name` of `e`: relative names resolve against the folder of the
+    /// file that holds `e` (an included file's own folder), then against the main scene's
+    /// folder (Mitsuba's file resolver searches the scene's folder). A name found in neither
+    /// is returned in the first, for the error message.
     fn file_property(&self, e: &Element, name: &str) -> Result<PathBuf> {
         let file = e
             .string(name)
             .map_err(converted)?
             .with_context(|| format!("{}: needs a <string name=\"{name}\">", at(e)))?;
-        Ok(self.folder(e).join(file))
+        let folder_of = |path: &Path| path.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+        let own = folder_of(&e.file).join(file);
+        let main = folder_of(&self.doc.path).join(file);
+        Ok(if !own.exists() && main.exists() { main } else { own })
     }
 
     fn shape(&mut self, e: &'d Element) -> Result<()> {
@@ -230,7 +240,10 @@ impl<'d> Loader<'d> {
                     _ => {
                         let center = e.point("center").map_err(converted)?.unwrap_or(DVec3::ZERO);
                         let radius = e.float("radius").map_err(converted)?.unwrap_or(1.0);
-                        (shapes::sphere(), to_world * DMat4::from_translation(center) * DMat4::from_scale(DVec3::splat(radius)))
+                        (
+                            shapes::sphere(),
+                            to_world * DMat4::from_translation(center) * DMat4::from_scale(DVec3::splat(radius)),
+                        )
                     }
                 };
                 if DMat4::determinant(&world_from_object) == 0.0 {
@@ -273,11 +286,14 @@ impl<'d> Loader<'d> {
 
     /// The material slot of a shape: its nested `<bsdf>`, its `<ref>` to a BSDF, or the default.
     fn shape_material(&mut self, e: &'d Element) -> Result<usize> {
-        let mut candidates = e.children.iter().filter(|c| {
-            c.tag == "bsdf" || (c.tag == "ref" && !matches!(c.name(), Some("interior" | "exterior")))
-        });
+        let mut candidates = e
+            .children
+            .iter()
+            .filter(|c| c.tag == "bsdf" || (c.tag == "ref" && !matches!(c.name(), Some("interior" | "exterior"))));
         let (Some(first), second) = (candidates.next(), candidates.next()) else {
-            self.scene.materials.push(Material::Diffuse { reflectance: Texture::Constant(DEFAULT_REFLECTANCE), twosided: false });
+            self.scene
+                .materials
+                .push(Material::Diffuse { reflectance: Texture::Constant(DEFAULT_REFLECTANCE), twosided: false });
             return Ok(self.scene.materials.len() - 1);
         };
         if let Some(second) = second {
@@ -287,22 +303,19 @@ impl<'d> Loader<'d> {
     }
 
     /// The slot of the material that `e` (a `<bsdf>` or a `<ref>` to one) describes.
+    /// BSDFs with an id are built once and shared by every shape that uses them.
     fn material_slot(&mut self, e: &'d Element) -> Result<usize> {
-        if e.tag == "ref" {
-            let target = self.resolve_ref(e, "bsdf")?;
-            let id = target.id().expect("referenced elements have ids");
-            if let Some(&slot) = self.material_of_id.get(id) {
-                return Ok(slot);
-            }
-            let material = self.material(target)?;
-            self.scene.materials.push(material);
-            let slot = self.scene.materials.len() - 1;
-            self.material_of_id.insert(id, slot);
+        let target = if e.tag == "ref" { self.resolve_ref(e, "bsdf")? } else { e };
+        if let Some(&slot) = target.id().and_then(|id| self.material_of_id.get(id)) {
             return Ok(slot);
         }
-        let material = self.material(e)?;
+        let material = self.material(target)?;
         self.scene.materials.push(material);
-        Ok(self.scene.materials.len() - 1)
+        let slot = self.scene.materials.len() - 1;
+        if let Some(id) = target.id() {
+            self.material_of_id.insert(id, slot);
+        }
+        Ok(slot)
     }
 
     /// The top-level element with `<ref id>`'s id, which must have tag `tag`.
@@ -504,14 +517,20 @@ impl<'d> Loader<'d> {
             "transient_hdr_film" => {
                 if let Some(bins) = f.integer("temporal_bins").map_err(converted)? {
                     if !(1..=u32::MAX as i64).contains(&bins) {
-                        bail!("{}: temporal_bins {bins} must be at least 1", at(f.property("temporal_bins").map_err(converted)?.unwrap_or(f)));
+                        bail!(
+                            "{}: temporal_bins {bins} must be at least 1",
+                            at(f.property("temporal_bins").map_err(converted)?.unwrap_or(f))
+                        );
                     }
                     film.temporal_bins = Some(bins as u32);
                 }
                 film.start_opl = f.float("start_opl").map_err(converted)?;
                 film.bin_width_opl = f.float("bin_width_opl").map_err(converted)?;
-                if let Some(width) = film.bin_width_opl.filter(|w| !(*w > 0.0)) {
-                    bail!("{}: bin_width_opl {width} must be positive", at(f.property("bin_width_opl").map_err(converted)?.unwrap_or(f)));
+                if let Some(width) = film.bin_width_opl.filter(|w| w.is_nan() || *w <= 0.0) {
+                    bail!(
+                        "{}: bin_width_opl {width} must be positive",
+                        at(f.property("bin_width_opl").map_err(converted)?.unwrap_or(f))
+                    );
                 }
             }
             other => self.report(format!("film {other} (only its size is used)"), f),
@@ -538,10 +557,14 @@ impl<'d> Loader<'d> {
             match e.integer(name).map_err(converted)? {
                 None => Ok(None),
                 Some(v) if v >= -1 && v <= i32::MAX as i64 => Ok(Some(v as i32)),
-                Some(v) => bail!("{}: {name} {v} must be −1 (unbounded) or at least 0", at(e.property(name).map_err(converted)?.unwrap_or(e))),
+                Some(v) => bail!(
+                    "{}: {name} {v} must be −1 (unbounded) or at least 0",
+                    at(e.property(name).map_err(converted)?.unwrap_or(e))
+                ),
             }
         };
-        self.scene.integrator = Some(IntegratorSettings { max_depth: depth("max_depth")?.unwrap_or(-1), rr_depth: depth("rr_depth")? });
+        self.scene.integrator =
+            Some(IntegratorSettings { max_depth: depth("max_depth")?.unwrap_or(-1), rr_depth: depth("rr_depth")? });
         Ok(())
     }
 
@@ -552,13 +575,15 @@ impl<'d> Loader<'d> {
             return Ok(());
         }
         let position = match (e.point("position").map_err(converted)?, e.transform("to_world").map_err(converted)?) {
-            (Some(_), Some(_)) => bail!("{}: give either \"position\" or \"to_world\", not both (as Mitsuba requires)", at(e)),
+            (Some(_), Some(_)) => {
+                bail!("{}: give either \"position\" or \"to_world\", not both (as Mitsuba requires)", at(e))
+            }
             (Some(p), None) => p,
             (None, Some(m)) => m.w_axis.truncate(),
             (None, None) => DVec3::ZERO,
         };
         let intensity = luminance(self.constant_color(e, "intensity", [1.0; 3])?);
-        if !(intensity >= 0.0) {
+        if intensity.is_nan() || intensity < 0.0 {
             bail!("{}: intensity {intensity} must be non-negative", at(e));
         }
         self.scene.emitters.push(Emitter::Point { position, intensity });
@@ -569,7 +594,15 @@ impl<'d> Loader<'d> {
 fn is_supported_bsdf(kind: &str) -> bool {
     matches!(
         kind,
-        "diffuse" | "twosided" | "plastic" | "roughplastic" | "conductor" | "roughconductor" | "mask" | "bumpmap" | "normalmap"
+        "diffuse"
+            | "twosided"
+            | "plastic"
+            | "roughplastic"
+            | "conductor"
+            | "roughconductor"
+            | "mask"
+            | "bumpmap"
+            | "normalmap"
     )
 }
 
@@ -583,7 +616,7 @@ fn ior(e: &Element, name: &str, default: f64) -> Result<f64> {
         }
         Some(_) => e.float(name).map_err(converted)?.expect("present"),
     };
-    if !(value > 0.0) {
+    if value.is_nan() || value <= 0.0 {
         bail!("{}: {name} {value} must be positive", at(e));
     }
     Ok(value)
@@ -610,12 +643,16 @@ fn roughness(e: &Element, rough: bool) -> Result<f32> {
     if !rough {
         return Ok(0.0);
     }
-    let alpha = match (e.float("alpha").map_err(converted)?, e.float("alpha_u").map_err(converted)?, e.float("alpha_v").map_err(converted)?) {
+    let alpha = match (
+        e.float("alpha").map_err(converted)?,
+        e.float("alpha_u").map_err(converted)?,
+        e.float("alpha_v").map_err(converted)?,
+    ) {
         (Some(a), _, _) => a,
         (None, Some(u), Some(v)) => 0.5 * (u + v),
         _ => DEFAULT_ROUGH_ALPHA,
     };
-    if !(alpha >= 0.0) {
+    if alpha.is_nan() || alpha < 0.0 {
         bail!("{}: alpha {alpha} must be non-negative", at(e));
     }
     Ok(alpha as f32)
@@ -672,4 +709,33 @@ fn spectrum_luminance(wavelengths_nm: &[f64], values: &[f64]) -> f64 {
         den += y;
     }
     num / den
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cie_y_fit_peaks_near_555_nm() {
+        // The photopic curve peaks at 555 nm with ȳ = 1; the fit is within 1.5 % of that there.
+        let peak = (360..=830).max_by(|&a, &b| cie_y(a as f64).total_cmp(&cie_y(b as f64))).unwrap();
+        assert!((550..=560).contains(&peak), "{peak}");
+        assert!((cie_y(555.0) - 1.0).abs() < 0.015, "{}", cie_y(555.0));
+        assert!(cie_y(400.0) < 0.01 && cie_y(700.0) < 0.01);
+    }
+
+    #[test]
+    fn spectrum_luminance_of_flat_and_step_spectra() {
+        // A flat spectrum is its own luminance (values beyond the ends are held).
+        assert!((spectrum_luminance(&[400.0, 700.0], &[0.5, 0.5]) - 0.5).abs() < 1e-12);
+        // All reflectance above 555 nm: about half the ȳ weight (the fit is slightly skewed).
+        let step = spectrum_luminance(&[554.5, 555.5], &[0.0, 1.0]);
+        assert!((step - 0.5).abs() < 0.1, "{step}");
+    }
+
+    #[test]
+    fn conductor_table_has_mitsubas_default() {
+        assert_eq!(conductor_f0("none"), Some([1.0; 3]));
+        assert!(conductor_f0("Unobtainium").is_none());
+    }
 }
