@@ -291,3 +291,29 @@ pub fn pixel_ray(camera: &Camera, row: u32, col: u32) -> ([f32; 3], [f32; 3]) {
     let o = camera.origin();
     ([o.x as f32, o.y as f32, o.z as f32], [d.x as f32, d.y as f32, d.z as f32])
 }
+
+/// The cameras of a transforms json with intrinsics but no images loaded: each frame's size is
+/// `width`/`height` when given, else the json's `w`/`h`, else the size of its image file.
+pub fn cameras_with_intrinsics(json_path: &Path, width: Option<u32>, height: Option<u32>) -> Result<Vec<Camera>> {
+    let (cams, root) = read_cameras(json_path)?;
+    let frames = root["frames"].as_array().unwrap();
+    let mut out = Vec::with_capacity(cams.len());
+    for (i, (_, path, mut camera)) in cams.into_iter().enumerate() {
+        let at = format!("{}: frame {i}", json_path.display());
+        let (mut w, mut h) = (camera.intrinsics.width, camera.intrinsics.height);
+        if width.is_none() && height.is_none() && (w == 0 || h == 0) {
+            let image = io::read_image(&path).with_context(|| format!("{at}: no --width/--height or w/h, and its image is unreadable"))?;
+            (w, h) = (image.width as u32, image.height as u32);
+        }
+        let (w, h) = match (width, height) {
+            (Some(a), Some(b)) => (a, b),
+            (Some(a), None) => (a, if w > 0 { (a as u64 * h as u64 / w as u64) as u32 } else { a }),
+            (None, Some(b)) => (if h > 0 { (b as u64 * w as u64 / h as u64) as u32 } else { b }, b),
+            (None, None) => (w, h),
+        };
+        ensure!(w > 0 && h > 0, "{at}: image size is zero");
+        camera.intrinsics = intrinsics(&frames[i], &root, w, h, &at)?;
+        out.push(camera);
+    }
+    Ok(out)
+}

@@ -400,6 +400,13 @@ fn train_block_generic<G: Gemm>(
     let mut d_dens = vec![0.0f32; DENSITY_OUT * CHUNK];
     let out_rgb = acts.colour.last().unwrap();
     for c in 0..nch {
+        // A chunk whose samples all lie past their rays' early stop (or are padding) has no
+        // gradient: its encoding gradient stays zero and its backward is skipped.
+        let live = (c * CHUNK..(c + 1) * CHUNK).any(|i| d_sigma[i] != 0.0 || d_rgb[i] != [0.0; 3]);
+        if !live {
+            d_enc[c * er * CHUNK..][..er * CHUNK].fill(0.0);
+            continue;
+        }
         for j in 0..CHUNK {
             let i = c * CHUNK + j;
             for k in 0..3 {

@@ -24,3 +24,4 @@ pub mod checkpoint;
 pub mod dataset;
 pub mod model;
 pub mod trainer;
+pub mod mesh;

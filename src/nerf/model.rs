@@ -42,9 +42,12 @@ impl ModelConfig {
     /// at the box centre and n = box side / p the pixels across the box:
     /// - finest hash resolution 2.5 n (Instant-NGP's 2048 for 800 px NeRF-synthetic is ≈ 2.5 n),
     ///   clamped to [64, 4096]; base 16; 16 levels × 2 features;
-    /// - table size 2^k with k = round(log2(2 · finest²)) clamped to [14, 19]: surfaces fill
-    ///   ∝ resolution² cells, so a 100 px dataset (finest ≈ 330) gets 2^18, not 2^19 at 2048³;
-    /// - march step p/2 (two samples a pixel footprint), but no finer than √3·side/1024
+    /// - table size 2^k with k = round(log2(finest² / 2)) clamped to [14, 19]: surfaces fill
+    ///   ∝ resolution² cells, so a 100 px dataset (finest ≈ 330) gets 2^16, not 2^19 at 2048³
+    ///   (on suzanne 2^16 reaches the PSNR of 2^18 at equal steps for 20 % less CPU time: the
+    ///   512 KB tables stay in cache);
+    /// - march step p (one sample a pixel footprint, with per-ray jitter in training; NGP's
+    ///   √3·3/1024 on NeRF-synthetic is 1.4 footprints), but no finer than √3·side/1024
     ///   (Instant-NGP's 1024 steps across the cube's diagonal);
     /// - occupancy grid 64³ up to 256 pixels across the box, 128³ beyond.
     pub fn for_dataset(data: &Dataset, background: [f32; 3]) -> ModelConfig {
@@ -52,12 +55,12 @@ impl ModelConfig {
         let footprint = data.pixel_footprint().max(1e-9);
         let across = scene.size as f64 / footprint;
         let finest = (2.5 * across).clamp(64.0, 4096.0).round() as f32;
-        let log2_table = (2.0 * (finest as f64).powi(2)).log2().round().clamp(14.0, 19.0) as u32;
+        let log2_table = (0.5 * (finest as f64).powi(2)).log2().round().clamp(14.0, 19.0) as u32;
         let field = FieldConfig {
             grid: HashGridConfig { levels: 16, features_per_level: 2, log2_table_size: log2_table, base_resolution: 16.0, finest_resolution: finest.max(16.0) },
             ..FieldConfig::default()
         };
-        let step = (0.5 * footprint).max(3f64.sqrt() * scene.size as f64 / 1024.0) as f32;
+        let step = footprint.max(3f64.sqrt() * scene.size as f64 / 1024.0) as f32;
         let max_samples = ((3f32.sqrt() * scene.size / step).ceil() as usize + 1).min(4096);
         let occupancy = OccupancyConfig { resolution: if across > 256.0 { 128 } else { 64 }, ..OccupancyConfig::default() };
         ModelConfig {

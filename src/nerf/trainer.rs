@@ -5,9 +5,10 @@
 //!
 //! Outputs next to the model: the model file itself (a checkpoint, `checkpoint`), rewritten
 //! atomically every `checkpoint_every_s` seconds and at the end, and `MODEL.log.csv` with
-//! `step, seconds, loss, psnr`: seconds of training (excluding logging and checkpoints),
-//! the batch's mean squared error, and the PSNR on a fixed subset of training pixels rendered
-//! as at test time. A run that finds its model file resumes from it; one that finds a NaN stops
+//! `step, seconds, loss, psnr, rays, occupied`: seconds of training (excluding logging and
+//! checkpoints), the mean squared error of the batches since the last row, the PSNR on a fixed
+//! subset of training pixels rendered as at test time, the rays of the last step and the
+//! occupied fraction of the grid. A run that finds its model file resumes from it; one that finds a NaN stops
 //! with an error before writing anything, so the last good checkpoint survives.
 
 use std::path::{Path, PathBuf};
@@ -70,6 +71,10 @@ pub struct LogRow {
     pub seconds: f64,
     pub loss: f64,
     pub psnr: f64,
+    /// Rays of the last step (the ray count that fills `target_samples`).
+    pub rays: usize,
+    /// Fraction of occupied grid cells.
+    pub occupied: f64,
 }
 
 /// What a checkpoint remembers of training.
@@ -193,7 +198,7 @@ pub fn train(data: &Dataset, model_path: &Path, model_config: ModelConfig, confi
         let last = finished(&state);
         if state.step % cfg.log_every == 0 || last {
             let psnr = subset_psnr(&model, &psnr_set);
-            state.log.push(LogRow { step: state.step, seconds: state.seconds, loss: window.0 / window.1 as f64, psnr });
+            state.log.push(LogRow { step: state.step, seconds: state.seconds, loss: window.0 / window.1 as f64, psnr, rays: batch.rays.len(), occupied: model.occupancy.occupied_fraction() });
             window = (0.0, 0);
             bar.set_message(format!("loss {:.2e}  PSNR {psnr:.2} dB  {} rays", loss, state.rays));
         }
@@ -230,18 +235,26 @@ fn update_bar(bar: &indicatif::ProgressBar, cfg: &TrainConfig, state: &TrainStat
 
 /// Writes `MODEL.log.csv` atomically.
 pub fn write_log(model_path: &Path, log: &[LogRow]) -> Result<()> {
-    let mut text = String::from("step,seconds,loss,psnr\n");
+    let mut text = String::from("step,seconds,loss,psnr,rays,occupied\n");
     for r in log {
-        text.push_str(&format!("{},{:.3},{:.6e},{:.4}\n", r.step, r.seconds, r.loss, r.psnr));
+        text.push_str(&format!("{},{:.3},{:.6e},{:.4},{},{:.4}\n", r.step, r.seconds, r.loss, r.psnr, r.rays, r.occupied));
     }
     crate::io::write_bytes_atomic(&log_path(model_path), text.as_bytes())
 }
 
-/// Probes the occupancy grid (see `occupancy`): opacity = σ · step at a random point a cell.
+/// Probes the occupancy grid (see `occupancy`): opacity = σ · Δt at a random point a cell, with
+/// Δt = √3 · side / 1024, Instant-NGP's step (and nerfacc's 5e-3 on NeRF-synthetic's box of
+/// 3) rather than this model's coarser march step: the threshold 0.01 then means σ ≈ 1.6 per
+/// scene unit on a box of side 3.6, above the initial fog (σ ≈ e^-1), so that empty space is
+/// culled within the first updates instead of lingering at the initial density.
+pub fn occupancy_dt(model: &Model) -> f32 {
+    3f32.sqrt() * model.config.scene.size / 1024.0
+}
+
 fn update_occupancy(model: &mut Model, step: u64, seed: u64) {
     let (cells, points) = model.occupancy.probes(&model.config.occupancy, step, seed);
     let sigma = query_density(&model.field, &model.params, &points);
-    let dt = model.config.render.march.step;
+    let dt = occupancy_dt(model);
     let opacity: Vec<f32> = sigma.iter().map(|s| s * dt).collect();
     model.occupancy.apply(&model.config.occupancy, &cells, &opacity);
 }
@@ -411,9 +424,9 @@ pub fn read_log(model_path: &Path) -> Result<Vec<LogRow>> {
         .skip(1)
         .map(|(i, line)| {
             let f: Vec<&str> = line.split(',').collect();
-            ensure!(f.len() == 4, "{}: line {}: expected 4 fields", path.display(), i + 1);
+            ensure!(f.len() == 6, "{}: line {}: expected 6 fields", path.display(), i + 1);
             let num = |s: &str| s.parse::<f64>().with_context(|| format!("{}: line {}: bad number {s:?}", path.display(), i + 1));
-            Ok(LogRow { step: num(f[0])? as u64, seconds: num(f[1])?, loss: num(f[2])?, psnr: num(f[3])? })
+            Ok(LogRow { step: num(f[0])? as u64, seconds: num(f[1])?, loss: num(f[2])?, psnr: num(f[3])?, rays: num(f[4])? as usize, occupied: num(f[5])? })
         })
         .collect()
 }

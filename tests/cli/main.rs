@@ -2,3 +2,4 @@
 //! the small fixtures in `fixtures/`. One binary, one module a subcommand.
 
 mod util;
+mod nerf;
