@@ -248,7 +248,7 @@ fn mlp_forward_chunk<G: Gemm>(mlp: &Mlp, w: &[f32], input: &[f32], acts: &mut [V
 
 /// Backward through `mlp` for chunk `c`: `dy` holds the gradient at the last layer's output
 /// (pre-activation of the caller's output activation); on return `dx` holds the gradient at the
-/// input. `scratch` needs 2 · max_dim · CHUNK values.
+/// input. `xt` needs max_dim · CHUNK values, `scratch` 2 · max_dim · CHUNK.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn mlp_backward_chunk<G: Gemm>(
@@ -261,11 +261,12 @@ fn mlp_backward_chunk<G: Gemm>(
     dx: &mut [f32],
     dw: &mut [f32],
     xt: &mut [f32],
+    scratch: &mut [f32],
 ) {
     let last = mlp.n_layers() - 1;
     let max_dim = *mlp.dims.iter().max().unwrap();
-    let mut cur = vec![0.0f32; max_dim * CHUNK];
-    let mut next = vec![0.0f32; max_dim * CHUNK];
+    let (cur, next) = scratch[..2 * max_dim * CHUNK].split_at_mut(max_dim * CHUNK);
+    let (mut cur, mut next) = (cur, next);
     cur[..mlp.dims[last + 1] * CHUNK].copy_from_slice(&dy[..mlp.dims[last + 1] * CHUNK]);
     for l in (0..=last).rev() {
         let (n_in, n_out) = (mlp.dims[l], mlp.dims[l + 1]);
@@ -274,7 +275,7 @@ fn mlp_backward_chunk<G: Gemm>(
         let y = &acts[l][c * n_out * CHUNK..][..n_out * CHUNK];
         transpose(x, n_in, CHUNK, xt);
         let target = if l == 0 { &mut *dx } else { &mut next[..] };
-        dense_backward::<G>(&w_t[at..at + n_in * n_out], xt, y, &mut cur, Some(target), &mut dw[at..at + n_in * n_out], n_in, n_out, l < last);
+        dense_backward::<G>(&w_t[at..at + n_in * n_out], xt, y, cur, Some(target), &mut dw[at..at + n_in * n_out], n_in, n_out, l < last);
         if l > 0 {
             std::mem::swap(&mut cur, &mut next);
         }
@@ -395,6 +396,7 @@ fn train_block_generic<G: Gemm>(
     let cin = cm.dims[0];
     let max_dim = dm.dims.iter().chain(&cm.dims).copied().max().unwrap();
     let mut xt = vec![0.0f32; max_dim * CHUNK];
+    let mut scratch = vec![0.0f32; 2 * max_dim * CHUNK];
     let mut d_out = vec![0.0f32; 3 * CHUNK];
     let mut d_cin = vec![0.0f32; cin * CHUNK];
     let mut d_dens = vec![0.0f32; DENSITY_OUT * CHUNK];
@@ -414,13 +416,13 @@ fn train_block_generic<G: Gemm>(
                 d_out[k * CHUNK + j] = d_rgb[i][k] * y * (1.0 - y);
             }
         }
-        mlp_backward_chunk::<G>(cm, ct, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &acts.colour, c, &mut d_out, &mut d_cin, d_cw, &mut xt);
+        mlp_backward_chunk::<G>(cm, ct, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &acts.colour, c, &mut d_out, &mut d_cin, d_cw, &mut xt, &mut scratch);
         d_dens.copy_from_slice(&d_cin[SH_DIM * CHUNK..]);
         for j in 0..CHUNK {
             d_dens[j] += d_sigma[c * CHUNK + j];
         }
         let dx = &mut d_enc[c * er * CHUNK..][..er * CHUNK];
-        mlp_backward_chunk::<G>(dm, dt, &acts.enc[c * er * CHUNK..][..er * CHUNK], &acts.dens, c, &mut d_dens, dx, d_dw, &mut xt);
+        mlp_backward_chunk::<G>(dm, dt, &acts.enc[c * er * CHUNK..][..er * CHUNK], &acts.dens, c, &mut d_dens, dx, d_dw, &mut xt, &mut scratch);
     }
     stats
 }

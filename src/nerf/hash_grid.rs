@@ -70,6 +70,23 @@ pub struct HashGrid {
 }
 
 const PRIME_Y: u32 = 2_654_435_761;
+/// Samples a prefetch tile: 256 samples × 8 corners keep ~2000 loads in flight, well within
+/// what the memory system can track, and their corners (16 KB) stay in L1/L2.
+const TILE: usize = 256;
+
+/// Asks the cache for the table entries of 8 corners (a hint: no effect on results).
+#[inline(always)]
+fn prefetch(table: &[f32], idx: &[u32; 8], f: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for &e in idx {
+        let at = (e as usize * f).min(table.len().saturating_sub(1));
+        // SAFETY: `at` is within `table`; a prefetch never faults and changes no state visible
+        // to the program.
+        unsafe { std::arch::x86_64::_mm_prefetch(table.as_ptr().add(at) as *const i8, std::arch::x86_64::_MM_HINT_T0) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (table, idx, f);
+}
 const PRIME_Z: u32 = 805_459_861;
 
 impl HashGrid {
@@ -152,18 +169,29 @@ impl HashGrid {
         debug_assert!(params.len() == self.n_params && rows >= self.output_dim());
         let f = self.config.features_per_level;
         // Level by level: consecutive samples (along a ray) then reuse the cache lines of the
-        // same table, where sample by sample would cycle through all tables.
+        // same table, where sample by sample would cycle through all tables. Each level takes
+        // two passes over a tile of samples: the first computes the corners and prefetches
+        // their table entries, the second gathers, so that the (mostly L2/L3-missing) loads
+        // overlap instead of stalling one sample at a time.
+        let mut corners = vec![([0u32; 8], [0f32; 8]); TILE.min(positions.len())];
         for (level, lv) in self.levels.iter().enumerate() {
             let table = &params[lv.offset..][..lv.entries as usize * f];
-            for (i, &x) in positions.iter().enumerate() {
-                let base = (i / CHUNK) * rows * CHUNK + i % CHUNK;
-                let (idx, w) = self.corners(level, x);
-                for k in 0..f {
-                    let mut acc = 0.0;
-                    for c in 0..8 {
-                        acc += w[c] * table[idx[c] as usize * f + k];
+            for t0 in (0..positions.len()).step_by(TILE) {
+                let tile = &positions[t0..(t0 + TILE).min(positions.len())];
+                for (k, &x) in tile.iter().enumerate() {
+                    corners[k] = self.corners(level, x);
+                    prefetch(table, &corners[k].0, f);
+                }
+                for (k, (idx, w)) in corners[..tile.len()].iter().enumerate() {
+                    let i = t0 + k;
+                    let base = (i / CHUNK) * rows * CHUNK + i % CHUNK;
+                    for kf in 0..f {
+                        let mut acc = 0.0;
+                        for c in 0..8 {
+                            acc += w[c] * table[idx[c] as usize * f + kf];
+                        }
+                        out[base + (level * f + kf) * CHUNK] = acc;
                     }
-                    out[base + (level * f + k) * CHUNK] = acc;
                 }
             }
         }
@@ -183,17 +211,26 @@ impl HashGrid {
             rest = tail;
         }
         slices.into_par_iter().enumerate().for_each(|(level, d_table)| {
-            for (i, &x) in positions.iter().enumerate() {
-                let base = (i / CHUNK) * rows * CHUNK + i % CHUNK + level * f * CHUNK;
-                let g: [f32; 8] = std::array::from_fn(|k| if k < f { d_enc[base + k * CHUNK] } else { 0.0 });
-                if g[..f].iter().all(|&v| v == 0.0) {
-                    continue;
+            // Two passes a tile as in `encode`: corners and prefetches, then the scatter.
+            let mut tile_corners: Vec<(usize, [u32; 8], [f32; 8], [f32; 8])> = Vec::with_capacity(TILE);
+            for t0 in (0..positions.len()).step_by(TILE) {
+                tile_corners.clear();
+                for i in t0..(t0 + TILE).min(positions.len()) {
+                    let base = (i / CHUNK) * rows * CHUNK + i % CHUNK + level * f * CHUNK;
+                    let g: [f32; 8] = std::array::from_fn(|k| if k < f { d_enc[base + k * CHUNK] } else { 0.0 });
+                    if g[..f].iter().all(|&v| v == 0.0) {
+                        continue;
+                    }
+                    let (idx, w) = self.corners(level, positions[i]);
+                    prefetch(d_table, &idx, f);
+                    tile_corners.push((i, idx, w, g));
                 }
-                let (idx, w) = self.corners(level, x);
-                for c in 0..8 {
-                    let e = idx[c] as usize * f;
-                    for k in 0..f {
-                        d_table[e + k] += w[c] * g[k];
+                for (_, idx, w, g) in &tile_corners {
+                    for c in 0..8 {
+                        let e = idx[c] as usize * f;
+                        for k in 0..f {
+                            d_table[e + k] += w[c] * g[k];
+                        }
                     }
                 }
             }

@@ -260,7 +260,7 @@ fn update_occupancy(model: &mut Model, step: u64, seed: u64) {
 }
 
 /// A training batch: samples of all rays, blocks of whole rays padded to whole chunks.
-struct Batch {
+pub struct Batch {
     positions: Vec<[f32; 3]>,
     t: Vec<f32>,
     delta: Vec<f32>,
@@ -272,10 +272,23 @@ struct Batch {
     blocks: Vec<(usize, usize, usize, usize)>,
 }
 
+impl Batch {
+    /// Rays of the batch.
+    pub fn n_rays(&self) -> usize {
+        self.rays.len()
+    }
+
+    /// Samples of the batch (without chunk padding).
+    pub fn n_samples(&self) -> usize {
+        self.rays.iter().map(|r| r.1 as usize).sum()
+    }
+}
+
 /// Samples a block aims at: activations of ~1000 samples (~1 MB) stay in a core's L2 cache.
 const BLOCK_SAMPLES: usize = 1024;
 
-fn make_batch(model: &Model, data: &Dataset, view_start: &[usize], total_pixels: usize, n_rays: usize, step: u64, seed: u64) -> Batch {
+/// Draws `n_rays` random training pixels for `step` and marches their rays.
+pub fn make_batch(model: &Model, data: &Dataset, view_start: &[usize], total_pixels: usize, n_rays: usize, step: u64, seed: u64) -> Batch {
     const GROUP: usize = 128;
     let rc = &model.config.render;
     // Marched in parallel groups; every ray's pixel and jitter come from its own stream.
@@ -337,7 +350,7 @@ fn make_batch(model: &Model, data: &Dataset, view_start: &[usize], total_pixels:
 
 /// Forward and backward of a whole batch into `grads`; returns the summed statistics and the
 /// number of (unpadded) samples.
-fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32]) -> (BlockStats, usize) {
+pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32]) -> (BlockStats, usize) {
     let field = &model.field;
     let mlp_t = field.transposed_mlp(&model.params);
     let er = field.enc_rows;

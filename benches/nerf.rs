@@ -1,0 +1,158 @@
+//! `cargo bench --bench nerf`: the CPU radiance field's speed.
+//!
+//! 1. One training step of the full-size Instant-NGP model (16 levels × 2 features, 2^19
+//!    table, 64-wide MLPs) on ≈ 2^18 samples: marching, forward + backward, Adam, separately
+//!    and together (target: < 250 ms on 2 cores), and samples/s.
+//! 2. Rendering samples/s (inference) of the same model.
+//! 3. Training on fixtures/nerf/suzanne (100 train views, 100×100) with the default settings
+//!    for `S2N_BENCH_BUDGET` seconds (default 180), in 20 s segments (each resumes the model
+//!    file, as `scene2nerf train` does), with the held-out PSNR/SSIM on 10 test views after
+//!    each: the time to reach 25 and 30 dB.
+//!
+//! The instruction set is detected at run time; `SCENE2NERF_SIMD=avx2` or `portable` runs the
+//! same benchmark on the narrower kernels for comparison. Times are wall clock and depend on
+//! what else runs on the machine.
+
+use std::path::Path;
+use std::time::Instant;
+
+use glam::{DMat4, DVec3};
+use scene2nerf::converters::{Camera, Intrinsics};
+use scene2nerf::io::Image;
+use scene2nerf::metrics;
+use scene2nerf::nerf::adam::Adam;
+use scene2nerf::nerf::dataset::{self, Dataset, View};
+use scene2nerf::nerf::field::{FieldConfig, Isa};
+use scene2nerf::nerf::march::{MarchConfig, SceneBox};
+use scene2nerf::nerf::model::{Model, ModelConfig, RenderConfig};
+use scene2nerf::nerf::occupancy::OccupancyConfig;
+use scene2nerf::nerf::rng::Rng;
+use scene2nerf::nerf::trainer::{self, TrainConfig};
+
+fn ring_dataset(views: usize, size: u32) -> Dataset {
+    let mut rng = Rng::new(1);
+    let views = (0..views)
+        .map(|v| {
+            let a = v as f64 / views as f64 * std::f64::consts::TAU;
+            let o = DVec3::new(3.0 * a.cos(), 3.0 * a.sin(), 1.0);
+            let back = o.normalize();
+            let right = DVec3::Z.cross(back).normalize();
+            let up = back.cross(right);
+            let camera = Camera {
+                name: format!("v{v}"),
+                world_from_camera: DMat4::from_cols(right.extend(0.0), up.extend(0.0), back.extend(0.0), o.extend(1.0)),
+                intrinsics: Intrinsics::from_fov_x(size, size, 0.8),
+                near_clip: 0.0,
+                far_clip: f64::INFINITY,
+            };
+            let pixels = (0..size * size).map(|_| [rng.uniform(), rng.uniform(), rng.uniform()]).collect();
+            View { name: format!("v{v}"), image_path: "synthetic".into(), camera, pixels }
+        })
+        .collect();
+    Dataset { json_path: "synthetic.json".into(), views, white_level: 1.0, white_level_source: "png".into(), hdr: false, aabb: None }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn full_size_step() {
+    let data = ring_dataset(8, 128);
+    let config = ModelConfig {
+        field: FieldConfig::default(),
+        render: RenderConfig { march: MarchConfig { step: 0.02, max_samples: 1024, near: 0.0 }, background: [0.0; 3], stop_transmittance: 1e-4 },
+        occupancy: OccupancyConfig::default(),
+        scene: SceneBox { min: [-1.0; 3], size: 2.0 },
+    };
+    let mut model = Model::new(config, 0, 1.0, false);
+    let adam_cfg = TrainConfig::default().adam;
+    let mut adam = Adam::new(model.field.n_params);
+    let mut grads = vec![0.0f32; model.field.n_params];
+    let starts: Vec<usize> = (0..data.views.len()).map(|v| v * 128 * 128).collect();
+    let total = data.n_pixels();
+    // Size the ray count for 2^18 samples (the occupancy grid is fully occupied: no skipping).
+    let probe = trainer::make_batch(&model, &data, &starts, total, 4096, 0, 0);
+    let rays = (4096.0 * (1 << 18) as f64 / probe.n_samples() as f64) as usize;
+    let (mut t_march, mut t_fb, mut t_adam, mut samples) = (vec![], vec![], vec![], 0);
+    for step in 0..5 {
+        let t0 = Instant::now();
+        let batch = trainer::make_batch(&model, &data, &starts, total, rays, step, 0);
+        let t1 = Instant::now();
+        trainer::forward_backward(&model, &batch, &mut grads);
+        let t2 = Instant::now();
+        adam.step(&adam_cfg, 1e-2, &mut model.params, &mut grads, model.field.density_offset);
+        let t3 = Instant::now();
+        samples = batch.n_samples();
+        if step > 0 {
+            t_march.push((t1 - t0).as_secs_f64());
+            t_fb.push((t2 - t1).as_secs_f64());
+            t_adam.push((t3 - t2).as_secs_f64());
+        }
+    }
+    let (m, f, a) = (median(t_march), median(t_fb), median(t_adam));
+    let total_s = m + f + a;
+    println!("## full-size step ({:?}, {} threads): 16×2 levels, 2^19 table, 64-wide MLPs, {} params", Isa::detect(), rayon::current_num_threads(), model.field.n_params);
+    println!("| samples | rays | march ms | fwd+bwd ms | adam ms | step ms | samples/s | target |");
+    println!("|---|---|---|---|---|---|---|---|");
+    println!(
+        "| {samples} | {rays} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2e} | < 250 ms |",
+        m * 1e3,
+        f * 1e3,
+        a * 1e3,
+        total_s * 1e3,
+        samples as f64 / total_s
+    );
+
+    // Inference: one 128×128 view.
+    let t = Instant::now();
+    let r = model.render_view(&data.views[0].camera);
+    let s = t.elapsed().as_secs_f64();
+    println!("\nrender 128×128: {:.1} ms, {} samples, {:.2e} samples/s\n", s * 1e3, r.samples, r.samples as f64 / s);
+}
+
+fn suzanne(budget: f64) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/nerf/suzanne");
+    let data = dataset::load(&root.join("transforms_train.json"), [0.0; 3], None).expect("loading suzanne");
+    let test = dataset::load(&root.join("transforms_test.json"), [0.0; 3], Some(1.0)).expect("loading suzanne test");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("suzanne.nerf");
+    let model_config = ModelConfig::for_dataset(&data, [0.0; 3]);
+    println!("## suzanne: 100 views 100×100, default settings, held-out PSNR/SSIM on 10 test views");
+    println!("| seconds | steps | train-subset PSNR | held-out PSNR | held-out SSIM |");
+    println!("|---|---|---|---|---|");
+    let (mut t25, mut t30) = (None, None);
+    let mut limit = 0.0;
+    while limit < budget {
+        limit += 20.0;
+        let config = TrainConfig { steps: None, time_budget_s: Some(limit), checkpoint_every_s: 1e9, ..TrainConfig::default() };
+        let summary = trainer::train(&data, &path, model_config.clone(), config, false).expect("training");
+        let (model, _) = scene2nerf::nerf::checkpoint::load(&path).unwrap();
+        let (mut p, mut q) = (0.0, 0.0);
+        let views: Vec<&View> = test.views.iter().step_by(10).collect();
+        for v in &views {
+            let out = model.render_view(&v.camera).colour;
+            let truth = Image { width: out.width, height: out.height, channels: 3, data: v.pixels.iter().flatten().copied().collect() };
+            p += metrics::psnr(&out, &truth) / views.len() as f64;
+            q += metrics::ssim(&out, &truth) / views.len() as f64;
+        }
+        let s = summary.state.seconds;
+        if p >= 25.0 && t25.is_none() {
+            t25 = Some(s);
+        }
+        if p >= 30.0 && t30.is_none() {
+            t30 = Some(s);
+        }
+        let sub = summary.state.log.last().map_or(f64::NAN, |r| r.psnr);
+        println!("| {s:.1} | {} | {sub:.2} | {p:.2} | {q:.4} |", summary.state.step);
+    }
+    let show = |t: Option<f64>| t.map_or("not reached".to_string(), |t| format!("{t:.1} s"));
+    println!("\ntime to 25 dB held-out: {}; to 30 dB: {} (target: 30 dB in < 180 s)", show(t25), show(t30));
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; any other argument is ignored.
+    full_size_step();
+    let budget = std::env::var("S2N_BENCH_BUDGET").ok().and_then(|s| s.parse().ok()).unwrap_or(180.0);
+    suzanne(budget);
+}
