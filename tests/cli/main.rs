@@ -3,6 +3,7 @@
 
 mod blender;
 mod convert;
+mod nerf;
 mod render;
 mod run;
 mod scene;
