@@ -24,4 +24,5 @@ pub mod checkpoint;
 pub mod dataset;
 pub mod model;
 pub mod trainer;
+pub mod evaluate;
 pub mod mesh;

@@ -200,7 +200,7 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let separate_options = SeparateOptions { method: options.method, coates: false };
     let key = json!({"render": outcome.record.fingerprint, "method": serde_json::to_value(options.method)?});
     let outcome = stages.run("separate", key, || {
-        let report = separate_render(&render_dir, &separate_dir, &separate_options, false)?;
+        let report = separate_render(&render_dir, &separate_dir, &separate_options, false, false)?;
         Ok(serde_json::to_value(&report.mean)?)
     })?;
     timings.push(timing(&outcome));
