@@ -10,6 +10,9 @@
 //! from the scene loader's meshes for Mitsuba XML, OBJ, PLY and glTF (their own world, Y up).
 //! `--up` defaults to the input's convention: z for blender JSON and for `--center`, y otherwise.
 
+// `!(x > 0.0)` rejects NaN together with out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
@@ -27,7 +30,8 @@ pub struct Args {
     /// Output format (see `convert --to`).
     #[arg(long, value_parser = parse_format)]
     pub to: Format,
-    /// Output file or folder (see `convert`).
+    /// Output file; a folder for mitsuba-xml with --template (one scene per camera) and for the
+    /// NeRF formats with --split-every (transforms_train.json, transforms_test.json).
     #[arg(short, long)]
     pub output: PathBuf,
     /// The point the cameras look at, X,Y,Z.

@@ -1,7 +1,13 @@
 //! Integration tests: each runs the real `scene2nerf` executable in a fresh temporary folder on
 //! the small fixtures in `fixtures/`. One binary, one module a subcommand.
 
-mod scene;
-mod util;
+mod blender;
 mod convert;
+mod nerf;
+mod render;
+mod run;
+mod scene;
+mod separate;
+mod spad;
 mod sweep;
+mod util;
