@@ -159,8 +159,20 @@ fn render_fixture(name: &str, max_depth: i32, spp: u32) -> (Cube, Prepared) {
 }
 
 #[test]
-fn mitsuba_plane_and_corner_agree_at_4096_spp() {
-    for name in ["plane", "corner"] {
+fn mitsuba_plane_agrees_at_4096_spp() {
+    mitsuba_all_depths_agree("plane");
+}
+
+#[test]
+fn mitsuba_corner_agrees_at_4096_spp() {
+    mitsuba_all_depths_agree("corner");
+}
+
+/// Issue 3's numbers against the 262,144-spp reference, all depths. Mitsuba re-rendered at
+/// 4096 spp with another seed reaches steady L1 0.4–0.6 %, total correlation 0.99997 and
+/// per-pixel median 0.999, so the thresholds leave room for Monte Carlo noise only.
+fn mitsuba_all_depths_agree(name: &str) {
+    {
         let (ours, prepared) = render_fixture(name, -1, 4096);
         let meta: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(fixture(&format!("mitsuba/{name}/meta.json"))).unwrap()).unwrap();
