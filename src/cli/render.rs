@@ -25,7 +25,17 @@ use scene2nerf::converters::formats::{self, Format, ReadOptions};
 use scene2nerf::converters::Camera;
 use scene2nerf::render::{self, Depth, Illumination, Reference, RenderOptions, WindowSpec};
 
+const SLURM_EXAMPLE: &str = "\
+Clusters: views are independent; render slices as array jobs and re-run a job to finish it
+(complete views are skipped). Slurm, 200 views in 20 jobs of 10:
+
+  #!/bin/bash
+  #SBATCH --array=0-19 --cpus-per-task=16 --time=02:00:00
+  A=$((SLURM_ARRAY_TASK_ID * 10))
+  scene2nerf render scene.xml --poses poses.json -o renders --spp 4096 --views $A..$((A + 10))";
+
 #[derive(clap::Args)]
+#[command(after_long_help = SLURM_EXAMPLE)]
 pub struct Args {
     /// The scene: Mitsuba XML (0.6 or 3.x), OBJ, PLY, glTF or GLB.
     pub scene: PathBuf,
