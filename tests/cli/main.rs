@@ -2,4 +2,6 @@
 //! the small fixtures in `fixtures/`. One binary, one module a subcommand.
 
 mod util;
+mod convert;
 mod nerf;
+mod sweep;
