@@ -27,8 +27,8 @@ pub struct Header {
     pub model: ModelConfig,
     pub white_level: f32,
     pub hdr: bool,
-    /// Occupied flags, run-length free: one char a cell would be large; stored as the values'
-    /// threshold instead (see `OccupancyGrid::apply`).
+    /// The threshold the occupied flags were computed with (`OccupancyGrid::apply`): the flags
+    /// are rebuilt from the stored values with it instead of being stored.
     pub occupancy_threshold: f32,
     pub train: Option<TrainState>,
     /// (name, length) of each f32 array that follows.
