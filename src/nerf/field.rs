@@ -63,7 +63,7 @@ impl FieldConfig {
             g.finest_resolution
         );
         anyhow::ensure!(
-            self.hidden_width >= 32 && self.hidden_width % 32 == 0 && self.hidden_width <= 256,
+            self.hidden_width >= 32 && self.hidden_width.is_multiple_of(32) && self.hidden_width <= 256,
             "hidden width must be a multiple of 32 in 32..=256, got {}",
             self.hidden_width
         );
@@ -293,7 +293,7 @@ struct Activations {
 #[inline(always)]
 fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]], sh_of: &dyn Fn(usize) -> Option<[f32; SH_DIM]>, with_colour: bool) -> Activations {
     let n = positions.len();
-    debug_assert!(n % CHUNK == 0);
+    debug_assert!(n.is_multiple_of(CHUNK));
     let nch = n / CHUNK;
     let er = field.enc_rows;
     let mut enc = vec![0.0f32; nch * er * CHUNK];
@@ -527,7 +527,6 @@ mod tests {
     #[test]
     fn whole_field_gradient_matches_finite_differences() {
         let (field, params) = tiny();
-        let mut rng = Rng::new(4);
         // Two rays of 40 and 50 samples along x, padded to 128 samples.
         let mut positions = Vec::new();
         let mut t = Vec::new();

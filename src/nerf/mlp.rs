@@ -75,7 +75,7 @@ fn gemm_kernel<const R: usize, const MS: usize, const FMA: bool>(
     m: usize,
     accumulate: bool,
 ) {
-    assert!(m % MS == 0 && a.len() >= n * k && b.len() >= k * m && c.len() >= n * m);
+    assert!(m.is_multiple_of(MS) && a.len() >= n * k && b.len() >= k * m && c.len() >= n * m);
     for col in (0..m).step_by(MS) {
         let mut row = 0;
         while row + R <= n {
