@@ -1,6 +1,9 @@
 //! `scene2nerf render-nerf MODEL --poses POSES -o DIR`: novel views of a trained model at any
-//! poses. POSES is a transforms json (NeRF convention); each frame's resolution comes from
-//! `--width/--height`, else the json's `w`/`h`, else the frame's image when it exists. Writes
+//! poses, in any pose format the converters crate reads (Blender JSON, Mitsuba XML, Mitsuba
+//! 15-vectors, NeRF-synthetic, instant-ngp, nerfstudio; detected as `scene2nerf convert` does).
+//! For a transforms json each frame's resolution comes from `--width/--height`, else the json's
+//! `w`/`h`, else the frame's image when it exists; for the other formats from the file, scaled
+//! to `--width/--height` when given. Writes
 //! `DIR/<name>.exr` (dataset units), `DIR/<name>.png` (as `eval` does) and
 //! `DIR/<name>_depth.exr` (expected depth along the ray, scene units; 0 where transparent).
 
@@ -8,8 +11,23 @@ use std::path::PathBuf;
 
 use anyhow::{ensure, Context, Result};
 
+use scene2nerf::converters::{self, Camera, Format};
 use scene2nerf::io::{self, Image};
 use scene2nerf::nerf::{checkpoint, dataset};
+
+/// `camera` with its intrinsics scaled to the requested size (the field of view is kept).
+fn resize(mut camera: Camera, width: Option<u32>, height: Option<u32>) -> Camera {
+    let k = camera.intrinsics;
+    let (w, h) = match (width, height) {
+        (Some(w), Some(h)) => (w, h),
+        (Some(w), None) => (w, (w as u64 * k.height as u64 / k.width.max(1) as u64) as u32),
+        (None, Some(h)) => ((h as u64 * k.width as u64 / k.height.max(1) as u64) as u32, h),
+        (None, None) => return camera,
+    };
+    let (sx, sy) = (w as f64 / k.width.max(1) as f64, h as f64 / k.height.max(1) as f64);
+    camera.intrinsics = converters::Intrinsics { width: w, height: h, fl_x: k.fl_x * sx, fl_y: k.fl_y * sy, cx: k.cx * sx, cy: k.cy * sy };
+    camera
+}
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -27,7 +45,15 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let (model, _) = checkpoint::load(&args.model)?;
-    let cameras = dataset::cameras_with_intrinsics(&args.poses, args.width, args.height)?;
+    let format = converters::formats::detect(&args.poses)?;
+    let cameras = match format {
+        Format::NerfSynthetic | Format::InstantNgp => dataset::cameras_with_intrinsics(&args.poses, args.width, args.height)?,
+        _ => {
+            let options = converters::formats::ReadOptions { image_size: args.width.zip(args.height), ..Default::default() };
+            let cams = converters::formats::read(&args.poses, format, &options)?;
+            cams.into_iter().map(|c| resize(c, args.width, args.height)).collect()
+        }
+    };
     std::fs::create_dir_all(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
     for camera in &cameras {
         ensure!(camera.intrinsics.width > 0 && camera.intrinsics.height > 0, "camera {}: empty image size", camera.name);

@@ -100,6 +100,15 @@ fn suzanne_held_out_psnr_render_and_mesh() {
     assert_eq!((img.width, img.height), (40, 30));
     assert!(img.data.iter().all(|v| v.is_finite()) && img.data.iter().any(|&v| v > 0.1));
 
+    // Any pose format: one Mitsuba 15-vector camera (origin, target, up, fov, near, far, w, h,
+    // fov axis) looking at Suzanne, 32×24.
+    std::fs::write(dir.join("cam.txt"), "2.4 0.1 2.4  -0.16 0.08 0.95  0 0 1  45 0.01 100 32 24 0\n").unwrap();
+    run_ok(scene2nerf(dir).args(["render-nerf", "m.nerf", "--poses", "cam.txt", "-o", "vec"]));
+    let renders: Vec<_> = std::fs::read_dir(dir.join("vec")).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "exr") && !p.to_string_lossy().ends_with("_depth.exr")).collect();
+    assert_eq!(renders.len(), 1, "{renders:?}");
+    let img = io::read_exr(&renders[0]).unwrap();
+    assert_eq!((img.width, img.height), (32, 24));
+
     // This short run's densities are still low (a full run's surface passes the default
     // threshold ln 2 / step ≈ 25): mesh at σ = 2, where Suzanne and the floor already are.
     run_ok(scene2nerf(dir).args(["mesh", "m.nerf", "-o", "m.ply", "--resolution", "48", "--threshold", "2"]));
