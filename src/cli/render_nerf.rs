@@ -58,7 +58,7 @@ pub fn run(args: Args) -> Result<()> {
     for camera in &cameras {
         ensure!(camera.intrinsics.width > 0 && camera.intrinsics.height > 0, "camera {}: empty image size", camera.name);
         let rendered = model.render_view(camera);
-        super::eval::write_outputs(&args.output, &camera.name, &rendered.colour, model.white_level, model.hdr)?;
+        scene2nerf::nerf::evaluate::write_outputs(&args.output, &camera.name, &rendered.colour, model.white_level, model.hdr)?;
         let depth: Image = rendered.depth;
         io::write_exr(&args.output.join(format!("{}_depth.exr", camera.name)), &depth)?;
         eprintln!("{}: {}×{}, {} samples", camera.name, camera.intrinsics.width, camera.intrinsics.height, rendered.samples);

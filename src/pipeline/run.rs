@@ -75,13 +75,13 @@ impl Preset {
             views: 40,
             width: 48,
             height: 48,
-            spp: 64,
+            spp: 256,
             max_bounces: 3,
             bin_width_rel: 0.08,
             fov_deg: 40.0,
             elevation_deg: 30.0,
             margin: 1.1,
-            train_steps: 1500,
+            train_steps: 300,
             mesh_resolution: 96,
         }
     }
@@ -93,13 +93,13 @@ impl Preset {
             views: 200,
             width: 100,
             height: 100,
-            spp: 256,
+            spp: 128,
             max_bounces: 4,
             bin_width_rel: 0.04,
             fov_deg: 40.0,
             elevation_deg: 30.0,
             margin: 1.1,
-            train_steps: 6000,
+            train_steps: 2500,
             mesh_resolution: 192,
         }
     }
@@ -212,8 +212,9 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let key = json!({"separate": outcome.record.fingerprint});
     let outcome = stages.run("datasets", key, || {
         let mut summary = serde_json::Map::new();
+        let aabb = reconstruction_box(&scene, (object_lo, object_hi), &cameras);
         for component in COMPONENTS {
-            let white = write_dataset(&cameras, &separate_dir, component, &datasets_dir.join(component))?;
+            let white = write_dataset(&cameras, &separate_dir, component, aabb, &datasets_dir.join(component))?;
             summary.insert(component.into(), json!({"white_level": white}));
         }
         Ok(Value::Object(summary))
@@ -424,6 +425,20 @@ fn separation_row(method: &Method, mean: &Value) -> Option<SeparationRow> {
     })
 }
 
+/// The region the radiance fields reconstruct (the datasets' `aabb`): the whole scene — the
+/// floor around the object is lit, and casts indirect light, in every view — but no farther
+/// from the object's centre than the farthest camera, beyond which nothing is seen up close.
+fn reconstruction_box(scene: &scene::Scene, (lo, hi): (glam::Vec3, glam::Vec3), cameras: &[Camera]) -> [[f64; 3]; 2] {
+    let centre = 0.5 * (lo + hi).as_dvec3();
+    let reach = cameras.iter().map(|c| (c.origin() - centre).length()).fold(0.0, f64::max);
+    let (scene_lo, scene_hi) = scene.bounds();
+    let box_lo = scene_lo.as_dvec3().max(centre - DVec3::splat(reach));
+    let box_hi = scene_hi.as_dvec3().min(centre + DVec3::splat(reach));
+    // A flat floor has no height: pad every axis by 1 % of the largest side.
+    let pad = 0.01 * (box_hi - box_lo).max_element();
+    [(box_lo - DVec3::splat(pad)).to_array(), (box_hi + DVec3::splat(pad)).to_array()]
+}
+
 /// The white level of a component's dataset: the 99.5th percentile of its training images'
 /// pixel values, so that a few fireflies do not darken the whole dataset (values above it are
 /// clipped in PSNR/SSIM, DESIGN.md). A component that is black everywhere gets 1.
@@ -435,7 +450,7 @@ fn white_level(images: &[Image]) -> f32 {
 
 /// Writes one component's dataset: EXR images and instant-ngp transforms (which keep
 /// per-frame intrinsics) with a top-level `white_level`. Returns the white level.
-fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, dir: &Path) -> Result<f32> {
+fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, aabb: [[f64; 3]; 2], dir: &Path) -> Result<f32> {
     let count = cameras.len();
     let mut images = Vec::with_capacity(count);
     for i in 0..count {
@@ -454,6 +469,7 @@ fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, dir: 
             io::write_exr(&dir.join(split).join(format!("{name}.exr")), &images[i])?;
         }
         json["white_level"] = json!(white);
+        json["aabb"] = json!(aabb);
         json["component"] = json!(component);
         io::write_json_atomic(&dir.join(format!("transforms_{split}.json")), &json)?;
     }
