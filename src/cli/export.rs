@@ -14,15 +14,15 @@ pub struct Args {
     pub format: String,
     /// Output folder: OUT/direct and OUT/indirect, each with transforms_{train,test}.json.
     #[arg(short, long)]
-    pub out: PathBuf,
+    pub output: PathBuf,
 }
 
 pub fn run(args: Args) -> Result<()> {
     let flavor = export::parse_flavor(&args.format)?;
-    let written = export::export(&args.run_dir, flavor, &args.out)?;
+    let written = export::export(&args.run_dir, flavor, &args.output)?;
     for e in &written {
         println!("{}/{}: {} frames", e.component, e.split, e.frames);
     }
-    println!("wrote {}", args.out.display());
+    println!("wrote {}", args.output.display());
     Ok(())
 }

@@ -13,7 +13,7 @@ pub struct Args {
     pub scene: Option<String>,
     /// The run folder: every stage's outputs, the report and metrics.json.
     #[arg(short, long)]
-    pub out: PathBuf,
+    pub output: PathBuf,
     /// The small preset (what CI runs, about a minute) instead of the full experiment.
     #[arg(long)]
     pub quick: bool,
@@ -81,7 +81,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let report = run::run(&RunOptions {
         scene: args.scene,
-        out: args.out.clone(),
+        out: args.output.clone(),
         preset,
         method,
         object: args.object,
@@ -89,6 +89,6 @@ pub fn run(args: Args) -> Result<()> {
         progress: !args.quiet,
     })?;
     println!("{}", report.summary_table());
-    println!("report: {}", args.out.join("report.html").display());
+    println!("report: {}", args.output.join("report.html").display());
     Ok(())
 }

@@ -13,7 +13,8 @@ use std::path::Path;
 use anyhow::{bail, ensure, Context, Result};
 use serde_json::{json, Value};
 
-use super::run::COMPONENTS;
+use super::run::{write_dataset, COMPONENTS};
+use crate::converters::{Camera, Intrinsics};
 use crate::converters::nerf::{self as nerf_format, Flavor};
 use crate::io::{self, Image};
 
@@ -25,14 +26,25 @@ pub struct Exported {
     pub frames: usize,
 }
 
-/// Exports `run_dir`'s datasets as `flavor` into `out`.
+/// Exports `run_dir`'s datasets as `flavor` into `out`. `run_dir` is a `scene2nerf run` folder
+/// (its `datasets/`), or a folder holding `render/` and `separate/` from `scene2nerf render` and
+/// `scene2nerf separate` (the Blender add-on's stage-by-stage build), whose datasets are then
+/// made first, in `out/.datasets`, with the run's split and white levels.
 pub fn export(run_dir: &Path, flavor: Flavor, out: &Path) -> Result<Vec<Exported>> {
-    let datasets = run_dir.join("datasets");
-    ensure!(
-        datasets.is_dir(),
-        "{}: not a finished run folder (no datasets/; run `scene2nerf run` first, at least to its datasets stage)",
-        run_dir.display()
-    );
+    let mut datasets = run_dir.join("datasets");
+    if !datasets.is_dir() {
+        let (render_dir, separate_dir) = (run_dir.join("render"), run_dir.join("separate"));
+        ensure!(
+            render_dir.join("render.json").exists() && separate_dir.join("separation.json").exists(),
+            "{}: not a run folder (no datasets/) nor a folder with render/ and separate/ outputs",
+            run_dir.display()
+        );
+        let cameras = render_cameras(&render_dir.join("render.json"))?;
+        datasets = out.join(".datasets");
+        for component in COMPONENTS {
+            write_dataset(&cameras, &separate_dir, component, None, &datasets.join(component))?;
+        }
+    }
     let mut written = Vec::new();
     for component in COMPONENTS {
         for split in ["train", "test"] {
@@ -71,6 +83,43 @@ fn export_split(source: &Path, flavor: Flavor, component: &str, split: &str, out
     let path = out.join(format!("transforms_{split}.json"));
     io::write_json_atomic(&path, &json)?;
     Ok(Exported { component: component.into(), split: split.into(), frames: cameras.len() })
+}
+
+/// The cameras of a render, from its `render.json` views (pose and intrinsics).
+fn render_cameras(render_json: &Path) -> Result<Vec<Camera>> {
+    let text = std::fs::read_to_string(render_json).with_context(|| format!("reading {}", render_json.display()))?;
+    let root: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", render_json.display()))?;
+    let views = root["views"].as_array().with_context(|| format!("{}: no views", render_json.display()))?;
+    views
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let at = || format!("{}: view {i}", render_json.display());
+            let number = |key: &str| v[key].as_f64().with_context(|| format!("{}: no {key}", at()));
+            let rows = v["transform_matrix"].as_array().with_context(|| format!("{}: no transform_matrix", at()))?;
+            let mut m = [[0.0; 4]; 4];
+            for (r, row) in rows.iter().enumerate().take(4) {
+                for (c, x) in row.as_array().into_iter().flatten().enumerate().take(4) {
+                    m[r][c] = x.as_f64().with_context(|| format!("{}: transform_matrix[{r}][{c}]", at()))?;
+                }
+            }
+            Ok(Camera {
+                name: v["name"].as_str().unwrap_or("view").to_string(),
+                // Stored row-major; glam is column-major.
+                world_from_camera: glam::DMat4::from_cols_array_2d(&m).transpose(),
+                intrinsics: Intrinsics {
+                    width: number("w")? as u32,
+                    height: number("h")? as u32,
+                    fl_x: number("fl_x")?,
+                    fl_y: number("fl_y")?,
+                    cx: number("cx")?,
+                    cy: number("cy")?,
+                },
+                near_clip: v["near_clip"].as_f64().unwrap_or(0.1),
+                far_clip: v["far_clip"].as_f64().unwrap_or(1000.0),
+            })
+        })
+        .collect()
 }
 
 /// `srgb(clip(v / white))`: what a PNG of a NeRF dataset holds.

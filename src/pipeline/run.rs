@@ -214,7 +214,7 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         let mut summary = serde_json::Map::new();
         let aabb = reconstruction_box(&scene, (object_lo, object_hi), &cameras);
         for component in COMPONENTS {
-            let white = write_dataset(&cameras, &separate_dir, component, aabb, &datasets_dir.join(component))?;
+            let white = write_dataset(&cameras, &separate_dir, component, Some(aabb), &datasets_dir.join(component))?;
             summary.insert(component.into(), json!({"white_level": white}));
         }
         Ok(Value::Object(summary))
@@ -448,9 +448,9 @@ fn white_level(images: &[Image]) -> f32 {
     if q > 0.0 && q.is_finite() { q } else { 1.0 }
 }
 
-/// Writes one component's dataset: EXR images and instant-ngp transforms (which keep
+/// Writes one component's dataset (`aabb`: the region to reconstruct, when known): EXR images and instant-ngp transforms (which keep
 /// per-frame intrinsics) with a top-level `white_level`. Returns the white level.
-fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, aabb: [[f64; 3]; 2], dir: &Path) -> Result<f32> {
+pub fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, aabb: Option<[[f64; 3]; 2]>, dir: &Path) -> Result<f32> {
     let count = cameras.len();
     let mut images = Vec::with_capacity(count);
     for i in 0..count {
@@ -469,7 +469,9 @@ fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, aabb:
             io::write_exr(&dir.join(split).join(format!("{name}.exr")), &images[i])?;
         }
         json["white_level"] = json!(white);
-        json["aabb"] = json!(aabb);
+        if let Some(aabb) = aabb {
+            json["aabb"] = json!(aabb);
+        }
         json["component"] = json!(component);
         io::write_json_atomic(&dir.join(format!("transforms_{split}.json")), &json)?;
     }
