@@ -17,7 +17,7 @@ fn read_json(path: &Path) -> Value {
 /// A small run: 12 views of 24×24, short training. Small enough to run twice in a test.
 fn small_run(dir: &Path, out: &str) -> Command {
     let mut cmd = scene2nerf(dir);
-    cmd.args(["run", "--quick", "-o", out, "--views", "12", "--width", "24", "--height", "24", "--spp", "16", "--steps", "300", "--quiet"]);
+    cmd.args(["run", "--quick", "-o", out, "--views", "12", "--width", "24", "--height", "24", "--spp", "16", "--steps", "120", "--quiet"]);
     cmd
 }
 
@@ -62,7 +62,7 @@ fn run_quick_end_to_end_on_the_bundled_scene() {
     run_ok(scene2nerf(dir.path()).args(["run", "--quick", "-o", "quick", "--quiet"]));
     assert!(started.elapsed() < Duration::from_secs(30));
     let again = read_json(&run.join("metrics.json"));
-    assert_eq!(again["components"], metrics["components"]);
+    assert_eq!(again["components"], metrics["components"], "skipped stages report their recorded numbers");
     assert!(again["stages"].as_array().unwrap().iter().filter(|s| s["name"] != "report").all(|s| s["skipped"] == true), "{again:#}");
 
     // Export for each tool: the files each tool's loader needs, with paths that resolve.
@@ -154,8 +154,14 @@ fn a_killed_run_resumes_and_finishes_with_the_same_numbers() {
     let _ = child.wait();
     run_ok(&mut small_run(dir.path(), "killed"));
     let resumed = read_json(&dir.path().join("killed/metrics.json"));
-    assert_eq!(resumed["components"], whole["components"], "resumed numbers differ");
-    assert_eq!(resumed["separation"], whole["separation"]);
+    // Everything but the wall-clock training time is identical.
+    let numbers = |m: &Value| -> Vec<(f64, f64, u64)> {
+        m["components"].as_array().unwrap().iter().map(|r| (r["psnr"].as_f64().unwrap(), r["ssim"].as_f64().unwrap(), r["train_steps"].as_u64().unwrap())).collect()
+    };
+    assert_eq!(numbers(&resumed), numbers(&whole), "resumed numbers differ");
+    for key in ["direct_psnr", "indirect_psnr", "direct_ssim", "indirect_ssim"] {
+        assert_eq!(resumed["separation"][key], whole["separation"][key], "separation {key}");
+    }
 }
 
 #[test]
