@@ -7,6 +7,7 @@ made to fail by an unknown flag, whose `error:` line must come back as the opera
 """
 
 import json
+import math
 import os
 import re
 import shlex
@@ -230,6 +231,27 @@ class BuildDatasetTest(unittest.TestCase):
             bpy.data.objects.remove(cam)
         with self.assertRaisesRegex(RuntimeError, "needs cameras"):
             self.build(mode="STAGES")
+
+    def test_run_mode_builds_a_real_dataset_and_report(self):
+        """The button's whole path with the real pipeline: Blender's glTF export and poses, then
+        `scene2nerf run FOLDER` (tiny settings) to a finished report with finite numbers."""
+        self.build(mesh_format="GLTF", mode="RUN", quick=True, extra_args="--spp 8 --steps 20")
+        run = os.path.join(self.folder(), "run")
+        with open(os.path.join(run, "metrics.json"), encoding="utf-8") as f:
+            metrics = json.load(f)
+        # The scene's two cameras are the views (one train, one test), rendered at its 96×64.
+        self.assertEqual((metrics["views"], metrics["width"], metrics["height"]), (2, 96, 64))
+        for row in metrics["components"]:
+            self.assertTrue(math.isfinite(row["psnr"]) and math.isfinite(row["ssim"]), row)
+        self.assertTrue(os.path.isfile(os.path.join(run, "report.html")))
+        with open(os.path.join(run, "cameras.json"), encoding="utf-8") as f:
+            frames = json.load(f)["frames"]
+        # The cameras reach the CLI in the glTF's Y-up frame: Blender (x, y, z) is (x, z, -y).
+        for frame, cam in zip(frames, self.cams):
+            t = cam.matrix_world.translation
+            got = [row[3] for row in frame["transform_matrix"][:3]]
+            for a, b in zip(got, (t.x, t.z, -t.y)):
+                self.assertAlmostEqual(a, b, delta=1e-5)
 
     def test_missing_binary_and_missing_target_are_clear_errors(self):
         harness.preferences().binary_path = os.path.join(self.tmp, "nowhere", "scene2nerf")

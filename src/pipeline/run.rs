@@ -332,8 +332,9 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         scene: input.label.clone(),
         preset: preset.name.clone(),
         views: count,
-        width: preset.width,
-        height: preset.height,
+        // The cameras' own size: a Blender export brings its cameras at the scene's resolution.
+        width: cameras[0].intrinsics.width,
+        height: cameras[0].intrinsics.height,
         spp: preset.spp,
         components,
         separation,
