@@ -79,6 +79,17 @@ def _aspect_mismatch(scene, records):
     return None
 
 
+
+def _cameras_from_cli(operator, argv, cwd, out_json):
+    """Runs a CLI command that writes blender pose JSON to `out_json` and reads its cameras;
+    on failure reports the CLI's error on `operator` and returns None."""
+    try:
+        cli.run_checked(argv, cwd=cwd, timeout=600)
+        return poses.read_cameras(out_json)
+    except (cli.CliError, poses.PoseFormatError) as e:
+        operator.report({"ERROR"}, str(e))
+        return None
+
 class SCENE2NERF_OT_export_poses(bpy.types.Operator, ExportHelper):
     """Write the scene's cameras and the world boxes of its objects as scene2nerf's blender JSON"""
 
@@ -169,11 +180,8 @@ class SCENE2NERF_OT_import_poses(bpy.types.Operator, ImportHelper):
             sized = from_format == "nerf-synthetic" or (from_format is None and _looks_nerf_synthetic(self.filepath))
             argv = cli.import_command(binary, self.filepath, out_json, from_format, axes,
                                       width if sized else None, height if sized else None)
-            try:
-                cli.run_checked(argv, cwd=tmp, timeout=600)
-                records = poses.read_cameras(out_json)
-            except (cli.CliError, poses.PoseFormatError) as e:
-                self.report({"ERROR"}, str(e))
+            records = _cameras_from_cli(self, argv, tmp, out_json)
+            if records is None:
                 return {"CANCELLED"}
         if not records:
             self.report({"ERROR"}, f"{self.filepath} has no camera")
@@ -252,11 +260,8 @@ class SCENE2NERF_OT_sweep(bpy.types.Operator):
             doc = {"format": poses.FORMAT_NAME, "scene": context.scene.name, "cameras": [], "objects": [record]}
             poses.write_json(scene_json, doc)
             argv = cli.sweep_command(binary, scene_json, name, out_json, options)
-            try:
-                cli.run_checked(argv, cwd=tmp, timeout=600)
-                records = poses.read_cameras(out_json)
-            except (cli.CliError, poses.PoseFormatError) as e:
-                self.report({"ERROR"}, str(e))
+            records = _cameras_from_cli(self, argv, tmp, out_json)
+            if records is None:
                 return {"CANCELLED"}
         if not records:
             self.report({"ERROR"}, f"scene2nerf sweep wrote no camera ({shlex.join(argv)})")
