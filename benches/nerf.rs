@@ -60,7 +60,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn full_size_step() {
     let data = ring_dataset(8, 128);
     let config = ModelConfig {
-        field: FieldConfig::default(),
+        field: {
+            let mut f = FieldConfig::default();
+            if let Some(k) = std::env::var("S2N_LOG2").ok().and_then(|s| s.parse().ok()) {
+                f.grid.log2_table_size = k;
+            }
+            f
+        },
         render: RenderConfig { march: MarchConfig { step: 0.02, max_samples: 1024, near: 0.0 }, background: [0.0; 3], stop_transmittance: 1e-4 },
         occupancy: OccupancyConfig::default(),
         scene: SceneBox { min: [-1.0; 3], size: 2.0 },
@@ -69,6 +75,7 @@ fn full_size_step() {
     let adam_cfg = TrainConfig::default().adam;
     let mut adam = Adam::new(model.field.n_params);
     let mut grads = vec![0.0f32; model.field.n_params];
+    let mut scratch = trainer::StepScratch::default();
     let starts: Vec<usize> = (0..data.views.len()).map(|v| v * 128 * 128).collect();
     let total = data.n_pixels();
     // Size the ray count for 2^18 samples (the occupancy grid is fully occupied: no skipping).
@@ -79,7 +86,7 @@ fn full_size_step() {
         let t0 = Instant::now();
         let batch = trainer::make_batch(&model, &data, &starts, total, rays, step, 0);
         let t1 = Instant::now();
-        trainer::forward_backward(&model, &batch, &mut grads);
+        trainer::forward_backward(&model, &batch, &mut grads, &mut scratch);
         let t2 = Instant::now();
         adam.step(&adam_cfg, 1e-2, &mut model.params, &mut grads, model.field.density_offset);
         let t3 = Instant::now();

@@ -283,6 +283,7 @@ fn mlp_backward_chunk<G: Gemm>(
 }
 
 /// Per-block activations.
+#[derive(Default)]
 struct Activations {
     enc: Vec<f32>,
     dens: Vec<Vec<f32>>,
@@ -290,29 +291,72 @@ struct Activations {
     colour: Vec<Vec<f32>>,
 }
 
+/// `v` as `n` copies of `x`, reusing its allocation.
 #[inline(always)]
-fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]], sh_of: &dyn Fn(usize) -> Option<[f32; SH_DIM]>, with_colour: bool) -> Activations {
+fn reset<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
+    v.clear();
+    v.resize(n, x);
+}
+
+/// Resizes a list of per-layer buffers to `dims` (each × `n` samples), zeroed.
+fn reset_layers(layers: &mut Vec<Vec<f32>>, dims: &[usize], n: usize) {
+    layers.resize_with(dims.len(), Vec::new);
+    for (buf, &d) in layers.iter_mut().zip(dims) {
+        reset(buf, d * n, 0.0);
+    }
+}
+
+/// A worker thread's buffers, kept between blocks and steps: a block's activations are about a
+/// megabyte, and allocating them afresh each block costs page faults and TLB shootdowns (the
+/// allocator hands buffers this large back to the kernel) worth ~15 % of a step.
+#[derive(Default)]
+pub struct BlockScratch {
+    acts: Activations,
+    ray_of: Vec<u32>,
+    d_sigma: Vec<f32>,
+    d_rgb: Vec<[f32; 3]>,
+    sig: Vec<f32>,
+    rgb: Vec<[f32; 3]>,
+    xt: Vec<f32>,
+    scratch: Vec<f32>,
+    d_out: Vec<f32>,
+    d_cin: Vec<f32>,
+    d_dens: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<BlockScratch> = std::cell::RefCell::new(BlockScratch::default());
+}
+
+/// Runs `f` with this thread's [`BlockScratch`]. (The thread-local is reached outside the
+/// `#[target_feature]` functions: a closure inside one is compiled without its features.)
+pub fn with_scratch<R>(f: impl FnOnce(&mut BlockScratch) -> R) -> R {
+    SCRATCH.with_borrow_mut(f)
+}
+
+#[inline(always)]
+fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]], sh_of: &dyn Fn(usize) -> Option<[f32; SH_DIM]>, with_colour: bool, acts: &mut Activations) {
     let n = positions.len();
     debug_assert!(n.is_multiple_of(CHUNK));
     let nch = n / CHUNK;
     let er = field.enc_rows;
-    let mut enc = vec![0.0f32; nch * er * CHUNK];
-    field.grid.encode(&params[..field.density_offset], positions, &mut enc, er);
+    reset(&mut acts.enc, nch * er * CHUNK, 0.0);
+    field.grid.encode(&params[..field.density_offset], positions, &mut acts.enc, er);
     let dm = &field.density_mlp;
-    let mut dens: Vec<Vec<f32>> = dm.dims[1..].iter().map(|&d| vec![0.0; nch * d * CHUNK]).collect();
+    reset_layers(&mut acts.dens, &dm.dims[1..], n);
     let dw = &params[field.density_offset..field.colour_offset];
     for c in 0..nch {
-        mlp_forward_chunk::<G>(dm, dw, &enc[c * er * CHUNK..][..er * CHUNK], &mut dens, c);
+        mlp_forward_chunk::<G>(dm, dw, &acts.enc[c * er * CHUNK..][..er * CHUNK], &mut acts.dens, c);
     }
     if !with_colour {
-        return Activations { enc, dens, colour_in: Vec::new(), colour: Vec::new() };
+        return;
     }
     let cm = &field.colour_mlp;
     let cin = cm.dims[0];
-    let mut colour_in = vec![0.0f32; nch * cin * CHUNK];
-    let dout = dens.last().unwrap();
+    reset(&mut acts.colour_in, nch * cin * CHUNK, 0.0);
+    let dout = acts.dens.last().unwrap();
     for c in 0..nch {
-        let block = &mut colour_in[c * cin * CHUNK..][..cin * CHUNK];
+        let block = &mut acts.colour_in[c * cin * CHUNK..][..cin * CHUNK];
         for j in 0..CHUNK {
             if let Some(sh) = sh_of(c * CHUNK + j) {
                 for (r, v) in sh.iter().enumerate() {
@@ -322,12 +366,11 @@ fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]],
         }
         block[SH_DIM * CHUNK..].copy_from_slice(&dout[c * DENSITY_OUT * CHUNK..][..DENSITY_OUT * CHUNK]);
     }
-    let mut colour: Vec<Vec<f32>> = cm.dims[1..].iter().map(|&d| vec![0.0; nch * d * CHUNK]).collect();
+    reset_layers(&mut acts.colour, &cm.dims[1..], n);
     let cw = &params[field.colour_offset..];
     for c in 0..nch {
-        mlp_forward_chunk::<G>(cm, cw, &colour_in[c * cin * CHUNK..][..cin * CHUNK], &mut colour, c);
+        mlp_forward_chunk::<G>(cm, cw, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &mut acts.colour, c);
     }
-    Activations { enc, dens, colour_in, colour }
 }
 
 /// σ of sample i from the activations.
@@ -352,28 +395,29 @@ fn train_block_generic<G: Gemm>(
     input: &BlockInput,
     d_enc: &mut [f32],
     d_mlp: &mut [f32],
+    s: &mut BlockScratch,
 ) -> BlockStats {
     let n = input.positions.len();
     let nch = n / CHUNK;
-    let mut ray_of = vec![u32::MAX; n];
+    let BlockScratch { acts, ray_of, d_sigma, d_rgb, sig, rgb, xt, scratch, d_out, d_cin, d_dens, .. } = s;
+    reset(ray_of, n, u32::MAX);
     for (r, &(s, len)) in input.rays.iter().enumerate() {
         ray_of[s as usize..(s + len) as usize].fill(r as u32);
     }
     let sh_of = |i: usize| (ray_of[i] != u32::MAX).then(|| input.sh[ray_of[i] as usize]);
-    let acts = forward_block::<G>(field, params, input.positions, &sh_of, true);
+    forward_block::<G>(field, params, input.positions, &sh_of, true, acts);
 
     // Composite each ray and differentiate the squared error back to σ and colour.
-    let mut d_sigma = vec![0.0f32; n];
-    let mut d_rgb = vec![[0.0f32; 3]; n];
+    reset(d_sigma, n, 0.0);
+    reset(d_rgb, n, [0.0; 3]);
     let mut stats = BlockStats::default();
-    let (mut sig, mut rgb) = (Vec::new(), Vec::new());
     for (r, &(s, len)) in input.rays.iter().enumerate() {
         let range = s as usize..(s + len) as usize;
         sig.clear();
         rgb.clear();
-        sig.extend(range.clone().map(|i| sigma_at(&acts, i)));
-        rgb.extend(range.clone().map(|i| rgb_at(&acts, i)));
-        let out = composite::forward(&sig, &rgb, &input.delta[range.clone()], &input.t[range.clone()], input.background, input.stop_transmittance);
+        sig.extend(range.clone().map(|i| sigma_at(acts, i)));
+        rgb.extend(range.clone().map(|i| rgb_at(acts, i)));
+        let out = composite::forward(sig, rgb, &input.delta[range.clone()], &input.t[range.clone()], input.background, input.stop_transmittance);
         let mut g = [0.0f32; 3];
         for k in 0..3 {
             let e = out.colour[k] - input.target[r][k];
@@ -381,7 +425,7 @@ fn train_block_generic<G: Gemm>(
             g[k] = 2.0 * e * input.loss_scale;
         }
         stats.used_samples += out.used;
-        composite::backward(&sig, &rgb, &input.delta[range.clone()], &out, g, &mut d_sigma[range.clone()], &mut d_rgb[range.clone()]);
+        composite::backward(sig, rgb, &input.delta[range.clone()], &out, g, &mut d_sigma[range.clone()], &mut d_rgb[range.clone()]);
         for (k, i) in range.enumerate() {
             // dσ/dx = σ (the truncated exponential's straight-through gradient).
             d_sigma[i] *= sig[k];
@@ -395,11 +439,11 @@ fn train_block_generic<G: Gemm>(
     let er = field.enc_rows;
     let cin = cm.dims[0];
     let max_dim = dm.dims.iter().chain(&cm.dims).copied().max().unwrap();
-    let mut xt = vec![0.0f32; max_dim * CHUNK];
-    let mut scratch = vec![0.0f32; 2 * max_dim * CHUNK];
-    let mut d_out = vec![0.0f32; 3 * CHUNK];
-    let mut d_cin = vec![0.0f32; cin * CHUNK];
-    let mut d_dens = vec![0.0f32; DENSITY_OUT * CHUNK];
+    reset(xt, max_dim * CHUNK, 0.0);
+    reset(scratch, 2 * max_dim * CHUNK, 0.0);
+    reset(d_out, 3 * CHUNK, 0.0);
+    reset(d_cin, cin * CHUNK, 0.0);
+    reset(d_dens, DENSITY_OUT * CHUNK, 0.0);
     let out_rgb = acts.colour.last().unwrap();
     for c in 0..nch {
         // A chunk whose samples all lie past their rays' early stop (or are padding) has no
@@ -416,13 +460,13 @@ fn train_block_generic<G: Gemm>(
                 d_out[k * CHUNK + j] = d_rgb[i][k] * y * (1.0 - y);
             }
         }
-        mlp_backward_chunk::<G>(cm, ct, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &acts.colour, c, &mut d_out, &mut d_cin, d_cw, &mut xt, &mut scratch);
+        mlp_backward_chunk::<G>(cm, ct, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &acts.colour, c, d_out, d_cin, d_cw, xt, scratch);
         d_dens.copy_from_slice(&d_cin[SH_DIM * CHUNK..]);
         for j in 0..CHUNK {
             d_dens[j] += d_sigma[c * CHUNK + j];
         }
         let dx = &mut d_enc[c * er * CHUNK..][..er * CHUNK];
-        mlp_backward_chunk::<G>(dm, dt, &acts.enc[c * er * CHUNK..][..er * CHUNK], &acts.dens, c, &mut d_dens, dx, d_dw, &mut xt, &mut scratch);
+        mlp_backward_chunk::<G>(dm, dt, &acts.enc[c * er * CHUNK..][..er * CHUNK], &acts.dens, c, d_dens, dx, d_dw, xt, scratch);
     }
     stats
 }
@@ -430,7 +474,7 @@ fn train_block_generic<G: Gemm>(
 per_isa! {
     /// Forward and backward of one training block: writes the encoding gradient of the block's
     /// samples to `d_enc` (chunk-major, `enc_rows` rows) and adds the MLP gradient to `d_mlp`.
-    fn train_block(field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32]) -> BlockStats = train_block_generic
+    fn train_block(field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32], scratch: &mut BlockScratch) -> BlockStats = train_block_generic
 }
 
 #[inline(always)]
@@ -441,23 +485,30 @@ fn query_block_generic<G: Gemm>(
     sh: &[[f32; SH_DIM]],
     sigma: &mut [f32],
     rgb: &mut [[f32; 3]],
+    scratch: &mut BlockScratch,
 ) {
     let n = positions.len();
     let with_colour = !sh.is_empty();
     let sh_of = |i: usize| sh.get(i).copied();
-    let acts = forward_block::<G>(field, params, positions, &sh_of, with_colour);
+    let acts = &mut scratch.acts;
+    forward_block::<G>(field, params, positions, &sh_of, with_colour, acts);
     for i in 0..n {
-        sigma[i] = sigma_at(&acts, i);
+        sigma[i] = sigma_at(acts, i);
         if with_colour {
-            rgb[i] = rgb_at(&acts, i);
+            rgb[i] = rgb_at(acts, i);
         }
     }
 }
 
 per_isa! {
-    /// Evaluates the field at `positions` (a multiple of CHUNK long): density into `sigma` and,
-    /// when `sh` (one SH encoding a sample) is not empty, colour into `rgb`.
-    fn query_block(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], rgb: &mut [[f32; 3]]) -> () = query_block_generic
+    /// [`query_block`] on the given scratch buffers.
+    fn query_block_isa(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], rgb: &mut [[f32; 3]], scratch: &mut BlockScratch) -> () = query_block_generic
+}
+
+/// Evaluates the field at `positions` (a multiple of CHUNK long): density into `sigma` and,
+/// when `sh` (one SH encoding a sample) is not empty, colour into `rgb`.
+pub fn query_block(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], rgb: &mut [[f32; 3]]) {
+    with_scratch(|s| query_block_isa(field, params, positions, sh, sigma, rgb, s))
 }
 
 /// The density σ at any number of unit-cube points, in parallel blocks.
@@ -547,7 +598,7 @@ mod tests {
         let mlp_t = field.transposed_mlp(&params);
         let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         let mut d_mlp = vec![0.0; field.n_mlp_params()];
-        let stats = train_block(&field, &params, &mlp_t, &input, &mut d_enc, &mut d_mlp);
+        let stats = with_scratch(|s| train_block(&field, &params, &mlp_t, &input, &mut d_enc, &mut d_mlp, s));
         let base = loss(&field, &params, &input);
         assert!((stats.squared_error - base).abs() < 1e-5 * base.max(1e-3), "{} vs {base}", stats.squared_error);
         let mut grads = vec![0.0; field.n_params];

@@ -74,9 +74,9 @@ const PRIME_Y: u32 = 2_654_435_761;
 /// what the memory system can track, and their corners (16 KB) stay in L1/L2.
 const TILE: usize = 256;
 
-/// Asks the cache for the table entries of 8 corners (a hint: no effect on results).
+/// Asks the cache for the table entries of a group's lanes (a hint: no effect on results).
 #[inline(always)]
-fn prefetch(table: &[f32], idx: &[u32; 8], f: usize) {
+fn prefetch(table: &[f32], idx: &[u32; LANES], f: usize) {
     #[cfg(target_arch = "x86_64")]
     for &e in idx {
         let at = (e as usize * f).min(table.len().saturating_sub(1));
@@ -88,6 +88,76 @@ fn prefetch(table: &[f32], idx: &[u32; 8], f: usize) {
     let _ = (table, idx, f);
 }
 const PRIME_Z: u32 = 805_459_861;
+
+/// Samples processed side by side (one AVX-512 register of f32, two AVX2 registers).
+const LANES: usize = 16;
+
+/// The positions of up to LANES samples, coordinate-major (x of every lane, then y, then z);
+/// lanes past the end of the batch hold the origin and are never written out.
+type Group = [[f32; LANES]; 3];
+
+/// Table entries and weights of a group's 8 corners at one level: `idx[c][j]` for lane j.
+#[derive(Clone, Copy)]
+struct GroupCorners {
+    idx: [[u32; LANES]; 8],
+    w: [[f32; LANES]; 8],
+}
+
+impl Default for GroupCorners {
+    fn default() -> GroupCorners {
+        GroupCorners { idx: [[0; LANES]; 8], w: [[0.0; LANES]; 8] }
+    }
+}
+
+/// `positions` as groups of LANES (see [`Group`]).
+fn to_groups(positions: &[[f32; 3]]) -> Vec<Group> {
+    positions
+        .chunks(LANES)
+        .map(|chunk| {
+            let mut g = [[0f32; LANES]; 3];
+            for (j, p) in chunk.iter().enumerate() {
+                for a in 0..3 {
+                    g[a][j] = p[a];
+                }
+            }
+            g
+        })
+        .collect()
+}
+
+/// Prefetches the table entries of a group's corners. Corners c and c + 1 differ only in x,
+/// which the hash (x · 1) and the dense index keep in the same cache line 7 times in 8, so the
+/// even corners suffice.
+#[inline(always)]
+fn prefetch_group(table: &[f32], gc: &GroupCorners, f: usize) {
+    for c in (0..8).step_by(2) {
+        prefetch(table, &gc.idx[c], f);
+    }
+}
+
+/// `grid.backward_level_generic` compiled for the detected instruction set (the rayon closure
+/// that calls it is not itself compiled with the wider features).
+fn backward_level(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use super::field::Isa;
+        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+        unsafe fn with_avx512(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
+            grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn with_avx2(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
+            grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
+        }
+        match Isa::detect() {
+            // SAFETY: `Isa::detect` only returns these when the CPU has the features.
+            Isa::Avx512 => return unsafe { with_avx512(grid, level, groups, n, d_enc, rows, d_table) },
+            Isa::Avx2 => return unsafe { with_avx2(grid, level, groups, n, d_enc, rows, d_table) },
+            Isa::Portable => {}
+        }
+    }
+    grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
+}
 
 impl HashGrid {
     pub fn new(config: &HashGridConfig) -> HashGrid {
@@ -129,35 +199,41 @@ impl HashGrid {
         self.levels.iter().map(|l| l.scale).collect()
     }
 
-    /// Table entries and trilinear weights of the 8 vertices around `x` ∈ [0,1]³ at `level`.
+    /// Table entries and trilinear weights of the 8 vertices around each of a group's
+    /// positions at level `lv` (lane j: position j of the group). Corner c is vertex
+    /// (base + (c & 1, c >> 1 & 1, c >> 2 & 1)); its weight is the product of the three 1-D
+    /// weights in x, y, z order. Written lane-parallel so that it compiles to SIMD.
     #[inline(always)]
-    fn corners(&self, level: usize, x: [f32; 3]) -> ([u32; 8], [f32; 8]) {
-        let lv = &self.levels[level];
-        let mut base = [0u32; 3];
-        let mut frac = [0f32; 3];
-        for a in 0..3 {
-            let p = x[a].clamp(0.0, 1.0) * lv.scale;
-            let f = p.floor();
-            base[a] = f as u32;
-            frac[a] = p - f;
+    fn group_corners(lv: &Level, xs: &Group, out: &mut GroupCorners) {
+        // One loop over lanes with straight-line code inside: LLVM turns it into one SIMD lane a
+        // sample. `max`/`min` (not `clamp`) map NaN to 0, so the cell index below is the floor of
+        // a finite value in [0, scale] and converts without saturation checks.
+        let dense = lv.dense_side;
+        let mask = lv.entries.wrapping_sub(1);
+        for j in 0..LANES {
+            let mut base = [0u32; 3];
+            let mut frac = [0f32; 3];
+            for a in 0..3 {
+                let p = xs[a][j].max(0.0).min(1.0) * lv.scale;
+                let f = p.floor();
+                // SAFETY: f is finite, in [0, scale] ⊂ [0, 65536] (FieldConfig::validate).
+                base[a] = unsafe { f.to_int_unchecked::<i32>() } as u32;
+                frac[a] = p - f;
+            }
+            for c in 0..8 {
+                let (dx, dy, dz) = ((c & 1) as u32, ((c >> 1) & 1) as u32, ((c >> 2) & 1) as u32);
+                let (vx, vy, vz) = (base[0] + dx, base[1] + dy, base[2] + dz);
+                out.idx[c][j] = if dense > 0 {
+                    vx + dense * (vy + dense * vz)
+                } else {
+                    (vx ^ vy.wrapping_mul(PRIME_Y) ^ vz.wrapping_mul(PRIME_Z)) & mask
+                };
+                let wx = if dx == 1 { frac[0] } else { 1.0 - frac[0] };
+                let wy = if dy == 1 { frac[1] } else { 1.0 - frac[1] };
+                let wz = if dz == 1 { frac[2] } else { 1.0 - frac[2] };
+                out.w[c][j] = wx * wy * wz;
+            }
         }
-        let mut idx = [0u32; 8];
-        let mut w = [0f32; 8];
-        for c in 0..8 {
-            let (dx, dy, dz) = ((c & 1) as u32, ((c >> 1) & 1) as u32, ((c >> 2) & 1) as u32);
-            let (vx, vy, vz) = (base[0] + dx, base[1] + dy, base[2] + dz);
-            idx[c] = if lv.dense_side > 0 {
-                let s = lv.dense_side;
-                vx + s * (vy + s * vz)
-            } else {
-                (vx ^ vy.wrapping_mul(PRIME_Y) ^ vz.wrapping_mul(PRIME_Z)) & (lv.entries - 1)
-            };
-            let wx = if dx == 1 { frac[0] } else { 1.0 - frac[0] };
-            let wy = if dy == 1 { frac[1] } else { 1.0 - frac[1] };
-            let wz = if dz == 1 { frac[2] } else { 1.0 - frac[2] };
-            w[c] = wx * wy * wz;
-        }
-        (idx, w)
     }
 
     /// Encodes `positions` (unit cube) into `out`, chunk-major: chunk c (samples c·CHUNK ..) is
@@ -168,29 +244,49 @@ impl HashGrid {
     pub fn encode(&self, params: &[f32], positions: &[[f32; 3]], out: &mut [f32], rows: usize) {
         debug_assert!(params.len() == self.n_params && rows >= self.output_dim());
         let f = self.config.features_per_level;
+        // Specialised for the usual 2 features (constant after inlining), any F otherwise.
+        if f == 2 {
+            self.encode_with(params, positions, out, rows, 2)
+        } else {
+            self.encode_with(params, positions, out, rows, f)
+        }
+    }
+
+    #[inline(always)]
+    fn encode_with(&self, params: &[f32], positions: &[[f32; 3]], out: &mut [f32], rows: usize, f: usize) {
+        let n = positions.len();
+        assert!(out.len() >= n.div_ceil(CHUNK) * rows * CHUNK || n == 0);
+        let groups = to_groups(positions);
+        let tile_groups = TILE / LANES;
+        let mut corners = vec![GroupCorners::default(); tile_groups.min(groups.len())];
         // Level by level: consecutive samples (along a ray) then reuse the cache lines of the
         // same table, where sample by sample would cycle through all tables. Each level takes
         // two passes over a tile of samples: the first computes the corners and prefetches
         // their table entries, the second gathers, so that the (mostly L2/L3-missing) loads
         // overlap instead of stalling one sample at a time.
-        let mut corners = vec![([0u32; 8], [0f32; 8]); TILE.min(positions.len())];
         for (level, lv) in self.levels.iter().enumerate() {
             let table = &params[lv.offset..][..lv.entries as usize * f];
-            for t0 in (0..positions.len()).step_by(TILE) {
-                let tile = &positions[t0..(t0 + TILE).min(positions.len())];
-                for (k, &x) in tile.iter().enumerate() {
-                    corners[k] = self.corners(level, x);
-                    prefetch(table, &corners[k].0, f);
+            for g0 in (0..groups.len()).step_by(tile_groups) {
+                let tile = &groups[g0..(g0 + tile_groups).min(groups.len())];
+                for (k, xs) in tile.iter().enumerate() {
+                    Self::group_corners(lv, xs, &mut corners[k]);
+                    prefetch_group(table, &corners[k], f);
                 }
-                for (k, (idx, w)) in corners[..tile.len()].iter().enumerate() {
-                    let i = t0 + k;
-                    let base = (i / CHUNK) * rows * CHUNK + i % CHUNK;
+                for (k, gc) in corners[..tile.len()].iter().enumerate() {
+                    let first = (g0 + k) * LANES;
+                    let lanes = LANES.min(n - first);
+                    let at = (first / CHUNK) * rows * CHUNK + first % CHUNK;
                     for kf in 0..f {
-                        let mut acc = 0.0;
+                        let mut acc = [0f32; LANES];
                         for c in 0..8 {
-                            acc += w[c] * table[idx[c] as usize * f + kf];
+                            for j in 0..LANES {
+                                // SAFETY: corner indices are < entries by construction (masked
+                                // hash, or a dense index of a vertex inside the level's grid).
+                                let v = unsafe { *table.get_unchecked(gc.idx[c][j] as usize * f + kf) };
+                                acc[j] += gc.w[c][j] * v;
+                            }
                         }
-                        out[base + (level * f + kf) * CHUNK] = acc;
+                        out[at + (level * f + kf) * CHUNK..][..lanes].copy_from_slice(&acc[..lanes]);
                     }
                 }
             }
@@ -210,31 +306,57 @@ impl HashGrid {
             slices.push(head);
             rest = tail;
         }
-        slices.into_par_iter().enumerate().for_each(|(level, d_table)| {
+        let groups = to_groups(positions);
+        slices.into_par_iter().enumerate().for_each(|(level, d_table)| backward_level(self, level, &groups, positions.len(), d_enc, rows, d_table));
+    }
+
+    /// The scatter of one level (see [`HashGrid::backward`]); samples are visited in order and
+    /// each one's corners in order, so sums are the same for every instruction set.
+    #[inline(always)]
+    fn backward_level_generic(&self, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
+        let f = self.config.features_per_level;
+        assert!(f <= 8 && d_enc.len() >= n.div_ceil(CHUNK) * rows * CHUNK || n == 0);
+        let lv = &self.levels[level];
+        let tile_groups = TILE / LANES;
+        // Per group of the tile: the corners, the gradient of each feature, the lanes.
+        let mut corners = vec![GroupCorners::default(); tile_groups];
+        let mut grads = vec![[[0f32; LANES]; 8]; tile_groups];
+        let mut lanes_of = vec![0usize; tile_groups];
+        for g0 in (0..groups.len()).step_by(tile_groups) {
             // Two passes a tile as in `encode`: corners and prefetches, then the scatter.
-            let mut tile_corners: Vec<(usize, [u32; 8], [f32; 8], [f32; 8])> = Vec::with_capacity(TILE);
-            for t0 in (0..positions.len()).step_by(TILE) {
-                tile_corners.clear();
-                for i in t0..(t0 + TILE).min(positions.len()) {
-                    let base = (i / CHUNK) * rows * CHUNK + i % CHUNK + level * f * CHUNK;
-                    let g: [f32; 8] = std::array::from_fn(|k| if k < f { d_enc[base + k * CHUNK] } else { 0.0 });
-                    if g[..f].iter().all(|&v| v == 0.0) {
+            let mut used = 0;
+            for (gi, xs) in groups.iter().enumerate().skip(g0).take(tile_groups) {
+                let first = gi * LANES;
+                let lanes = LANES.min(n - first);
+                let at = (first / CHUNK) * rows * CHUNK + first % CHUNK + level * f * CHUNK;
+                let g = &mut grads[used];
+                for (k, gk) in g.iter_mut().enumerate().take(f) {
+                    gk[..lanes].copy_from_slice(&d_enc[at + k * CHUNK..][..lanes]);
+                    gk[lanes..].fill(0.0);
+                }
+                if g[..f].iter().all(|gk| gk.iter().all(|&v| v == 0.0)) {
+                    continue;
+                }
+                Self::group_corners(lv, xs, &mut corners[used]);
+                prefetch_group(d_table, &corners[used], f);
+                lanes_of[used] = lanes;
+                used += 1;
+            }
+            for t in 0..used {
+                let (gc, g) = (&corners[t], &grads[t]);
+                for j in 0..lanes_of[t] {
+                    if (0..f).all(|k| g[k][j] == 0.0) {
                         continue;
                     }
-                    let (idx, w) = self.corners(level, positions[i]);
-                    prefetch(d_table, &idx, f);
-                    tile_corners.push((i, idx, w, g));
-                }
-                for (_, idx, w, g) in &tile_corners {
                     for c in 0..8 {
-                        let e = idx[c] as usize * f;
+                        let e = gc.idx[c][j] as usize * f;
                         for k in 0..f {
-                            d_table[e + k] += w[c] * g[k];
+                            d_table[e + k] += gc.w[c][j] * g[k][j];
                         }
                     }
                 }
             }
-        });
+        }
     }
 
     /// Uniform initialisation in [−1e-4, 1e-4] (the paper's choice: small enough that the

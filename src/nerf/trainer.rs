@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::adam::{lr_factor, Adam, AdamConfig};
 use super::checkpoint;
 use super::dataset::{pixel_ray, Dataset};
-use super::field::{query_density, train_block, BlockInput, BlockStats};
+use super::field::{query_density, train_block, with_scratch, BlockInput, BlockStats};
 use super::march::{march, Samples};
 use super::mlp::CHUNK;
 use super::model::{Model, ModelConfig};
@@ -163,6 +163,7 @@ pub fn train(data: &Dataset, model_path: &Path, model_config: ModelConfig, confi
 
     let bar = make_bar(&cfg, show_progress, &state);
     let mut grads = vec![0.0f32; model.field.n_params];
+    let mut scratch = StepScratch::default();
     let mut last_checkpoint = Instant::now();
     let mut window = (0.0f64, 0u64);
     while !finished(&state) {
@@ -172,7 +173,7 @@ pub fn train(data: &Dataset, model_path: &Path, model_config: ModelConfig, confi
             update_occupancy(&mut model, step, cfg.seed);
         }
         let batch = make_batch(&model, data, &view_start, total_pixels, state.rays, step, cfg.seed);
-        let (stats, n_samples) = forward_backward(&model, &batch, &mut grads);
+        let (stats, n_samples) = forward_backward(&model, &batch, &mut grads, &mut scratch);
         let loss = stats.squared_error / (3.0 * batch.rays.len() as f64);
         if !loss.is_finite() || grads.iter().skip(model.field.density_offset).any(|g| !g.is_finite()) {
             bar.abandon();
@@ -348,16 +349,28 @@ pub fn make_batch(model: &Model, data: &Dataset, view_start: &[usize], total_pix
     b
 }
 
+/// Buffers of a training step kept between steps (the encoding gradient of a 2^18-sample step
+/// is 33 MB: allocating it afresh every step costs page faults, see `field::BlockScratch`).
+#[derive(Default)]
+pub struct StepScratch {
+    d_enc: Vec<f32>,
+}
+
 /// Forward and backward of a whole batch into `grads`; returns the summed statistics and the
 /// number of (unpadded) samples.
-pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32]) -> (BlockStats, usize) {
+pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32], scratch: &mut StepScratch) -> (BlockStats, usize) {
     let field = &model.field;
     let mlp_t = field.transposed_mlp(&model.params);
     let er = field.enc_rows;
-    let mut d_enc = vec![0.0f32; batch.positions.len() * er];
+    let need = batch.positions.len() * er;
+    if scratch.d_enc.len() < need {
+        // Every block writes all of its slice (dead chunks as zeros): no clearing needed.
+        scratch.d_enc = vec![0.0; need + need / 4];
+    }
+    let d_enc = &mut scratch.d_enc[..need];
     // Split d_enc into the blocks' disjoint slices.
     let mut slices = Vec::with_capacity(batch.blocks.len());
-    let mut rest: &mut [f32] = &mut d_enc;
+    let mut rest: &mut [f32] = d_enc;
     for &(_, _, _, padded) in &batch.blocks {
         let (head, tail) = rest.split_at_mut(padded * er);
         slices.push(head);
@@ -382,7 +395,7 @@ pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32]) -> (Blo
                 loss_scale,
             };
             let mut d_mlp = vec![0.0f32; field.n_mlp_params()];
-            let stats = train_block(field, &model.params, &mlp_t, &input, d_enc, &mut d_mlp);
+            let stats = with_scratch(|s| train_block(field, &model.params, &mlp_t, &input, d_enc, &mut d_mlp, s));
             (stats, d_mlp)
         })
         .collect();
@@ -395,7 +408,7 @@ pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32]) -> (Blo
             *g += v;
         }
     }
-    field.grid.backward(&batch.positions, &d_enc, er, &mut grads[..field.density_offset]);
+    field.grid.backward(&batch.positions, d_enc, er, &mut grads[..field.density_offset]);
     let n_samples = batch.rays.iter().map(|r| r.1 as usize).sum();
     (stats, n_samples)
 }
