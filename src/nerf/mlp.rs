@@ -49,9 +49,101 @@ impl Gemm for Avx2 {
 }
 
 impl Gemm for Avx512 {
+    /// Only for CPUs with AVX-512F and FMA (`field::Isa::detect` decides; callers run inside a
+    /// function compiled for them, so the kernel inlines).
     #[inline(always)]
     fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            debug_assert!(std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma"));
+            // SAFETY: the CPU has AVX-512F and FMA (above); the kernel checks the slice lengths.
+            unsafe { avx512::gemm(a, b, c, n, k, m, accumulate) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
         gemm_kernel::<8, 32, true>(a, b, c, n, k, m, accumulate)
+    }
+}
+
+/// The AVX-512 kernel in intrinsics: LLVM's own vectorisation of [`gemm_kernel`] reloads B
+/// from memory for every multiply-add (24 loads a 16 FMAs, load-bound); here a row of B is
+/// loaded into registers once per k and multiplied with broadcasts of R values of A, so that
+/// the FMA units, not the load ports, set the pace.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// `C[R × 16·NV] (+)= A[R × k] · B[k × 16·NV]` at the given strides (row-major).
+    #[inline]
+    #[target_feature(enable = "avx512f,fma")]
+    unsafe fn block<const R: usize, const NV: usize>(a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, k: usize, accumulate: bool) {
+        let mut acc = [[_mm512_setzero_ps(); NV]; R];
+        if accumulate {
+            for r in 0..R {
+                for v in 0..NV {
+                    acc[r][v] = _mm512_loadu_ps(c.add(r * ldc + 16 * v));
+                }
+            }
+        }
+        for i in 0..k {
+            let mut bv = [_mm512_setzero_ps(); NV];
+            for v in 0..NV {
+                bv[v] = _mm512_loadu_ps(b.add(i * ldb + 16 * v));
+            }
+            for r in 0..R {
+                let av = _mm512_set1_ps(*a.add(r * lda + i));
+                for v in 0..NV {
+                    acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
+                }
+            }
+        }
+        for r in 0..R {
+            for v in 0..NV {
+                _mm512_storeu_ps(c.add(r * ldc + 16 * v), acc[r][v]);
+            }
+        }
+    }
+
+    /// All rows of one column block of width 16·NV: blocks of R rows, then 4-, 2- and 1-row
+    /// tails.
+    #[inline]
+    #[target_feature(enable = "avx512f,fma")]
+    unsafe fn columns<const R: usize, const NV: usize>(a: *const f32, b: *const f32, c: *mut f32, n: usize, k: usize, m: usize, col: usize, accumulate: bool) {
+        let mut row = 0;
+        while row + R <= n {
+            block::<R, NV>(a.add(row * k), k, b.add(col), m, c.add(row * m + col), m, k, accumulate);
+            row += R;
+        }
+        while row + 4 <= n {
+            block::<4, NV>(a.add(row * k), k, b.add(col), m, c.add(row * m + col), m, k, accumulate);
+            row += 4;
+        }
+        while row + 2 <= n {
+            block::<2, NV>(a.add(row * k), k, b.add(col), m, c.add(row * m + col), m, k, accumulate);
+            row += 2;
+        }
+        if row < n {
+            block::<1, NV>(a.add(row * k), k, b.add(col), m, c.add(row * m + col), m, k, accumulate);
+        }
+    }
+
+    /// `c[n×m] (+)= a[n×k] · b[k×m]`, m a multiple of 32: 64-wide column blocks of 6 rows
+    /// (24 accumulators + 4 B registers of the 32), then a 32-wide one of 12 rows.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F and FMA.
+    #[inline]
+    #[target_feature(enable = "avx512f,fma")]
+    pub unsafe fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool) {
+        assert!(m.is_multiple_of(32) && a.len() >= n * k && b.len() >= k * m && c.len() >= n * m);
+        let (a, b, c) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        let mut col = 0;
+        while col + 64 <= m {
+            columns::<6, 4>(a, b, c, n, k, m, col, accumulate);
+            col += 64;
+        }
+        if col < m {
+            columns::<12, 2>(a, b, c, n, k, m, col, accumulate);
+        }
     }
 }
 
@@ -255,7 +347,12 @@ mod tests {
             let mut cs = [c0.clone(), c0.clone(), c0.clone()];
             Portable::gemm(&a, &b, &mut cs[0], n, k, m, true);
             Avx2::gemm(&a, &b, &mut cs[1], n, k, m, true);
-            Avx512::gemm(&a, &b, &mut cs[2], n, k, m, true);
+            let wide = cfg!(target_arch = "x86_64") && crate::nerf::field::Isa::detect() == crate::nerf::field::Isa::Avx512;
+            if wide {
+                Avx512::gemm(&a, &b, &mut cs[2], n, k, m, true);
+            } else {
+                cs[2] = cs[1].clone();
+            }
             for c in &cs {
                 for (x, y) in c.iter().zip(&naive) {
                     // k ≤ 64 products of values in [−1, 1] summed in f32: error ≲ 64 · 6e-8 · 8.
