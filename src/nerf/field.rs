@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::composite;
 use super::hash_grid::{HashGrid, HashGridConfig};
-use super::mlp::{dense_backward, dense_forward, transpose, Avx2, Avx512, Gemm, Mlp, Portable, CHUNK};
+use super::mlp::{dense_backward, dense_forward, Avx2, Avx512, Gemm, Mlp, Portable, CHUNK};
 use super::rng::Rng;
 use super::sh::{sh4, SH_DIM};
 
@@ -273,7 +273,7 @@ fn mlp_backward_chunk<G: Gemm>(
         let at = mlp.layer_offset(l);
         let x = if l == 0 { input } else { &acts[l - 1][c * n_in * CHUNK..][..n_in * CHUNK] };
         let y = &acts[l][c * n_out * CHUNK..][..n_out * CHUNK];
-        transpose(x, n_in, CHUNK, xt);
+        G::transpose(x, n_in, CHUNK, xt);
         let target = if l == 0 { &mut *dx } else { &mut next[..] };
         dense_backward::<G>(&w_t[at..at + n_in * n_out], xt, y, cur, Some(target), &mut dw[at..at + n_in * n_out], n_in, n_out, l < last);
         if l > 0 {

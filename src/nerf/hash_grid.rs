@@ -135,6 +135,21 @@ fn prefetch_group(table: &[f32], gc: &GroupCorners, f: usize) {
     }
 }
 
+/// Prefetches the cache lines at `at`, `at + CHUNK`, … (`rows` of them) of `data` when they exist.
+#[inline(always)]
+fn prefetch_rows(data: &[f32], at: usize, rows: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for k in 0..rows {
+        let i = at + k * CHUNK;
+        if i < data.len() {
+            // SAFETY: `i` is within `data`; a prefetch never faults and changes no visible state.
+            unsafe { std::arch::x86_64::_mm_prefetch(data.as_ptr().add(i) as *const i8, std::arch::x86_64::_MM_HINT_T0) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (data, at, rows);
+}
+
 /// `grid.backward_level_generic` compiled for the detected instruction set (the rayon closure
 /// that calls it is not itself compiled with the wider features).
 fn backward_level(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
@@ -329,10 +344,17 @@ impl HashGrid {
                 let first = gi * LANES;
                 let lanes = LANES.min(n - first);
                 let at = (first / CHUNK) * rows * CHUNK + first % CHUNK + level * f * CHUNK;
+                // The same rows one tile ahead: this level's rows of d_enc are a strided stream
+                // (one 64-byte line a feature a group) that the hardware prefetcher misses.
+                prefetch_rows(d_enc, at + TILE / CHUNK * rows * CHUNK, f);
                 let g = &mut grads[used];
                 for (k, gk) in g.iter_mut().enumerate().take(f) {
-                    gk[..lanes].copy_from_slice(&d_enc[at + k * CHUNK..][..lanes]);
-                    gk[lanes..].fill(0.0);
+                    if lanes == LANES {
+                        gk.copy_from_slice(&d_enc[at + k * CHUNK..][..LANES]);
+                    } else {
+                        gk[..lanes].copy_from_slice(&d_enc[at + k * CHUNK..][..lanes]);
+                        gk[lanes..].fill(0.0);
+                    }
                 }
                 if g[..f].iter().all(|gk| gk.iter().all(|&v| v == 0.0)) {
                     continue;

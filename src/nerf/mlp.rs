@@ -25,6 +25,12 @@ pub const CHUNK: usize = 64;
 pub trait Gemm {
     /// `c[n×m] = a[n×k] · b[k×m]`, or `+=` when `accumulate`; all row-major and dense.
     fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool);
+
+    /// `dst[cols × rows] = srcᵀ` (see [`transpose`]).
+    #[inline(always)]
+    fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+        transpose(src, rows, cols, dst)
+    }
 }
 
 /// Any CPU: separate multiply and add (a fused `mul_add` without hardware FMA is a libm call).
@@ -61,6 +67,16 @@ impl Gemm for Avx512 {
         }
         #[cfg(not(target_arch = "x86_64"))]
         gemm_kernel::<8, 32, true>(a, b, c, n, k, m, accumulate)
+    }
+
+    #[inline(always)]
+    fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if rows.is_multiple_of(16) && cols.is_multiple_of(16) {
+            // SAFETY: as for `gemm`; the kernel checks the slice lengths.
+            return unsafe { avx512::transpose(src, rows, cols, dst) };
+        }
+        transpose(src, rows, cols, dst)
     }
 }
 
@@ -123,6 +139,59 @@ mod avx512 {
         }
         if row < n {
             block::<1, NV>(a.add(row * k), k, b.add(col), m, c.add(row * m + col), m, k, accumulate);
+        }
+    }
+
+    /// `dst[cols × rows] = srcᵀ` in 16 × 16 tiles, each transposed in registers by the usual
+    /// three rounds of shuffles (32-bit, 64-bit, 128-bit interleaves).
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F; rows and cols must be multiples of 16.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+        assert!(rows.is_multiple_of(16) && cols.is_multiple_of(16) && src.len() >= rows * cols && dst.len() >= rows * cols);
+        let (s, d) = (src.as_ptr(), dst.as_mut_ptr());
+        for r0 in (0..rows).step_by(16) {
+            for c0 in (0..cols).step_by(16) {
+                let mut r = [_mm512_setzero_ps(); 16];
+                for (i, v) in r.iter_mut().enumerate() {
+                    *v = _mm512_loadu_ps(s.add((r0 + i) * cols + c0));
+                }
+                // Round 1: t[2i], t[2i+1] interleave rows 2i and 2i+1 (32-bit, within 128-bit lanes).
+                let mut t = [_mm512_setzero_ps(); 16];
+                for i in 0..8 {
+                    t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+                    t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+                }
+                // Round 2: 64-bit interleave of pairs of pairs; u[4g + j] holds, in each 128-bit
+                // lane L, column 4L + j of rows 4g .. 4g + 3.
+                let mut u = [_mm512_setzero_ps(); 16];
+                for g in 0..4 {
+                    let (a, b, c, e) = (t[4 * g], t[4 * g + 1], t[4 * g + 2], t[4 * g + 3]);
+                    let pd = |x: __m512| _mm512_castps_pd(x);
+                    u[4 * g] = _mm512_castpd_ps(_mm512_unpacklo_pd(pd(a), pd(c)));
+                    u[4 * g + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(pd(a), pd(c)));
+                    u[4 * g + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(pd(b), pd(e)));
+                    u[4 * g + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(pd(b), pd(e)));
+                }
+                // Round 3: gather lane L of u[j], u[4 + j], u[8 + j], u[12 + j] into column 4L + j.
+                for j in 0..4 {
+                    let s0 = _mm512_shuffle_f32x4::<0x88>(u[j], u[4 + j]);
+                    let s1 = _mm512_shuffle_f32x4::<0xdd>(u[j], u[4 + j]);
+                    let s2 = _mm512_shuffle_f32x4::<0x88>(u[8 + j], u[12 + j]);
+                    let s3 = _mm512_shuffle_f32x4::<0xdd>(u[8 + j], u[12 + j]);
+                    let out = [
+                        (j, _mm512_shuffle_f32x4::<0x88>(s0, s2)),
+                        (j + 8, _mm512_shuffle_f32x4::<0xdd>(s0, s2)),
+                        (j + 4, _mm512_shuffle_f32x4::<0x88>(s1, s3)),
+                        (j + 12, _mm512_shuffle_f32x4::<0xdd>(s1, s3)),
+                    ];
+                    for (col, v) in out {
+                        _mm512_storeu_ps(d.add((c0 + col) * rows + r0), v);
+                    }
+                }
+            }
         }
     }
 
@@ -359,6 +428,27 @@ mod tests {
                     assert!((*x as f64 - y).abs() < 1e-4, "{n}×{k}×{m}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn simd_transpose_matches_the_definition() {
+        let mut rng = Rng::new(2);
+        for (rows, cols) in [(16, 16), (32, 64), (64, 32), (48, 16), (3, 5)] {
+            let src = random(rows * cols, &mut rng);
+            let mut want = vec![0.0; rows * cols];
+            for r in 0..rows {
+                for c in 0..cols {
+                    want[c * rows + r] = src[r * cols + c];
+                }
+            }
+            let mut got = vec![f32::NAN; rows * cols];
+            if crate::nerf::field::Isa::detect() == crate::nerf::field::Isa::Avx512 {
+                Avx512::transpose(&src, rows, cols, &mut got);
+                assert_eq!(got, want, "{rows}×{cols}");
+            }
+            Avx2::transpose(&src, rows, cols, &mut got);
+            assert_eq!(got, want, "{rows}×{cols}");
         }
     }
 
