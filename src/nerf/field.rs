@@ -298,11 +298,22 @@ fn reset<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
     v.resize(n, x);
 }
 
-/// Resizes a list of per-layer buffers to `dims` (each × `n` samples), zeroed.
-fn reset_layers(layers: &mut Vec<Vec<f32>>, dims: &[usize], n: usize) {
+/// `v` with length `n`, its old contents left in place: only for buffers that are then
+/// written whole (matrix products, copies), where zeroing a megabyte a block is wasted work.
+#[inline(always)]
+fn fit(v: &mut Vec<f32>, n: usize) {
+    if v.len() < n {
+        v.resize(n, 0.0);
+    }
+    v.truncate(n);
+}
+
+/// Resizes a list of per-layer buffers to `dims` (each × `n` samples); each is then written
+/// whole by its layer's product.
+fn fit_layers(layers: &mut Vec<Vec<f32>>, dims: &[usize], n: usize) {
     layers.resize_with(dims.len(), Vec::new);
     for (buf, &d) in layers.iter_mut().zip(dims) {
-        reset(buf, d * n, 0.0);
+        fit(buf, d * n);
     }
 }
 
@@ -340,10 +351,17 @@ fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]],
     debug_assert!(n.is_multiple_of(CHUNK));
     let nch = n / CHUNK;
     let er = field.enc_rows;
-    reset(&mut acts.enc, nch * er * CHUNK, 0.0);
+    fit(&mut acts.enc, nch * er * CHUNK);
+    let used_rows = field.grid.output_dim();
+    if er > used_rows {
+        // The padding rows multiply their weights: they must be zero, whatever the buffer held.
+        for c in 0..nch {
+            acts.enc[(c * er + used_rows) * CHUNK..(c + 1) * er * CHUNK].fill(0.0);
+        }
+    }
     field.grid.encode(&params[..field.density_offset], positions, &mut acts.enc, er);
     let dm = &field.density_mlp;
-    reset_layers(&mut acts.dens, &dm.dims[1..], n);
+    fit_layers(&mut acts.dens, &dm.dims[1..], n);
     let dw = &params[field.density_offset..field.colour_offset];
     for c in 0..nch {
         mlp_forward_chunk::<G>(dm, dw, &acts.enc[c * er * CHUNK..][..er * CHUNK], &mut acts.dens, c);
@@ -353,20 +371,20 @@ fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]],
     }
     let cm = &field.colour_mlp;
     let cin = cm.dims[0];
-    reset(&mut acts.colour_in, nch * cin * CHUNK, 0.0);
+    fit(&mut acts.colour_in, nch * cin * CHUNK);
     let dout = acts.dens.last().unwrap();
     for c in 0..nch {
         let block = &mut acts.colour_in[c * cin * CHUNK..][..cin * CHUNK];
         for j in 0..CHUNK {
-            if let Some(sh) = sh_of(c * CHUNK + j) {
-                for (r, v) in sh.iter().enumerate() {
-                    block[r * CHUNK + j] = *v;
-                }
+            // Padding samples get a zero direction encoding.
+            let sh = sh_of(c * CHUNK + j).unwrap_or([0.0; SH_DIM]);
+            for (r, v) in sh.iter().enumerate() {
+                block[r * CHUNK + j] = *v;
             }
         }
         block[SH_DIM * CHUNK..].copy_from_slice(&dout[c * DENSITY_OUT * CHUNK..][..DENSITY_OUT * CHUNK]);
     }
-    reset_layers(&mut acts.colour, &cm.dims[1..], n);
+    fit_layers(&mut acts.colour, &cm.dims[1..], n);
     let cw = &params[field.colour_offset..];
     for c in 0..nch {
         mlp_forward_chunk::<G>(cm, cw, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &mut acts.colour, c);
@@ -439,11 +457,11 @@ fn train_block_generic<G: Gemm>(
     let er = field.enc_rows;
     let cin = cm.dims[0];
     let max_dim = dm.dims.iter().chain(&cm.dims).copied().max().unwrap();
-    reset(xt, max_dim * CHUNK, 0.0);
-    reset(scratch, 2 * max_dim * CHUNK, 0.0);
-    reset(d_out, 3 * CHUNK, 0.0);
-    reset(d_cin, cin * CHUNK, 0.0);
-    reset(d_dens, DENSITY_OUT * CHUNK, 0.0);
+    fit(xt, max_dim * CHUNK);
+    fit(scratch, 2 * max_dim * CHUNK);
+    fit(d_out, 3 * CHUNK);
+    fit(d_cin, cin * CHUNK);
+    fit(d_dens, DENSITY_OUT * CHUNK);
     let out_rgb = acts.colour.last().unwrap();
     for c in 0..nch {
         // A chunk whose samples all lie past their rays' early stop (or are padding) has no
