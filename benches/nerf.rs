@@ -5,9 +5,11 @@
 //!    and together (target: < 250 ms on 2 cores), and samples/s.
 //! 2. Rendering samples/s (inference) of the same model.
 //! 3. Training on fixtures/nerf/suzanne (100 train views, 100×100) with the default settings
-//!    for `S2N_BENCH_BUDGET` seconds (default 180), in 20 s segments (each resumes the model
-//!    file, as `scene2nerf train` does), with the held-out PSNR/SSIM on 10 test views after
-//!    each: the time to reach 25 and 30 dB.
+//!    for `S2N_BENCH_BUDGET` seconds (default 180) in one run, as `scene2nerf train
+//!    --time-budget` does (the learning-rate schedule spans the budget), with the held-out
+//!    PSNR/SSIM on 20 of the 100 test views every 20 s of training: the time to reach 25 and
+//!    30 dB. (`S2N_LOG2=k` sets the full-size step's table to 2^k, to separate memory from
+//!    compute.)
 //!
 //! The instruction set is detected at run time; `SCENE2NERF_SIMD=avx2` or `portable` runs the
 //! same benchmark on the narrower kernels for comparison. Times are wall clock and depend on
@@ -125,34 +127,37 @@ fn suzanne(budget: f64) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("suzanne.nerf");
     let model_config = ModelConfig::for_dataset(&data, [0.0; 3]);
-    println!("## suzanne: 100 views 100×100, default settings, held-out PSNR/SSIM on 10 test views");
+    println!("## suzanne: 100 views 100×100, default settings, one run of {budget} s (its learning-rate schedule spans the budget), held-out PSNR/SSIM on 20 test views every 20 s of training");
     println!("| seconds | steps | train-subset PSNR | held-out PSNR | held-out SSIM |");
     println!("|---|---|---|---|---|");
+    let views: Vec<&View> = test.views.iter().step_by(5).collect();
     let (mut t25, mut t30) = (None, None);
-    let mut limit = 0.0;
-    while limit < budget {
-        limit += 20.0;
-        let config = TrainConfig { steps: None, time_budget_s: Some(limit), checkpoint_every_s: 1e9, ..TrainConfig::default() };
-        let summary = trainer::train(&data, &path, model_config.clone(), config, false).expect("training");
-        let (model, _) = scene2nerf::nerf::checkpoint::load(&path).unwrap();
+    let mut next_mark = 20.0;
+    let mut observe = |model: &Model, state: &trainer::TrainState| {
+        let last = state.seconds >= budget;
+        if state.seconds < next_mark && !last {
+            return;
+        }
+        next_mark += 20.0;
         let (mut p, mut q) = (0.0, 0.0);
-        let views: Vec<&View> = test.views.iter().step_by(10).collect();
         for v in &views {
             let out = model.render_view(&v.camera).colour;
             let truth = Image { width: out.width, height: out.height, channels: 3, data: v.pixels.iter().flatten().copied().collect() };
             p += metrics::psnr(&out, &truth) / views.len() as f64;
             q += metrics::ssim(&out, &truth) / views.len() as f64;
         }
-        let s = summary.state.seconds;
+        let s = state.seconds;
         if p >= 25.0 && t25.is_none() {
             t25 = Some(s);
         }
         if p >= 30.0 && t30.is_none() {
             t30 = Some(s);
         }
-        let sub = summary.state.log.last().map_or(f64::NAN, |r| r.psnr);
-        println!("| {s:.1} | {} | {sub:.2} | {p:.2} | {q:.4} |", summary.state.step);
-    }
+        let sub = state.log.last().map_or(f64::NAN, |r| r.psnr);
+        println!("| {s:.1} | {} | {sub:.2} | {p:.2} | {q:.4} |", state.step);
+    };
+    let config = TrainConfig { steps: None, time_budget_s: Some(budget), checkpoint_every_s: 1e9, log_every: 20, ..TrainConfig::default() };
+    trainer::train_observed(&data, &path, model_config, config, false, &mut observe).expect("training");
     let show = |t: Option<f64>| t.map_or("not reached".to_string(), |t| format!("{t:.1} s"));
     println!("\ntime to 25 dB held-out: {}; to 30 dB: {} (target: 30 dB in < 180 s)", show(t25), show(t30));
 }

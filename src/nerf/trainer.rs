@@ -120,6 +120,19 @@ fn progress_of(state: &TrainState) -> f64 {
 /// Trains (or resumes training) a model on `data`, writing it to `model_path`. `model_config`
 /// is used for a fresh model only. `show_progress` draws a progress bar on stderr.
 pub fn train(data: &Dataset, model_path: &Path, model_config: ModelConfig, config: TrainConfig, show_progress: bool) -> Result<Summary> {
+    train_observed(data, model_path, model_config, config, show_progress, &mut |_, _| {})
+}
+
+/// [`train`], calling `observe` with the model and the training state after every log row
+/// (benchmarks evaluate held-out views there; its time is not counted as training time).
+pub fn train_observed(
+    data: &Dataset,
+    model_path: &Path,
+    model_config: ModelConfig,
+    config: TrainConfig,
+    show_progress: bool,
+    observe: &mut dyn FnMut(&Model, &TrainState),
+) -> Result<Summary> {
     ensure!(config.steps.is_some() || config.time_budget_s.is_some(), "give a step count or a time budget");
     model_config.field.validate()?;
     let id = dataset_id(data);
@@ -202,6 +215,7 @@ pub fn train(data: &Dataset, model_path: &Path, model_config: ModelConfig, confi
             state.log.push(LogRow { step: state.step, seconds: state.seconds, loss: window.0 / window.1 as f64, psnr, rays: batch.rays.len(), occupied: model.occupancy.occupied_fraction() });
             window = (0.0, 0);
             bar.set_message(format!("loss {:.2e}  PSNR {psnr:.2} dB  {} rays", loss, state.rays));
+            observe(&model, &state);
         }
         if last || last_checkpoint.elapsed().as_secs_f64() >= cfg.checkpoint_every_s {
             checkpoint::save(model_path, &model, Some((&state, &adam)))?;
