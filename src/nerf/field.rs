@@ -156,6 +156,8 @@ pub struct Field {
 pub struct BlockInput<'a> {
     /// Unit-cube positions, a multiple of CHUNK long (padding samples sit anywhere).
     pub positions: &'a [[f32; 3]],
+    /// Their hash encoding (`HashGrid::encode` with `enc_rows` rows, padding rows zero).
+    pub enc: &'a [f32],
     pub t: &'a [f32],
     pub delta: &'a [f32],
     /// Per ray of the block: first sample (relative to the block) and sample count.
@@ -345,36 +347,57 @@ pub fn with_scratch<R>(f: impl FnOnce(&mut BlockScratch) -> R) -> R {
     SCRATCH.with_borrow_mut(f)
 }
 
+/// The forward pass of a block into `acts`. `enc` is the block's hash encoding when the
+/// caller has it already (training encodes the whole batch at once, `HashGrid::encode_batch`);
+/// otherwise it is computed into `acts.enc`.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]], sh_of: &dyn Fn(usize) -> Option<[f32; SH_DIM]>, with_colour: bool, acts: &mut Activations) {
+fn forward_block<G: Gemm>(
+    field: &Field,
+    params: &[f32],
+    positions: &[[f32; 3]],
+    enc: Option<&[f32]>,
+    sh_of: &dyn Fn(usize) -> Option<[f32; SH_DIM]>,
+    with_colour: bool,
+    acts: &mut Activations,
+) {
     let n = positions.len();
     debug_assert!(n.is_multiple_of(CHUNK));
     let nch = n / CHUNK;
     let er = field.enc_rows;
-    fit(&mut acts.enc, nch * er * CHUNK);
-    let used_rows = field.grid.output_dim();
-    if er > used_rows {
-        // The padding rows multiply their weights: they must be zero, whatever the buffer held.
-        for c in 0..nch {
-            acts.enc[(c * er + used_rows) * CHUNK..(c + 1) * er * CHUNK].fill(0.0);
+    let Activations { enc: own_enc, dens, colour_in, colour } = acts;
+    let enc: &[f32] = match enc {
+        Some(e) => e,
+        None => {
+            fit(own_enc, nch * er * CHUNK);
+            let used_rows = field.grid.output_dim();
+            if er > used_rows {
+                // The padding rows multiply their weights: they must be zero, whatever the
+                // buffer held.
+                for c in 0..nch {
+                    own_enc[(c * er + used_rows) * CHUNK..(c + 1) * er * CHUNK].fill(0.0);
+                }
+            }
+            field.grid.encode(&params[..field.density_offset], positions, own_enc, er);
+            own_enc
         }
-    }
-    field.grid.encode(&params[..field.density_offset], positions, &mut acts.enc, er);
+    };
+    assert!(enc.len() >= nch * er * CHUNK);
     let dm = &field.density_mlp;
-    fit_layers(&mut acts.dens, &dm.dims[1..], n);
+    fit_layers(dens, &dm.dims[1..], n);
     let dw = &params[field.density_offset..field.colour_offset];
     for c in 0..nch {
-        mlp_forward_chunk::<G>(dm, dw, &acts.enc[c * er * CHUNK..][..er * CHUNK], &mut acts.dens, c);
+        mlp_forward_chunk::<G>(dm, dw, &enc[c * er * CHUNK..][..er * CHUNK], dens, c);
     }
     if !with_colour {
         return;
     }
     let cm = &field.colour_mlp;
     let cin = cm.dims[0];
-    fit(&mut acts.colour_in, nch * cin * CHUNK);
-    let dout = acts.dens.last().unwrap();
+    fit(colour_in, nch * cin * CHUNK);
+    let dout = dens.last().unwrap();
     for c in 0..nch {
-        let block = &mut acts.colour_in[c * cin * CHUNK..][..cin * CHUNK];
+        let block = &mut colour_in[c * cin * CHUNK..][..cin * CHUNK];
         for j in 0..CHUNK {
             // Padding samples get a zero direction encoding.
             let sh = sh_of(c * CHUNK + j).unwrap_or([0.0; SH_DIM]);
@@ -384,10 +407,10 @@ fn forward_block<G: Gemm>(field: &Field, params: &[f32], positions: &[[f32; 3]],
         }
         block[SH_DIM * CHUNK..].copy_from_slice(&dout[c * DENSITY_OUT * CHUNK..][..DENSITY_OUT * CHUNK]);
     }
-    fit_layers(&mut acts.colour, &cm.dims[1..], n);
+    fit_layers(colour, &cm.dims[1..], n);
     let cw = &params[field.colour_offset..];
     for c in 0..nch {
-        mlp_forward_chunk::<G>(cm, cw, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &mut acts.colour, c);
+        mlp_forward_chunk::<G>(cm, cw, &colour_in[c * cin * CHUNK..][..cin * CHUNK], colour, c);
     }
 }
 
@@ -423,7 +446,7 @@ fn train_block_generic<G: Gemm>(
         ray_of[s as usize..(s + len) as usize].fill(r as u32);
     }
     let sh_of = |i: usize| (ray_of[i] != u32::MAX).then(|| input.sh[ray_of[i] as usize]);
-    forward_block::<G>(field, params, input.positions, &sh_of, true, acts);
+    forward_block::<G>(field, params, input.positions, Some(input.enc), &sh_of, true, acts);
 
     // Composite each ray and differentiate the squared error back to σ and colour.
     reset(d_sigma, n, 0.0);
@@ -484,7 +507,7 @@ fn train_block_generic<G: Gemm>(
             d_dens[j] += d_sigma[c * CHUNK + j];
         }
         let dx = &mut d_enc[c * er * CHUNK..][..er * CHUNK];
-        mlp_backward_chunk::<G>(dm, dt, &acts.enc[c * er * CHUNK..][..er * CHUNK], &acts.dens, c, d_dens, dx, d_dw, xt, scratch);
+        mlp_backward_chunk::<G>(dm, dt, &input.enc[c * er * CHUNK..][..er * CHUNK], &acts.dens, c, d_dens, dx, d_dw, xt, scratch);
     }
     stats
 }
@@ -509,7 +532,7 @@ fn query_block_generic<G: Gemm>(
     let with_colour = !sh.is_empty();
     let sh_of = |i: usize| sh.get(i).copied();
     let acts = &mut scratch.acts;
-    forward_block::<G>(field, params, positions, &sh_of, with_colour, acts);
+    forward_block::<G>(field, params, positions, None, &sh_of, with_colour, acts);
     for i in 0..n {
         sigma[i] = sigma_at(acts, i);
         if with_colour {
@@ -612,7 +635,9 @@ mod tests {
         let rays = [(0u32, 40u32), (40, 50)];
         let sh = [sh4([0.6, 0.0, 0.8]), sh4([0.0, 1.0, 0.0])];
         let target = [[0.9, 0.1, 0.4], [0.2, 0.7, 0.5]];
-        let input = BlockInput { positions: &positions, t: &t, delta: &delta, rays: &rays, sh: &sh, target: &target, background: [0.1, 0.2, 0.3], stop_transmittance: 0.0, loss_scale: 1.0 };
+        let mut enc = vec![0.0; 2 * field.enc_rows * CHUNK];
+        field.grid.encode(&params[..field.density_offset], &positions, &mut enc, field.enc_rows);
+        let input = BlockInput { positions: &positions, enc: &enc, t: &t, delta: &delta, rays: &rays, sh: &sh, target: &target, background: [0.1, 0.2, 0.3], stop_transmittance: 0.0, loss_scale: 1.0 };
         let mlp_t = field.transposed_mlp(&params);
         let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         let mut d_mlp = vec![0.0; field.n_mlp_params()];

@@ -150,6 +150,38 @@ fn prefetch_rows(data: &[f32], at: usize, rows: usize) {
     let _ = (data, at, rows);
 }
 
+/// `grid.encode_level` compiled for the detected instruction set (see [`backward_level`]).
+fn encode_level_isa(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
+    #[inline(always)]
+    fn run(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
+        let f = grid.config.features_per_level;
+        if f == 2 {
+            grid.encode_level(params, level, groups, n, out, rows, 2)
+        } else {
+            grid.encode_level(params, level, groups, n, out, rows, f)
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        use super::field::Isa;
+        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+        unsafe fn with_avx512(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
+            run(grid, params, level, groups, n, out, rows)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn with_avx2(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
+            run(grid, params, level, groups, n, out, rows)
+        }
+        match Isa::detect() {
+            // SAFETY: `Isa::detect` only returns these when the CPU has the features.
+            Isa::Avx512 => return unsafe { with_avx512(grid, params, level, groups, n, out, rows) },
+            Isa::Avx2 => return unsafe { with_avx2(grid, params, level, groups, n, out, rows) },
+            Isa::Portable => {}
+        }
+    }
+    run(grid, params, level, groups, n, out, rows)
+}
+
 /// `grid.backward_level_generic` compiled for the detected instruction set (the rayon closure
 /// that calls it is not itself compiled with the wider features).
 fn backward_level(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
@@ -269,42 +301,73 @@ impl HashGrid {
 
     #[inline(always)]
     fn encode_with(&self, params: &[f32], positions: &[[f32; 3]], out: &mut [f32], rows: usize, f: usize) {
-        let n = positions.len();
-        assert!(out.len() >= n.div_ceil(CHUNK) * rows * CHUNK || n == 0);
         let groups = to_groups(positions);
-        let tile_groups = TILE / LANES;
-        let mut corners = vec![GroupCorners::default(); tile_groups.min(groups.len())];
         // Level by level: consecutive samples (along a ray) then reuse the cache lines of the
-        // same table, where sample by sample would cycle through all tables. Each level takes
-        // two passes over a tile of samples: the first computes the corners and prefetches
-        // their table entries, the second gathers, so that the (mostly L2/L3-missing) loads
-        // overlap instead of stalling one sample at a time.
-        for (level, lv) in self.levels.iter().enumerate() {
-            let table = &params[lv.offset..][..lv.entries as usize * f];
-            for g0 in (0..groups.len()).step_by(tile_groups) {
-                let tile = &groups[g0..(g0 + tile_groups).min(groups.len())];
-                for (k, xs) in tile.iter().enumerate() {
-                    Self::group_corners(lv, xs, &mut corners[k]);
-                    prefetch_group(table, &corners[k], f);
-                }
-                for (k, gc) in corners[..tile.len()].iter().enumerate() {
-                    let first = (g0 + k) * LANES;
-                    let lanes = LANES.min(n - first);
-                    let at = (first / CHUNK) * rows * CHUNK + first % CHUNK;
-                    for kf in 0..f {
-                        let mut acc = [0f32; LANES];
-                        for c in 0..8 {
-                            for j in 0..LANES {
-                                // SAFETY: corner indices are < entries by construction (masked
-                                // hash, or a dense index of a vertex inside the level's grid).
-                                let v = unsafe { *table.get_unchecked(gc.idx[c][j] as usize * f + kf) };
-                                acc[j] += gc.w[c][j] * v;
-                            }
+        // same table, where sample by sample would cycle through all tables.
+        for level in 0..self.levels.len() {
+            self.encode_level(params, level, &groups, positions.len(), out, rows, f);
+        }
+    }
+
+    /// One level of [`HashGrid::encode`] for `n` samples given as groups. Two passes over each
+    /// tile of samples: the first computes the corners and prefetches their table entries, the
+    /// second gathers, so that the (mostly cache-missing) loads overlap instead of stalling one
+    /// sample at a time.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn encode_level(&self, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize, f: usize) {
+        assert!(out.len() >= n.div_ceil(CHUNK) * rows * CHUNK || n == 0);
+        let lv = &self.levels[level];
+        let table = &params[lv.offset..][..lv.entries as usize * f];
+        let tile_groups = TILE / LANES;
+        let mut corners = [GroupCorners::default(); TILE / LANES];
+        for g0 in (0..groups.len()).step_by(tile_groups) {
+            let tile = &groups[g0..(g0 + tile_groups).min(groups.len())];
+            for (k, xs) in tile.iter().enumerate() {
+                Self::group_corners(lv, xs, &mut corners[k]);
+                prefetch_group(table, &corners[k], f);
+            }
+            for (k, gc) in corners[..tile.len()].iter().enumerate() {
+                let first = (g0 + k) * LANES;
+                let lanes = LANES.min(n - first);
+                let at = (first / CHUNK) * rows * CHUNK + first % CHUNK;
+                for kf in 0..f {
+                    let mut acc = [0f32; LANES];
+                    for c in 0..8 {
+                        for j in 0..LANES {
+                            // SAFETY: corner indices are < entries by construction (masked
+                            // hash, or a dense index of a vertex inside the level's grid).
+                            let v = unsafe { *table.get_unchecked(gc.idx[c][j] as usize * f + kf) };
+                            acc[j] += gc.w[c][j] * v;
                         }
-                        out[at + (level * f + kf) * CHUNK..][..lanes].copy_from_slice(&acc[..lanes]);
                     }
+                    out[at + (level * f + kf) * CHUNK..][..lanes].copy_from_slice(&acc[..lanes]);
                 }
             }
+        }
+    }
+
+    /// [`HashGrid::encode`] of a whole training batch, in parallel: one level at a time over
+    /// all samples (split between threads by runs of chunks), so that the level's table — a
+    /// few megabytes — stays in each core's L2 cache for the whole batch, where encoding block
+    /// by block would fetch every table afresh from memory for every block. The result is the
+    /// same as `encode`, except that rows past `output_dim()` are zeroed.
+    pub fn encode_batch(&self, params: &[f32], positions: &[[f32; 3]], out: &mut [f32], rows: usize) {
+        const TASK: usize = 64 * CHUNK;
+        assert!(positions.len().is_multiple_of(CHUNK) && out.len() >= positions.len() * rows);
+        let groups = to_groups(positions);
+        let used = self.output_dim();
+        if rows > used {
+            for chunk in out[..positions.len() * rows].chunks_mut(rows * CHUNK) {
+                chunk[used * CHUNK..].fill(0.0);
+            }
+        }
+        for level in 0..self.levels.len() {
+            out[..positions.len() * rows].par_chunks_mut(TASK * rows).enumerate().for_each(|(t, o)| {
+                let n = TASK.min(positions.len() - t * TASK);
+                let gs = &groups[t * TASK / LANES..][..n / LANES];
+                encode_level_isa(self, params, level, gs, n, o, rows);
+            });
         }
     }
 
@@ -497,6 +560,24 @@ mod tests {
             checked += (fd != 0.0) as usize;
         }
         assert!(checked > 20, "too few parameters were touched: {checked}");
+    }
+
+    #[test]
+    fn batch_encoding_equals_block_encoding() {
+        let grid = small();
+        let mut rng = Rng::new(4);
+        let params: Vec<f32> = (0..grid.n_params()).map(|_| rng.uniform() - 0.5).collect();
+        // Five tasks' worth of chunks and a last partial task; 10 rows (2 padding rows).
+        let n = 5 * 64 * CHUNK + 3 * CHUNK;
+        let xs: Vec<[f32; 3]> = (0..n).map(|_| [rng.uniform(), rng.uniform(), rng.uniform()]).collect();
+        let mut by_block = vec![0.0; n * 10];
+        grid.encode(&params, &xs, &mut by_block, 10);
+        let mut by_batch = vec![f32::NAN; n * 10];
+        grid.encode_batch(&params, &xs, &mut by_batch, 10);
+        for (c, chunk) in by_block.chunks_mut(10 * CHUNK).enumerate() {
+            chunk[8 * CHUNK..].fill(0.0);
+            assert_eq!(chunk, &by_batch[c * 10 * CHUNK..][..10 * CHUNK], "chunk {c}");
+        }
     }
 
     #[test]

@@ -367,6 +367,7 @@ pub fn make_batch(model: &Model, data: &Dataset, view_start: &[usize], total_pix
 /// is 33 MB: allocating it afresh every step costs page faults, see `field::BlockScratch`).
 #[derive(Default)]
 pub struct StepScratch {
+    enc: Vec<f32>,
     d_enc: Vec<f32>,
 }
 
@@ -381,6 +382,12 @@ pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32], scratch
         // Every block writes all of its slice (dead chunks as zeros): no clearing needed.
         scratch.d_enc = vec![0.0; need + need / 4];
     }
+    if scratch.enc.len() < need {
+        scratch.enc = vec![0.0; need + need / 4];
+    }
+    let enc = &mut scratch.enc[..need];
+    field.grid.encode_batch(&model.params[..field.density_offset], &batch.positions, enc, er);
+    let enc = &*enc;
     let d_enc = &mut scratch.d_enc[..need];
     // Split d_enc into the blocks' disjoint slices.
     let mut slices = Vec::with_capacity(batch.blocks.len());
@@ -399,6 +406,7 @@ pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32], scratch
         .map(|(&(r0, nr, s0, padded), d_enc)| {
             let input = BlockInput {
                 positions: &batch.positions[s0..s0 + padded],
+                enc: &enc[s0 * er..(s0 + padded) * er],
                 t: &batch.t[s0..s0 + padded],
                 delta: &batch.delta[s0..s0 + padded],
                 rays: &batch.rays[r0..r0 + nr],
