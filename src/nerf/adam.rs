@@ -54,17 +54,25 @@ impl Adam {
             .zip(self.m.par_chunks_mut(BLOCK).zip(self.v.par_chunks_mut(BLOCK)))
             .enumerate()
             .for_each(|(b, ((p, g), (m, v)))| {
-                let base = b * BLOCK;
-                for i in 0..p.len() {
-                    let mut gi = g[i];
-                    if base + i >= decay_from {
-                        gi += config.weight_decay * p[i];
+                // Two branch-free runs (without and with weight decay) so that each vectorises.
+                let split = decay_from.saturating_sub(b * BLOCK).min(p.len());
+                let update = |p: &mut [f32], g: &mut [f32], m: &mut [f32], v: &mut [f32], decay: f32| {
+                    let n = p.len();
+                    let (g, m, v) = (&mut g[..n], &mut m[..n], &mut v[..n]);
+                    for i in 0..n {
+                        let gi = g[i] + decay * p[i];
+                        m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                        v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                        p[i] -= step * m[i] / (v[i].sqrt() * inv_sqrt_c2 + config.eps);
+                        g[i] = 0.0;
                     }
-                    m[i] = b1 * m[i] + (1.0 - b1) * gi;
-                    v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
-                    p[i] -= step * m[i] / (v[i].sqrt() * inv_sqrt_c2 + config.eps);
-                    g[i] = 0.0;
-                }
+                };
+                let (p0, p1) = p.split_at_mut(split);
+                let (g0, g1) = g.split_at_mut(split);
+                let (m0, m1) = m.split_at_mut(split);
+                let (v0, v1) = v.split_at_mut(split);
+                update(p0, g0, m0, v0, 0.0);
+                update(p1, g1, m1, v1, config.weight_decay);
             });
     }
 }

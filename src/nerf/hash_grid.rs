@@ -89,6 +89,9 @@ fn prefetch(table: &[f32], idx: &[u32; LANES], f: usize) {
 }
 const PRIME_Z: u32 = 805_459_861;
 
+/// Tables (f32 values) at most this large stay in L1/L2 and are gathered without prefetches.
+const PREFETCH_FROM: usize = 32 << 10;
+
 /// Samples processed side by side (one AVX-512 register of f32, two AVX2 registers).
 const LANES: usize = 16;
 
@@ -325,7 +328,9 @@ impl HashGrid {
             let tile = &groups[g0..(g0 + tile_groups).min(groups.len())];
             for (k, xs) in tile.iter().enumerate() {
                 Self::group_corners(lv, xs, &mut corners[k]);
-                prefetch_group(table, &corners[k], f);
+                if table.len() > PREFETCH_FROM {
+                    prefetch_group(table, &corners[k], f);
+                }
             }
             for (k, gc) in corners[..tile.len()].iter().enumerate() {
                 let first = (g0 + k) * LANES;
