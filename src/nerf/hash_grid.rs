@@ -10,10 +10,16 @@
 //! finer levels hash vertex (x, y, z) as (x·1 ⊕ y·2654435761 ⊕ z·805459861) mod T, T = 2^log2_T.
 //!
 //! The parameters of all levels are one flat f32 slice: level l's table starts at
-//! `level_offset(l)` and stores entry e's F features at `offset + e·F ..`. Forward and backward
-//! both run one level a task (rayon): each level's table is touched by one thread only, so the
-//! gradient scatter needs no atomics and sums in a fixed order (deterministic for any thread
-//! count), and the level's table stays in that core's cache while it streams the batch.
+//! `level_offset(l)` and stores entry e's F features at `offset + e·F ..`.
+//!
+//! The work is done 16 samples side by side ([`LANES`]: corners, hashes and weights in SIMD,
+//! the gathers as vector gathers), level by level, with the table entries of a tile of samples
+//! prefetched before they are read. Training encodes the whole batch one level at a time
+//! ([`HashGrid::encode_batch`], threads splitting the samples), so that the level's table stays
+//! in each core's L2 for the batch; inference encodes block by block ([`HashGrid::encode`]).
+//! The backward pass runs one level a task (rayon): each level's gradient table is touched by
+//! one thread only, so the scatter needs no atomics and sums in a fixed order (deterministic
+//! for any thread count).
 
 use rayon::prelude::*;
 
