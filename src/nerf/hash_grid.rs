@@ -12,7 +12,7 @@
 //! The parameters of all levels are one flat f32 slice: level l's table starts at
 //! `level_offset(l)` and stores entry e's F features at `offset + e·F ..`.
 //!
-//! The work is done 16 samples side by side ([`LANES`]: corners, hashes and weights in SIMD,
+//! The work is done 16 samples side by side (`LANES`: corners, hashes and weights in SIMD,
 //! the gathers as vector gathers), level by level, with the table entries of a tile of samples
 //! prefetched before they are read. Training encodes the whole batch one level at a time
 //! ([`HashGrid::encode_batch`], threads splitting the samples), so that the level's table stays
