@@ -1,9 +1,15 @@
 //! Isosurface extraction from the trained density: the field's σ sampled on a (R+1)³ lattice
-//! over the scene box, then marching cubes with each cube split into six tetrahedra (Kuhn's
-//! triangulation along the main diagonal; "marching tetrahedra", Doi & Koide 1991), which needs
-//! no 256-case table, has no ambiguous cases, and gives a watertight mesh with shared vertices.
-//! Vertices sit on lattice edges where σ crosses the threshold (linear interpolation), in world
-//! coordinates (scene units); triangles face away from the dense side.
+//! over the scene box, then marching cubes (Lorensen & Cline 1987). Vertices sit on lattice
+//! edges where σ crosses the threshold (linear interpolation), shared between the cubes of an
+//! edge, in world coordinates (scene units); triangles face away from the dense side.
+//!
+//! The 256-case table is derived, not typed in ([`case_table`]): on each cube face the
+//! crossing edges are joined into segments — on an ambiguous face (two diagonal corners
+//! inside) each inside corner is cut off on its own, a rule that depends only on the face's
+//! four corners, so the two cubes sharing a face always agree and the mesh is watertight (the
+//! classic table's holes on ambiguous faces cannot happen). Segments are directed with the
+//! inside corners on their left as seen from outside the cube, chain into closed loops, and
+//! each loop is triangulated as a fan.
 //!
 //! Output: binary little-endian PLY or Wavefront OBJ, chosen by the file's extension.
 
@@ -22,9 +28,115 @@ pub struct Mesh {
     pub triangles: Vec<[u32; 3]>,
 }
 
-/// The tetrahedra of a cube, as corner indices (corner c = x + 2y + 4z): every path from corner
-/// 0 to corner 7 along the three axes in some order.
-const TETS: [[usize; 4]; 6] = [[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]];
+/// The 12 edges of a cube as corner pairs (corner c = (c & 1, c >> 1 & 1, c >> 2 & 1)).
+const EDGES: [(usize, usize); 12] = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)];
+
+/// The 6 faces of a cube as cycles of 4 corners (orientation fixed by [`case_table`]).
+const FACES: [[usize; 4]; 6] = [[0, 2, 6, 4], [1, 3, 7, 5], [0, 1, 5, 4], [2, 3, 7, 6], [0, 1, 3, 2], [4, 5, 7, 6]];
+
+fn corner_position(c: usize) -> [f32; 3] {
+    [(c & 1) as f32, ((c >> 1) & 1) as f32, ((c >> 2) & 1) as f32]
+}
+
+fn edge_index(a: usize, b: usize) -> usize {
+    EDGES.iter().position(|&e| e == (a.min(b), a.max(b))).expect("corners of one cube edge")
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// The triangles (as cube-edge indices) of every one of the 256 inside/outside patterns of a
+/// cube's corners (bit c set: corner c is inside), built once (see the module documentation).
+pub fn case_table() -> &'static [Vec<[u8; 3]>; 256] {
+    static TABLE: std::sync::OnceLock<[Vec<[u8; 3]>; 256]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        // Faces counter-clockwise as seen from outside the cube.
+        let faces = FACES.map(|f| {
+            let p = f.map(corner_position);
+            let normal = cross(sub(p[1], p[0]), sub(p[2], p[1]));
+            let centre = [0, 1, 2].map(|i| p.iter().map(|q| q[i]).sum::<f32>() / 4.0 - 0.5);
+            if dot(normal, centre) > 0.0 {
+                f
+            } else {
+                [f[0], f[3], f[2], f[1]]
+            }
+        });
+        let mut table: [Vec<[u8; 3]>; 256] = std::array::from_fn(|_| Vec::new());
+        for (case, tris) in table.iter_mut().enumerate() {
+            let inside = |c: usize| (case >> c) & 1 == 1;
+            // Directed segments: walking a face's cycle, from the edge where it enters the
+            // inside corners to the edge where it leaves them. An ambiguous face (enter, leave,
+            // enter, leave) gives two segments, one cutting off each inside corner.
+            let mut next = [usize::MAX; 12];
+            for f in &faces {
+                let edge = |i: usize| edge_index(f[i % 4], f[(i + 1) % 4]);
+                for i in 0..4 {
+                    if inside(f[i]) && !inside(f[(i + 3) % 4]) {
+                        // Corner i starts a run of inside corners; find where it ends.
+                        let mut j = i;
+                        while inside(f[(j + 1) % 4]) {
+                            j += 1;
+                        }
+                        next[edge(i + 3)] = edge(j);
+                    }
+                }
+            }
+            // Chain into loops (every crossing edge starts exactly one segment and ends one).
+            let mut seen = [false; 12];
+            for start in 0..12 {
+                if next[start] == usize::MAX || seen[start] {
+                    continue;
+                }
+                let mut lp = Vec::new();
+                let mut e = start;
+                while !seen[e] {
+                    seen[e] = true;
+                    lp.push(e as u8);
+                    e = next[e];
+                }
+                // Fan from a vertex whose two faces the loop crosses once each: then no fan
+                // diagonal lies in a cube face, where the neighbouring cube could put the same
+                // diagonal (a loop through an ambiguous face crosses that face twice). Every
+                // pattern has such a vertex (tested).
+                let faces_of = |e: u8| -> [usize; 2] {
+                    let (a, b) = EDGES[e as usize];
+                    let mut both = (0..6).filter(|&f| FACES[f].contains(&a) && FACES[f].contains(&b));
+                    [both.next().unwrap(), both.next().unwrap()]
+                };
+                let crossings = |f: usize| lp.iter().filter(|&&e| faces_of(e).contains(&f)).count();
+                let start = (0..lp.len()).find(|&k| faces_of(lp[k]).iter().all(|&f| crossings(f) == 2)).unwrap_or(0);
+                lp.rotate_left(start);
+                for k in 1..lp.len() - 1 {
+                    tris.push([lp[0], lp[k], lp[k + 1]]);
+                }
+            }
+        }
+        // The segments' direction fixes every triangle's orientation up to one global sign:
+        // make the lone-corner case face away from its inside corner, and the rest follow.
+        let t = table[1][0].map(|e| {
+            let (a, b) = EDGES[e as usize];
+            let (pa, pb) = (corner_position(a), corner_position(b));
+            [0, 1, 2].map(|i| 0.5 * (pa[i] + pb[i]))
+        });
+        if dot(cross(sub(t[1], t[0]), sub(t[2], t[0])), [1.0, 1.0, 1.0]) < 0.0 {
+            for tris in table.iter_mut() {
+                for tri in tris.iter_mut() {
+                    tri.swap(1, 2);
+                }
+            }
+        }
+        table
+    })
+}
 
 /// The default threshold: the density at which one march step is half opaque, σ = ln 2 / Δt.
 pub fn default_threshold(model: &Model) -> f32 {
@@ -46,6 +158,7 @@ pub fn extract(density: &[f32], resolution: usize, threshold: f32, to_world: imp
     assert_eq!(density.len(), n * n * n);
     let id = |x: usize, y: usize, z: usize| x + n * (y + n * z);
     let unit = |v: usize| [v % n, (v / n) % n, v / (n * n)].map(|c| c as f32 / resolution as f32);
+    let table = case_table();
     let mut mesh = Mesh::default();
     let mut edge_vertex: HashMap<(usize, usize), u32> = HashMap::new();
     let mut vertex_on = |a: usize, b: usize, mesh: &mut Mesh| -> u32 {
@@ -66,53 +179,13 @@ pub fn extract(density: &[f32], resolution: usize, threshold: f32, to_world: imp
                 if inside.iter().all(|&i| i) || inside.iter().all(|&i| !i) {
                     continue;
                 }
-                for tet in TETS {
-                    let v = tet.map(|c| corner[c]);
-                    let ins: Vec<usize> = (0..4).filter(|&k| inside[tet[k]]).collect();
-                    let outs: Vec<usize> = (0..4).filter(|&k| !inside[tet[k]]).collect();
-                    let mut tris: Vec<[u32; 3]> = Vec::new();
-                    match ins.len() {
-                        1 | 3 => {
-                            let (lone, others) = if ins.len() == 1 { (ins[0], &outs) } else { (outs[0], &ins) };
-                            tris.push([0, 1, 2].map(|k| vertex_on(v[lone], v[others[k]], &mut mesh)));
-                        }
-                        2 => {
-                            let (a, b, c, d) = (ins[0], ins[1], outs[0], outs[1]);
-                            let ac = vertex_on(v[a], v[c], &mut mesh);
-                            let ad = vertex_on(v[a], v[d], &mut mesh);
-                            let bc = vertex_on(v[b], v[c], &mut mesh);
-                            let bd = vertex_on(v[b], v[d], &mut mesh);
-                            tris.push([ac, ad, bd]);
-                            tris.push([ac, bd, bc]);
-                        }
-                        _ => {}
-                    }
-                    // Face away from the dense side: the normal must point from the inside
-                    // corners' centroid towards the outside corners'.
-                    let centroid = |ks: &[usize]| -> [f32; 3] {
-                        let mut c = [0.0; 3];
-                        for &k in ks {
-                            let p = unit(v[k]);
-                            for i in 0..3 {
-                                c[i] += p[i] / ks.len() as f32;
-                            }
-                        }
-                        c
-                    };
-                    let (ci, co) = (centroid(&ins), centroid(&outs));
-                    let out_dir = [co[0] - ci[0], co[1] - ci[1], co[2] - ci[2]];
-                    for mut t in tris {
-                        let [p0, p1, p2] = t.map(|i| mesh.vertices[i as usize]);
-                        let e1 = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
-                        let e2 = [p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]];
-                        let nrm = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
-                        if nrm[0] * out_dir[0] + nrm[1] * out_dir[1] + nrm[2] * out_dir[2] < 0.0 {
-                            t.swap(1, 2);
-                        }
-                        if t[0] != t[1] && t[1] != t[2] && t[0] != t[2] {
-                            mesh.triangles.push(t);
-                        }
-                    }
+                let case = (0..8).fold(0usize, |acc, c| acc | ((inside[c] as usize) << c));
+                for tri in &table[case] {
+                    let t = tri.map(|e| {
+                        let (a, b) = EDGES[e as usize];
+                        vertex_on(corner[a], corner[b], &mut mesh)
+                    });
+                    mesh.triangles.push(t);
                 }
             }
         }
@@ -182,16 +255,7 @@ mod tests {
             assert!((d - 0.3).abs() < 3e-3, "{d}");
         }
         // Closed: every edge is shared by exactly two triangles with opposite directions.
-        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
-        for t in &mesh.triangles {
-            for k in 0..3 {
-                *edges.entry((t[k], t[(k + 1) % 3])).or_default() += 1;
-            }
-        }
-        for (&(a, b), &count) in &edges {
-            assert_eq!(count, 1, "edge {a}-{b} used twice in one direction");
-            assert_eq!(edges.get(&(b, a)), Some(&1), "edge {a}-{b} has no twin");
-        }
+        assert_closed(&mesh);
         // Outward: the signed volume (divergence theorem) is positive, ≈ 4/3 π 0.3³ = 0.1131.
         let vol: f32 = mesh
             .triangles
@@ -202,6 +266,102 @@ mod tests {
             })
             .sum();
         assert!((vol - 0.1131).abs() < 0.003, "{vol}");
+    }
+
+    /// Every undirected edge of `mesh` is shared by exactly two triangles, in opposite
+    /// directions (closed and consistently oriented).
+    fn assert_closed(mesh: &Mesh) {
+        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+        for t in &mesh.triangles {
+            for k in 0..3 {
+                *edges.entry((t[k], t[(k + 1) % 3])).or_default() += 1;
+            }
+        }
+        for (&(a, b), &count) in &edges {
+            assert_eq!(count, 1, "edge {a}-{b} used twice in one direction");
+            assert_eq!(edges.get(&(b, a)), Some(&1), "edge {a}-{b} has no twin");
+        }
+    }
+
+    #[test]
+    fn case_table_covers_every_pattern() {
+        let table = case_table();
+        assert!(table[0].is_empty() && table[255].is_empty());
+        // A lone corner (inside or outside) is one triangle; a face of four corners two.
+        for c in 0..8 {
+            assert_eq!(table[1 << c].len(), 1);
+            assert_eq!(table[255 ^ (1 << c)].len(), 1);
+        }
+        assert_eq!(table[0b0000_1111].len(), 2);
+        for (case, tris) in table.iter().enumerate() {
+            // Triangles use exactly the crossing edges, at most 5 of them (the classic bound;
+            // this table cuts off the corners of ambiguous faces, which can need 6).
+            let crossing: Vec<usize> = (0..12).filter(|&e| ((case >> EDGES[e].0) & 1) != ((case >> EDGES[e].1) & 1)).collect();
+            let mut used: Vec<usize> = tris.iter().flatten().map(|&e| e as usize).collect();
+            used.sort();
+            used.dedup();
+            assert_eq!(used, crossing, "case {case:#010b}");
+            assert!(tris.len() <= 6, "case {case:#010b}: {} triangles", tris.len());
+            // Edges used by two triangles of the case are fan diagonals inside the cube: their
+            // ends must not share a cube face (see `case_table`).
+            let mut count: HashMap<(u8, u8), usize> = HashMap::new();
+            for t in tris {
+                for k in 0..3 {
+                    let (a, b) = (t[k], t[(k + 1) % 3]);
+                    *count.entry((a.min(b), a.max(b))).or_default() += 1;
+                }
+            }
+            for (&(a, b), &c) in &count {
+                if c == 2 {
+                    let on_face = |f: &[usize; 4], e: u8| f.contains(&EDGES[e as usize].0) && f.contains(&EDGES[e as usize].1);
+                    assert!(!FACES.iter().any(|f| on_face(f, a) && on_face(f, b)), "case {case:#010b}: diagonal {a}-{b} in a face");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_single_cube_pattern_is_closed_inside_a_padded_lattice() {
+        // Each pattern on the middle cube of a 3×3×3-cube lattice whose other corners are out:
+        // the surface must close around the inside corners, facing away from them.
+        for case in 1..255usize {
+            let (r, n) = (3, 4);
+            let mut dens = vec![0.0f32; n * n * n];
+            for c in 0..8 {
+                if (case >> c) & 1 == 1 {
+                    let (x, y, z) = (1 + (c & 1), 1 + ((c >> 1) & 1), 1 + (c >> 2));
+                    dens[x + n * (y + n * z)] = 1.0;
+                }
+            }
+            let mesh = extract(&dens, r, 0.5, |p| p);
+            assert_closed(&mesh);
+            let vol: f32 = mesh
+                .triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+                    dot(a, cross(b, c)) / 6.0
+                })
+                .sum();
+            assert!(vol > 0.0, "case {case:#010b}: volume {vol}");
+        }
+    }
+
+    #[test]
+    fn random_fields_give_closed_meshes() {
+        // Noise (many ambiguous faces) inside a lattice whose border is out.
+        let mut rng = crate::nerf::rng::Rng::new(9);
+        let (r, n) = (12, 13);
+        let dens: Vec<f32> = (0..n * n * n)
+            .map(|i| {
+                let (x, y, z) = (i % n, (i / n) % n, i / (n * n));
+                let border = [x, y, z].iter().any(|&v| v == 0 || v == n - 1);
+                if border { 0.0 } else { rng.uniform() }
+            })
+            .collect();
+        let mesh = extract(&dens, r, 0.5, |p| p);
+        assert!(mesh.triangles.len() > 500);
+        assert_closed(&mesh);
     }
 
     #[test]
