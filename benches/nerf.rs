@@ -162,8 +162,48 @@ fn suzanne(budget: f64) {
     println!("\ntime to 25 dB held-out: {}; to 30 dB: {} (target: 30 dB in < 180 s)", show(t25), show(t30));
 }
 
+/// GFLOP/s of the matrix kernel on the layer shapes of a step (one chunk of 64 samples).
+fn kernel() {
+    use scene2nerf::nerf::mlp::{Avx2, Avx512, Gemm, Portable, CHUNK};
+    #[inline(always)]
+    fn rate<G: Gemm>(n: usize, k: usize, m: usize) -> f64 {
+        let a = vec![0.5f32; n * k];
+        let b = vec![0.25f32; k * m];
+        let mut c = vec![0.0f32; n * m];
+        let reps = (2e8 / (n * k * m) as f64) as usize;
+        let t = Instant::now();
+        for _ in 0..reps {
+            G::gemm(std::hint::black_box(&a), &b, &mut c, n, k, m, true);
+        }
+        2.0 * (n * k * m * reps) as f64 / t.elapsed().as_secs_f64() / 1e9
+    }
+    println!("## matrix kernel, one thread, GFLOP/s (C += A·B, n×k times k×m)");
+    println!("| n×k×m | portable | AVX2 | AVX-512 |");
+    println!("|---|---|---|---|");
+    // Each kernel measured inside a function compiled for its instruction set, as the field runs it.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rate_avx2(n: usize, k: usize, m: usize) -> f64 {
+        rate::<Avx2>(n, k, m)
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+    unsafe fn rate_avx512(n: usize, k: usize, m: usize) -> f64 {
+        rate::<Avx512>(n, k, m)
+    }
+    let isa = Isa::detect();
+    for (n, k, m) in [(64, 32, CHUNK), (64, 64, CHUNK), (16, 64, CHUNK), (3, 64, CHUNK), (64, CHUNK, 64), (64, CHUNK, 32)] {
+        // SAFETY: each runs only when the CPU has its instruction set.
+        let avx2 = if isa != Isa::Portable { format!("{:.1}", unsafe { rate_avx2(n, k, m) }) } else { "-".into() };
+        let avx512 = if isa == Isa::Avx512 { format!("{:.1}", unsafe { rate_avx512(n, k, m) }) } else { "-".into() };
+        println!("| {n}×{k}×{m} | {:.1} | {avx2} | {avx512} |", rate::<Portable>(n, k, m));
+    }
+    println!();
+}
+
 fn main() {
     // `cargo bench` passes `--bench`; any other argument is ignored.
+    kernel();
     full_size_step();
     let budget = std::env::var("S2N_BENCH_BUDGET").ok().and_then(|s| s.parse().ok()).unwrap_or(180.0);
     suzanne(budget);
