@@ -128,8 +128,8 @@ fn suzanne(budget: f64) {
     let path = dir.path().join("suzanne.nerf");
     let model_config = ModelConfig::for_dataset(&data, [0.0; 3]);
     println!("## suzanne: 100 views 100×100, default settings, one run of {budget} s (its learning-rate schedule spans the budget), held-out PSNR/SSIM on 20 test views every 20 s of training");
-    println!("| seconds | steps | train-subset PSNR | held-out PSNR | held-out SSIM |");
-    println!("|---|---|---|---|---|");
+    println!("| seconds | steps | steps/s | train-subset PSNR | held-out PSNR | held-out SSIM |");
+    println!("|---|---|---|---|---|---|");
     let views: Vec<&View> = test.views.iter().step_by(5).collect();
     let (mut t25, mut t30) = (None, None);
     let mut next_mark = 20.0;
@@ -154,7 +154,7 @@ fn suzanne(budget: f64) {
             t30 = Some(s);
         }
         let sub = state.log.last().map_or(f64::NAN, |r| r.psnr);
-        println!("| {s:.1} | {} | {sub:.2} | {p:.2} | {q:.4} |", state.step);
+        println!("| {s:.1} | {} | {:.1} | {sub:.2} | {p:.2} | {q:.4} |", state.step, state.step as f64 / s.max(1e-9));
     };
     let config = TrainConfig { steps: None, time_budget_s: Some(budget), checkpoint_every_s: 1e9, log_every: 20, ..TrainConfig::default() };
     trainer::train_observed(&data, &path, model_config, config, false, &mut observe).expect("training");
