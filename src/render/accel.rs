@@ -1,9 +1,19 @@
-//! Ray casting over every triangle of a [`Scene`]: an `obvhs` compressed wide BVH (CWBVH), the
-//! per-triangle shading data in BVH order, closest-hit and occlusion queries, and the offset
-//! that keeps a ray leaving a surface from hitting that surface again.
+//! Ray casting over every triangle of a [`Scene`]: a 4-wide BVH (BVH4) collapsed from the
+//! binary BVH that `obvhs` builds, traversed here with four-lane slab tests and four-triangle
+//! leaf blocks; the per-triangle shading data in leaf order; closest-hit and occlusion queries;
+//! and the offset that keeps a ray leaving a surface from hitting that surface again.
 //!
 //! The stage before is `scene` (world-space triangle meshes); the stage after is the
 //! integrator. Everything here is f32 in world space and scene units.
+//!
+//! Why our own traversal over obvhs's build: obvhs's traversal runs on its compressed wide BVH
+//! (CWBVH, quantised child boxes made for GPUs), and decoding those nodes was most of a
+//! render's time on the fixture scenes. Here a node keeps its four children's boxes
+//! uncompressed in SoA, so one SSE slab test (SSE2 is part of x86-64: no run-time dispatch)
+//! tests all four; children are visited nearest first, shadow rays stop at the first hit, and a
+//! leaf's triangles are tested four at a time. The tree itself is obvhs's (PLOC, reinsertion,
+//! SAH leaf collapse), opened two levels at a time: each BVH4 node takes the children of a
+//! BVH2 node and repeatedly replaces the inner child of largest surface area by its two.
 //!
 //! Robustness:
 //! - Degenerate triangles (non-finite vertices, zero area, or so thin that their normal is
@@ -11,21 +21,28 @@
 //! - The triangle test is Möller–Trumbore with barycentric coordinates accepted within
 //!   [`EDGE_TOLERANCE`] outside the triangle, so that a ray through a shared edge or vertex
 //!   hits one of the triangles instead of slipping between them (f32 rounding of u and v is
-//!   ~1e-7; the tolerance is ten times that, enlarging each triangle by a negligible rim).
+//!   ~1e-7; the tolerance is ten times that, enlarging each triangle by a negligible rim). The
+//!   four-lane test does exactly the scalar test's operations in the same order (no fused
+//!   multiply-add), so both give the same bits; the scalar one is the brute-force reference.
+//! - The slab test is conservative: the far distance is scaled by 1 + 2γ₃ (T. Ize, "Robust BVH
+//!   Ray Traversal", JCGT 2013), so rounding never culls a box a ray touches (flat boxes of
+//!   planar meshes included), and a slab the ray lies in exactly (0·∞ = NaN) constrains nothing.
 //! - Hit points are interpolated from the vertices (more accurate than o + t·d) and pushed off
 //!   the surface by an error bound proportional to the vertex magnitudes, as pbrt-v4 does
 //!   (Pharr et al., "Physically Based Rendering", 4th ed., §6.8.6), then rounded away from
 //!   the surface by one ULP; so offsets scale with the scene (1e-3 or 1e4 alike).
 
+use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
 
 use anyhow::{ensure, Result};
 use glam::{Vec2, Vec3, Vec3A};
-use obvhs::cwbvh::builder::build_cwbvh_from_tris;
-use obvhs::cwbvh::CwBvh;
-use obvhs::ray::{Ray, RayHit};
+use obvhs::bvh2::builder::build_bvh2_from_tris;
+use obvhs::bvh2::Bvh2;
 use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
+
+use lanes::F4;
 
 use crate::scene::Scene;
 
@@ -41,8 +58,9 @@ struct RtTri {
 }
 
 impl RtTri {
-    /// Möller–Trumbore: (t, u, v) of the hit inside (tmin, tmax), or None.
-    #[inline(always)]
+    /// Möller–Trumbore: (t, u, v) of the hit inside (tmin, tmax), or None. The scalar
+    /// reference that [`Tri4::intersect`] is tested against, bit for bit.
+    #[cfg(test)]
     fn intersect(&self, origin: Vec3A, dir: Vec3A, tmin: f32, tmax: f32) -> Option<(f32, f32, f32)> {
         let p = dir.cross(self.e2);
         let det = self.e1.dot(p);
@@ -105,7 +123,8 @@ pub struct AccelStats {
 /// The BVH and the triangles it indexes.
 pub struct Accel {
     /// None when the scene has no usable triangle (every ray misses).
-    bvh: Option<CwBvh>,
+    bvh: Option<Bvh4>,
+    /// Triangles in leaf order (the order of [`Tri4`] lanes), indexed by a lane's `id`.
     tris: Vec<RtTri>,
     shade: Vec<ShadeTri>,
     pub stats: AccelStats,
@@ -189,9 +208,11 @@ impl Accel {
         let (bvh, tris, shade) = if tris.is_empty() {
             (None, tris, shade)
         } else {
-            let bvh = build_cwbvh_from_tris(&bvh_tris, BvhBuildParams::medium_build(), &mut Duration::default());
-            // Reorder the triangles into the BVH's primitive order so that leaves index them directly.
-            let order = &bvh.primitive_indices;
+            // Leaves of up to four triangles: one four-lane block each.
+            let params = BvhBuildParams { max_prims_per_leaf: 4, ..BvhBuildParams::medium_build() };
+            let bvh2 = build_bvh2_from_tris(&bvh_tris, params, &mut Duration::default());
+            let (bvh, order) = Bvh4::from_bvh2(&bvh2, &tris);
+            // Reorder the triangles into leaf order so that a lane's id indexes them directly.
             let tris = order.iter().map(|&i| tris[i as usize]).collect();
             let shade = order.iter().map(|&i| shade[i as usize].clone()).collect();
             (Some(bvh), tris, shade)
@@ -214,27 +235,11 @@ impl Accel {
     #[inline]
     pub fn intersect(&self, origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Option<Hit> {
         let bvh = self.bvh.as_ref()?;
-        let o: Vec3A = origin.into();
-        let d: Vec3A = dir.into();
-        let ray = Ray::new(o, d, tmin, tmax);
-        let mut hit = RayHit::none();
-        let mut best_uv = (0.0f32, 0.0f32);
-        let found = bvh.ray_traverse(ray, &mut hit, |ray, id| match self.tris[id].intersect(o, d, ray.tmin, ray.tmax) {
-            Some((t, u, v)) => {
-                best_uv = (u, v);
-                t
-            }
-            None => f32::INFINITY,
-        });
-        if !found {
-            return None;
-        }
-        // The closure records (u, v) at every accepted candidate; the last accepted one is the
-        // closest because the traversal shrinks tmax to each accepted t.
-        let id = hit.primitive_id as usize;
+        let found = bvh.traverse::<false>(origin.into(), dir.into(), tmin, tmax)?;
+        let id = found.id as usize;
         let tri = &self.tris[id];
         let sh = &self.shade[id];
-        let (u, v) = (best_uv.0.clamp(0.0, 1.0), best_uv.1.clamp(0.0, 1.0));
+        let (u, v) = (found.u.clamp(0.0, 1.0), found.v.clamp(0.0, 1.0));
         let (u, v) = if u + v > 1.0 { (u / (u + v), v / (u + v)) } else { (u, v) };
         let w = 1.0 - u - v;
         let v0: Vec3 = tri.v0.into();
@@ -258,22 +263,16 @@ impl Accel {
             Some(t) => t[0] * w + t[1] * u + t[2] * v,
             None => Vec2::new(u, v),
         };
-        Some(Hit { t: hit.t, position, ng: sh.ng, ns, uv, material: sh.material, error })
+        Some(Hit { t: found.t, position, ng: sh.ng, ns, uv, material: sh.material, error })
     }
 
     /// True when nothing blocks the segment `origin + t·dir`, t in (0, tmax).
     #[inline]
     pub fn unoccluded(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
-        let Some(bvh) = self.bvh.as_ref() else {
-            return true;
-        };
-        let o: Vec3A = origin.into();
-        let d: Vec3A = dir.into();
-        let ray = Ray::new(o, d, 0.0, tmax);
-        bvh.ray_traverse_miss(ray, |ray, id| match self.tris[id].intersect(o, d, ray.tmin, ray.tmax) {
-            Some((t, _, _)) => t,
-            None => f32::INFINITY,
-        })
+        match self.bvh.as_ref() {
+            Some(bvh) => bvh.traverse::<true>(origin.into(), dir.into(), 0.0, tmax).is_none(),
+            None => true,
+        }
     }
 
     /// The scene mesh a BVH-ordered triangle came from (for messages and tests).
@@ -336,6 +335,576 @@ pub fn next_float_up(x: f32) -> f32 {
 /// The largest f32 less than `x` (x finite).
 pub fn next_float_down(x: f32) -> f32 {
     -next_float_up(-x)
+}
+
+/// Children of a BVH4 node, and triangles of a leaf block.
+const WIDTH: usize = 4;
+
+/// A child reference with this bit set is a leaf: bits 27..31 hold its block count − 1 and
+/// bits 0..27 its first block; otherwise the reference is a node index.
+const LEAF: u32 = 1 << 31;
+const LEAF_COUNT_SHIFT: u32 = 27;
+const LEAF_FIRST_MASK: u32 = (1 << LEAF_COUNT_SHIFT) - 1;
+/// The most blocks one leaf reference can hold (its count − 1 has 4 bits).
+const MAX_LEAF_BLOCKS: usize = 16;
+
+/// Traversal stack entries kept on the machine stack; a deeper tree gets a heap stack.
+const STACK: usize = 96;
+
+/// γ₃ of Higham's error analysis (pbrt's `gamma(3)`) for f32.
+const GAMMA3: f32 = 3.0 * f32::EPSILON * 0.5 / (1.0 - 3.0 * f32::EPSILON * 0.5);
+
+/// Ize's factor: far slab distances scaled by it make the f32 slab test conservative.
+const FAR_SCALE: f32 = 1.0 + 2.0 * GAMMA3;
+
+/// A BVH4 node: its four children's boxes as SoA lanes, and their references. An absent
+/// child has an empty box (lower +∞, upper −∞) that every ray misses.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
+struct Node4 {
+    /// [lower x, upper x, lower y, upper y, lower z, upper z], one lane per child.
+    bounds: [[f32; WIDTH]; 6],
+    child: [u32; WIDTH],
+}
+
+/// Four triangles of a leaf as SoA lanes (vertex, edges), with their indices in leaf order.
+/// Padding lanes have zero edges (determinant 0), which the test rejects.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
+struct Tri4 {
+    v0: [[f32; WIDTH]; 3],
+    e1: [[f32; WIDTH]; 3],
+    e2: [[f32; WIDTH]; 3],
+    id: [u32; WIDTH],
+}
+
+/// A ray prepared for the four-lane tests: origin, direction and 1/direction splatted, and
+/// per axis which bound is met first (the lower one unless the direction is negative).
+struct Ray4 {
+    o: [F4; 3],
+    d: [F4; 3],
+    inv: [F4; 3],
+    near: [usize; 3],
+    far: [usize; 3],
+}
+
+impl Ray4 {
+    #[inline(always)]
+    fn new(o: Vec3A, d: Vec3A) -> Ray4 {
+        let inv = Vec3A::ONE / d;
+        // The sign of 1/d is the sign of d, −0 included (1/−0 = −∞), so a ray with d = −0
+        // meets the upper bound "first" and the slab arithmetic stays consistent. (Written out
+        // rather than with `array::map`, which the optimiser does not always see through.)
+        let near = [inv.x.is_sign_negative() as usize, 2 + inv.y.is_sign_negative() as usize, 4 + inv.z.is_sign_negative() as usize];
+        Ray4 {
+            o: [F4::splat(o.x), F4::splat(o.y), F4::splat(o.z)],
+            d: [F4::splat(d.x), F4::splat(d.y), F4::splat(d.z)],
+            inv: [F4::splat(inv.x), F4::splat(inv.y), F4::splat(inv.z)],
+            near,
+            far: [near[0] ^ 1, near[1] ^ 1, near[2] ^ 1],
+        }
+    }
+}
+
+/// The closest (or, for occlusion, any) hit of a traversal: the triangle's index in leaf
+/// order and the Möller–Trumbore (t, u, v).
+#[derive(Clone, Copy, Debug)]
+struct Found {
+    id: u32,
+    t: f32,
+    u: f32,
+    v: f32,
+}
+
+impl Node4 {
+    const EMPTY: Node4 = Node4 {
+        bounds: [[f32::INFINITY; WIDTH], [f32::NEG_INFINITY; WIDTH], [f32::INFINITY; WIDTH], [f32::NEG_INFINITY; WIDTH], [f32::INFINITY; WIDTH], [f32::NEG_INFINITY; WIDTH]],
+        child: [u32::MAX; WIDTH],
+    };
+
+    /// The slab test of all four children against (tmin, tmax): the mask of boxes the ray
+    /// enters and the distance at which it enters each.
+    #[inline(always)]
+    fn slab(&self, r: &Ray4, tmin: F4, tmax: F4) -> (u32, F4) {
+        let mut tnear = tmin;
+        let mut tfar = F4::splat(f32::INFINITY);
+        for a in 0..3 {
+            let t0 = (F4::load(&self.bounds[r.near[a]]) - r.o[a]) * r.inv[a];
+            let t1 = (F4::load(&self.bounds[r.far[a]]) - r.o[a]) * r.inv[a];
+            // A NaN (the ray lies exactly in a slab plane: 0·∞) leaves the accumulator.
+            tnear = t0.max_or(tnear);
+            tfar = t1.min_or(tfar);
+        }
+        let tfar = (tfar * F4::splat(FAR_SCALE)).min_or(tmax);
+        (tnear.le(tfar), tnear)
+    }
+}
+
+impl Tri4 {
+    /// Möller–Trumbore on four triangles, the scalar [`RtTri::intersect`]'s operations lane by
+    /// lane: the lane of the closest hit in (tmin, tmax) (the first of equals) and its (t, u, v).
+    #[inline(always)]
+    fn intersect(&self, r: &Ray4, tmin: F4, tmax: f32) -> Option<(usize, f32, f32, f32)> {
+        let (e1x, e1y, e1z) = (F4::load(&self.e1[0]), F4::load(&self.e1[1]), F4::load(&self.e1[2]));
+        let (e2x, e2y, e2z) = (F4::load(&self.e2[0]), F4::load(&self.e2[1]), F4::load(&self.e2[2]));
+        let [dx, dy, dz] = r.d;
+        // p = d × e2, det = e1·p.
+        let px = dy * e2z - dz * e2y;
+        let py = dz * e2x - dx * e2z;
+        let pz = dx * e2y - dy * e2x;
+        let det = e1x * px + e1y * py + e1z * pz;
+        let inv = F4::splat(1.0) / det;
+        let sx = r.o[0] - F4::load(&self.v0[0]);
+        let sy = r.o[1] - F4::load(&self.v0[1]);
+        let sz = r.o[2] - F4::load(&self.v0[2]);
+        let u = (sx * px + sy * py + sz * pz) * inv;
+        // q = s × e1.
+        let qx = sy * e1z - sz * e1y;
+        let qy = sz * e1x - sx * e1z;
+        let qz = sx * e1y - sy * e1x;
+        let v = (dx * qx + dy * qy + dz * qz) * inv;
+        let t = (e2x * qx + e2y * qy + e2z * qz) * inv;
+        let abs_det = det.abs();
+        let lo = F4::splat(-EDGE_TOLERANCE);
+        let hi = F4::splat(1.0 + EDGE_TOLERANCE);
+        // The scalar test's conditions, NaN behaviour included: det ≠ 0 and finite; u in
+        // [−tol, 1 + tol]; not v < −tol; not u + v > 1 + tol; t in (tmin, tmax).
+        let mut mask = abs_det.gt(F4::splat(0.0))
+            & abs_det.lt(F4::splat(f32::INFINITY))
+            & u.ge(lo)
+            & u.le(hi)
+            & v.not_lt(lo)
+            & (u + v).not_gt(hi)
+            & t.gt(tmin)
+            & t.lt(F4::splat(tmax));
+        if mask == 0 {
+            return None;
+        }
+        let t = t.to_array();
+        let mut best = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        while mask != 0 {
+            let lane = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            if t[lane] < t[best] {
+                best = lane;
+            }
+        }
+        Some((best, t[best], u.to_array()[best], v.to_array()[best]))
+    }
+}
+
+/// The BVH4: nodes (the root first when it is a node), leaf blocks, and the root reference.
+struct Bvh4 {
+    nodes: Vec<Node4>,
+    blocks: Vec<Tri4>,
+    root: u32,
+    /// The most stack entries a traversal can need (pushes along the worst root-to-leaf path).
+    stack_need: usize,
+}
+
+/// A traversal stack entry: a child reference and the distance at which the ray enters it.
+type Entry = (u32, f32);
+
+impl Bvh4 {
+    /// Collapses `bvh2` (over `tris`, in input order) into a BVH4; also returns the leaf order:
+    /// entry i is the input index of the triangle in lane position i.
+    fn from_bvh2(bvh2: &Bvh2, tris: &[RtTri]) -> (Bvh4, Vec<u32>) {
+        let mut builder = Builder { bvh2, tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
+        let (root, stack_need) = builder.node(0);
+        let bvh = Bvh4 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need };
+        (bvh, builder.order)
+    }
+
+    /// The closest hit in (tmin, tmax), or with `ANY` the first hit found (occlusion).
+    #[inline]
+    fn traverse<const ANY: bool>(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> Option<Found> {
+        if self.stack_need <= STACK {
+            let mut stack = [const { MaybeUninit::<Entry>::uninit() }; STACK];
+            self.traverse_with::<ANY>(&mut stack, o, d, tmin, tmax)
+        } else {
+            let mut stack = vec![MaybeUninit::<Entry>::uninit(); self.stack_need];
+            self.traverse_with::<ANY>(&mut stack, o, d, tmin, tmax)
+        }
+    }
+
+    /// [`Bvh4::traverse`] with a stack of at least `stack_need` entries.
+    #[inline(always)]
+    fn traverse_with<const ANY: bool>(&self, stack: &mut [MaybeUninit<Entry>], o: Vec3A, d: Vec3A, tmin: f32, mut tmax: f32) -> Option<Found> {
+        debug_assert!(stack.len() >= self.stack_need);
+        let r = Ray4::new(o, d);
+        let tmin4 = F4::splat(tmin);
+        let mut best = None;
+        let mut sp = 0usize;
+        let mut cur = self.root;
+        loop {
+            if cur & LEAF == 0 {
+                let node = &self.nodes[cur as usize];
+                let (mut mask, tnear) = node.slab(&r, tmin4, F4::splat(tmax));
+                if mask != 0 {
+                    let first = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    if mask == 0 {
+                        cur = node.child[first];
+                        continue;
+                    }
+                    let tnear = tnear.to_array();
+                    if ANY {
+                        // Any hit ends an occlusion query: order does not matter.
+                        while mask != 0 {
+                            let i = mask.trailing_zeros() as usize;
+                            mask &= mask - 1;
+                            stack[sp].write((node.child[i], tnear[i]));
+                            sp += 1;
+                        }
+                        cur = node.child[first];
+                        continue;
+                    }
+                    // Nearest child first; the others are pushed farthest first.
+                    let mut hit: [Entry; WIDTH] = [(node.child[first], tnear[first]); WIDTH];
+                    let mut n = 1;
+                    while mask != 0 {
+                        let i = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        let entry = (node.child[i], tnear[i]);
+                        let mut j = n;
+                        while j > 0 && hit[j - 1].1 > entry.1 {
+                            hit[j] = hit[j - 1];
+                            j -= 1;
+                        }
+                        hit[j] = entry;
+                        n += 1;
+                    }
+                    for &entry in hit[1..n].iter().rev() {
+                        stack[sp].write(entry);
+                        sp += 1;
+                    }
+                    cur = hit[0].0;
+                    continue;
+                }
+            } else {
+                let first = (cur & LEAF_FIRST_MASK) as usize;
+                let count = ((cur & !LEAF) >> LEAF_COUNT_SHIFT) as usize + 1;
+                for block in &self.blocks[first..first + count] {
+                    if let Some((lane, t, u, v)) = block.intersect(&r, tmin4, tmax) {
+                        let found = Found { id: block.id[lane], t, u, v };
+                        if ANY {
+                            return Some(found);
+                        }
+                        tmax = t;
+                        best = Some(found);
+                    }
+                }
+            }
+            // The next entry the ray still reaches before its current tmax.
+            loop {
+                if sp == 0 {
+                    return best;
+                }
+                sp -= 1;
+                // SAFETY: entries below `sp` were all written by the pushes above (`sp` only
+                // grows by writing one), and `sp` never exceeds `stack.len()` (index checked).
+                let (child, tnear) = unsafe { stack[sp].assume_init() };
+                if tnear <= tmax {
+                    cur = child;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// Collapses an obvhs BVH2 into a [`Bvh4`], depth first (a node's first child follows it).
+struct Builder<'a> {
+    bvh2: &'a Bvh2,
+    tris: &'a [RtTri],
+    nodes: Vec<Node4>,
+    blocks: Vec<Tri4>,
+    order: Vec<u32>,
+}
+
+impl Builder<'_> {
+    /// The reference of BVH2 node `index` as a BVH4 child, and the stack its subtree needs.
+    fn node(&mut self, index: usize) -> (u32, usize) {
+        let bvh2 = self.bvh2;
+        let node = &bvh2.nodes[index];
+        if node.is_leaf() {
+            let first = node.first_index as usize;
+            let prims = &bvh2.primitive_indices[first..first + node.prim_count as usize];
+            return self.leaf(prims);
+        }
+        // Open the inner child of largest surface area until there are four children: the
+        // SAH's choice, which keeps the boxes a ray is likely to enter in one node.
+        let mut children = vec![node.first_index as usize, node.first_index as usize + 1];
+        while children.len() < WIDTH {
+            let widest = children
+                .iter()
+                .enumerate()
+                .filter(|(_, &c)| !bvh2.nodes[c].is_leaf())
+                .max_by(|a, b| bvh2.nodes[*a.1].aabb.half_area().total_cmp(&bvh2.nodes[*b.1].aabb.half_area()))
+                .map(|(i, _)| i);
+            let Some(i) = widest else { break };
+            let c = bvh2.nodes[children[i]].first_index as usize;
+            children.splice(i..=i, [c, c + 1]);
+        }
+        let boxes: Vec<(Vec3, Vec3)> = children.iter().map(|&c| (bvh2.nodes[c].aabb.min.into(), bvh2.nodes[c].aabb.max.into())).collect();
+        self.inner(children.len(), |b, i| b.node(children[i]), &boxes)
+    }
+
+    /// A node of `n` ≤ 4 children whose references `child` builds and whose boxes are `boxes`.
+    fn inner(&mut self, n: usize, mut child: impl FnMut(&mut Self, usize) -> (u32, usize), boxes: &[(Vec3, Vec3)]) -> (u32, usize) {
+        let slot = self.nodes.len();
+        self.nodes.push(Node4::EMPTY);
+        let mut out = Node4::EMPTY;
+        let mut deepest = 0;
+        for i in 0..n {
+            let (reference, need) = child(self, i);
+            let (lo, hi) = boxes[i];
+            for a in 0..3 {
+                out.bounds[2 * a][i] = lo[a];
+                out.bounds[2 * a + 1][i] = hi[a];
+            }
+            out.child[i] = reference;
+            deepest = deepest.max(need);
+        }
+        self.nodes[slot] = out;
+        (slot as u32, n - 1 + deepest)
+    }
+
+    /// A leaf over `prims` (input indices): blocks of four, or a node of smaller leaves when
+    /// there are more than one reference holds.
+    fn leaf(&mut self, prims: &[u32]) -> (u32, usize) {
+        if prims.len() > MAX_LEAF_BLOCKS * WIDTH {
+            let chunk = prims.len().div_ceil(WIDTH);
+            let parts: Vec<&[u32]> = prims.chunks(chunk).collect();
+            let boxes: Vec<(Vec3, Vec3)> = parts.iter().map(|p| self.bounds_of(p)).collect();
+            return self.inner(parts.len(), |b, i| b.leaf(parts[i]), &boxes);
+        }
+        let first = self.blocks.len();
+        for chunk in prims.chunks(WIDTH) {
+            let mut block = Tri4 { v0: [[0.0; WIDTH]; 3], e1: [[0.0; WIDTH]; 3], e2: [[0.0; WIDTH]; 3], id: [0; WIDTH] };
+            for (lane, &p) in chunk.iter().enumerate() {
+                let t = &self.tris[p as usize];
+                for a in 0..3 {
+                    block.v0[a][lane] = t.v0[a];
+                    block.e1[a][lane] = t.e1[a];
+                    block.e2[a][lane] = t.e2[a];
+                }
+                block.id[lane] = self.order.len() as u32;
+                self.order.push(p);
+            }
+            self.blocks.push(block);
+        }
+        let count = self.blocks.len() - first;
+        assert!(first <= LEAF_FIRST_MASK as usize, "more than 2^27 leaf blocks");
+        (LEAF | ((count as u32 - 1) << LEAF_COUNT_SHIFT) | first as u32, 0)
+    }
+
+    fn bounds_of(&self, prims: &[u32]) -> (Vec3, Vec3) {
+        let mut lo = Vec3::splat(f32::INFINITY);
+        let mut hi = Vec3::splat(f32::NEG_INFINITY);
+        for &p in prims {
+            let t = &self.tris[p as usize];
+            for v in [t.v0, t.v0 + t.e1, t.v0 + t.e2] {
+                lo = lo.min(v.into());
+                hi = hi.max(v.into());
+            }
+        }
+        (lo, hi)
+    }
+}
+
+/// Four f32 lanes: SSE on x86-64 (always present there), plain arrays elsewhere, with the same
+/// results bit for bit (IEEE operations; `max_or`/`min_or` follow x86's NaN rule everywhere).
+mod lanes {
+    #[cfg(target_arch = "x86_64")]
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Sub};
+
+    #[cfg(target_arch = "x86_64")]
+    #[derive(Clone, Copy, Debug)]
+    pub struct F4(__m128);
+
+    /// An SSE intrinsic call.
+    #[cfg(target_arch = "x86_64")]
+    macro_rules! sse {
+        ($e:expr) => {
+            // SAFETY: SSE and SSE2 are part of the x86-64 baseline: every x86-64 CPU has them,
+            // and these intrinsics take no pointers.
+            unsafe { $e }
+        };
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    #[derive(Clone, Copy, Debug)]
+    pub struct F4([f32; 4]);
+
+    #[cfg(target_arch = "x86_64")]
+    impl F4 {
+        #[inline(always)]
+        pub fn splat(v: f32) -> F4 {
+            F4(sse!(_mm_set1_ps(v)))
+        }
+        #[inline(always)]
+        pub fn load(a: &[f32; 4]) -> F4 {
+            // SAFETY: `a` is four readable f32s; the unaligned load accepts any address.
+            F4(unsafe { _mm_loadu_ps(a.as_ptr()) })
+        }
+        #[inline(always)]
+        pub fn to_array(self) -> [f32; 4] {
+            let mut a = [0.0f32; 4];
+            // SAFETY: `a` is four writable f32s; the unaligned store accepts any address.
+            unsafe { _mm_storeu_ps(a.as_mut_ptr(), self.0) };
+            a
+        }
+        /// Lane-wise max(self, acc), or `acc` where either is NaN.
+        #[inline(always)]
+        pub fn max_or(self, acc: F4) -> F4 {
+            F4(sse!(_mm_max_ps(self.0, acc.0)))
+        }
+        /// Lane-wise min(self, acc), or `acc` where either is NaN.
+        #[inline(always)]
+        pub fn min_or(self, acc: F4) -> F4 {
+            F4(sse!(_mm_min_ps(self.0, acc.0)))
+        }
+        #[inline(always)]
+        pub fn abs(self) -> F4 {
+            F4(sse!(_mm_andnot_ps(_mm_set1_ps(-0.0), self.0)))
+        }
+        #[inline(always)]
+        fn mask(m: __m128) -> u32 {
+            sse!(_mm_movemask_ps(m)) as u32
+        }
+        /// Bit i set where lane i is ≤ `o` (false on NaN); likewise below.
+        #[inline(always)]
+        pub fn le(self, o: F4) -> u32 {
+            Self::mask(sse!(_mm_cmple_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        pub fn lt(self, o: F4) -> u32 {
+            Self::mask(sse!(_mm_cmplt_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        pub fn ge(self, o: F4) -> u32 {
+            Self::mask(sse!(_mm_cmpge_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        pub fn gt(self, o: F4) -> u32 {
+            Self::mask(sse!(_mm_cmpgt_ps(self.0, o.0)))
+        }
+        /// Bit i set where lane i is not < `o` (true on NaN).
+        #[inline(always)]
+        pub fn not_lt(self, o: F4) -> u32 {
+            Self::mask(sse!(_mm_cmpnlt_ps(self.0, o.0)))
+        }
+        /// Bit i set where lane i is not > `o` (true on NaN).
+        #[inline(always)]
+        pub fn not_gt(self, o: F4) -> u32 {
+            Self::mask(sse!(_mm_cmpngt_ps(self.0, o.0)))
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    macro_rules! binary {
+        ($trait:ident, $method:ident, $intrinsic:ident) => {
+            impl $trait for F4 {
+                type Output = F4;
+                #[inline(always)]
+                fn $method(self, o: F4) -> F4 {
+                    F4(sse!($intrinsic(self.0, o.0)))
+                }
+            }
+        };
+    }
+    #[cfg(target_arch = "x86_64")]
+    binary!(Add, add, _mm_add_ps);
+    #[cfg(target_arch = "x86_64")]
+    binary!(Sub, sub, _mm_sub_ps);
+    #[cfg(target_arch = "x86_64")]
+    binary!(Mul, mul, _mm_mul_ps);
+    #[cfg(target_arch = "x86_64")]
+    binary!(Div, div, _mm_div_ps);
+
+    #[cfg(not(target_arch = "x86_64"))]
+    impl F4 {
+        #[inline(always)]
+        pub fn splat(v: f32) -> F4 {
+            F4([v; 4])
+        }
+        #[inline(always)]
+        pub fn load(a: &[f32; 4]) -> F4 {
+            F4(*a)
+        }
+        #[inline(always)]
+        pub fn to_array(self) -> [f32; 4] {
+            self.0
+        }
+        #[inline(always)]
+        fn zip(self, o: F4, f: impl Fn(f32, f32) -> f32) -> F4 {
+            F4([0, 1, 2, 3].map(|i| f(self.0[i], o.0[i])))
+        }
+        #[inline(always)]
+        fn bits(self, o: F4, f: impl Fn(f32, f32) -> bool) -> u32 {
+            (0..4).map(|i| (f(self.0[i], o.0[i]) as u32) << i).sum()
+        }
+        #[inline(always)]
+        pub fn max_or(self, acc: F4) -> F4 {
+            self.zip(acc, |a, b| if a > b { a } else { b })
+        }
+        #[inline(always)]
+        pub fn min_or(self, acc: F4) -> F4 {
+            self.zip(acc, |a, b| if a < b { a } else { b })
+        }
+        #[inline(always)]
+        pub fn abs(self) -> F4 {
+            F4(self.0.map(f32::abs))
+        }
+        #[inline(always)]
+        pub fn le(self, o: F4) -> u32 {
+            self.bits(o, |a, b| a <= b)
+        }
+        #[inline(always)]
+        pub fn lt(self, o: F4) -> u32 {
+            self.bits(o, |a, b| a < b)
+        }
+        #[inline(always)]
+        pub fn ge(self, o: F4) -> u32 {
+            self.bits(o, |a, b| a >= b)
+        }
+        #[inline(always)]
+        pub fn gt(self, o: F4) -> u32 {
+            self.bits(o, |a, b| a > b)
+        }
+        #[inline(always)]
+        pub fn not_lt(self, o: F4) -> u32 {
+            self.bits(o, |a, b| !(a < b))
+        }
+        #[inline(always)]
+        pub fn not_gt(self, o: F4) -> u32 {
+            self.bits(o, |a, b| !(a > b))
+        }
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    macro_rules! binary {
+        ($trait:ident, $method:ident, $op:tt) => {
+            impl $trait for F4 {
+                type Output = F4;
+                #[inline(always)]
+                fn $method(self, o: F4) -> F4 {
+                    self.zip(o, |a, b| a $op b)
+                }
+            }
+        };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    binary!(Add, add, +);
+    #[cfg(not(target_arch = "x86_64"))]
+    binary!(Sub, sub, -);
+    #[cfg(not(target_arch = "x86_64"))]
+    binary!(Mul, mul, *);
+    #[cfg(not(target_arch = "x86_64"))]
+    binary!(Div, div, /);
 }
 
 #[cfg(test)]
@@ -480,6 +1049,70 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A larger soup gives a tree several BVH4 levels deep; the heap stack (used when a tree
+    /// needs more than [`STACK`] entries) gives the same answers as the machine stack.
+    #[test]
+    fn deep_trees_and_the_heap_stack_agree_with_brute_force() {
+        let mut accel = Accel::build(&scene_of(vec![soup(5000, 4)])).unwrap();
+        let bvh = accel.bvh.as_ref().unwrap();
+        assert!(bvh.nodes.len() > 50 && bvh.stack_need > 6, "{} nodes, stack {}", bvh.nodes.len(), bvh.stack_need);
+        let mut rng = crate::render::sampling::Pcg32::new(10, 2);
+        let rays: Vec<(Vec3, Vec3)> = (0..1000)
+            .map(|_| {
+                let o = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * 2.5;
+                let target = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0;
+                (o, (target - o).normalize())
+            })
+            .collect();
+        let answers = |accel: &Accel| -> Vec<(Option<f32>, bool)> {
+            rays.iter().map(|&(o, d)| (accel.intersect(o, d, 0.0, f32::INFINITY).map(|h| h.t), accel.unoccluded(o, d, 1.5))).collect()
+        };
+        let on_stack = answers(&accel);
+        for (&(o, d), &(t, _)) in rays.iter().zip(&on_stack) {
+            assert_eq!(t, intersect_reference(&accel, o, d), "ray {o} {d}");
+        }
+        accel.bvh.as_mut().unwrap().stack_need = STACK + 1;
+        assert_eq!(answers(&accel), on_stack);
+    }
+
+    /// Axis-aligned boxes met by axis-aligned rays: direction components of ±0 (1/d = ±∞) and
+    /// origins exactly on slab planes (0·∞ = NaN in the slab test) must neither lose hits nor
+    /// invent them. A grid of unit squares in z = 0 (flat boxes) and cubes' faces.
+    #[test]
+    fn axis_aligned_rays_on_slab_planes_agree_with_brute_force() {
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        for i in 0..6 {
+            for j in 0..6 {
+                let base = positions.len() as u32;
+                let (x, y) = (i as f32, j as f32);
+                let z = ((i + j) % 3) as f32;
+                positions.extend([Vec3::new(x, y, z), Vec3::new(x + 1.0, y, z), Vec3::new(x + 1.0, y + 1.0, z), Vec3::new(x, y + 1.0, z)]);
+                triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
+            }
+        }
+        let mesh = Mesh { name: "steps".into(), positions, triangles, ..Mesh::default() };
+        let accel = Accel::build(&scene_of(vec![mesh])).unwrap();
+        let mut checked = 0;
+        for k in 0..=24 {
+            for l in 0..=24 {
+                let (x, y) = (k as f32 * 0.25, l as f32 * 0.25);
+                for (o, d) in [
+                    (Vec3::new(x, y, 5.0), Vec3::new(0.0, 0.0, -1.0)),
+                    (Vec3::new(x, y, -5.0), Vec3::new(-0.0, 0.0, 1.0)),
+                    (Vec3::new(-1.0, y, x * 0.5), Vec3::new(1.0, -0.0, 0.0)),
+                    (Vec3::new(x, 7.0, y * 0.5), Vec3::new(0.0, -1.0, -0.0)),
+                ] {
+                    let fast = accel.intersect(o, d, 0.0, f32::INFINITY).map(|h| h.t);
+                    assert_eq!(fast, intersect_reference(&accel, o, d), "ray {o} {d}");
+                    assert_eq!(accel.unoccluded(o, d, f32::INFINITY), fast.is_none(), "ray {o} {d}");
+                    checked += fast.is_some() as usize;
+                }
+            }
+        }
+        assert!(checked > 1000, "the test should exercise hits, got {checked}");
     }
 
     #[test]
