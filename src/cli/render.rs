@@ -14,6 +14,10 @@
 //! unbounded. Mitsuba's `max_depth` counts one more (2 = direct only); a scene's integrator
 //! value is converted, so `max_depth = 2` in the XML and `--max-depth 1` mean the same.
 //!
+//! `DIR/error_vs_time.csv` (the convergence study of `render::convergence`) is written by
+//! default, for the first view of the slice against a 4× spp render or `--reference`;
+//! `--no-error-vs-time` skips it (it costs about five renders of one view).
+//!
 //! On a cluster, render slices as array jobs (see `scene2nerf::render` for a Slurm example):
 //! `--views $A..$((A + 10))`; re-running skips the complete views.
 
@@ -27,12 +31,13 @@ use scene2nerf::render::{self, Depth, Illumination, Reference, RenderOptions, Wi
 
 const SLURM_EXAMPLE: &str = "\
 Clusters: views are independent; render slices as array jobs and re-run a job to finish it
-(complete views are skipped). Slurm, 200 views in 20 jobs of 10:
+(complete views are skipped). Slurm, 200 views in 20 jobs of 10, the convergence study
+(error_vs_time.csv, about five views' time) left to a separate run:
 
   #!/bin/bash
   #SBATCH --array=0-19 --cpus-per-task=16 --time=02:00:00
   A=$((SLURM_ARRAY_TASK_ID * 10))
-  scene2nerf render scene.xml --poses poses.json -o renders --spp 4096 --views $A..$((A + 10))";
+  scene2nerf render scene.xml --poses poses.json -o renders --spp 4096 --views $A..$((A + 10)) --no-error-vs-time";
 
 #[derive(clap::Args)]
 #[command(after_long_help = SLURM_EXAMPLE)]
@@ -97,11 +102,17 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Write DIR/error_vs_time.csv for the first view of the slice, against a 4× spp render.
-    #[arg(long)]
+    /// The convergence study's old opt-in flag: accepted for scripts, changes nothing (the
+    /// study is the default; see --no-error-vs-time).
+    #[arg(long, hide = true, conflicts_with = "no_error_vs_time")]
     pub error_vs_time: bool,
-    /// Write DIR/error_vs_time.csv against this reference instead: a render folder or a .npy
-    /// cube of the same shape (Mitsuba's (H, W, T, 1) is accepted).
+    /// Skip DIR/error_vs_time.csv. By default the first view of the slice is also rendered at
+    /// spp/64, spp/16, spp/4 and spp and compared with a 4× spp render (about five times one
+    /// view's render time; `--error-vs-time`, the old opt-in, is still accepted).
+    #[arg(long, conflicts_with = "reference")]
+    pub no_error_vs_time: bool,
+    /// Write DIR/error_vs_time.csv against this reference instead of a 4× spp render: a render
+    /// folder or a .npy cube of the same shape (Mitsuba's (H, W, T, 1) is accepted).
     #[arg(long, value_name = "REF")]
     pub reference: Option<PathBuf>,
     /// No progress bar.
@@ -191,13 +202,15 @@ pub fn run(args: Args) -> Result<()> {
     };
     let cameras: Vec<Camera> = cameras.into_iter().map(|c| resized(c, args.width, args.height)).collect();
     let views: Option<Range<usize>> = args.views.as_deref().map(|v| render::parse_view_range(v, cameras.len())).transpose()?;
-    let convergence = match (&args.reference, args.error_vs_time) {
+    // The convergence study is on by default (issue 3: "by default against a 4× spp render");
+    // `--error-vs-time` is the old opt-in spelling and changes nothing.
+    let convergence = match (&args.reference, args.no_error_vs_time) {
         (Some(path), _) => {
             ensure!(path.exists(), "--reference {}: no such file or folder", path.display());
             Some(Reference::Path(path.clone()))
         }
-        (None, true) => Some(Reference::FourTimesSpp),
-        (None, false) => None,
+        (None, false) => Some(Reference::FourTimesSpp),
+        (None, true) => None,
     };
     let options = RenderOptions {
         spp: args.spp,

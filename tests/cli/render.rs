@@ -111,12 +111,11 @@ fn obj_scene_with_a_pose_file_and_a_view_slice() {
 }
 
 #[test]
-fn error_vs_time_csv_has_falling_error() {
+fn error_vs_time_csv_is_written_by_default_and_has_falling_error() {
     let tmp = tempfile::tempdir().unwrap();
     let scene = fixture("mitsuba/corner/corner.xml");
-    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args([
-        "-o", "out", "-D", "res=8", "--spp", "256", "--error-vs-time", "--no-progress",
-    ]));
+    // The study is the default: no flag asks for it.
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "-D", "res=8", "--spp", "256", "--no-progress"]));
     let csv = fs::read_to_string(tmp.path().join("out/error_vs_time.csv")).unwrap();
     let mut lines = csv.lines();
     assert_eq!(lines.next(), Some("spp,seconds,rmse,relative_l1,relative_rmse,steady_relative_l1"));
@@ -129,6 +128,19 @@ fn error_vs_time_csv_has_falling_error() {
     // No scratch file is left behind.
     let names: Vec<String> = fs::read_dir(tmp.path().join("out")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
+
+    // --no-error-vs-time skips it; --error-vs-time (the old opt-in) is accepted and writes it.
+    let small = ["-D", "res=4", "--spp", "4", "--no-progress"];
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "skipped", "--no-error-vs-time"]).args(small));
+    assert!(tmp.path().join("skipped/view_0000/view.json").is_file());
+    assert!(!tmp.path().join("skipped/error_vs_time.csv").exists(), "--no-error-vs-time still wrote the study");
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "alias", "--error-vs-time"]).args(small));
+    assert!(tmp.path().join("alias/error_vs_time.csv").is_file());
+    // Asking for both is a usage error (clap's exit status 2), not a silent choice.
+    let out = scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "both", "--error-vs-time", "--no-error-vs-time"]).args(small).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--no-error-vs-time"), "{err}");
+    assert!(!tmp.path().join("both").exists());
 
     // Against the Mitsuba reference cube itself (shape (H, W, T, 1)).
     run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "full", "--spp", "64", "--no-progress", "--reference"]).arg(fixture("mitsuba/corner/transient_all.npy")));
