@@ -304,14 +304,23 @@ pub fn triangle_normal(a: Vec3, b: Vec3, c: Vec3) -> Option<Vec3> {
 }
 
 /// The origin of a ray leaving `hit` in direction `dir`: the hit point pushed along the
-/// geometric normal, to the side `dir` goes, by its error bound, then one ULP further away in
-/// each coordinate (pbrt-v4's `OffsetRayOrigin`), so the new ray cannot hit the same surface.
+/// geometric normal, to the side `dir` goes, by twice its error bound but at least
+/// [`MIN_OFFSET_ULPS`] ULPs of its largest coordinate, then one ULP further away in each
+/// coordinate (pbrt-v4's `OffsetRayOrigin`), so the new ray cannot hit the same surface.
+///
+/// Why the floor: on an axis-aligned plane through 0 (the floors and walls of synthetic scenes)
+/// interpolation is exact, the bound is 0, and pbrt's rule alone would leave that coordinate
+/// at ±1.4e-45, a subnormal; every slab and triangle test of the next ray then computes with
+/// subnormals, which x86 handles in microcode at ~100× the cost (it was most of a render's
+/// time on the fixture corner). A few ULPs of the point's magnitude is still far below any
+/// geometry a scene can resolve in f32.
 #[inline]
 pub fn offset_origin(hit: &Hit, dir: Vec3) -> Vec3 {
     let n = if hit.ng.dot(dir) < 0.0 { -hit.ng } else { hit.ng };
-    // Twice the bound, and at least a few ULPs of the coordinates, keeps a margin for the
-    // rounding of the next ray's own intersection arithmetic.
-    let mut p = hit.position + n * (2.0 * hit.error);
+    // Twice the bound keeps a margin for the rounding of the next ray's own intersection
+    // arithmetic.
+    let floor = MIN_OFFSET_ULPS * f32::EPSILON * hit.position.abs().max_element();
+    let mut p = hit.position + n * (2.0 * hit.error).max(floor);
     for i in 0..3 {
         if n[i] > 0.0 {
             p[i] = next_float_up(p[i]);
@@ -321,6 +330,9 @@ pub fn offset_origin(hit: &Hit, dir: Vec3) -> Vec3 {
     }
     p
 }
+
+/// The least offset of [`offset_origin`], in ULPs (units of f32::EPSILON·|p|∞) of the hit point.
+pub const MIN_OFFSET_ULPS: f32 = 4.0;
 
 /// The smallest f32 greater than `x` (x finite).
 pub fn next_float_up(x: f32) -> f32 {
@@ -1113,6 +1125,26 @@ mod tests {
             }
         }
         assert!(checked > 1000, "the test should exercise hits, got {checked}");
+    }
+
+    /// A hit on an axis-aligned plane through 0 has an exact position and a zero error bound;
+    /// the offset origin must still be a normal float off the plane (a subnormal one made
+    /// every later test of the ray ~100× slower), on the side the ray leaves to.
+    #[test]
+    fn offsets_from_planes_through_zero_are_not_subnormal() {
+        let positions = vec![Vec3::new(-1.0, 0.0, -1.0), Vec3::new(1.0, 0.0, -1.0), Vec3::new(0.0, 0.0, 1.0)];
+        // Winding with the normal up (+y).
+        let mesh = Mesh { name: "floor".into(), positions, triangles: vec![[0, 2, 1]], ..Mesh::default() };
+        let accel = Accel::build(&scene_of(vec![mesh])).unwrap();
+        let hit = accel.intersect(Vec3::new(0.25, 2.0, 0.1), Vec3::new(0.0, -1.0, 0.0), 0.0, f32::INFINITY).unwrap();
+        assert_eq!((hit.position.y, hit.error), (0.0, 0.0));
+        for (dir, side) in [(Vec3::Y, 1.0f32), (-Vec3::Y, -1.0)] {
+            let p = offset_origin(&hit, dir);
+            assert!(p.y.is_normal() && p.y * side > 0.0, "offset y {:e}", p.y);
+            // At most a few ULPs of the point's magnitude (0.25): the geometry does not move.
+            assert!(p.y.abs() <= 8.0 * f32::EPSILON * 0.25, "offset y {:e}", p.y);
+            assert!(accel.intersect(p, dir, 0.0, f32::INFINITY).is_none(), "self-hit");
+        }
     }
 
     #[test]
