@@ -6,9 +6,17 @@
 //! Paths/s counts camera paths (pixel samples); rays/s counts camera, continuation and shadow
 //! rays. Error is the relative RMSE ‖x − r‖₂/‖r‖₂ of the whole cube against the 262,144-spp
 //! Mitsuba reference (whose own noise is negligible at these spp). Times are wall-clock, best of
-//! three, BVH build excluded (it is done once per render); `cpu s` is the process's CPU time
-//! (user + system, /proc/self/stat) over the same run, which stays meaningful when the machine
-//! is shared: paths per CPU-second × cores is what an idle machine would give.
+//! the repeats, BVH build excluded (it is done once per render); `cpu s` is the process's CPU
+//! time per render (user + system, `CLOCK_PROCESS_CPUTIME_ID`, mean of the repeats), which
+//! stays meaningful when the machine is shared: paths per CPU-second × cores is what an idle
+//! machine would give.
+//!
+//! Time to equal error: the fewest spp on a grid of quarter powers of two (1, 2, 3, 4, 5, 6, 8,
+//! 10, 11, 13, 16, 19, 23, 27, 32, …; our stratified patterns take any count) whose error,
+//! averaged over three seeds, is at most Mitsuba's at the README's spp; its time against
+//! Mitsuba's on the same 2-core CPU, as measured here (all threads, wall) and as an idle 2-core
+//! estimate (our CPU seconds over 2 cores, i.e. perfect scaling, which the 4 tiles of a 32×32
+//! image nearly give). The grid used to be powers of two, which overstated our time by up to 2×.
 
 use std::path::Path;
 use std::time::Instant;
@@ -25,28 +33,50 @@ struct Run {
     relative_rmse: f64,
 }
 
-/// CPU seconds (user + system) of this process so far, from /proc/self/stat (Linux; 0 elsewhere).
+/// CPU seconds (user + system, all threads) of this process so far: Linux's
+/// `CLOCK_PROCESS_CPUTIME_ID` (nanoseconds; /proc's 10 ms ticks are too coarse for a 10 ms
+/// render); 0 elsewhere.
 fn cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
-    // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
-    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return 0.0 };
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| fields.get(i - 3).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    // The kernel's USER_HZ is 100 on every mainstream Linux.
-    (ticks(14) + ticks(15)) / 100.0
+    #[cfg(target_os = "linux")]
+    {
+        #[repr(C)]
+        struct Timespec {
+            tv_sec: i64,
+            tv_nsec: i64,
+        }
+        extern "C" {
+            fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+        }
+        const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
+        let mut t = Timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: `t` is a valid timespec (64-bit Linux layout) that the call writes.
+        if unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut t) } == 0 {
+            return t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9;
+        }
+    }
+    0.0
 }
 
+/// Renders `spp` on `camera` at seeds `seed`, `seed + 1`, `seed + 2` (more repeats of the same
+/// three when a render is short, so the timer resolves it): the best wall time, the mean CPU
+/// time and the mean error of the three seeds.
 fn run(prepared: &Prepared, camera: &Camera, spp: u32, seed: u64, reference: &[f32]) -> Run {
     let integrator = prepared.integrator();
     let view = ViewCamera::new(camera, 0);
     let bins = prepared.window.temporal_bins as usize;
     let w = camera.intrinsics.width as usize;
-    let mut best: Option<Run> = None;
-    for attempt in 0..3 {
+    let mut best_seconds = f64::INFINITY;
+    let mut cpu_total = 0.0;
+    let mut errors = [0.0f64; 3];
+    let mut stats = TraceStats::default();
+    let mut repeats = 0;
+    let started_all = Instant::now();
+    while repeats < 3 || started_all.elapsed().as_secs_f64() < 0.3 {
+        let attempt = repeats % 3;
         let sums = std::sync::Mutex::new((0.0f64, 0.0f64));
         let started = Instant::now();
         let cpu_started = cpu_seconds();
-        let (_, stats) = render_tiles(&integrator, &view, spp, seed + attempt, 16, None, None, |t| {
+        let (_, this_stats) = render_tiles(&integrator, &view, spp, seed + attempt as u64, 16, None, None, |t| {
             let mut s = sums.lock().unwrap();
             let cols = (t.tile.col1 - t.tile.col0) as usize;
             for (r, row) in (t.tile.row0..t.tile.row1).enumerate() {
@@ -60,15 +90,26 @@ fn run(prepared: &Prepared, camera: &Camera, spp: u32, seed: u64, reference: &[f
             Ok(())
         })
         .unwrap();
-        let seconds = started.elapsed().as_secs_f64();
-        let cpu = cpu_seconds() - cpu_started;
+        best_seconds = best_seconds.min(started.elapsed().as_secs_f64());
+        cpu_total += cpu_seconds() - cpu_started;
         let (sq, rsq) = sums.into_inner().unwrap();
-        let this = Run { seconds, cpu_seconds: cpu, stats, relative_rmse: (sq / rsq).sqrt() };
-        if best.as_ref().is_none_or(|b| this.seconds < b.seconds) {
-            best = Some(this);
-        }
+        errors[attempt] = (sq / rsq).sqrt();
+        stats = this_stats;
+        repeats += 1;
     }
-    best.unwrap()
+    Run {
+        seconds: best_seconds,
+        cpu_seconds: cpu_total / repeats as f64,
+        stats,
+        relative_rmse: errors.iter().sum::<f64>() / 3.0,
+    }
+}
+
+/// The spp grid of the equal-error search: round(2^(k/4)), without repeats.
+fn spp_grid(max: u32) -> Vec<u32> {
+    let mut out: Vec<u32> = (0..).map(|k| 2f64.powf(k as f64 / 4.0).round() as u32).take_while(|&s| s <= max).collect();
+    out.dedup();
+    out
 }
 
 fn main() {
@@ -107,9 +148,8 @@ fn main() {
         }
     }
 
-    // Time to equal error on `corner`: Mitsuba reaches relative RMSE 0.069 at 1024 spp in
-    // 0.097 s (2 cores, all depths; README). Find the fewest spp (powers of two) at which we do
-    // at least as well, and its time on all threads.
+    // Time to equal error on `corner` against Mitsuba's three points (README: 2 cores, all
+    // depths). Searching the grid upwards from the previous point's spp keeps the study short.
     println!();
     let name = "corner";
     let scene = scene2nerf::scene::load(&root.join(name).join(format!("{name}.xml")), &[]).expect("fixture scene");
@@ -118,26 +158,30 @@ fn main() {
     let prepared = Prepared::new(&scene, &cameras, &opts).expect("prepared");
     let reference = read_npy(&root.join(name).join("transient_all.npy")).expect("reference").data;
     let mitsuba = [(64u32, 0.28f64, 0.010f64), (1024, 0.069, 0.097), (16384, 0.018, 1.47)];
+    const MITSUBA_CORES: f64 = 2.0;
     println!(
-        "{:<28} {:>8} {:>8} {:>9} {:>9} {:>10} {:>9} {:>22}",
-        "time to equal error (corner)", "target", "our spp", "our s", "cpu s", "Mitsuba s", "speed-up", "idle 2-core estimate"
+        "{:<28} {:>7} {:>8} {:>9} {:>9} {:>9} {:>10} {:>9} {:>24}",
+        "time to equal error (corner)", "target", "our spp", "rel.RMSE", "our s", "cpu s", "Mitsuba s", "speed-up", "idle 2-core estimate"
     );
+    let grid = spp_grid(1 << 16);
+    let mut from = 0;
     for (mitsuba_spp, target, mitsuba_seconds) in mitsuba {
-        let mut spp = 1u32;
         let found = loop {
+            let spp = grid[from];
             let r = run(&prepared, &cameras[0], spp, 7, &reference);
-            if r.relative_rmse <= target || spp >= 1 << 16 {
+            if r.relative_rmse <= target || from + 1 == grid.len() {
                 break (spp, r);
             }
-            spp *= 2;
+            from += 1;
         };
-        // On an idle machine the run would take its CPU time spread over all cores.
-        let idle = found.1.cpu_seconds / all_threads as f64;
+        // On an idle 2-core machine the run would take its CPU time spread over both cores.
+        let idle = found.1.cpu_seconds / MITSUBA_CORES;
         println!(
-            "{:<28} {:>8.3} {:>8} {:>9.4} {:>9.3} {:>10.3} {:>8.1}x {:>12.4} s ({:.1}x)",
+            "{:<28} {:>7.3} {:>8} {:>9.4} {:>9.4} {:>9.4} {:>10.3} {:>8.2}x {:>13.4} s ({:.2}x)",
             format!("Mitsuba {mitsuba_spp} spp"),
             target,
             found.0,
+            found.1.relative_rmse,
             found.1.seconds,
             found.1.cpu_seconds,
             mitsuba_seconds,
