@@ -660,18 +660,18 @@ impl Builder<'_> {
             children.splice(i..=i, [c, c + 1]);
         }
         let boxes: Vec<(Vec3, Vec3)> = children.iter().map(|&c| (bvh2.nodes[c].aabb.min.into(), bvh2.nodes[c].aabb.max.into())).collect();
-        self.inner(children.len(), |b, i| b.node(children[i]), &boxes)
+        self.inner(|b, i| b.node(children[i]), &boxes)
     }
 
-    /// A node of `n` ≤ 4 children whose references `child` builds and whose boxes are `boxes`.
-    fn inner(&mut self, n: usize, mut child: impl FnMut(&mut Self, usize) -> (u32, usize), boxes: &[(Vec3, Vec3)]) -> (u32, usize) {
+    /// A node of `boxes.len()` ≤ 4 children with these boxes, whose references `child` builds.
+    fn inner(&mut self, mut child: impl FnMut(&mut Self, usize) -> (u32, usize), boxes: &[(Vec3, Vec3)]) -> (u32, usize) {
+        debug_assert!((1..=WIDTH).contains(&boxes.len()));
         let slot = self.nodes.len();
         self.nodes.push(Node4::EMPTY);
         let mut out = Node4::EMPTY;
         let mut deepest = 0;
-        for i in 0..n {
+        for (i, &(lo, hi)) in boxes.iter().enumerate() {
             let (reference, need) = child(self, i);
-            let (lo, hi) = boxes[i];
             for a in 0..3 {
                 out.bounds[2 * a][i] = lo[a];
                 out.bounds[2 * a + 1][i] = hi[a];
@@ -680,7 +680,7 @@ impl Builder<'_> {
             deepest = deepest.max(need);
         }
         self.nodes[slot] = out;
-        (slot as u32, n - 1 + deepest)
+        (slot as u32, boxes.len() - 1 + deepest)
     }
 
     /// A leaf over `prims` (input indices): blocks of four, or a node of smaller leaves when
@@ -690,7 +690,7 @@ impl Builder<'_> {
             let chunk = prims.len().div_ceil(WIDTH);
             let parts: Vec<&[u32]> = prims.chunks(chunk).collect();
             let boxes: Vec<(Vec3, Vec3)> = parts.iter().map(|p| self.bounds_of(p)).collect();
-            return self.inner(parts.len(), |b, i| b.leaf(parts[i]), &boxes);
+            return self.inner(|b, i| b.leaf(parts[i]), &boxes);
         }
         let first = self.blocks.len();
         for chunk in prims.chunks(WIDTH) {
@@ -1087,6 +1087,27 @@ mod tests {
         }
         accel.bvh.as_mut().unwrap().stack_need = STACK + 1;
         assert_eq!(answers(&accel), on_stack);
+    }
+
+    /// A leaf of more triangles than one reference holds (obvhs keeps leaves to 4, so only a
+    /// broken contract reaches this) becomes a node of smaller leaves that still finds every hit.
+    #[test]
+    fn oversized_leaves_split_into_a_node_of_leaves() {
+        let accel = Accel::build(&scene_of(vec![soup(300, 6)])).unwrap();
+        let bvh_tris: Vec<Triangle> = accel.triangles().map(|[a, b, c]| Triangle { v0: a.into(), v1: b.into(), v2: c.into() }).collect();
+        let bvh2 = build_bvh2_from_tris(&bvh_tris, BvhBuildParams::fastest_build(), &mut Duration::default());
+        let mut builder = Builder { bvh2: &bvh2, tris: &accel.tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
+        let all: Vec<u32> = (0..300).collect();
+        let (root, stack_need) = builder.leaf(&all);
+        assert_eq!(root & LEAF, 0, "300 triangles need more than one leaf reference");
+        assert_eq!(builder.order.len(), 300);
+        let bvh = Bvh4 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need };
+        let mut rng = crate::render::sampling::Pcg32::new(12, 2);
+        for _ in 0..500 {
+            let o = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * 2.5;
+            let d = ((Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) - o).normalize();
+            assert_eq!(bvh.traverse::<false>(o.into(), d.into(), 0.0, f32::INFINITY).map(|f| f.t), intersect_reference(&accel, o, d));
+        }
     }
 
     /// Axis-aligned boxes met by axis-aligned rays: direction components of ±0 (1/d = ±∞) and
