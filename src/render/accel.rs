@@ -6,12 +6,14 @@
 //! The stage before is `scene` (world-space triangle meshes); the stage after is the
 //! integrator. Everything here is f32 in world space and scene units.
 //!
-//! Why our own traversal over obvhs's build: obvhs's traversal runs on its compressed wide BVH
-//! (CWBVH, quantised child boxes made for GPUs), and decoding those nodes was most of a
-//! render's time on the fixture scenes. Here a node keeps its four children's boxes
-//! uncompressed in SoA, so one SSE slab test (SSE2 is part of x86-64: no run-time dispatch)
-//! tests all four; children are visited nearest first, shadow rays stop at the first hit, and a
-//! leaf's triangles are tested four at a time. The tree itself is obvhs's (PLOC, reinsertion,
+//! Why our own traversal over obvhs's build: obvhs traverses its compressed wide BVH (CWBVH,
+//! quantised child boxes made for GPUs), whose node decoding costs more than it saves on a CPU.
+//! Here a node keeps its four children's boxes uncompressed in SoA, so one SSE slab test (SSE2
+//! is part of x86-64: no run-time dispatch) tests all four; children are visited nearest first,
+//! shadow rays stop at the first hit, and a leaf's triangles are tested four at a time.
+//! Measured (`cargo bench --bench render`, one thread; callgrind on the OBJ fixtures): 1.3×
+//! the camera paths/s of obvhs's traversal on the Mitsuba corner, 1.16× on the plane, and
+//! about 1.6× fewer instructions per path on the 558- and 4910-triangle OBJ fixtures. The tree itself is obvhs's (PLOC, reinsertion,
 //! SAH leaf collapse), opened two levels at a time: each BVH4 node takes the children of a
 //! BVH2 node and repeatedly replaces the inner child of largest surface area by its two.
 //!
@@ -29,8 +31,9 @@
 //!   planar meshes included), and a slab the ray lies in exactly (0·∞ = NaN) constrains nothing.
 //! - Hit points are interpolated from the vertices (more accurate than o + t·d) and pushed off
 //!   the surface by an error bound proportional to the vertex magnitudes, as pbrt-v4 does
-//!   (Pharr et al., "Physically Based Rendering", 4th ed., §6.8.6), then rounded away from
-//!   the surface by one ULP; so offsets scale with the scene (1e-3 or 1e4 alike).
+//!   (Pharr et al., "Physically Based Rendering", 4th ed., §6.8.6), at least a few ULPs of the
+//!   point's magnitude (never a subnormal coordinate; see [`offset_origin`]), then rounded
+//!   away from the surface by one ULP; so offsets scale with the scene (1e-3 or 1e4 alike).
 
 use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
