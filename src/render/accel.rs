@@ -1129,6 +1129,14 @@ mod tests {
                 triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
             }
         }
+        // Walls x = 0.5, 2.5, 4.5 over y in [0, 6], z in [0, 3]: rays along x at z = 0 or 3 lie
+        // in the walls' boxes' z planes and meet the walls' bottom or top edges.
+        for i in 0..3 {
+            let base = positions.len() as u32;
+            let x = 2.0 * i as f32 + 0.5;
+            positions.extend([Vec3::new(x, 0.0, 0.0), Vec3::new(x, 6.0, 0.0), Vec3::new(x, 6.0, 3.0), Vec3::new(x, 0.0, 3.0)]);
+            triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
+        }
         let mesh = Mesh { name: "steps".into(), positions, triangles, ..Mesh::default() };
         let accel = Accel::build(&scene_of(vec![mesh])).unwrap();
         let mut checked = 0;
@@ -1140,6 +1148,8 @@ mod tests {
                     (Vec3::new(x, y, -5.0), Vec3::new(-0.0, 0.0, 1.0)),
                     (Vec3::new(-1.0, y, x * 0.5), Vec3::new(1.0, -0.0, 0.0)),
                     (Vec3::new(x, 7.0, y * 0.5), Vec3::new(0.0, -1.0, -0.0)),
+                    (Vec3::new(-1.0, y, 0.0), Vec3::new(1.0, 0.0, 0.0)),
+                    (Vec3::new(7.0, y, 3.0), Vec3::new(-1.0, -0.0, 0.0)),
                 ] {
                     let fast = accel.intersect(o, d, 0.0, f32::INFINITY).map(|h| h.t);
                     assert_eq!(fast, intersect_reference(&accel, o, d), "ray {o} {d}");
