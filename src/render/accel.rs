@@ -1115,7 +1115,8 @@ mod tests {
 
     /// Axis-aligned boxes met by axis-aligned rays: direction components of ±0 (1/d = ±∞) and
     /// origins exactly on slab planes (0·∞ = NaN in the slab test) must neither lose hits nor
-    /// invent them. A grid of unit squares in z = 0 (flat boxes) and cubes' faces.
+    /// invent them. A staircase of unit squares at z = 0, 1, 2 (flat boxes) and walls whose edges
+    /// lie in the slab planes of the rays along x (this test fails if the NaN rule is reversed).
     #[test]
     fn axis_aligned_rays_on_slab_planes_agree_with_brute_force() {
         let mut positions = Vec::new();
