@@ -418,9 +418,13 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
         ));
     }
 
-    if let Some(reference) = &options.convergence {
+    let csv = out_dir.join("error_vs_time.csv");
+    let study_done = pending.is_empty() && csv.exists();
+    if study_done && options.convergence.is_some() {
+        log("error_vs_time.csv is kept from the run that rendered these views".to_string());
+    }
+    if let Some(reference) = options.convergence.as_ref().filter(|_| !study_done) {
         let i = slice.start;
-        let csv = out_dir.join("error_vs_time.csv");
         let camera = ViewCamera::new(&cameras[i], i as u64);
         let rows = convergence::error_vs_time(&integrator, &camera, &view_dir_name(i, cameras.len()), options, reference, out_dir, &csv)
             .with_context(|| format!("measuring error against time on view {i}"))?;

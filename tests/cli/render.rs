@@ -125,6 +125,10 @@ fn error_vs_time_csv_is_written_by_default_and_has_falling_error() {
     for w in rows.windows(2) {
         assert!(w[1][2] < w[0][2] && w[1][3] < w[0][3], "error does not fall: {rows:?}");
     }
+    // A second run finds every view complete and keeps the study rather than redoing it.
+    let again = run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "-D", "res=8", "--spp", "256", "--no-progress"]));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("error_vs_time.csv is kept"), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(fs::read_to_string(tmp.path().join("out/error_vs_time.csv")).unwrap(), csv);
     // No scratch file is left behind.
     let names: Vec<String> = fs::read_dir(tmp.path().join("out")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
