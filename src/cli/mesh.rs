@@ -1,6 +1,8 @@
 //! `scene2nerf mesh MODEL -o mesh.ply|mesh.obj [--resolution R] [--threshold T]`: the
 //! isosurface σ = T of a trained model's density (scene units⁻¹) on an R³ lattice over its
-//! scene box (`nerf::mesh`). The default T is ln 2 / step: a march step is half opaque there.
+//! scene box (`nerf::mesh`). The default T is ln 2 / step, where a march step is half opaque, or
+//! for a field that nowhere reaches it the 99.5th percentile of the lattice's densities (see
+//! `mesh::default_threshold`); the rule taken is printed.
 
 use std::path::PathBuf;
 
@@ -17,7 +19,8 @@ pub struct Args {
     /// Lattice cells a side of the scene box.
     #[arg(long, default_value_t = 128)]
     pub resolution: usize,
-    /// Density of the surface (scene units⁻¹).
+    /// Density of the surface (scene units⁻¹). Default: ln 2 / march step (a step half opaque),
+    /// or the 99.5th percentile of the lattice's densities when the field is nowhere that dense.
     #[arg(long)]
     pub threshold: Option<f32>,
 }
@@ -27,12 +30,17 @@ pub fn run(args: Args) -> Result<()> {
     let ext = scene2nerf::io::extension(&args.output);
     ensure!(ext == "ply" || ext == "obj", "{}: the mesh must be .ply or .obj", args.output.display());
     let (model, _) = checkpoint::load(&args.model)?;
-    let threshold = args.threshold.unwrap_or_else(|| mesh::default_threshold(&model));
-    ensure!(threshold.is_finite() && threshold > 0.0, "--threshold must be a positive density");
+    if let Some(t) = args.threshold {
+        ensure!(t.is_finite() && t > 0.0, "--threshold must be a positive density, got {t}");
+    }
     let density = mesh::sample_density(&model, args.resolution);
+    let (threshold, rule) = match args.threshold {
+        Some(t) => (t, "--threshold"),
+        None => mesh::default_threshold(&model, &density),
+    };
     let scene = model.config.scene;
     let m = mesh::extract(&density, args.resolution, threshold, |u| scene.to_world(u));
     mesh::write(&args.output, &m)?;
-    println!("{}: {} vertices, {} triangles at density {threshold}", args.output.display(), m.vertices.len(), m.triangles.len());
+    println!("{}: {} vertices, {} triangles at density {threshold} ({rule})", args.output.display(), m.vertices.len(), m.triangles.len());
     Ok(())
 }

@@ -138,9 +138,24 @@ pub fn case_table() -> &'static [Vec<[u8; 3]>; 256] {
     })
 }
 
-/// The default threshold: the density at which one march step is half opaque, σ = ln 2 / Δt.
-pub fn default_threshold(model: &Model) -> f32 {
-    std::f32::consts::LN_2 / model.config.render.march.step
+/// The default threshold for lattice densities `density`: the density at which one march step
+/// is half opaque, σ = ln 2 / Δt. A field trained only briefly may nowhere reach it (its surfaces
+/// are still soft); then the 99.5th percentile of the lattice's densities is used, so that the
+/// mesh outlines the densest 0.5 % of the box instead of being empty. The second value says
+/// which rule was taken.
+pub fn default_threshold(model: &Model, density: &[f32]) -> (f32, &'static str) {
+    let opaque = std::f32::consts::LN_2 / model.config.render.march.step;
+    let finite: Vec<f32> = density.iter().copied().filter(|v| v.is_finite()).collect();
+    let max = finite.iter().copied().fold(0.0f32, f32::max);
+    if max > opaque || finite.is_empty() {
+        return (opaque, "half-opaque step");
+    }
+    let q = crate::io::quantile(&finite, 0.995);
+    if q > 0.0 && q < max {
+        (q, "99.5th percentile: the field is nowhere half opaque a step")
+    } else {
+        (opaque, "half-opaque step")
+    }
 }
 
 /// Samples the model's density on a (resolution+1)³ lattice over its scene box.
@@ -362,6 +377,28 @@ mod tests {
         let mesh = extract(&dens, r, 0.5, |p| p);
         assert!(mesh.triangles.len() > 500);
         assert_closed(&mesh);
+    }
+
+    #[test]
+    fn default_threshold_falls_back_for_soft_fields() {
+        use crate::nerf::model::{Model, ModelConfig, RenderConfig};
+        let config = ModelConfig {
+            field: crate::nerf::field::FieldConfig::default(),
+            render: RenderConfig { march: crate::nerf::march::MarchConfig { step: 0.01, max_samples: 10, near: 0.0 }, background: [0.0; 3], stop_transmittance: 1e-4 },
+            occupancy: crate::nerf::occupancy::OccupancyConfig::default(),
+            scene: crate::nerf::march::SceneBox { min: [0.0; 3], size: 1.0 },
+        };
+        let model = Model { field: crate::nerf::field::Field::new(&config.field), params: Vec::new(), occupancy: crate::nerf::occupancy::OccupancyGrid::new(4), config, white_level: 1.0, hdr: false };
+        // ln 2 / 0.01 ≈ 69.3: a field reaching 100 keeps it.
+        let dense: Vec<f32> = (0..1000).map(|i| i as f32 / 10.0).collect();
+        let (t, _) = default_threshold(&model, &dense);
+        assert!((t - 69.31).abs() < 0.01, "{t}");
+        // A soft field (max 1.0) gets its 99.5th percentile, which leaves 0.5 % of points inside.
+        let soft: Vec<f32> = (0..1000).map(|i| i as f32 / 1000.0).chain([f32::NAN]).collect();
+        let (t, rule) = default_threshold(&model, &soft);
+        assert!(rule.starts_with("99.5th") && (t - 0.995).abs() < 0.002, "{t} {rule}");
+        // An empty field keeps the physical rule (and gives no surface).
+        assert!((default_threshold(&model, &vec![0.0; 100]).0 - 69.31).abs() < 0.01);
     }
 
     #[test]

@@ -277,13 +277,13 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let key = json!({"model": fingerprint_files(&[direct_model.clone()])?, "resolution": preset.mesh_resolution});
     let outcome = stages.run("mesh", key, || {
         let (model, _) = nerf::checkpoint::load(&direct_model)?;
-        let threshold = nerf::mesh::default_threshold(&model);
         let resolution = preset.mesh_resolution as usize;
         let density = nerf::mesh::sample_density(&model, resolution);
+        let (threshold, rule) = nerf::mesh::default_threshold(&model, &density);
         let scene_box = model.config.scene;
         let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(u));
         nerf::mesh::write(&mesh_path, &mesh)?;
-        Ok(json!({"vertices": mesh.vertices.len(), "triangles": mesh.triangles.len(), "threshold": threshold}))
+        Ok(json!({"vertices": mesh.vertices.len(), "triangles": mesh.triangles.len(), "threshold": threshold, "threshold_rule": rule}))
     })?;
     timings.push(timing(&outcome));
     commands.push(format!("scene2nerf mesh {} -o {} --resolution {}", direct_model.display(), mesh_path.display(), preset.mesh_resolution));
