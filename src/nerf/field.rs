@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::composite;
 use super::hash_grid::{HashGrid, HashGridConfig};
-use super::mlp::{dense_backward, dense_forward, Avx2, Avx512, Gemm, Mlp, Portable, CHUNK};
+use super::mlp::{dense_backward, dense_forward, Gemm, Mlp, CHUNK};
 use super::rng::Rng;
 use super::sh::{sh4, SH_DIM};
 
@@ -107,35 +107,6 @@ fn best_isa() -> Isa {
         }
     }
     Isa::Portable
-}
-
-/// Defines `pub fn $name(args) -> ret` that runs `$generic::<G>(args)` compiled for the
-/// detected instruction set.
-macro_rules! per_isa {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty = $generic:ident) => {
-        $(#[$doc])*
-        #[allow(clippy::too_many_arguments)]
-        pub fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-                unsafe fn with_avx512($($arg: $ty),*) -> $ret {
-                    $generic::<Avx512>($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn with_avx2($($arg: $ty),*) -> $ret {
-                    $generic::<Avx2>($($arg),*)
-                }
-                match Isa::detect() {
-                    // SAFETY: `Isa::detect` only returns these when the CPU has the features.
-                    Isa::Avx512 => return unsafe { with_avx512($($arg),*) },
-                    Isa::Avx2 => return unsafe { with_avx2($($arg),*) },
-                    Isa::Portable => {}
-                }
-            }
-            $generic::<Portable>($($arg),*)
-        }
-    };
 }
 
 /// The field's structure (parameters are passed separately).
@@ -515,7 +486,7 @@ fn train_block_generic<G: Gemm>(
 per_isa! {
     /// Forward and backward of one training block: writes the encoding gradient of the block's
     /// samples to `d_enc` (chunk-major, `enc_rows` rows) and adds the MLP gradient to `d_mlp`.
-    fn train_block(field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32], scratch: &mut BlockScratch) -> BlockStats = train_block_generic
+    pub fn train_block(field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32], scratch: &mut BlockScratch) -> BlockStats = train_block_generic
 }
 
 #[inline(always)]
@@ -543,7 +514,7 @@ fn query_block_generic<G: Gemm>(
 
 per_isa! {
     /// [`query_block`] on the given scratch buffers.
-    fn query_block_isa(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], rgb: &mut [[f32; 3]], scratch: &mut BlockScratch) -> () = query_block_generic
+    pub fn query_block_isa(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], rgb: &mut [[f32; 3]], scratch: &mut BlockScratch) -> () = query_block_generic
 }
 
 /// Evaluates the field at `positions` (a multiple of CHUNK long): density into `sigma` and,

@@ -23,7 +23,7 @@
 
 use rayon::prelude::*;
 
-use super::mlp::CHUNK;
+use super::mlp::{Gemm, CHUNK};
 use serde::{Deserialize, Serialize};
 
 /// Hash-encoding hyperparameters (paper Table 1 names in brackets).
@@ -159,60 +159,32 @@ fn prefetch_rows(data: &[f32], at: usize, rows: usize) {
     let _ = (data, at, rows);
 }
 
-/// `grid.encode_level` compiled for the detected instruction set (see [`backward_level`]).
-fn encode_level_isa(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
-    #[inline(always)]
-    fn run(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
-        let f = grid.config.features_per_level;
-        if f == 2 {
-            grid.encode_level(params, level, groups, n, out, rows, 2)
-        } else {
-            grid.encode_level(params, level, groups, n, out, rows, f)
-        }
+/// One level of the batch encoding (see [`HashGrid::encode_batch`]).
+#[inline(always)]
+fn encode_level_generic<G: Gemm>(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
+    let f = grid.config.features_per_level;
+    // Specialised for the usual 2 features (a constant after inlining), any F otherwise.
+    if f == 2 {
+        grid.encode_level(params, level, groups, n, out, rows, 2)
+    } else {
+        grid.encode_level(params, level, groups, n, out, rows, f)
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        use super::field::Isa;
-        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-        unsafe fn with_avx512(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
-            run(grid, params, level, groups, n, out, rows)
-        }
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn with_avx2(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
-            run(grid, params, level, groups, n, out, rows)
-        }
-        match Isa::detect() {
-            // SAFETY: `Isa::detect` only returns these when the CPU has the features.
-            Isa::Avx512 => return unsafe { with_avx512(grid, params, level, groups, n, out, rows) },
-            Isa::Avx2 => return unsafe { with_avx2(grid, params, level, groups, n, out, rows) },
-            Isa::Portable => {}
-        }
-    }
-    run(grid, params, level, groups, n, out, rows)
 }
 
-/// `grid.backward_level_generic` compiled for the detected instruction set (the rayon closure
-/// that calls it is not itself compiled with the wider features).
-fn backward_level(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use super::field::Isa;
-        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-        unsafe fn with_avx512(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
-            grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
-        }
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn with_avx2(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
-            grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
-        }
-        match Isa::detect() {
-            // SAFETY: `Isa::detect` only returns these when the CPU has the features.
-            Isa::Avx512 => return unsafe { with_avx512(grid, level, groups, n, d_enc, rows, d_table) },
-            Isa::Avx2 => return unsafe { with_avx2(grid, level, groups, n, d_enc, rows, d_table) },
-            Isa::Portable => {}
-        }
-    }
+per_isa! {
+    /// [`encode_level_generic`] compiled for the detected instruction set (the rayon closure
+    /// that calls it is not itself compiled with the wider features).
+    fn encode_level_isa(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) -> () = encode_level_generic
+}
+
+#[inline(always)]
+fn backward_level_g<G: Gemm>(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
     grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
+}
+
+per_isa! {
+    /// `grid.backward_level_generic` compiled for the detected instruction set.
+    fn backward_level(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) -> () = backward_level_g
 }
 
 impl HashGrid {

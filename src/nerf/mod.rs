@@ -11,6 +11,38 @@
 //! Units: world positions in scene units, the scene box mapped to the unit cube for the
 //! encoding and the grid; colours linear in the dataset's normalised [0, 1] scale.
 
+/// Defines `fn $name(args) -> ret` (with the given visibility) that runs `$generic::<G>(args)`
+/// compiled for the detected instruction set ([`field::Isa::detect`]), G being that set's
+/// matrix kernel ([`mlp::Gemm`]). Defined here, before the modules, so that all of them can use
+/// it. (A closure inside a `#[target_feature]` function is compiled without those features:
+/// parallel loops call a function made by this macro from inside their closures.)
+macro_rules! per_isa {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty = $generic:ident) => {
+        $(#[$doc])*
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+                unsafe fn with_avx512($($arg: $ty),*) -> $ret {
+                    $generic::<$crate::nerf::mlp::Avx512>($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn with_avx2($($arg: $ty),*) -> $ret {
+                    $generic::<$crate::nerf::mlp::Avx2>($($arg),*)
+                }
+                match $crate::nerf::field::Isa::detect() {
+                    // SAFETY: `Isa::detect` only returns these when the CPU has the features.
+                    $crate::nerf::field::Isa::Avx512 => return unsafe { with_avx512($($arg),*) },
+                    $crate::nerf::field::Isa::Avx2 => return unsafe { with_avx2($($arg),*) },
+                    $crate::nerf::field::Isa::Portable => {}
+                }
+            }
+            $generic::<$crate::nerf::mlp::Portable>($($arg),*)
+        }
+    };
+}
+
 pub mod adam;
 pub mod composite;
 pub mod field;
