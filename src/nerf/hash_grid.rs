@@ -159,16 +159,12 @@ fn prefetch_rows(data: &[f32], at: usize, rows: usize) {
     let _ = (data, at, rows);
 }
 
-/// One level of the batch encoding (see [`HashGrid::encode_batch`]).
+/// One level of the batch encoding (see [`HashGrid::encode_batch`]). `G` only picks the
+/// instruction set the caller made by `per_isa!` is compiled for.
+#[allow(clippy::extra_unused_type_parameters)]
 #[inline(always)]
 fn encode_level_generic<G: Gemm>(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
-    let f = grid.config.features_per_level;
-    // Specialised for the usual 2 features (a constant after inlining), any F otherwise.
-    if f == 2 {
-        grid.encode_level(params, level, groups, n, out, rows, 2)
-    } else {
-        grid.encode_level(params, level, groups, n, out, rows, f)
-    }
+    grid.encode_level_any(params, level, groups, n, out, rows)
 }
 
 per_isa! {
@@ -177,6 +173,8 @@ per_isa! {
     fn encode_level_isa(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) -> () = encode_level_generic
 }
 
+/// One level of the backward pass; `G` as for [`encode_level_generic`].
+#[allow(clippy::extra_unused_type_parameters)]
 #[inline(always)]
 fn backward_level_g<G: Gemm>(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
     grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
@@ -271,22 +269,23 @@ impl HashGrid {
     #[inline(always)]
     pub fn encode(&self, params: &[f32], positions: &[[f32; 3]], out: &mut [f32], rows: usize) {
         debug_assert!(params.len() == self.n_params && rows >= self.output_dim());
-        let f = self.config.features_per_level;
-        // Specialised for the usual 2 features (constant after inlining), any F otherwise.
-        if f == 2 {
-            self.encode_with(params, positions, out, rows, 2)
-        } else {
-            self.encode_with(params, positions, out, rows, f)
-        }
-    }
-
-    #[inline(always)]
-    fn encode_with(&self, params: &[f32], positions: &[[f32; 3]], out: &mut [f32], rows: usize, f: usize) {
         let groups = to_groups(positions);
         // Level by level: consecutive samples (along a ray) then reuse the cache lines of the
         // same table, where sample by sample would cycle through all tables.
         for level in 0..self.levels.len() {
-            self.encode_level(params, level, &groups, positions.len(), out, rows, f);
+            self.encode_level_any(params, level, &groups, positions.len(), out, rows);
+        }
+    }
+
+    /// [`HashGrid::encode_level`] specialised for the usual 2 features (a constant after
+    /// inlining), any F otherwise.
+    #[inline(always)]
+    fn encode_level_any(&self, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
+        let f = self.config.features_per_level;
+        if f == 2 {
+            self.encode_level(params, level, groups, n, out, rows, 2)
+        } else {
+            self.encode_level(params, level, groups, n, out, rows, f)
         }
     }
 
