@@ -40,7 +40,8 @@ fn read(format: Format, path: &Path, size: (u32, u32)) -> Vec<Camera> {
 
 fn main() {
     let n: usize = std::env::var("SCENE2NERF_BENCH_POSES").ok().and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
-    let opts = sweep::Options { count: n, pattern: Pattern::Random, seed: 1, width: 800, height: 600, ..Default::default() };
+    let opts =
+        sweep::Options { count: n, pattern: Pattern::Random, seed: 1, width: 800, height: 600, ..Default::default() };
     let cams = sweep::sweep(&opts).expect("a valid sweep");
     let dir = tempfile::tempdir().expect("temp dir");
     let file = |f: Format, tag: &str| -> PathBuf { dir.path().join(format!("{tag}_{}.{}", f.name(), f.extension())) };
@@ -52,7 +53,13 @@ fn main() {
         let (got, rc, rw) = timed(|| read(f, &file(f, "src"), (800, 600)));
         assert_eq!(got.len(), n);
         let bytes = std::fs::metadata(file(f, "src")).map(|m| m.len()).unwrap_or(0);
-        println!("{:<16} {:>15} {:>15} {:>9.1}", f.name(), format!("{wc:.2} / {ww:.2}"), format!("{rc:.2} / {rw:.2}"), bytes as f64 / 1e6);
+        println!(
+            "{:<16} {:>15} {:>15} {:>9.1}",
+            f.name(),
+            format!("{wc:.2} / {ww:.2}"),
+            format!("{rc:.2} / {rw:.2}"),
+            bytes as f64 / 1e6
+        );
     }
     println!("\nconvert A → B (read file A, write file B): CPU s / wall s");
     print!("{:<16}", "from \\ to");

@@ -51,7 +51,14 @@ fn ring_dataset(views: usize, size: u32) -> Dataset {
             View { name: format!("v{v}"), image_path: "synthetic".into(), camera, pixels }
         })
         .collect();
-    Dataset { json_path: "synthetic.json".into(), views, white_level: 1.0, white_level_source: "png".into(), hdr: false, aabb: None }
+    Dataset {
+        json_path: "synthetic.json".into(),
+        views,
+        white_level: 1.0,
+        white_level_source: "png".into(),
+        hdr: false,
+        aabb: None,
+    }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -69,7 +76,11 @@ fn full_size_step() {
             }
             f
         },
-        render: RenderConfig { march: MarchConfig { step: 0.02, max_samples: 1024, near: 0.0 }, background: [0.0; 3], stop_transmittance: 1e-4 },
+        render: RenderConfig {
+            march: MarchConfig { step: 0.02, max_samples: 1024, near: 0.0 },
+            background: [0.0; 3],
+            stop_transmittance: 1e-4,
+        },
         occupancy: OccupancyConfig::default(),
         scene: SceneBox { min: [-1.0; 3], size: 2.0 },
     };
@@ -101,7 +112,12 @@ fn full_size_step() {
     }
     let (m, f, a) = (median(t_march), median(t_fb), median(t_adam));
     let total_s = m + f + a;
-    println!("## full-size step ({:?}, {} threads): 16×2 levels, 2^19 table, 64-wide MLPs, {} params", Isa::detect(), rayon::current_num_threads(), model.field.n_params);
+    println!(
+        "## full-size step ({:?}, {} threads): 16×2 levels, 2^19 table, 64-wide MLPs, {} params",
+        Isa::detect(),
+        rayon::current_num_threads(),
+        model.field.n_params
+    );
     println!("| samples | rays | march ms | fwd+bwd ms | adam ms | step ms | samples/s | target |");
     println!("|---|---|---|---|---|---|---|---|");
     println!(
@@ -142,7 +158,12 @@ fn suzanne(budget: f64) {
         let (mut p, mut q) = (0.0, 0.0);
         for v in &views {
             let out = model.render_view(&v.camera).colour;
-            let truth = Image { width: out.width, height: out.height, channels: 3, data: v.pixels.iter().flatten().copied().collect() };
+            let truth = Image {
+                width: out.width,
+                height: out.height,
+                channels: 3,
+                data: v.pixels.iter().flatten().copied().collect(),
+            };
             p += metrics::psnr(&out, &truth) / views.len() as f64;
             q += metrics::ssim(&out, &truth) / views.len() as f64;
         }
@@ -156,7 +177,13 @@ fn suzanne(budget: f64) {
         let sub = state.log.last().map_or(f64::NAN, |r| r.psnr);
         println!("| {s:.1} | {} | {:.1} | {sub:.2} | {p:.2} | {q:.4} |", state.step, state.step as f64 / s.max(1e-9));
     };
-    let config = TrainConfig { steps: None, time_budget_s: Some(budget), checkpoint_every_s: 1e9, log_every: 20, ..TrainConfig::default() };
+    let config = TrainConfig {
+        steps: None,
+        time_budget_s: Some(budget),
+        checkpoint_every_s: 1e9,
+        log_every: 20,
+        ..TrainConfig::default()
+    };
     trainer::train_observed(&data, &path, model_config, config, false, &mut observe).expect("training");
     let show = |t: Option<f64>| t.map_or("not reached".to_string(), |t| format!("{t:.1} s"));
     println!("\ntime to 25 dB held-out: {}; to 30 dB: {} (target: 30 dB in < 180 s)", show(t25), show(t30));
@@ -192,7 +219,9 @@ fn kernel() {
         rate::<Avx512>(n, k, m)
     }
     let isa = Isa::detect();
-    for (n, k, m) in [(64, 32, CHUNK), (64, 64, CHUNK), (16, 64, CHUNK), (3, 64, CHUNK), (64, CHUNK, 64), (64, CHUNK, 32)] {
+    for (n, k, m) in
+        [(64, 32, CHUNK), (64, 64, CHUNK), (16, 64, CHUNK), (3, 64, CHUNK), (64, CHUNK, 64), (64, CHUNK, 32)]
+    {
         // SAFETY: each runs only when the CPU has its instruction set.
         let avx2 = if isa != Isa::Portable { format!("{:.1}", unsafe { rate_avx2(n, k, m) }) } else { "-".into() };
         let avx512 = if isa == Isa::Avx512 { format!("{:.1}", unsafe { rate_avx512(n, k, m) }) } else { "-".into() };

@@ -115,11 +115,23 @@ fn spp_grid(max: u32) -> Vec<u32> {
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/mitsuba");
     let all_threads = rayon::current_num_threads();
-    println!("scene2nerf render benchmark ({} threads available; timings on a shared machine are pessimistic)", all_threads);
+    println!(
+        "scene2nerf render benchmark ({} threads available; timings on a shared machine are pessimistic)",
+        all_threads
+    );
     println!();
     println!(
         "{:<8} {:>7} {:>7} {:>9} {:>9} {:>10} {:>10} {:>14} {:>10} {:>9}",
-        "scene", "threads", "spp", "seconds", "cpu s", "M paths/s", "M rays/s", "M paths/cpu-s", "rays/path", "rel.RMSE"
+        "scene",
+        "threads",
+        "spp",
+        "seconds",
+        "cpu s",
+        "M paths/s",
+        "M rays/s",
+        "M paths/cpu-s",
+        "rays/path",
+        "rel.RMSE"
     );
     for name in ["plane", "corner"] {
         let scene = scene2nerf::scene::load(&root.join(name).join(format!("{name}.xml")), &[]).expect("fixture scene");
@@ -161,7 +173,15 @@ fn main() {
     const MITSUBA_CORES: f64 = 2.0;
     println!(
         "{:<28} {:>7} {:>8} {:>9} {:>9} {:>9} {:>10} {:>9} {:>24}",
-        "time to equal error (corner)", "target", "our spp", "rel.RMSE", "our s", "cpu s", "Mitsuba s", "speed-up", "idle 2-core estimate"
+        "time to equal error (corner)",
+        "target",
+        "our spp",
+        "rel.RMSE",
+        "our s",
+        "cpu s",
+        "Mitsuba s",
+        "speed-up",
+        "idle 2-core estimate"
     );
     let grid = spp_grid(1 << 16);
     let mut from = 0;

@@ -16,7 +16,9 @@ fn load(scene: &str) -> (Cube, Image, Image) {
     let all = io::read_npy(&root.join("transient_all.npy")).unwrap();
     let direct = io::read_npy(&root.join("transient_direct.npy")).unwrap();
     let (h, w, t) = (all.shape[0], all.shape[1], all.shape[2]);
-    let sums = |a: &[f32]| -> Vec<f32> { a.chunks_exact(t).map(|c| c.iter().map(|&v| v as f64).sum::<f64>() as f32).collect() };
+    let sums = |a: &[f32]| -> Vec<f32> {
+        a.chunks_exact(t).map(|c| c.iter().map(|&v| v as f64).sum::<f64>() as f32).collect()
+    };
     let d = sums(&direct.data);
     let i: Vec<f32> = sums(&all.data).iter().zip(&d).map(|(a, d)| a - d).collect();
     let img = |data: Vec<f32>| Image { width: w, height: h, channels: 1, data };
@@ -30,9 +32,15 @@ fn main() {
     }
     methods.push(("first-return".into(), Method::FirstReturn(Detector::default())));
     for r in [1, 2, 3] {
-        methods.push((format!("spatial-window r={r}"), Method::SpatialWindow { detector: Detector::default(), radius: r }));
+        methods.push((
+            format!("spatial-window r={r}"),
+            Method::SpatialWindow { detector: Detector::default(), radius: r },
+        ));
     }
-    println!("{:<8} {:<22} {:>9} {:>9} {:>8} {:>8} {:>9}", "scene", "method", "dir dB", "ind dB", "dir SSIM", "ind SSIM", "ms");
+    println!(
+        "{:<8} {:<22} {:>9} {:>9} {:>8} {:>8} {:>9}",
+        "scene", "method", "dir dB", "ind dB", "dir SSIM", "ind SSIM", "ms"
+    );
     for scene in ["plane", "corner"] {
         let (cube, d, i) = load(scene);
         let steady: Vec<f32> = d.data.iter().zip(&i.data).map(|(a, b)| a + b).collect();
@@ -48,7 +56,16 @@ fn main() {
             let (ed, ei) = out.unwrap();
             let (sd, si) = (separation::score(&ed, &d, white), separation::score(&ei, &i, white));
             let db = |p: Option<f64>| p.map_or("inf".to_string(), |x| format!("{x:.2}"));
-            println!("{:<8} {:<22} {:>9} {:>9} {:>8.4} {:>8.4} {:>9.2}", scene, name, db(sd.psnr), db(si.psnr), sd.ssim, si.ssim, ms);
+            println!(
+                "{:<8} {:<22} {:>9} {:>9} {:>8.4} {:>8.4} {:>9.2}",
+                scene,
+                name,
+                db(sd.psnr),
+                db(si.psnr),
+                sd.ssim,
+                si.ssim,
+                ms
+            );
         }
     }
 
@@ -71,7 +88,11 @@ fn main() {
         let noise = Noise { counts_per_unit: record.gain, background_counts: record.dark_counts_per_bin };
         let smooth = ((record.jitter_opl / 0.03).round() as usize).max(1);
         let det = Detector { smooth_bins: smooth, ..Detector::default() };
-        for (name, m) in [("peak-window K=5", Method::PAPER), ("first-return", Method::FirstReturn(det)), ("spatial-window r=2", Method::SpatialWindow { detector: det, radius: 2 })] {
+        for (name, m) in [
+            ("peak-window K=5", Method::PAPER),
+            ("first-return", Method::FirstReturn(det)),
+            ("spatial-window r=2", Method::SpatialWindow { detector: det, radius: 2 }),
+        ] {
             let clock = Instant::now();
             let (ed, ei) = separation::split_cube(&m, &noisy, &noise);
             let ms = clock.elapsed().as_secs_f64() * 1e3;

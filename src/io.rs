@@ -23,8 +23,7 @@ pub fn atomic_write(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
         fs::create_dir_all(dir).with_context(|| format!("creating folder {}", dir.display()))?;
     }
     let result = write(&tmp).and_then(|()| {
-        fs::rename(&tmp, path)
-            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+        fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
     });
     if result.is_err() {
         let _ = fs::remove_file(&tmp);
@@ -34,9 +33,7 @@ pub fn atomic_write(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
 
 /// Writes `bytes` to `path` atomically (see [`atomic_write`]).
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    atomic_write(path, |tmp| {
-        fs::write(tmp, bytes).with_context(|| format!("writing {}", tmp.display()))
-    })
+    atomic_write(path, |tmp| fs::write(tmp, bytes).with_context(|| format!("writing {}", tmp.display())))
 }
 
 /// Serialises `value` as pretty JSON to `path` atomically.
@@ -122,8 +119,7 @@ pub fn parse_npy(bytes: &[u8]) -> Result<Array> {
         v => bail!("unsupported .npy version {v}"),
     };
     ensure!(bytes.len() >= start + header_len, "truncated .npy header");
-    let header = std::str::from_utf8(&bytes[start..start + header_len])
-        .context(".npy header is not text")?;
+    let header = std::str::from_utf8(&bytes[start..start + header_len]).context(".npy header is not text")?;
     let field = |key: &str| -> Result<&str> {
         let at = header.find(&format!("'{key}'")).with_context(|| format!("header has no '{key}'"))?;
         Ok(header[at + key.len() + 2..].trim_start().trim_start_matches(':').trim_start())
@@ -156,9 +152,7 @@ pub fn parse_npy(bytes: &[u8]) -> Result<Array> {
     let data = if width == 4 {
         body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
     } else {
-        body.chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32)
-            .collect()
+        body.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32).collect()
     };
     Ok(Array { shape, data })
 }
@@ -255,8 +249,7 @@ pub fn read_image(path: &Path) -> Result<Image> {
 /// Encodes display values in [0, 1] (clipped) as an 8-bit PNG in memory.
 pub fn encode_png(image: &Image) -> Result<Vec<u8>> {
     use image::ImageEncoder as _;
-    let bytes: Vec<u8> =
-        image.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8).collect();
+    let bytes: Vec<u8> = image.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8).collect();
     let color = match image.channels {
         1 => image::ExtendedColorType::L8,
         3 => image::ExtendedColorType::Rgb8,

@@ -89,9 +89,7 @@ pub fn ssim_map(a: &Image, b: &Image, c: usize) -> Vec<f64> {
     let (w, h) = (a.width, a.height);
     let r = ssim_radius(a);
     let taps = gaussian_taps(r);
-    let channel = |img: &Image| -> Vec<f64> {
-        (0..w * h).map(|i| clip01(img.data[i * img.channels + c])).collect()
-    };
+    let channel = |img: &Image| -> Vec<f64> { (0..w * h).map(|i| clip01(img.data[i * img.channels + c])).collect() };
     let (x, y) = (channel(a), channel(b));
     let products = [
         x.clone(),

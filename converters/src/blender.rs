@@ -189,9 +189,9 @@ impl CameraRecord {
                 near_clip: self.params.clip_start,
                 far_clip: self.params.clip_end,
             }),
-            Projection::Orthographic { .. } => Err(unsupported(
-                "ORTHO camera: the pose formats are pinhole cameras (leave it out with --skip-ortho)",
-            )),
+            Projection::Orthographic { .. } => {
+                Err(unsupported("ORTHO camera: the pose formats are pinhole cameras (leave it out with --skip-ortho)"))
+            }
         }
     }
 }
@@ -308,7 +308,8 @@ pub fn matrix(v: &Value) -> Result<DMat4> {
     let rows = v.as_array().filter(|r| r.len() == 4).ok_or_else(|| invalid("matrix must be 4 rows of 4 numbers"))?;
     let mut m = [[0.0; 4]; 4];
     for (r, row) in rows.iter().enumerate() {
-        let row = row.as_array().filter(|c| c.len() == 4).ok_or_else(|| invalid("matrix must be 4 rows of 4 numbers"))?;
+        let row =
+            row.as_array().filter(|c| c.len() == 4).ok_or_else(|| invalid("matrix must be 4 rows of 4 numbers"))?;
         for (c, x) in row.iter().enumerate() {
             m[r][c] = num(x, "matrix")?;
         }
@@ -396,7 +397,10 @@ fn raw_camera(c: &Value) -> Result<RawCamera> {
         render: RawRender {
             resolution_x: int(field(r, "resolution_x", "render.")?, "resolution_x")?,
             resolution_y: int(field(r, "resolution_y", "render.")?, "resolution_y")?,
-            resolution_percentage: r.get("resolution_percentage").map(|x| int(x, "resolution_percentage")).transpose()?,
+            resolution_percentage: r
+                .get("resolution_percentage")
+                .map(|x| int(x, "resolution_percentage"))
+                .transpose()?,
             pixel_aspect_x: opt(r, "pixel_aspect_x")?,
             pixel_aspect_y: opt(r, "pixel_aspect_y")?,
         },
@@ -406,7 +410,11 @@ fn raw_camera(c: &Value) -> Result<RawCamera> {
 /// Blender's clamping and checks on a raw record.
 fn camera_record(raw: RawCamera, name: &str) -> Result<CameraRecord> {
     let finite = |x: f64, k: &str| -> Result<f64> {
-        if x.is_finite() { Ok(x) } else { Err(Error::new(ErrorKind::NonFinite, format!("\"{k}\" is not finite"))) }
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(Error::new(ErrorKind::NonFinite, format!("\"{k}\" is not finite")))
+        }
     };
     let matrix_world = DMat4::from_cols_array_2d(&raw.matrix_world).transpose();
     let (d, r) = (&raw.data, &raw.render);
@@ -570,7 +578,9 @@ mod tests {
             Intrinsics { width: 16, height: 4096, fl_x: 0.5, fl_y: 0.25, cx: 8.0, cy: 2048.0 },
             Intrinsics { width: 1, height: 1, fl_x: 3e5, fl_y: 3e5, cx: 0.5, cy: 0.5 },
         ] {
-            let Projection::Perspective(back) = CameraParams::from_intrinsics(&k, 0.1, 10.0).projection() else { unreachable!() };
+            let Projection::Perspective(back) = CameraParams::from_intrinsics(&k, 0.1, 10.0).projection() else {
+                unreachable!()
+            };
             for (a, b) in [(back.fl_x, k.fl_x), (back.fl_y, k.fl_y), (back.cx, k.cx), (back.cy, k.cy)] {
                 assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{k:?} -> {back:?}");
             }
@@ -578,7 +588,9 @@ mod tests {
     }
 
     fn record(data: &str, render: &str, matrix: &str) -> Result<CameraRecord> {
-        let text = format!(r#"{{"cameras": [{{"name": "c", "matrix_world": {matrix}, "data": {data}, "render": {render}}}]}}"#);
+        let text = format!(
+            r#"{{"cameras": [{{"name": "c", "matrix_world": {matrix}, "data": {data}, "render": {render}}}]}}"#
+        );
         parse(&text).map(|mut f| f.cameras.remove(0))
     }
 
@@ -644,11 +656,25 @@ mod tests {
     #[test]
     fn ortho_and_bad_values_are_errors_naming_the_camera() {
         let ortho = record(r#"{"type": "ORTHO", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "ortho_scale": 4}"#, r#"{"resolution_x": 400, "resolution_y": 200}"#, IDENTITY).unwrap();
-        assert!(matches!(ortho.params.projection(), Projection::Orthographic { half_x, half_y, .. } if half_x == 2.0 && half_y == 1.0));
+        assert!(
+            matches!(ortho.params.projection(), Projection::Orthographic { half_x, half_y, .. } if half_x == 2.0 && half_y == 1.0)
+        );
         assert_eq!(ortho.camera().unwrap_err().kind(), ErrorKind::Unsupported);
-        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "DIAGONAL"}"#, r#"{"resolution_x": 4, "resolution_y": 4}"#, IDENTITY).unwrap_err();
+        let e = record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "DIAGONAL"}"#,
+            r#"{"resolution_x": 4, "resolution_y": 4}"#,
+            IDENTITY,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("camera 0 \"c\": unknown sensor_fit \"DIAGONAL\""), "{e}");
-        let e = record(r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#, r#"{"resolution_x": 4, "resolution_y": 4}"#, "[[0,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]").unwrap().camera().unwrap_err();
+        let e = record(
+            r#"{"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}"#,
+            r#"{"resolution_x": 4, "resolution_y": 4}"#,
+            "[[0,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]",
+        )
+        .unwrap()
+        .camera()
+        .unwrap_err();
         assert!(e.to_string().contains("singular"), "{e}");
     }
 
@@ -657,8 +683,20 @@ mod tests {
         let k = Intrinsics { width: 64, height: 48, fl_x: 50.5, fl_y: 60.25, cx: 30.0, cy: 20.0 };
         let m = DMat4::from_rotation_z(0.3) * DMat4::from_translation(DVec3::new(1e-7, -3.0, 1e5));
         let cams = vec![
-            Camera { name: "a \"quoted\"".into(), world_from_camera: m, intrinsics: k, near_clip: 0.1, far_clip: 100.0 },
-            Camera { name: "b".into(), world_from_camera: DMat4::IDENTITY, intrinsics: k, near_clip: 1e-6, far_clip: 1e9 },
+            Camera {
+                name: "a \"quoted\"".into(),
+                world_from_camera: m,
+                intrinsics: k,
+                near_clip: 0.1,
+                far_clip: 100.0,
+            },
+            Camera {
+                name: "b".into(),
+                world_from_camera: DMat4::IDENTITY,
+                intrinsics: k,
+                near_clip: 1e-6,
+                far_clip: 1e9,
+            },
         ];
         // Same records (numbers compare as f64: the direct text writes 100 where serde writes 100.0).
         assert_eq!(parse(&to_string(&cams)).unwrap(), parse(&to_json(&cams, &[]).to_string()).unwrap());
@@ -666,7 +704,9 @@ mod tests {
 
     #[test]
     fn missing_fields_name_the_camera() {
-        let e = parse(r#"{"cameras":[{"name":"A","matrix_world":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]],"render":{}}]}"#).unwrap_err();
+        let e =
+            parse(r#"{"cameras":[{"name":"A","matrix_world":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]],"render":{}}]}"#)
+                .unwrap_err();
         assert_eq!(e.to_string(), "camera 0 \"A\": missing field \"data\"");
         let e = parse("{\"cameras\": [\n  {]}").unwrap_err();
         assert_eq!((e.kind(), e.line()), (ErrorKind::Syntax, Some(2)));

@@ -23,8 +23,14 @@ pub enum Format {
 }
 
 impl Format {
-    pub const ALL: [Format; 6] =
-        [Format::Blender, Format::MitsubaXml, Format::MitsubaVec, Format::NerfSynthetic, Format::InstantNgp, Format::Nerfstudio];
+    pub const ALL: [Format; 6] = [
+        Format::Blender,
+        Format::MitsubaXml,
+        Format::MitsubaVec,
+        Format::NerfSynthetic,
+        Format::InstantNgp,
+        Format::Nerfstudio,
+    ];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {

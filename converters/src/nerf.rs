@@ -37,11 +37,13 @@ pub const DEFAULT_CLIP: (f64, f64) = (0.1, 1000.0);
 
 /// A file-name-safe frame name from a camera name.
 pub fn frame_name(camera: &str) -> String {
-    let s: String = camera
-        .chars()
-        .map(|c| if c.is_alphanumeric() || c == '_' || c == '-' || c == '.' { c } else { '_' })
-        .collect();
-    if s.is_empty() { "frame".into() } else { s }
+    let s: String =
+        camera.chars().map(|c| if c.is_alphanumeric() || c == '_' || c == '-' || c == '.' { c } else { '_' }).collect();
+    if s.is_empty() {
+        "frame".into()
+    } else {
+        s
+    }
 }
 
 /// The `file_path` of a frame: `./{folder}/{name}` (NeRF-synthetic, no extension), with
@@ -60,7 +62,12 @@ fn same(a: f64, b: f64) -> bool {
 }
 
 fn intrinsics_equal(a: &Intrinsics, b: &Intrinsics) -> bool {
-    a.width == b.width && a.height == b.height && same(a.fl_x, b.fl_x) && same(a.fl_y, b.fl_y) && same(a.cx, b.cx) && same(a.cy, b.cy)
+    a.width == b.width
+        && a.height == b.height
+        && same(a.fl_x, b.fl_x)
+        && same(a.fl_y, b.fl_y)
+        && same(a.cx, b.cx)
+        && same(a.cy, b.cy)
 }
 
 fn intrinsics_json(k: &Intrinsics, out: &mut Map<String, Value>) {
@@ -81,9 +88,11 @@ pub fn to_json(flavor: Flavor, cameras: &[Camera], folder: &str) -> Result<Value
             Flavor::NerfSynthetic => {
                 for (i, c) in cameras.iter().enumerate() {
                     let ck = &c.intrinsics;
-                    let fail = |what: &str| Err(unsupported(format!(
+                    let fail = |what: &str| {
+                        Err(unsupported(format!(
                         "NeRF-synthetic stores one camera_angle_x for all frames (square pixels, centred principal point); {what} — write instant-ngp or nerfstudio, which keep per-frame intrinsics"
-                    )).for_camera(i, c.name.clone()));
+                    )).for_camera(i, c.name.clone()))
+                    };
                     if !same(ck.fl_x, ck.fl_y) {
                         return fail("this camera has fl_x ≠ fl_y");
                     }
@@ -141,7 +150,10 @@ pub fn read(path: &Path, image_size: Option<(u32, u32)>) -> Result<Vec<Camera>> 
 pub fn parse(text: &str, base: &Path, image_size: Option<(u32, u32)>) -> Result<Vec<Camera>> {
     let v: Value = serde_json::from_str(text)
         .map_err(|e| Error::new(ErrorKind::Syntax, format!("malformed JSON: {e}")).at_line(e.line()))?;
-    let frames = v.get("frames").and_then(Value::as_array).ok_or_else(|| missing("no \"frames\" array (not a transforms.json?)"))?;
+    let frames = v
+        .get("frames")
+        .and_then(Value::as_array)
+        .ok_or_else(|| missing("no \"frames\" array (not a transforms.json?)"))?;
     let mut cameras = Vec::with_capacity(frames.len());
     for (i, f) in frames.iter().enumerate() {
         let path = f.get("file_path").and_then(Value::as_str).unwrap_or("");
@@ -156,7 +168,14 @@ pub fn parse(text: &str, base: &Path, image_size: Option<(u32, u32)>) -> Result<
     Ok(cameras)
 }
 
-fn frame(root: &Value, f: &Value, name: &str, base: &Path, path: &str, image_size: Option<(u32, u32)>) -> Result<Camera> {
+fn frame(
+    root: &Value,
+    f: &Value,
+    name: &str,
+    base: &Path,
+    path: &str,
+    image_size: Option<(u32, u32)>,
+) -> Result<Camera> {
     let m = f.get("transform_matrix").ok_or_else(|| missing("missing field \"transform_matrix\""))?;
     let m = matrix(m).map_err(|e| Error::new(e.kind(), format!("transform_matrix: {}", e.message())))?;
     let world_from_camera = orthonormal_pose(&m).map_err(pose_error)?;
@@ -219,11 +238,7 @@ fn png_size(base: &Path, file_path: &str) -> Result<(u32, u32)> {
     if p.extension().is_none() {
         p.set_extension("png");
     }
-    let no_size = |why: String| {
-        missing(format!(
-            "the file has no image size (w, h) and {why}; pass --width/--height"
-        ))
-    };
+    let no_size = |why: String| missing(format!("the file has no image size (w, h) and {why}; pass --width/--height"));
     let bytes = std::fs::read(&p).map_err(|e| no_size(format!("its image {} cannot be read ({e})", p.display())))?;
     // PNG: 8-byte signature, then the IHDR chunk: length(4) "IHDR"(4) width(4) height(4), big-endian.
     if bytes.len() < 24 || &bytes[..8] != b"\x89PNG\r\n\x1a\n" || &bytes[12..16] != b"IHDR" {
@@ -253,8 +268,20 @@ mod tests {
     fn per_frame_intrinsics_only_where_they_differ() {
         let k = Intrinsics { width: 10, height: 8, fl_x: 9.0, fl_y: 9.0, cx: 5.0, cy: 4.0 };
         let mut cams = vec![
-            Camera { name: "a".into(), world_from_camera: glam::DMat4::IDENTITY, intrinsics: k, near_clip: 0.1, far_clip: 1000.0 },
-            Camera { name: "b c".into(), world_from_camera: glam::DMat4::IDENTITY, intrinsics: k, near_clip: 0.1, far_clip: 1000.0 },
+            Camera {
+                name: "a".into(),
+                world_from_camera: glam::DMat4::IDENTITY,
+                intrinsics: k,
+                near_clip: 0.1,
+                far_clip: 1000.0,
+            },
+            Camera {
+                name: "b c".into(),
+                world_from_camera: glam::DMat4::IDENTITY,
+                intrinsics: k,
+                near_clip: 0.1,
+                far_clip: 1000.0,
+            },
         ];
         cams[1].intrinsics.cx = 4.0;
         let v = to_json(Flavor::Nerfstudio, &cams, "images").unwrap();

@@ -241,7 +241,9 @@ mod tests {
 
     fn orthonormal(m: &DMat4) -> bool {
         let (x, y, z) = (m.x_axis.truncate(), m.y_axis.truncate(), m.z_axis.truncate());
-        [x.dot(y), y.dot(z), z.dot(x), x.length() - 1.0, y.length() - 1.0, z.length() - 1.0].iter().all(|e| e.abs() < 1e-12)
+        [x.dot(y), y.dot(z), z.dot(x), x.length() - 1.0, y.length() - 1.0, z.length() - 1.0]
+            .iter()
+            .all(|e| e.abs() < 1e-12)
             && x.cross(y).dot(z) > 0.0
     }
 
@@ -262,7 +264,15 @@ mod tests {
         for up in [Up::Z, Up::Y] {
             for el in [90.0, -90.0] {
                 let at = |e: f64| {
-                    let o = Options { count: 1, pattern: Pattern::Arc, start_deg: 30.0, end_deg: 30.0, elevation_deg: Some(e), up, ..Options::default() };
+                    let o = Options {
+                        count: 1,
+                        pattern: Pattern::Arc,
+                        start_deg: 30.0,
+                        end_deg: 30.0,
+                        elevation_deg: Some(e),
+                        up,
+                        ..Options::default()
+                    };
                     sweep(&o).unwrap().remove(0)
                 };
                 let pole = at(el);
@@ -277,10 +287,17 @@ mod tests {
 
     #[test]
     fn y_up_is_the_exported_z_up_sweep() {
-        let base = Options { count: 5, pattern: Pattern::Spiral, radii: DVec3::new(2.0, 3.0, 4.0), center: DVec3::new(1.0, 2.0, 3.0), ..Options::default() };
+        let base = Options {
+            count: 5,
+            pattern: Pattern::Spiral,
+            radii: DVec3::new(2.0, 3.0, 4.0),
+            center: DVec3::new(1.0, 2.0, 3.0),
+            ..Options::default()
+        };
         let z = sweep(&base).unwrap();
         let conv = crate::axes::AxisConversion::blender_to_y_up();
-        let y_opts = Options { up: Up::Y, center: conv.point(base.center), radii: DVec3::new(2.0, 4.0, 3.0), ..base.clone() };
+        let y_opts =
+            Options { up: Up::Y, center: conv.point(base.center), radii: DVec3::new(2.0, 4.0, 3.0), ..base.clone() };
         let y = sweep(&y_opts).unwrap();
         for (a, b) in z.iter().zip(&y) {
             let a = conv.camera(a);

@@ -78,10 +78,10 @@ fn parse_line(fields: &[&str]) -> Result<Camera> {
         return Err(invalid(format!("clip range must satisfy 0 < near < far, found {near_clip} … {far_clip}")));
     }
     let origin = DVec3::new(n[0], n[1], n[2]);
-    let to_world = look_at(origin, DVec3::new(n[3], n[4], n[5]), DVec3::new(n[6], n[7], n[8])).ok_or_else(|| {
-        invalid("degenerate look-at: target equals origin or up is parallel to the view direction")
-    })?;
-    let world_from_camera = orthonormal_pose(&(to_world * MITSUBA_FROM_OPENGL_CAMERA)).map_err(crate::blender::pose_error)?;
+    let to_world = look_at(origin, DVec3::new(n[3], n[4], n[5]), DVec3::new(n[6], n[7], n[8]))
+        .ok_or_else(|| invalid("degenerate look-at: target equals origin or up is parallel to the view direction"))?;
+    let world_from_camera =
+        orthonormal_pose(&(to_world * MITSUBA_FROM_OPENGL_CAMERA)).map_err(crate::blender::pose_error)?;
     let fov_x = x_fov_deg(n[9], axis, width as f64 / height as f64)?;
     Ok(Camera {
         name: String::new(),
@@ -108,7 +108,9 @@ pub(crate) fn require_square(k: &Intrinsics) -> Result<()> {
 pub fn to_numbers(c: &Camera) -> Result<[f64; 15]> {
     let k = &c.intrinsics;
     require_square(k)?;
-    if (k.cx - 0.5 * k.width as f64).abs() > 1e-9 * k.width as f64 || (k.cy - 0.5 * k.height as f64).abs() > 1e-9 * k.height as f64 {
+    if (k.cx - 0.5 * k.width as f64).abs() > 1e-9 * k.width as f64
+        || (k.cy - 0.5 * k.height as f64).abs() > 1e-9 * k.height as f64
+    {
         return Err(unsupported(format!(
             "the 15-number vector has no principal point; this camera's is ({}, {}), not the image centre — write mitsuba-xml instead",
             k.cx, k.cy
@@ -120,8 +122,21 @@ pub fn to_numbers(c: &Camera) -> Result<[f64; 15]> {
     let up = c.world_from_camera.y_axis.truncate();
     let fov = k.fov_x_rad().to_degrees();
     Ok([
-        origin.x, origin.y, origin.z, target.x, target.y, target.z, up.x, up.y, up.z, fov, c.near_clip, c.far_clip,
-        k.width as f64, k.height as f64, 0.0,
+        origin.x,
+        origin.y,
+        origin.z,
+        target.x,
+        target.y,
+        target.z,
+        up.x,
+        up.y,
+        up.z,
+        fov,
+        c.near_clip,
+        c.far_clip,
+        k.width as f64,
+        k.height as f64,
+        0.0,
     ])
 }
 

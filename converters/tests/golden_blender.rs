@@ -25,7 +25,9 @@ fn mat(v: &Value) -> DMat4 {
 fn every_fixture_camera_matches_blender() {
     let mut checked = 0;
     let mut probes = 0;
-    for file in ["nerf_ring.json", "nerf_original_rig.json", "animated_orbit.json", "objects.json", "extreme_public.json"] {
+    for file in
+        ["nerf_ring.json", "nerf_original_rig.json", "animated_orbit.json", "objects.json", "extreme_public.json"]
+    {
         let path = fixture(file);
         let raw: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
         let parsed = blender::read(&path).unwrap();
@@ -42,7 +44,11 @@ fn every_fixture_camera_matches_blender() {
                     }
                     let k = &golden["derived"]["intrinsics_px"];
                     let ki = cam.intrinsics;
-                    assert_eq!((ki.width as u64, ki.height as u64), (k["w"].as_u64().unwrap(), k["h"].as_u64().unwrap()), "{who}");
+                    assert_eq!(
+                        (ki.width as u64, ki.height as u64),
+                        (k["w"].as_u64().unwrap(), k["h"].as_u64().unwrap()),
+                        "{who}"
+                    );
                     for (got, key) in [(ki.fl_x, "fl_x"), (ki.fl_y, "fl_y"), (ki.cx, "cx"), (ki.cy, "cy")] {
                         let want = k[key].as_f64().unwrap();
                         assert!((got - want).abs() <= 1e-6 * want.abs(), "{who}: {key} {got} vs {want}");
@@ -50,11 +56,18 @@ fn every_fixture_camera_matches_blender() {
                     let camera_from_world = cam.world_from_camera.inverse();
                     for p in golden["probes"].as_array().unwrap() {
                         let w = p["world"].as_array().unwrap();
-                        let q = camera_from_world.transform_point3(DVec3::new(w[0].as_f64().unwrap(), w[1].as_f64().unwrap(), w[2].as_f64().unwrap()));
+                        let q = camera_from_world.transform_point3(DVec3::new(
+                            w[0].as_f64().unwrap(),
+                            w[1].as_f64().unwrap(),
+                            w[2].as_f64().unwrap(),
+                        ));
                         let (u, v) = (ki.cx + ki.fl_x * q.x / -q.z, ki.cy - ki.fl_y * q.y / -q.z);
                         let px = p["pixel_top_left"].as_array().unwrap();
                         let (pu, pv) = (px[0].as_f64().unwrap(), px[1].as_f64().unwrap());
-                        assert!((u - pu).abs() < 2e-4 && (v - pv).abs() < 2e-4, "{who}: probe ({u}, {v}) vs ({pu}, {pv})");
+                        assert!(
+                            (u - pu).abs() < 2e-4 && (v - pv).abs() < 2e-4,
+                            "{who}: probe ({u}, {v}) vs ({pu}, {pv})"
+                        );
                         probes += 1;
                     }
                 }
@@ -66,11 +79,18 @@ fn every_fixture_camera_matches_blender() {
                     let pose = scene2nerf_converters::camera::orthonormal_pose(&rec.matrix_world).unwrap().inverse();
                     for p in golden["probes"].as_array().unwrap() {
                         let w = p["world"].as_array().unwrap();
-                        let q = pose.transform_point3(DVec3::new(w[0].as_f64().unwrap(), w[1].as_f64().unwrap(), w[2].as_f64().unwrap()));
+                        let q = pose.transform_point3(DVec3::new(
+                            w[0].as_f64().unwrap(),
+                            w[1].as_f64().unwrap(),
+                            w[2].as_f64().unwrap(),
+                        ));
                         let u = (q.x - center_x + half_x) / (2.0 * half_x) * width as f64;
                         let v = (1.0 - (q.y - center_y + half_y) / (2.0 * half_y)) * height as f64;
                         let px = p["pixel_top_left"].as_array().unwrap();
-                        assert!((u - px[0].as_f64().unwrap()).abs() < 2e-4 && (v - px[1].as_f64().unwrap()).abs() < 2e-4, "{who}: ortho probe");
+                        assert!(
+                            (u - px[0].as_f64().unwrap()).abs() < 2e-4 && (v - px[1].as_f64().unwrap()).abs() < 2e-4,
+                            "{who}: ortho probe"
+                        );
                         probes += 1;
                     }
                 }
@@ -85,11 +105,14 @@ fn every_fixture_camera_matches_blender() {
 fn nerf_ring_transforms_equal_blender_matrices() {
     // The NeRF script writes matrix_world as transform_matrix; our nerf-synthetic writer must too.
     let file = blender::read(&fixture("nerf_ring.json")).unwrap();
-    let golden: Value = serde_json::from_str(&std::fs::read_to_string(fixture("nerf_ring_transforms.json")).unwrap()).unwrap();
+    let golden: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("nerf_ring_transforms.json")).unwrap()).unwrap();
     let frames = golden["frames"].as_array().unwrap();
-    let cams: Vec<_> = file.cameras.iter().filter(|c| c.name.starts_with("ring_track")).map(|c| c.camera().unwrap()).collect();
+    let cams: Vec<_> =
+        file.cameras.iter().filter(|c| c.name.starts_with("ring_track")).map(|c| c.camera().unwrap()).collect();
     assert_eq!(cams.len(), frames.len());
-    let ours = scene2nerf_converters::nerf::to_json(scene2nerf_converters::nerf::Flavor::NerfSynthetic, &cams, "train").unwrap();
+    let ours = scene2nerf_converters::nerf::to_json(scene2nerf_converters::nerf::Flavor::NerfSynthetic, &cams, "train")
+        .unwrap();
     assert!((ours["camera_angle_x"].as_f64().unwrap() - golden["camera_angle_x"].as_f64().unwrap()).abs() < 1e-7);
     for (a, b) in ours["frames"].as_array().unwrap().iter().zip(frames) {
         let (ma, mb) = (mat(&a["transform_matrix"]), mat(&b["transform_matrix"]));

@@ -36,7 +36,9 @@ fn check(a: &Camera, b: &Camera, scale: f64, what: &str) {
     assert!(dp <= 1e-9 * scale, "{what}: position differs by {dp} at scale {scale}");
     let (ka, kb) = (a.intrinsics, b.intrinsics);
     assert_eq!((ka.width, ka.height), (kb.width, kb.height), "{what}");
-    for (x, y, n) in [(ka.fl_x, kb.fl_x, "fl_x"), (ka.fl_y, kb.fl_y, "fl_y"), (ka.cx, kb.cx, "cx"), (ka.cy, kb.cy, "cy")] {
+    for (x, y, n) in
+        [(ka.fl_x, kb.fl_x, "fl_x"), (ka.fl_y, kb.fl_y, "fl_y"), (ka.cx, kb.cx, "cx"), (ka.cy, kb.cy, "cy")]
+    {
         assert!((x - y).abs() <= 1e-9 * y.abs().max(1.0), "{what}: {n} {x} vs {y}");
     }
 }

@@ -120,7 +120,8 @@ pub fn run(args: Args) -> Result<()> {
         overrides: parse_defines(&args.define)?,
         skip_ortho: args.skip_ortho,
     };
-    let mut cameras = formats::read(&args.input, from, &opts).with_context(|| format!("reading {} as {from}", args.input.display()))?;
+    let mut cameras = formats::read(&args.input, from, &opts)
+        .with_context(|| format!("reading {} as {from}", args.input.display()))?;
     if cameras.is_empty() {
         bail!("{}: no cameras to convert", args.input.display());
     }
@@ -192,7 +193,11 @@ pub fn write_output(format: Format, cameras: &[Camera], output: &Path, out: &Out
             }
         }
         (f, None, None) if f.flavor().is_some() => {
-            let path = if output.extension().is_some_and(|e| e == "json") { output.to_path_buf() } else { output.join("transforms.json") };
+            let path = if output.extension().is_some_and(|e| e == "json") {
+                output.to_path_buf()
+            } else {
+                output.join("transforms.json")
+            };
             files.push((path, formats::write_string(f, cameras, "images")?));
         }
         (f, _, _) => files.push((output.to_path_buf(), formats::write_string(f, cameras, "images")?)),

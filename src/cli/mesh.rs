@@ -41,6 +41,11 @@ pub fn run(args: Args) -> Result<()> {
     let scene = model.config.scene;
     let m = mesh::extract(&density, args.resolution, threshold, |u| scene.to_world(u));
     mesh::write(&args.output, &m)?;
-    println!("{}: {} vertices, {} triangles at density {threshold} ({rule})", args.output.display(), m.vertices.len(), m.triangles.len());
+    println!(
+        "{}: {} vertices, {} triangles at density {threshold} ({rule})",
+        args.output.display(),
+        m.vertices.len(),
+        m.triangles.len()
+    );
     Ok(())
 }

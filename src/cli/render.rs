@@ -174,7 +174,8 @@ pub fn run(args: Args) -> Result<()> {
     ensure!(args.width != Some(0) && args.height != Some(0), "--width and --height must be at least 1");
     let depth = args.max_depth.map(depth_from_flag).transpose()?;
     let params = parse_defines(&args.define)?;
-    let scene = scene2nerf::scene::load(&args.scene, &params).with_context(|| format!("loading scene {}", args.scene.display()))?;
+    let scene = scene2nerf::scene::load(&args.scene, &params)
+        .with_context(|| format!("loading scene {}", args.scene.display()))?;
 
     let cameras: Vec<Camera> = match &args.poses {
         Some(poses) => {
@@ -187,7 +188,8 @@ pub fn run(args: Args) -> Result<()> {
                 overrides: if format == Format::MitsubaXml { params.clone() } else { Vec::new() },
                 ..ReadOptions::default()
             };
-            let cameras = formats::read(poses, format, &opts).with_context(|| format!("reading poses {}", poses.display()))?;
+            let cameras =
+                formats::read(poses, format, &opts).with_context(|| format!("reading poses {}", poses.display()))?;
             ensure!(!cameras.is_empty(), "{}: the pose file has no cameras", poses.display());
             cameras
         }
@@ -201,7 +203,8 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let cameras: Vec<Camera> = cameras.into_iter().map(|c| resized(c, args.width, args.height)).collect();
-    let views: Option<Range<usize>> = args.views.as_deref().map(|v| render::parse_view_range(v, cameras.len())).transpose()?;
+    let views: Option<Range<usize>> =
+        args.views.as_deref().map(|v| render::parse_view_range(v, cameras.len())).transpose()?;
     // The convergence study is on by default (issue 3: "by default against a 4× spp render");
     // `--error-vs-time` is the old opt-in spelling and changes nothing.
     let convergence = match (&args.reference, args.no_error_vs_time) {

@@ -25,7 +25,14 @@ fn resize(mut camera: Camera, width: Option<u32>, height: Option<u32>) -> Camera
         (None, None) => return camera,
     };
     let (sx, sy) = (w as f64 / k.width.max(1) as f64, h as f64 / k.height.max(1) as f64);
-    camera.intrinsics = converters::Intrinsics { width: w, height: h, fl_x: k.fl_x * sx, fl_y: k.fl_y * sy, cx: k.cx * sx, cy: k.cy * sy };
+    camera.intrinsics = converters::Intrinsics {
+        width: w,
+        height: h,
+        fl_x: k.fl_x * sx,
+        fl_y: k.fl_y * sy,
+        cx: k.cx * sx,
+        cy: k.cy * sy,
+    };
     camera
 }
 
@@ -47,21 +54,37 @@ pub fn run(args: Args) -> Result<()> {
     let (model, _) = checkpoint::load(&args.model)?;
     let format = converters::formats::detect(&args.poses)?;
     let cameras = match format {
-        Format::NerfSynthetic | Format::InstantNgp => dataset::cameras_with_intrinsics(&args.poses, args.width, args.height)?,
+        Format::NerfSynthetic | Format::InstantNgp => {
+            dataset::cameras_with_intrinsics(&args.poses, args.width, args.height)?
+        }
         _ => {
-            let options = converters::formats::ReadOptions { image_size: args.width.zip(args.height), ..Default::default() };
+            let options =
+                converters::formats::ReadOptions { image_size: args.width.zip(args.height), ..Default::default() };
             let cams = converters::formats::read(&args.poses, format, &options)?;
             cams.into_iter().map(|c| resize(c, args.width, args.height)).collect()
         }
     };
     std::fs::create_dir_all(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
     for camera in &cameras {
-        ensure!(camera.intrinsics.width > 0 && camera.intrinsics.height > 0, "camera {}: empty image size", camera.name);
+        ensure!(
+            camera.intrinsics.width > 0 && camera.intrinsics.height > 0,
+            "camera {}: empty image size",
+            camera.name
+        );
         let rendered = model.render_view(camera);
-        scene2nerf::nerf::evaluate::write_outputs(&args.output, &camera.name, &rendered.colour, model.white_level, model.hdr)?;
+        scene2nerf::nerf::evaluate::write_outputs(
+            &args.output,
+            &camera.name,
+            &rendered.colour,
+            model.white_level,
+            model.hdr,
+        )?;
         let depth: Image = rendered.depth;
         io::write_exr(&args.output.join(format!("{}_depth.exr", camera.name)), &depth)?;
-        eprintln!("{}: {}×{}, {} samples", camera.name, camera.intrinsics.width, camera.intrinsics.height, rendered.samples);
+        eprintln!(
+            "{}: {}×{}, {} samples",
+            camera.name, camera.intrinsics.width, camera.intrinsics.height, rendered.samples
+        );
     }
     println!("rendered {} views into {}", cameras.len(), args.output.display());
     Ok(())

@@ -55,7 +55,8 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let mut preset = if args.quick { Preset::quick() } else { Preset::default_preset() };
-    let custom = [args.views.is_some(), args.width.is_some(), args.height.is_some(), args.spp.is_some(), args.steps.is_some()];
+    let custom =
+        [args.views.is_some(), args.width.is_some(), args.height.is_some(), args.spp.is_some(), args.steps.is_some()];
     if custom.iter().any(|c| *c) || args.elevation.is_some() || args.fov.is_some() || args.margin.is_some() {
         preset.name = format!("{} (customised)", preset.name);
     }

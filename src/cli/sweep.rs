@@ -136,7 +136,8 @@ fn scene_box(path: &std::path::Path, object: Option<&str>) -> Result<((DVec3, DV
         let hi = objects.iter().fold(DVec3::NEG_INFINITY, |a, o| a.max(o.world_max));
         return Ok(((lo, hi), Up::Z));
     }
-    let scene = scene2nerf::scene::load(path, &[]).with_context(|| format!("loading {} to fit the sweep", path.display()))?;
+    let scene =
+        scene2nerf::scene::load(path, &[]).with_context(|| format!("loading {} to fit the sweep", path.display()))?;
     let (lo, hi) = match object {
         Some(name) => match scene.mesh(name) {
             Some(m) if !m.positions.is_empty() => m.bounds(),

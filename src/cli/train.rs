@@ -55,7 +55,8 @@ pub struct Args {
 }
 
 pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
-    let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>().map_err(|e| format!("{x:?}: {e}"))).collect::<Result<_, _>>()?;
+    let v: Vec<f32> =
+        s.split(',').map(|x| x.trim().parse::<f32>().map_err(|e| format!("{x:?}: {e}"))).collect::<Result<_, _>>()?;
     match v.as_slice() {
         [r, g, b] if v.iter().all(|x| x.is_finite()) => Ok([*r, *g, *b]),
         [g] if g.is_finite() => Ok([*g; 3]),
@@ -65,7 +66,10 @@ pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
 
 pub fn run(args: Args) -> Result<()> {
     ensure!(args.steps.is_none_or(|s| s > 0), "--steps must be positive");
-    ensure!(args.time_budget.is_none_or(|t| t > 0.0 && t.is_finite()), "--time-budget must be a positive number of seconds");
+    ensure!(
+        args.time_budget.is_none_or(|t| t > 0.0 && t.is_finite()),
+        "--time-budget must be a positive number of seconds"
+    );
     let data = dataset::load(&args.transforms, args.background, None)
         .with_context(|| format!("loading the dataset {}", args.transforms.display()))?;
     let mut model = ModelConfig::for_dataset(&data, args.background);

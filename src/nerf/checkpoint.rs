@@ -121,6 +121,7 @@ fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
     if params.iter().any(|p| !p.is_finite()) {
         bail!("the parameters contain NaN or infinity");
     }
-    let model = Model { config: header.model, field, params, occupancy, white_level: header.white_level, hdr: header.hdr };
+    let model =
+        Model { config: header.model, field, params, occupancy, white_level: header.white_level, hdr: header.hdr };
     Ok((model, train))
 }

@@ -113,7 +113,8 @@ mod tests {
         // σδ = ln 2 for both: α = ½, T = 1, ½, ¼; w = ½, ¼. Colours red then green on a blue
         // background: C = (½, ¼, ¼), opacity ¾, depth (½·1 + ¼·2)/¾ = 4/3.
         let l2 = std::f32::consts::LN_2;
-        let out = forward(&[l2, l2], &[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], &[1.0, 1.0], &[1.0, 2.0], [0.0, 0.0, 1.0], 0.0);
+        let out =
+            forward(&[l2, l2], &[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], &[1.0, 1.0], &[1.0, 2.0], [0.0, 0.0, 1.0], 0.0);
         for (a, b) in out.colour.iter().zip([0.5, 0.25, 0.25]) {
             assert!((a - b).abs() < 1e-6);
         }

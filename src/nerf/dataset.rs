@@ -59,7 +59,8 @@ pub struct Dataset {
 /// Poses and intrinsics of a transforms json, without images (for `render-nerf`).
 pub fn read_cameras(json_path: &Path) -> Result<(Vec<(String, PathBuf, Camera)>, Value)> {
     let text = std::fs::read_to_string(json_path).with_context(|| format!("reading {}", json_path.display()))?;
-    let root: Value = serde_json::from_str(&text).with_context(|| format!("parsing {} as JSON", json_path.display()))?;
+    let root: Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {} as JSON", json_path.display()))?;
     let frames = root
         .get("frames")
         .and_then(Value::as_array)
@@ -69,10 +70,16 @@ pub fn read_cameras(json_path: &Path) -> Result<(Vec<(String, PathBuf, Camera)>,
     let mut out = Vec::with_capacity(frames.len());
     for (i, frame) in frames.iter().enumerate() {
         let at = || format!("{}: frame {i}", json_path.display());
-        let file = frame.get("file_path").and_then(Value::as_str).with_context(|| format!("{}: expected a \"file_path\" string", at()))?;
+        let file = frame
+            .get("file_path")
+            .and_then(Value::as_str)
+            .with_context(|| format!("{}: expected a \"file_path\" string", at()))?;
         let matrix = read_matrix(frame.get("transform_matrix")).with_context(at)?;
         let image_path = resolve_image(dir, file);
-        let name = Path::new(file).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| format!("view_{i}"));
+        let name = Path::new(file)
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| format!("view_{i}"));
         let size = match (number(frame, &root, "w"), number(frame, &root, "h")) {
             (Some(w), Some(h)) => Some((w as u32, h as u32)),
             _ => None,
@@ -80,7 +87,14 @@ pub fn read_cameras(json_path: &Path) -> Result<(Vec<(String, PathBuf, Camera)>,
         let camera = Camera {
             name: name.clone(),
             world_from_camera: matrix,
-            intrinsics: Intrinsics { width: size.map_or(0, |s| s.0), height: size.map_or(0, |s| s.1), fl_x: 0.0, fl_y: 0.0, cx: 0.0, cy: 0.0 },
+            intrinsics: Intrinsics {
+                width: size.map_or(0, |s| s.0),
+                height: size.map_or(0, |s| s.1),
+                fl_x: 0.0,
+                fl_y: 0.0,
+                cx: 0.0,
+                cy: 0.0,
+            },
             near_clip: 0.0,
             far_clip: f64::INFINITY,
         };
@@ -100,7 +114,8 @@ fn intrinsics(frame: &Value, root: &Value, width: u32, height: u32, at: &str) ->
         ensure!(fl_x > 0.0 && fl_y > 0.0, "{at}: focal lengths must be positive, got {fl_x}, {fl_y}");
         return Ok(Intrinsics { width, height, fl_x, fl_y, cx, cy });
     }
-    let angle = number(frame, root, "camera_angle_x").with_context(|| format!("{at}: expected \"camera_angle_x\" or \"fl_x\""))?;
+    let angle = number(frame, root, "camera_angle_x")
+        .with_context(|| format!("{at}: expected \"camera_angle_x\" or \"fl_x\""))?;
     ensure!(angle > 0.0 && angle < std::f64::consts::PI, "{at}: camera_angle_x must be in (0, π), got {angle}");
     Ok(Intrinsics::from_fov_x(width, height, angle))
 }
@@ -114,9 +129,15 @@ fn read_matrix(v: Option<&Value>) -> Result<DMat4> {
     ensure!(rows.len() == 4, "\"transform_matrix\" has {} rows, expected 4", rows.len());
     let mut m = [[0.0f64; 4]; 4];
     for (r, row) in rows.iter().enumerate() {
-        let row = row.as_array().filter(|a| a.len() == 4).with_context(|| format!("\"transform_matrix\" row {r} is not 4 numbers"))?;
+        let row = row
+            .as_array()
+            .filter(|a| a.len() == 4)
+            .with_context(|| format!("\"transform_matrix\" row {r} is not 4 numbers"))?;
         for (c, x) in row.iter().enumerate() {
-            m[r][c] = x.as_f64().filter(|x| x.is_finite()).with_context(|| format!("\"transform_matrix\"[{r}][{c}] is not a finite number"))?;
+            m[r][c] = x
+                .as_f64()
+                .filter(|x| x.is_finite())
+                .with_context(|| format!("\"transform_matrix\"[{r}][{c}] is not a finite number"))?;
         }
     }
     // The json is row-major; glam is column-major.
@@ -211,12 +232,22 @@ pub fn load(json_path: &Path, background: [f32; 3], white_level: Option<f32>) ->
         None => None,
         Some(v) => Some(read_aabb(v).with_context(|| format!("{}: \"aabb\"", json_path.display()))?),
     };
-    Ok(Dataset { json_path: json_path.to_path_buf(), views: raw, white_level: white, white_level_source: source, hdr, aabb })
+    Ok(Dataset {
+        json_path: json_path.to_path_buf(),
+        views: raw,
+        white_level: white,
+        white_level_source: source,
+        hdr,
+        aabb,
+    })
 }
 
 fn read_aabb(v: &Value) -> Result<([f64; 3], [f64; 3])> {
     let corner = |c: Option<&Value>| -> Result<[f64; 3]> {
-        let a = c.and_then(Value::as_array).filter(|a| a.len() == 3).context("expected [[xmin, ymin, zmin], [xmax, ymax, zmax]]")?;
+        let a = c
+            .and_then(Value::as_array)
+            .filter(|a| a.len() == 3)
+            .context("expected [[xmin, ymin, zmin], [xmax, ymax, zmax]]")?;
         let mut out = [0.0; 3];
         for (i, x) in a.iter().enumerate() {
             out[i] = x.as_f64().filter(|x| x.is_finite()).context("corner values must be finite numbers")?;
@@ -273,8 +304,10 @@ impl Dataset {
     /// Pixel footprint (scene units a pixel) at the scene box's centre, median over views.
     pub fn pixel_footprint(&self) -> f64 {
         let sb = self.scene_box();
-        let c = glam::DVec3::new(sb.min[0] as f64, sb.min[1] as f64, sb.min[2] as f64) + glam::DVec3::splat(0.5 * sb.size as f64);
-        let mut f: Vec<f64> = self.views.iter().map(|v| (v.camera.origin() - c).length() / v.camera.intrinsics.fl_x).collect();
+        let c = glam::DVec3::new(sb.min[0] as f64, sb.min[1] as f64, sb.min[2] as f64)
+            + glam::DVec3::splat(0.5 * sb.size as f64);
+        let mut f: Vec<f64> =
+            self.views.iter().map(|v| (v.camera.origin() - c).length() / v.camera.intrinsics.fl_x).collect();
         f.sort_by(f64::total_cmp);
         f[f.len() / 2]
     }
@@ -302,7 +335,8 @@ pub fn cameras_with_intrinsics(json_path: &Path, width: Option<u32>, height: Opt
         let at = format!("{}: frame {i}", json_path.display());
         let (mut w, mut h) = (camera.intrinsics.width, camera.intrinsics.height);
         if width.is_none() && height.is_none() && (w == 0 || h == 0) {
-            let image = io::read_image(&path).with_context(|| format!("{at}: no --width/--height or w/h, and its image is unreadable"))?;
+            let image = io::read_image(&path)
+                .with_context(|| format!("{at}: no --width/--height or w/h, and its image is unreadable"))?;
             (w, h) = (image.width as u32, image.height as u32);
         }
         let (w, h) = match (width, height) {

@@ -42,7 +42,13 @@ pub struct EvalMetrics {
 
 /// Renders every `every`-th view of `transforms` with the model at `model_path` into `out_dir`
 /// and writes `out_dir/metrics.json`; returns the metrics.
-pub fn evaluate(model_path: &Path, transforms: &Path, out_dir: &Path, every: usize, verbose: bool) -> Result<EvalMetrics> {
+pub fn evaluate(
+    model_path: &Path,
+    transforms: &Path,
+    out_dir: &Path,
+    every: usize,
+    verbose: bool,
+) -> Result<EvalMetrics> {
     ensure!(every >= 1, "every must be at least 1");
     let (model, train) = checkpoint::load(model_path)?;
     let data = dataset::load(transforms, model.config.render.background, Some(model.white_level))

@@ -42,7 +42,12 @@ pub struct FieldConfig {
 impl Default for FieldConfig {
     /// Instant-NGP's NeRF: 16 × 2 hash features, 64-wide MLPs with 1 and 2 hidden layers.
     fn default() -> FieldConfig {
-        FieldConfig { grid: HashGridConfig::default(), hidden_width: 64, density_hidden_layers: 1, colour_hidden_layers: 2 }
+        FieldConfig {
+            grid: HashGridConfig::default(),
+            hidden_width: 64,
+            density_hidden_layers: 1,
+            colour_hidden_layers: 2,
+        }
     }
 }
 
@@ -55,7 +60,11 @@ impl FieldConfig {
             "features per level must be 1..=8, got {}",
             g.features_per_level
         );
-        anyhow::ensure!((4..=24).contains(&g.log2_table_size), "log2 table size must be 4..=24, got {}", g.log2_table_size);
+        anyhow::ensure!(
+            (4..=24).contains(&g.log2_table_size),
+            "log2 table size must be 4..=24, got {}",
+            g.log2_table_size
+        );
         anyhow::ensure!(
             g.base_resolution >= 1.0 && g.finest_resolution >= g.base_resolution && g.finest_resolution <= 65536.0,
             "resolutions must satisfy 1 ≤ base ≤ finest ≤ 65536, got {} and {}",
@@ -67,7 +76,10 @@ impl FieldConfig {
             "hidden width must be a multiple of 32 in 32..=256, got {}",
             self.hidden_width
         );
-        anyhow::ensure!(self.density_hidden_layers <= 4 && self.colour_hidden_layers <= 4, "at most 4 hidden layers an MLP");
+        anyhow::ensure!(
+            self.density_hidden_layers <= 4 && self.colour_hidden_layers <= 4,
+            "at most 4 hidden layers an MLP"
+        );
         Ok(())
     }
 }
@@ -168,7 +180,16 @@ impl Field {
         let density_offset = grid.n_params();
         let colour_offset = density_offset + density_mlp.n_params();
         let n_params = colour_offset + colour_mlp.n_params();
-        Field { config: config.clone(), grid, density_mlp, colour_mlp, enc_rows, density_offset, colour_offset, n_params }
+        Field {
+            config: config.clone(),
+            grid,
+            density_mlp,
+            colour_mlp,
+            enc_rows,
+            density_offset,
+            colour_offset,
+            n_params,
+        }
     }
 
     /// Fresh parameters for `seed`.
@@ -248,7 +269,17 @@ fn mlp_backward_chunk<G: Gemm>(
         let y = &acts[l][c * n_out * CHUNK..][..n_out * CHUNK];
         G::transpose(x, n_in, CHUNK, xt);
         let target = if l == 0 { &mut *dx } else { &mut next[..] };
-        dense_backward::<G>(&w_t[at..at + n_in * n_out], xt, y, cur, Some(target), &mut dw[at..at + n_in * n_out], n_in, n_out, l < last);
+        dense_backward::<G>(
+            &w_t[at..at + n_in * n_out],
+            xt,
+            y,
+            cur,
+            Some(target),
+            &mut dw[at..at + n_in * n_out],
+            n_in,
+            n_out,
+            l < last,
+        );
         if l > 0 {
             std::mem::swap(&mut cur, &mut next);
         }
@@ -429,7 +460,14 @@ fn train_block_generic<G: Gemm>(
         rgb.clear();
         sig.extend(range.clone().map(|i| sigma_at(acts, i)));
         rgb.extend(range.clone().map(|i| rgb_at(acts, i)));
-        let out = composite::forward(sig, rgb, &input.delta[range.clone()], &input.t[range.clone()], input.background, input.stop_transmittance);
+        let out = composite::forward(
+            sig,
+            rgb,
+            &input.delta[range.clone()],
+            &input.t[range.clone()],
+            input.background,
+            input.stop_transmittance,
+        );
         let mut g = [0.0f32; 3];
         for k in 0..3 {
             let e = out.colour[k] - input.target[r][k];
@@ -437,7 +475,15 @@ fn train_block_generic<G: Gemm>(
             g[k] = 2.0 * e * input.loss_scale;
         }
         stats.used_samples += out.used;
-        composite::backward(sig, rgb, &input.delta[range.clone()], &out, g, &mut d_sigma[range.clone()], &mut d_rgb[range.clone()]);
+        composite::backward(
+            sig,
+            rgb,
+            &input.delta[range.clone()],
+            &out,
+            g,
+            &mut d_sigma[range.clone()],
+            &mut d_rgb[range.clone()],
+        );
         for (k, i) in range.enumerate() {
             // dσ/dx = σ (the truncated exponential's straight-through gradient).
             d_sigma[i] *= sig[k];
@@ -472,13 +518,35 @@ fn train_block_generic<G: Gemm>(
                 d_out[k * CHUNK + j] = d_rgb[i][k] * y * (1.0 - y);
             }
         }
-        mlp_backward_chunk::<G>(cm, ct, &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK], &acts.colour, c, d_out, d_cin, d_cw, xt, scratch);
+        mlp_backward_chunk::<G>(
+            cm,
+            ct,
+            &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK],
+            &acts.colour,
+            c,
+            d_out,
+            d_cin,
+            d_cw,
+            xt,
+            scratch,
+        );
         d_dens.copy_from_slice(&d_cin[SH_DIM * CHUNK..]);
         for j in 0..CHUNK {
             d_dens[j] += d_sigma[c * CHUNK + j];
         }
         let dx = &mut d_enc[c * er * CHUNK..][..er * CHUNK];
-        mlp_backward_chunk::<G>(dm, dt, &input.enc[c * er * CHUNK..][..er * CHUNK], &acts.dens, c, d_dens, dx, d_dw, xt, scratch);
+        mlp_backward_chunk::<G>(
+            dm,
+            dt,
+            &input.enc[c * er * CHUNK..][..er * CHUNK],
+            &acts.dens,
+            c,
+            d_dens,
+            dx,
+            d_dw,
+            xt,
+            scratch,
+        );
     }
     stats
 }
@@ -519,7 +587,14 @@ per_isa! {
 
 /// Evaluates the field at `positions` (a multiple of CHUNK long): density into `sigma` and,
 /// when `sh` (one SH encoding a sample) is not empty, colour into `rgb`.
-pub fn query_block(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], rgb: &mut [[f32; 3]]) {
+pub fn query_block(
+    field: &Field,
+    params: &[f32],
+    positions: &[[f32; 3]],
+    sh: &[[f32; SH_DIM]],
+    sigma: &mut [f32],
+    rgb: &mut [[f32; 3]],
+) {
     with_scratch(|s| query_block_isa(field, params, positions, sh, sigma, rgb, s))
 }
 
@@ -550,7 +625,13 @@ mod tests {
 
     fn tiny() -> (Field, Vec<f32>) {
         let config = FieldConfig {
-            grid: HashGridConfig { levels: 4, features_per_level: 2, log2_table_size: 10, base_resolution: 4.0, finest_resolution: 32.0 },
+            grid: HashGridConfig {
+                levels: 4,
+                features_per_level: 2,
+                log2_table_size: 10,
+                base_resolution: 4.0,
+                finest_resolution: 32.0,
+            },
             hidden_width: 32,
             density_hidden_layers: 1,
             colour_hidden_layers: 1,
@@ -578,7 +659,14 @@ mod tests {
         let mut total = 0.0;
         for (r, &(s, len)) in input.rays.iter().enumerate() {
             let range = s as usize..(s + len) as usize;
-            let out = composite::forward(&sigma[range.clone()], &rgb[range.clone()], &input.delta[range.clone()], &input.t[range.clone()], input.background, input.stop_transmittance);
+            let out = composite::forward(
+                &sigma[range.clone()],
+                &rgb[range.clone()],
+                &input.delta[range.clone()],
+                &input.t[range.clone()],
+                input.background,
+                input.stop_transmittance,
+            );
             for k in 0..3 {
                 let e = (out.colour[k] - input.target[r][k]) as f64;
                 total += e * e * input.loss_scale as f64;
@@ -608,7 +696,18 @@ mod tests {
         let target = [[0.9, 0.1, 0.4], [0.2, 0.7, 0.5]];
         let mut enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         field.grid.encode(&params[..field.density_offset], &positions, &mut enc, field.enc_rows);
-        let input = BlockInput { positions: &positions, enc: &enc, t: &t, delta: &delta, rays: &rays, sh: &sh, target: &target, background: [0.1, 0.2, 0.3], stop_transmittance: 0.0, loss_scale: 1.0 };
+        let input = BlockInput {
+            positions: &positions,
+            enc: &enc,
+            t: &t,
+            delta: &delta,
+            rays: &rays,
+            sh: &sh,
+            target: &target,
+            background: [0.1, 0.2, 0.3],
+            stop_transmittance: 0.0,
+            loss_scale: 1.0,
+        };
         let mlp_t = field.transposed_mlp(&params);
         let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         let mut d_mlp = vec![0.0; field.n_mlp_params()];

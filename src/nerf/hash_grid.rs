@@ -152,7 +152,9 @@ fn prefetch_rows(data: &[f32], at: usize, rows: usize) {
         let i = at + k * CHUNK;
         if i < data.len() {
             // SAFETY: `i` is within `data`; a prefetch never faults and changes no visible state.
-            unsafe { std::arch::x86_64::_mm_prefetch(data.as_ptr().add(i) as *const i8, std::arch::x86_64::_MM_HINT_T0) };
+            unsafe {
+                std::arch::x86_64::_mm_prefetch(data.as_ptr().add(i) as *const i8, std::arch::x86_64::_MM_HINT_T0)
+            };
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -163,7 +165,15 @@ fn prefetch_rows(data: &[f32], at: usize, rows: usize) {
 /// instruction set the caller made by `per_isa!` is compiled for.
 #[allow(clippy::extra_unused_type_parameters)]
 #[inline(always)]
-fn encode_level_generic<G: Gemm>(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) {
+fn encode_level_generic<G: Gemm>(
+    grid: &HashGrid,
+    params: &[f32],
+    level: usize,
+    groups: &[Group],
+    n: usize,
+    out: &mut [f32],
+    rows: usize,
+) {
     grid.encode_level_any(params, level, groups, n, out, rows)
 }
 
@@ -176,7 +186,15 @@ per_isa! {
 /// One level of the backward pass; `G` as for [`encode_level_generic`].
 #[allow(clippy::extra_unused_type_parameters)]
 #[inline(always)]
-fn backward_level_g<G: Gemm>(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
+fn backward_level_g<G: Gemm>(
+    grid: &HashGrid,
+    level: usize,
+    groups: &[Group],
+    n: usize,
+    d_enc: &[f32],
+    rows: usize,
+    d_table: &mut [f32],
+) {
     grid.backward_level_generic(level, groups, n, d_enc, rows, d_table)
 }
 
@@ -188,11 +206,8 @@ per_isa! {
 impl HashGrid {
     pub fn new(config: &HashGridConfig) -> HashGrid {
         let l = config.levels;
-        let growth = if l > 1 {
-            ((config.finest_resolution / config.base_resolution).ln() / (l - 1) as f32).exp()
-        } else {
-            1.0
-        };
+        let growth =
+            if l > 1 { ((config.finest_resolution / config.base_resolution).ln() / (l - 1) as f32).exp() } else { 1.0 };
         let table = 1u64 << config.log2_table_size;
         let mut offset = 0;
         let levels = (0..l)
@@ -201,8 +216,7 @@ impl HashGrid {
                 let side = scale.floor() as u64 + 2;
                 let dense = side.pow(3) <= table;
                 let entries = if dense { side.pow(3) } else { table } as u32;
-                let level =
-                    Level { scale, dense_side: if dense { side as u32 } else { 0 }, entries, offset };
+                let level = Level { scale, dense_side: if dense { side as u32 } else { 0 }, entries, offset };
                 offset += entries as usize * config.features_per_level;
                 level
             })
@@ -295,7 +309,16 @@ impl HashGrid {
     /// sample at a time.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn encode_level(&self, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize, f: usize) {
+    fn encode_level(
+        &self,
+        params: &[f32],
+        level: usize,
+        groups: &[Group],
+        n: usize,
+        out: &mut [f32],
+        rows: usize,
+        f: usize,
+    ) {
         assert!(out.len() >= n.div_ceil(CHUNK) * rows * CHUNK || n == 0);
         let lv = &self.levels[level];
         let table = &params[lv.offset..][..lv.entries as usize * f];
@@ -367,13 +390,24 @@ impl HashGrid {
             rest = tail;
         }
         let groups = to_groups(positions);
-        slices.into_par_iter().enumerate().for_each(|(level, d_table)| backward_level(self, level, &groups, positions.len(), d_enc, rows, d_table));
+        slices
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(level, d_table)| backward_level(self, level, &groups, positions.len(), d_enc, rows, d_table));
     }
 
     /// The scatter of one level (see [`HashGrid::backward`]); samples are visited in order and
     /// each one's corners in order, so sums are the same for every instruction set.
     #[inline(always)]
-    fn backward_level_generic(&self, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) {
+    fn backward_level_generic(
+        &self,
+        level: usize,
+        groups: &[Group],
+        n: usize,
+        d_enc: &[f32],
+        rows: usize,
+        d_table: &mut [f32],
+    ) {
         let f = self.config.features_per_level;
         assert!(f <= 8 && d_enc.len() >= n.div_ceil(CHUNK) * rows * CHUNK || n == 0);
         let lv = &self.levels[level];

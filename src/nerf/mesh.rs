@@ -29,7 +29,8 @@ pub struct Mesh {
 }
 
 /// The 12 edges of a cube as corner pairs (corner c = (c & 1, c >> 1 & 1, c >> 2 & 1)).
-const EDGES: [(usize, usize); 12] = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)];
+const EDGES: [(usize, usize); 12] =
+    [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)];
 
 /// The 6 faces of a cube as cycles of 4 corners (orientation fixed by [`case_table`]).
 const FACES: [[usize; 4]; 6] = [[0, 2, 6, 4], [1, 3, 7, 5], [0, 1, 5, 4], [2, 3, 7, 6], [0, 1, 3, 2], [4, 5, 7, 6]];
@@ -277,7 +278,9 @@ mod tests {
             .iter()
             .map(|t| {
                 let [a, b, c] = t.map(|i| mesh.vertices[i as usize].map(|x| x - 0.5));
-                (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0])) / 6.0
+                (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+                    + a[2] * (b[0] * c[1] - b[1] * c[0]))
+                    / 6.0
             })
             .sum();
         assert!((vol - 0.1131).abs() < 0.003, "{vol}");
@@ -311,7 +314,8 @@ mod tests {
         for (case, tris) in table.iter().enumerate() {
             // Triangles use exactly the crossing edges, at most 5 of them (the classic bound;
             // this table cuts off the corners of ambiguous faces, which can need 6).
-            let crossing: Vec<usize> = (0..12).filter(|&e| ((case >> EDGES[e].0) & 1) != ((case >> EDGES[e].1) & 1)).collect();
+            let crossing: Vec<usize> =
+                (0..12).filter(|&e| ((case >> EDGES[e].0) & 1) != ((case >> EDGES[e].1) & 1)).collect();
             let mut used: Vec<usize> = tris.iter().flatten().map(|&e| e as usize).collect();
             used.sort();
             used.dedup();
@@ -328,8 +332,12 @@ mod tests {
             }
             for (&(a, b), &c) in &count {
                 if c == 2 {
-                    let on_face = |f: &[usize; 4], e: u8| f.contains(&EDGES[e as usize].0) && f.contains(&EDGES[e as usize].1);
-                    assert!(!FACES.iter().any(|f| on_face(f, a) && on_face(f, b)), "case {case:#010b}: diagonal {a}-{b} in a face");
+                    let on_face =
+                        |f: &[usize; 4], e: u8| f.contains(&EDGES[e as usize].0) && f.contains(&EDGES[e as usize].1);
+                    assert!(
+                        !FACES.iter().any(|f| on_face(f, a) && on_face(f, b)),
+                        "case {case:#010b}: diagonal {a}-{b} in a face"
+                    );
                 }
             }
         }
@@ -371,7 +379,11 @@ mod tests {
             .map(|i| {
                 let (x, y, z) = (i % n, (i / n) % n, i / (n * n));
                 let border = [x, y, z].iter().any(|&v| v == 0 || v == n - 1);
-                if border { 0.0 } else { rng.uniform() }
+                if border {
+                    0.0
+                } else {
+                    rng.uniform()
+                }
             })
             .collect();
         let mesh = extract(&dens, r, 0.5, |p| p);
@@ -384,11 +396,22 @@ mod tests {
         use crate::nerf::model::{Model, ModelConfig, RenderConfig};
         let config = ModelConfig {
             field: crate::nerf::field::FieldConfig::default(),
-            render: RenderConfig { march: crate::nerf::march::MarchConfig { step: 0.01, max_samples: 10, near: 0.0 }, background: [0.0; 3], stop_transmittance: 1e-4 },
+            render: RenderConfig {
+                march: crate::nerf::march::MarchConfig { step: 0.01, max_samples: 10, near: 0.0 },
+                background: [0.0; 3],
+                stop_transmittance: 1e-4,
+            },
             occupancy: crate::nerf::occupancy::OccupancyConfig::default(),
             scene: crate::nerf::march::SceneBox { min: [0.0; 3], size: 1.0 },
         };
-        let model = Model { field: crate::nerf::field::Field::new(&config.field), params: Vec::new(), occupancy: crate::nerf::occupancy::OccupancyGrid::new(4), config, white_level: 1.0, hdr: false };
+        let model = Model {
+            field: crate::nerf::field::Field::new(&config.field),
+            params: Vec::new(),
+            occupancy: crate::nerf::occupancy::OccupancyGrid::new(4),
+            config,
+            white_level: 1.0,
+            hdr: false,
+        };
         // ln 2 / 0.01 ≈ 69.3: a field reaching 100 keeps it.
         let dense: Vec<f32> = (0..1000).map(|i| i as f32 / 10.0).collect();
         let (t, _) = default_threshold(&model, &dense);

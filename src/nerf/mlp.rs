@@ -91,7 +91,16 @@ mod avx512 {
     /// `C[R × 16·NV] (+)= A[R × k] · B[k × 16·NV]` at the given strides (row-major).
     #[inline]
     #[target_feature(enable = "avx512f,fma")]
-    unsafe fn block<const R: usize, const NV: usize>(a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, k: usize, accumulate: bool) {
+    unsafe fn block<const R: usize, const NV: usize>(
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        ldb: usize,
+        c: *mut f32,
+        ldc: usize,
+        k: usize,
+        accumulate: bool,
+    ) {
         let mut acc = [[_mm512_setzero_ps(); NV]; R];
         if accumulate {
             for r in 0..R {
@@ -123,7 +132,16 @@ mod avx512 {
     /// tails.
     #[inline]
     #[target_feature(enable = "avx512f,fma")]
-    unsafe fn columns<const R: usize, const NV: usize>(a: *const f32, b: *const f32, c: *mut f32, n: usize, k: usize, m: usize, col: usize, accumulate: bool) {
+    unsafe fn columns<const R: usize, const NV: usize>(
+        a: *const f32,
+        b: *const f32,
+        c: *mut f32,
+        n: usize,
+        k: usize,
+        m: usize,
+        col: usize,
+        accumulate: bool,
+    ) {
         let mut row = 0;
         while row + R <= n {
             block::<R, NV>(a.add(row * k), k, b.add(col), m, c.add(row * m + col), m, k, accumulate);
@@ -150,7 +168,9 @@ mod avx512 {
     #[inline]
     #[target_feature(enable = "avx512f")]
     pub unsafe fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-        assert!(rows.is_multiple_of(16) && cols.is_multiple_of(16) && src.len() >= rows * cols && dst.len() >= rows * cols);
+        assert!(
+            rows.is_multiple_of(16) && cols.is_multiple_of(16) && src.len() >= rows * cols && dst.len() >= rows * cols
+        );
         let (s, d) = (src.as_ptr(), dst.as_mut_ptr());
         for r0 in (0..rows).step_by(16) {
             for c0 in (0..cols).step_by(16) {
@@ -416,7 +436,8 @@ mod tests {
             let mut cs = [c0.clone(), c0.clone(), c0.clone()];
             Portable::gemm(&a, &b, &mut cs[0], n, k, m, true);
             Avx2::gemm(&a, &b, &mut cs[1], n, k, m, true);
-            let wide = cfg!(target_arch = "x86_64") && crate::nerf::field::Isa::detect() == crate::nerf::field::Isa::Avx512;
+            let wide =
+                cfg!(target_arch = "x86_64") && crate::nerf::field::Isa::detect() == crate::nerf::field::Isa::Avx512;
             if wide {
                 Avx512::gemm(&a, &b, &mut cs[2], n, k, m, true);
             } else {

@@ -44,17 +44,17 @@ macro_rules! per_isa {
 }
 
 pub mod adam;
+pub mod checkpoint;
 pub mod composite;
+pub mod dataset;
+pub mod evaluate;
 pub mod field;
 pub mod hash_grid;
 pub mod march;
+pub mod mesh;
 pub mod mlp;
+pub mod model;
 pub mod occupancy;
 pub mod rng;
 pub mod sh;
-pub mod checkpoint;
-pub mod dataset;
-pub mod model;
 pub mod trainer;
-pub mod evaluate;
-pub mod mesh;

@@ -12,7 +12,7 @@ use super::composite::{self, Composited};
 use super::dataset::{self, Dataset};
 use super::field::{query_block, Field, FieldConfig};
 use super::hash_grid::HashGridConfig;
-use super::march::{march, MarchConfig, SceneBox, Samples};
+use super::march::{march, MarchConfig, Samples, SceneBox};
 use super::mlp::CHUNK;
 use super::occupancy::{OccupancyConfig, OccupancyGrid};
 use super::sh::{sh4, SH_DIM};
@@ -57,15 +57,26 @@ impl ModelConfig {
         let finest = (2.5 * across).clamp(64.0, 4096.0).round() as f32;
         let log2_table = (0.5 * (finest as f64).powi(2)).log2().round().clamp(14.0, 19.0) as u32;
         let field = FieldConfig {
-            grid: HashGridConfig { levels: 16, features_per_level: 2, log2_table_size: log2_table, base_resolution: 16.0, finest_resolution: finest.max(16.0) },
+            grid: HashGridConfig {
+                levels: 16,
+                features_per_level: 2,
+                log2_table_size: log2_table,
+                base_resolution: 16.0,
+                finest_resolution: finest.max(16.0),
+            },
             ..FieldConfig::default()
         };
         let step = footprint.max(3f64.sqrt() * scene.size as f64 / 1024.0) as f32;
         let max_samples = ((3f32.sqrt() * scene.size / step).ceil() as usize + 1).min(4096);
-        let occupancy = OccupancyConfig { resolution: if across > 256.0 { 128 } else { 64 }, ..OccupancyConfig::default() };
+        let occupancy =
+            OccupancyConfig { resolution: if across > 256.0 { 128 } else { 64 }, ..OccupancyConfig::default() };
         ModelConfig {
             field,
-            render: RenderConfig { march: MarchConfig { step, max_samples, near: 0.0 }, background, stop_transmittance: 1e-4 },
+            render: RenderConfig {
+                march: MarchConfig { step, max_samples, near: 0.0 },
+                background,
+                stop_transmittance: 1e-4,
+            },
             occupancy,
             scene,
         }
@@ -103,7 +114,8 @@ impl Model {
     /// the number of samples evaluated. Parallel over groups of rays; deterministic.
     pub fn render_rays(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<Composited>, usize) {
         const GROUP: usize = 256;
-        let results: Vec<(Vec<Composited>, usize)> = rays.par_chunks(GROUP).map(|group| self.render_group(group)).collect();
+        let results: Vec<(Vec<Composited>, usize)> =
+            rays.par_chunks(GROUP).map(|group| self.render_group(group)).collect();
         let total = results.iter().map(|r| r.1).sum();
         (results.into_iter().flat_map(|r| r.0).collect(), total)
     }
@@ -140,7 +152,14 @@ impl Model {
             .iter()
             .map(|&(s, len)| {
                 let r = s..s + len;
-                composite::forward(&sigma[r.clone()], &rgb[r.clone()], &samples.delta[r.clone()], &samples.t[r], rc.background, rc.stop_transmittance)
+                composite::forward(
+                    &sigma[r.clone()],
+                    &rgb[r.clone()],
+                    &samples.delta[r.clone()],
+                    &samples.t[r],
+                    rc.background,
+                    rc.stop_transmittance,
+                )
             })
             .collect();
         (out, n)

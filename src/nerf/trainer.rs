@@ -108,7 +108,8 @@ fn dataset_id(data: &Dataset) -> String {
 }
 
 fn finished(state: &TrainState) -> bool {
-    state.config.steps.is_some_and(|s| state.step >= s) || state.config.time_budget_s.is_some_and(|b| state.seconds >= b)
+    state.config.steps.is_some_and(|s| state.step >= s)
+        || state.config.time_budget_s.is_some_and(|b| state.seconds >= b)
 }
 
 fn progress_of(state: &TrainState) -> f64 {
@@ -119,7 +120,13 @@ fn progress_of(state: &TrainState) -> f64 {
 
 /// Trains (or resumes training) a model on `data`, writing it to `model_path`. `model_config`
 /// is used for a fresh model only. `show_progress` draws a progress bar on stderr.
-pub fn train(data: &Dataset, model_path: &Path, model_config: ModelConfig, config: TrainConfig, show_progress: bool) -> Result<Summary> {
+pub fn train(
+    data: &Dataset,
+    model_path: &Path,
+    model_config: ModelConfig,
+    config: TrainConfig,
+    show_progress: bool,
+) -> Result<Summary> {
     train_observed(data, model_path, model_config, config, show_progress, &mut |_, _| {})
 }
 
@@ -156,7 +163,14 @@ pub fn train_observed(
     } else {
         let model = Model::new(model_config, config.seed, data.white_level, data.hdr);
         let adam = Adam::new(model.field.n_params);
-        let state = TrainState { step: 0, seconds: 0.0, rays: config.initial_rays, config: config.clone(), dataset: id, log: Vec::new() };
+        let state = TrainState {
+            step: 0,
+            seconds: 0.0,
+            rays: config.initial_rays,
+            config: config.clone(),
+            dataset: id,
+            log: Vec::new(),
+        };
         (model, adam, state, None)
     };
     if finished(&state) {
@@ -212,7 +226,14 @@ pub fn train_observed(
         let last = finished(&state);
         if state.step % cfg.log_every == 0 || last {
             let psnr = subset_psnr(&model, &psnr_set);
-            state.log.push(LogRow { step: state.step, seconds: state.seconds, loss: window.0 / window.1 as f64, psnr, rays: batch.rays.len(), occupied: model.occupancy.occupied_fraction() });
+            state.log.push(LogRow {
+                step: state.step,
+                seconds: state.seconds,
+                loss: window.0 / window.1 as f64,
+                psnr,
+                rays: batch.rays.len(),
+                occupied: model.occupancy.occupied_fraction(),
+            });
             window = (0.0, 0);
             bar.set_message(format!("loss {:.2e}  PSNR {psnr:.2} dB  {} rays", loss, state.rays));
             observe(&model, &state);
@@ -237,8 +258,10 @@ fn make_bar(cfg: &TrainConfig, show: bool, state: &TrainState) -> indicatif::Pro
         None => (cfg.time_budget_s.unwrap_or(0.0).ceil() as u64, "s"),
     };
     let bar = indicatif::ProgressBar::new(len);
-    let style = indicatif::ProgressStyle::with_template(&format!("train [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {unit}  {{msg}}"))
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    let style = indicatif::ProgressStyle::with_template(&format!(
+        "train [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {unit}  {{msg}}"
+    ))
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
     bar.set_style(style);
     update_bar(&bar, cfg, state);
     bar
@@ -252,7 +275,10 @@ fn update_bar(bar: &indicatif::ProgressBar, cfg: &TrainConfig, state: &TrainStat
 pub fn write_log(model_path: &Path, log: &[LogRow]) -> Result<()> {
     let mut text = String::from("step,seconds,loss,psnr,rays,occupied\n");
     for r in log {
-        text.push_str(&format!("{},{:.3},{:.6e},{:.4},{},{:.4}\n", r.step, r.seconds, r.loss, r.psnr, r.rays, r.occupied));
+        text.push_str(&format!(
+            "{},{:.3},{:.6e},{:.4},{},{:.4}\n",
+            r.step, r.seconds, r.loss, r.psnr, r.rays, r.occupied
+        ));
     }
     crate::io::write_bytes_atomic(&log_path(model_path), text.as_bytes())
 }
@@ -303,7 +329,15 @@ impl Batch {
 const BLOCK_SAMPLES: usize = 1024;
 
 /// Draws `n_rays` random training pixels for `step` and marches their rays.
-pub fn make_batch(model: &Model, data: &Dataset, view_start: &[usize], total_pixels: usize, n_rays: usize, step: u64, seed: u64) -> Batch {
+pub fn make_batch(
+    model: &Model,
+    data: &Dataset,
+    view_start: &[usize],
+    total_pixels: usize,
+    n_rays: usize,
+    step: u64,
+    seed: u64,
+) -> Batch {
     const GROUP: usize = 128;
     let rc = &model.config.render;
     // Marched in parallel groups; every ray's pixel and jitter come from its own stream.
@@ -327,7 +361,15 @@ pub fn make_batch(model: &Model, data: &Dataset, view_start: &[usize], total_pix
             (rays, samples)
         })
         .collect();
-    let mut b = Batch { positions: Vec::new(), t: Vec::new(), delta: Vec::new(), rays: Vec::new(), sh: Vec::new(), target: Vec::new(), blocks: Vec::new() };
+    let mut b = Batch {
+        positions: Vec::new(),
+        t: Vec::new(),
+        delta: Vec::new(),
+        rays: Vec::new(),
+        sh: Vec::new(),
+        target: Vec::new(),
+        blocks: Vec::new(),
+    };
     let (mut block_ray, mut block_sample, mut in_block) = (0usize, 0usize, 0usize);
     let close = |b: &mut Batch, block_ray: usize, block_sample: usize| {
         let n = b.positions.len() - block_sample;
@@ -373,7 +415,12 @@ pub struct StepScratch {
 
 /// Forward and backward of a whole batch into `grads`; returns the summed statistics and the
 /// number of (unpadded) samples.
-pub fn forward_backward(model: &Model, batch: &Batch, grads: &mut [f32], scratch: &mut StepScratch) -> (BlockStats, usize) {
+pub fn forward_backward(
+    model: &Model,
+    batch: &Batch,
+    grads: &mut [f32],
+    scratch: &mut StepScratch,
+) -> (BlockStats, usize) {
     let field = &model.field;
     let mlp_t = field.transposed_mlp(&model.params);
     let er = field.enc_rows;
@@ -473,8 +520,17 @@ pub fn read_log(model_path: &Path) -> Result<Vec<LogRow>> {
         .map(|(i, line)| {
             let f: Vec<&str> = line.split(',').collect();
             ensure!(f.len() == 6, "{}: line {}: expected 6 fields", path.display(), i + 1);
-            let num = |s: &str| s.parse::<f64>().with_context(|| format!("{}: line {}: bad number {s:?}", path.display(), i + 1));
-            Ok(LogRow { step: num(f[0])? as u64, seconds: num(f[1])?, loss: num(f[2])?, psnr: num(f[3])?, rays: num(f[4])? as usize, occupied: num(f[5])? })
+            let num = |s: &str| {
+                s.parse::<f64>().with_context(|| format!("{}: line {}: bad number {s:?}", path.display(), i + 1))
+            };
+            Ok(LogRow {
+                step: num(f[0])? as u64,
+                seconds: num(f[1])?,
+                loss: num(f[2])?,
+                psnr: num(f[3])?,
+                rays: num(f[4])? as usize,
+                occupied: num(f[5])?,
+            })
         })
         .collect()
 }

@@ -14,8 +14,8 @@ use anyhow::{bail, ensure, Context, Result};
 use serde_json::{json, Value};
 
 use super::run::{write_dataset, COMPONENTS};
-use crate::converters::{Camera, Intrinsics};
 use crate::converters::nerf::{self as nerf_format, Flavor};
+use crate::converters::{Camera, Intrinsics};
 use crate::io::{self, Image};
 
 /// What `export` wrote for one component and split.
@@ -58,18 +58,22 @@ pub fn export(run_dir: &Path, flavor: Flavor, out: &Path) -> Result<Vec<Exported
 fn export_split(source: &Path, flavor: Flavor, component: &str, split: &str, out: &Path) -> Result<Exported> {
     let text = std::fs::read_to_string(source).with_context(|| format!("reading {}", source.display()))?;
     let original: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", source.display()))?;
-    let white = original["white_level"].as_f64().filter(|w| *w > 0.0 && w.is_finite()).with_context(|| {
-        format!("{}: no positive white_level (written by `run`'s datasets stage)", source.display())
-    })? as f32;
-    let cameras = nerf_format::read(source, None).with_context(|| format!("reading the poses of {}", source.display()))?;
+    let white =
+        original["white_level"].as_f64().filter(|w| *w > 0.0 && w.is_finite()).with_context(|| {
+            format!("{}: no positive white_level (written by `run`'s datasets stage)", source.display())
+        })? as f32;
+    let cameras =
+        nerf_format::read(source, None).with_context(|| format!("reading the poses of {}", source.display()))?;
     let frames = original["frames"].as_array().with_context(|| format!("{}: no frames", source.display()))?;
     ensure!(frames.len() == cameras.len(), "{}: frames and cameras differ in number", source.display());
     let base = source.parent().unwrap_or(Path::new("."));
 
     let mut json = nerf_format::to_json(flavor, &cameras, split)?;
     for (i, (frame, camera)) in frames.iter().zip(&cameras).enumerate() {
-        let file = frame["file_path"].as_str().with_context(|| format!("{}: frame {i} has no file_path", source.display()))?;
-        let image = io::read_exr(&base.join(file)).with_context(|| format!("{}: frame {i}", source.display()))?.to_rgb();
+        let file =
+            frame["file_path"].as_str().with_context(|| format!("{}: frame {i} has no file_path", source.display()))?;
+        let image =
+            io::read_exr(&base.join(file)).with_context(|| format!("{}: frame {i}", source.display()))?.to_rgb();
         let name = nerf_format::frame_name(&camera.name);
         let png = display_encoded(&image, white);
         io::write_png(&out.join(split).join(format!("{name}.png")), &png)?;

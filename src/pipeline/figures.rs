@@ -14,7 +14,12 @@ use crate::io::{self, Image};
 pub fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<String> = lines.next().with_context(|| format!("{}: empty", path.display()))?.split(',').map(|s| s.trim().to_string()).collect();
+    let header: Vec<String> = lines
+        .next()
+        .with_context(|| format!("{}: empty", path.display()))?
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .collect();
     let rows = lines.map(|l| l.split(',').map(|c| c.trim().parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
     Ok((header, rows))
 }
@@ -89,7 +94,11 @@ pub fn render_error_figure(csv: &Path) -> Result<Figure> {
     let mut series = Vec::new();
     for (i, name) in ["relative_rmse", "relative_l1"].iter().enumerate() {
         if let Some(values) = column(&header, &rows, name) {
-            series.push(Series { name: name.replace('_', " "), points: seconds.iter().copied().zip(values).collect(), color: PALETTE[i] });
+            series.push(Series {
+                name: name.replace('_', " "),
+                points: seconds.iter().copied().zip(values).collect(),
+                color: PALETTE[i],
+            });
         }
     }
     let chart = LineChart {
@@ -113,9 +122,14 @@ pub fn psnr_figure(logs: &[(&str, &Path)]) -> Result<Figure> {
     let mut series = Vec::new();
     for (i, (name, path)) in logs.iter().enumerate() {
         let (header, rows) = read_csv(path)?;
-        let seconds = column(&header, &rows, "seconds").with_context(|| format!("{}: no seconds column", path.display()))?;
+        let seconds =
+            column(&header, &rows, "seconds").with_context(|| format!("{}: no seconds column", path.display()))?;
         let psnr = column(&header, &rows, "psnr").with_context(|| format!("{}: no psnr column", path.display()))?;
-        series.push(Series { name: name.to_string(), points: seconds.into_iter().zip(psnr).collect(), color: PALETTE[i] });
+        series.push(Series {
+            name: name.to_string(),
+            points: seconds.into_iter().zip(psnr).collect(),
+            color: PALETTE[i],
+        });
     }
     let chart = LineChart {
         title: "NeRF training PSNR against time (training rays)".into(),

@@ -57,7 +57,8 @@ struct MeshAxes {
 /// Resolves `scene` (None: the default bundled scene) for a run writing into `run_dir`.
 /// `object` overrides the shapes to fit (comma-separated names).
 pub fn resolve(scene: Option<&str>, run_dir: &Path, object: Option<&str>) -> Result<Input> {
-    let override_object = object.map(|o| o.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect::<Vec<_>>());
+    let override_object =
+        object.map(|o| o.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect::<Vec<_>>());
     let mut input = match scene {
         None => from_bundled(&bundled::BUNDLED[0], run_dir)?,
         Some(text) => {
@@ -108,8 +109,8 @@ fn from_blender_export(folder: &Path) -> Result<Input> {
     let text = std::fs::read_to_string(&manifest_path).with_context(|| {
         format!("{}: a folder given as SCENE must be one the Blender add-on exported (no {MANIFEST})", folder.display())
     })?;
-    let manifest: Manifest =
-        serde_json::from_str(&text).with_context(|| format!("{}: not a valid export manifest", manifest_path.display()))?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a valid export manifest", manifest_path.display()))?;
     ensure!(
         manifest.format == "scene2nerf-blender-export" && manifest.version == 1,
         "{}: format {:?} version {} is not one this build reads (scene2nerf-blender-export, version 1)",
@@ -118,7 +119,12 @@ fn from_blender_export(folder: &Path) -> Result<Input> {
         manifest.version
     );
     let scene_path = folder.join(&manifest.mesh);
-    ensure!(scene_path.exists(), "{}: the mesh file {} it names does not exist", manifest_path.display(), scene_path.display());
+    ensure!(
+        scene_path.exists(),
+        "{}: the mesh file {} it names does not exist",
+        manifest_path.display(),
+        scene_path.display()
+    );
     let axes = manifest.mesh_axes.unwrap_or(MeshAxes { forward: "-z".into(), up: "y".into() });
     let axis = |s: &str| {
         Axis::parse(s).with_context(|| format!("{}: mesh_axes has an unknown axis {s:?}", manifest_path.display()))

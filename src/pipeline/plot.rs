@@ -105,7 +105,13 @@ impl LineChart {
         let legend_x = frame.2 - 8 * widest - 36;
         if !entries.is_empty() {
             // A white box behind the legend keeps it readable over the curves.
-            canvas.fill_rect(legend_x - 4, frame.1 + 2, frame.2 - 2, frame.1 + 10 + 12 * entries.len() as i64, [255, 255, 255]);
+            canvas.fill_rect(
+                legend_x - 4,
+                frame.1 + 2,
+                frame.2 - 2,
+                frame.1 + 10 + 12 * entries.len() as i64,
+                [255, 255, 255],
+            );
         }
         let mut legend_y = frame.1 + 6;
         for (name, color) in entries {

@@ -211,7 +211,8 @@ impl Report {
         body.push_str("<h2>Stages</h2><table><tr><th>stage</th><th>seconds</th><th></th></tr>");
         for stage in &self.stages {
             let note = if stage.skipped { "skipped (unchanged)" } else { "" };
-            let _ = write!(body, "<tr><td>{}</td><td>{:.1}</td><td>{note}</td></tr>", escape(&stage.name), stage.seconds);
+            let _ =
+                write!(body, "<tr><td>{}</td><td>{:.1}</td><td>{note}</td></tr>", escape(&stage.name), stage.seconds);
         }
         let _ = write!(body, "<tr><th>total</th><th>{:.1}</th><th></th></tr></table>", self.total_seconds);
         for figure in &self.figures {

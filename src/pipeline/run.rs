@@ -27,16 +27,16 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+use super::figures;
 use super::input::{self, Input};
 use super::report::{ComponentRow, Report, SeparationRow, StageTiming};
-use super::figures;
 use super::stage::{fingerprint_files, Stages};
 use crate::converters::nerf::{self as nerf_format, Flavor};
 use crate::converters::sweep::{self, Pattern};
 use crate::converters::Camera;
 use crate::io::{self, Image};
-use crate::render::{self, Depth, RenderOptions};
 use crate::nerf;
+use crate::render::{self, Depth, RenderOptions};
 use crate::scene;
 use crate::transient::batch::{separate_render, SeparateOptions};
 use crate::transient::separation::Method;
@@ -133,7 +133,8 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let preset = &options.preset;
 
     let input = input::resolve(options.scene.as_deref(), out, options.object.as_deref())?;
-    let mut scene = scene::load(&input.scene_path, &[]).with_context(|| format!("loading {}", input.scene_path.display()))?;
+    let mut scene =
+        scene::load(&input.scene_path, &[]).with_context(|| format!("loading {}", input.scene_path.display()))?;
     ensure!(!scene.meshes.is_empty(), "{}: the scene has no shapes to render", input.scene_path.display());
     // The views of the run replace the scene's own sensor, and with it the film's fixed time
     // window, which was chosen for that sensor: the renderer derives one that fits every view.
@@ -159,7 +160,8 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         Ok(json!({"views": cameras.len()}))
     })?;
     timings.push(timing(&outcome));
-    let cameras = nerf_format::read(&cameras_path, None).with_context(|| format!("reading {}", cameras_path.display()))?;
+    let cameras =
+        nerf_format::read(&cameras_path, None).with_context(|| format!("reading {}", cameras_path.display()))?;
     commands.push(format!(
         "scene2nerf sweep --fit {} --count {} --pattern ring --elevation {} --fov {} --width {} --height {} --margin {} --to instant-ngp -o {}",
         input.scene_path.display(), preset.views, preset.elevation_deg, preset.fov_deg, preset.width, preset.height, preset.margin, cameras_path.display()
@@ -192,7 +194,12 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let render_summary = outcome.record.summary.clone();
     commands.push(format!(
         "scene2nerf render {} --poses {} -o {} --spp {} --max-depth {} --bin-width {bin_width_opl} --seed {}",
-        input.scene_path.display(), cameras_path.display(), render_dir.display(), preset.spp, preset.max_bounces + 1, options.seed
+        input.scene_path.display(),
+        cameras_path.display(),
+        render_dir.display(),
+        preset.spp,
+        preset.max_bounces + 1,
+        options.seed
     ));
 
     // 3. Separation.
@@ -205,7 +212,12 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     })?;
     timings.push(timing(&outcome));
     let separation = separation_row(&options.method, &outcome.record.summary);
-    commands.push(format!("scene2nerf separate {} -o {} --method {}", render_dir.display(), separate_dir.display(), options.method.name()));
+    commands.push(format!(
+        "scene2nerf separate {} -o {} --method {}",
+        render_dir.display(),
+        separate_dir.display(),
+        options.method.name()
+    ));
 
     // 4. Datasets: even views train, odd views test (the paper's split).
     let datasets_dir = out.join("datasets");
@@ -245,20 +257,26 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         let trained = outcome.record.summary.clone();
         commands.push(format!(
             "scene2nerf train {} -o {} --steps {} --seed {}",
-            dataset_dir.join("transforms_train.json").display(), model_path.display(), preset.train_steps, options.seed
+            dataset_dir.join("transforms_train.json").display(),
+            model_path.display(),
+            preset.train_steps,
+            options.seed
         ));
         logs.push((component, nerf::trainer::log_path(&model_path)));
 
         let eval_dir = out.join("eval").join(component);
         let key = json!({"model": outcome.record.fingerprint});
         let outcome = stages.run(&format!("eval-{component}"), key, || {
-            let m = nerf::evaluate::evaluate(&model_path, &dataset_dir.join("transforms_test.json"), &eval_dir, 1, false)?;
+            let m =
+                nerf::evaluate::evaluate(&model_path, &dataset_dir.join("transforms_test.json"), &eval_dir, 1, false)?;
             Ok(json!({"psnr": m.mean_psnr, "ssim": m.mean_ssim, "views": m.views.len()}))
         })?;
         timings.push(timing(&outcome));
         commands.push(format!(
             "scene2nerf eval {} {} -o {}",
-            model_path.display(), dataset_dir.join("transforms_test.json").display(), eval_dir.display()
+            model_path.display(),
+            dataset_dir.join("transforms_test.json").display(),
+            eval_dir.display()
         ));
         let e = &outcome.record.summary;
         components.push(ComponentRow {
@@ -286,7 +304,12 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         Ok(json!({"vertices": mesh.vertices.len(), "triangles": mesh.triangles.len(), "threshold": threshold, "threshold_rule": rule}))
     })?;
     timings.push(timing(&outcome));
-    commands.push(format!("scene2nerf mesh {} -o {} --resolution {}", direct_model.display(), mesh_path.display(), preset.mesh_resolution));
+    commands.push(format!(
+        "scene2nerf mesh {} -o {} --resolution {}",
+        direct_model.display(),
+        mesh_path.display(),
+        preset.mesh_resolution
+    ));
 
     // 8. The report.
     let report_started = Instant::now();
@@ -323,10 +346,21 @@ pub fn run(options: &RunOptions) -> Result<Report> {
             let name = nerf_format::frame_name(&cameras[i].name);
             let truth = io::read_exr(&dataset.join("test").join(format!("{name}.exr")))?;
             let nerf_image = io::read_exr(&out.join("eval").join(component).join(format!("{name}.exr")))?;
-            figures.push(figures::comparison_figure(component, &name, &truth, &nerf_image, white, format!("figures/{component}_{name}.png")));
+            figures.push(figures::comparison_figure(
+                component,
+                &name,
+                &truth,
+                &nerf_image,
+                white,
+                format!("figures/{component}_{name}.png"),
+            ));
         }
     }
-    timings.push(StageTiming { name: "report".into(), seconds: report_started.elapsed().as_secs_f64(), skipped: false });
+    timings.push(StageTiming {
+        name: "report".into(),
+        seconds: report_started.elapsed().as_secs_f64(),
+        skipped: false,
+    });
 
     let report = Report {
         scene: input.label.clone(),
@@ -405,7 +439,11 @@ fn object_bounds(input: &Input, scene: &scene::Scene) -> Result<(glam::Vec3, gla
     for name in &input.object {
         let mesh = scene.mesh(name).with_context(|| {
             let names: Vec<&str> = scene.meshes.iter().map(|m| m.name.as_str()).collect();
-            format!("{}: no shape named {name:?} to fit the cameras to (shapes: {})", input.scene_path.display(), names.join(", "))
+            format!(
+                "{}: no shape named {name:?} to fit the cameras to (shapes: {})",
+                input.scene_path.display(),
+                names.join(", ")
+            )
         })?;
         let (a, b) = mesh.bounds();
         lo = lo.min(a);
@@ -446,12 +484,22 @@ fn reconstruction_box(scene: &scene::Scene, (lo, hi): (glam::Vec3, glam::Vec3), 
 fn white_level(images: &[Image]) -> f32 {
     let values: Vec<f32> = images.iter().flat_map(|i| i.data.iter().copied()).filter(|v| *v > 0.0).collect();
     let q = io::quantile(&values, 0.995);
-    if q > 0.0 && q.is_finite() { q } else { 1.0 }
+    if q > 0.0 && q.is_finite() {
+        q
+    } else {
+        1.0
+    }
 }
 
 /// Writes one component's dataset (`aabb`: the region to reconstruct, when known): EXR images and instant-ngp transforms (which keep
 /// per-frame intrinsics) with a top-level `white_level`. Returns the white level.
-pub fn write_dataset(cameras: &[Camera], separate_dir: &Path, component: &str, aabb: Option<[[f64; 3]; 2]>, dir: &Path) -> Result<f32> {
+pub fn write_dataset(
+    cameras: &[Camera],
+    separate_dir: &Path,
+    component: &str,
+    aabb: Option<[[f64; 3]; 2]>,
+    dir: &Path,
+) -> Result<f32> {
     let count = cameras.len();
     let mut images = Vec::with_capacity(count);
     for i in 0..count {

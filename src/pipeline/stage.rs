@@ -62,12 +62,7 @@ impl Stages {
 
     /// Runs `work` unless `name` already finished with `key`; records it when it succeeds.
     /// `work` returns a summary for the report. A failed stage leaves no record.
-    pub fn run(
-        &self,
-        name: &str,
-        key: Value,
-        work: impl FnOnce() -> Result<Value>,
-    ) -> Result<StageOutcome> {
+    pub fn run(&self, name: &str, key: Value, work: impl FnOnce() -> Result<Value>) -> Result<StageOutcome> {
         if let Some(record) = self.finished(name, &key) {
             return Ok(StageOutcome { record, skipped: true });
         }
@@ -136,9 +131,19 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let stages = Stages::new(dir.path());
         let mut runs = 0;
-        let first = stages.run("render", json!({"spp": 4}), || { runs += 1; Ok(json!({"n": 1})) }).unwrap();
+        let first = stages
+            .run("render", json!({"spp": 4}), || {
+                runs += 1;
+                Ok(json!({"n": 1}))
+            })
+            .unwrap();
         assert!(!first.skipped);
-        let again = stages.run("render", json!({"spp": 4}), || { runs += 1; Ok(json!({})) }).unwrap();
+        let again = stages
+            .run("render", json!({"spp": 4}), || {
+                runs += 1;
+                Ok(json!({}))
+            })
+            .unwrap();
         assert!(again.skipped);
         assert_eq!(again.record.summary, json!({"n": 1}));
         assert_eq!(runs, 1);

@@ -258,7 +258,11 @@ impl Accel {
                 let n = if n == Vec3::ZERO { sh.ng } else { n };
                 // Keep the shading normal on the geometric normal's side: the winding decides
                 // which side is the front, as Mitsuba's one-sided BSDFs see it.
-                if n.dot(sh.ng) < 0.0 { -n } else { n }
+                if n.dot(sh.ng) < 0.0 {
+                    -n
+                } else {
+                    n
+                }
             }
             None => sh.ng,
         };
@@ -410,7 +414,11 @@ impl Ray4 {
         // The sign of 1/d is the sign of d, −0 included (1/−0 = −∞), so a ray with d = −0
         // meets the upper bound "first" and the slab arithmetic stays consistent. (Written out
         // rather than with `array::map`, which the optimiser does not always see through.)
-        let near = [inv.x.is_sign_negative() as usize, 2 + inv.y.is_sign_negative() as usize, 4 + inv.z.is_sign_negative() as usize];
+        let near = [
+            inv.x.is_sign_negative() as usize,
+            2 + inv.y.is_sign_negative() as usize,
+            4 + inv.z.is_sign_negative() as usize,
+        ];
         Ray4 {
             o: [F4::splat(o.x), F4::splat(o.y), F4::splat(o.z)],
             d: [F4::splat(d.x), F4::splat(d.y), F4::splat(d.z)],
@@ -433,7 +441,14 @@ struct Found {
 
 impl Node4 {
     const EMPTY: Node4 = Node4 {
-        bounds: [[f32::INFINITY; WIDTH], [f32::NEG_INFINITY; WIDTH], [f32::INFINITY; WIDTH], [f32::NEG_INFINITY; WIDTH], [f32::INFINITY; WIDTH], [f32::NEG_INFINITY; WIDTH]],
+        bounds: [
+            [f32::INFINITY; WIDTH],
+            [f32::NEG_INFINITY; WIDTH],
+            [f32::INFINITY; WIDTH],
+            [f32::NEG_INFINITY; WIDTH],
+            [f32::INFINITY; WIDTH],
+            [f32::NEG_INFINITY; WIDTH],
+        ],
         child: [u32::MAX; WIDTH],
     };
 
@@ -545,7 +560,14 @@ impl Bvh4 {
 
     /// [`Bvh4::traverse`] with a stack of at least `stack_need` entries.
     #[inline(always)]
-    fn traverse_with<const ANY: bool>(&self, stack: &mut [MaybeUninit<Entry>], o: Vec3A, d: Vec3A, tmin: f32, mut tmax: f32) -> Option<Found> {
+    fn traverse_with<const ANY: bool>(
+        &self,
+        stack: &mut [MaybeUninit<Entry>],
+        o: Vec3A,
+        d: Vec3A,
+        tmin: f32,
+        mut tmax: f32,
+    ) -> Option<Found> {
         debug_assert!(stack.len() >= self.stack_need);
         let r = Ray4::new(o, d);
         let tmin4 = F4::splat(tmin);
@@ -662,12 +684,17 @@ impl Builder<'_> {
             let c = bvh2.nodes[children[i]].first_index as usize;
             children.splice(i..=i, [c, c + 1]);
         }
-        let boxes: Vec<(Vec3, Vec3)> = children.iter().map(|&c| (bvh2.nodes[c].aabb.min.into(), bvh2.nodes[c].aabb.max.into())).collect();
+        let boxes: Vec<(Vec3, Vec3)> =
+            children.iter().map(|&c| (bvh2.nodes[c].aabb.min.into(), bvh2.nodes[c].aabb.max.into())).collect();
         self.inner(|b, i| b.node(children[i]), &boxes)
     }
 
     /// A node of `boxes.len()` ≤ 4 children with these boxes, whose references `child` builds.
-    fn inner(&mut self, mut child: impl FnMut(&mut Self, usize) -> (u32, usize), boxes: &[(Vec3, Vec3)]) -> (u32, usize) {
+    fn inner(
+        &mut self,
+        mut child: impl FnMut(&mut Self, usize) -> (u32, usize),
+        boxes: &[(Vec3, Vec3)],
+    ) -> (u32, usize) {
         debug_assert!((1..=WIDTH).contains(&boxes.len()));
         let slot = self.nodes.len();
         self.nodes.push(Node4::EMPTY);
@@ -697,7 +724,8 @@ impl Builder<'_> {
         }
         let first = self.blocks.len();
         for chunk in prims.chunks(WIDTH) {
-            let mut block = Tri4 { v0: [[0.0; WIDTH]; 3], e1: [[0.0; WIDTH]; 3], e2: [[0.0; WIDTH]; 3], id: [0; WIDTH] };
+            let mut block =
+                Tri4 { v0: [[0.0; WIDTH]; 3], e1: [[0.0; WIDTH]; 3], e2: [[0.0; WIDTH]; 3], id: [0; WIDTH] };
             for (lane, &p) in chunk.iter().enumerate() {
                 let t = &self.tris[p as usize];
                 for a in 0..3 {
@@ -982,13 +1010,7 @@ mod tests {
     fn degenerate_triangles_are_skipped_and_counted_and_an_empty_scene_misses() {
         let mesh = Mesh {
             name: "bad".into(),
-            positions: vec![
-                Vec3::ZERO,
-                Vec3::X,
-                Vec3::Y,
-                Vec3::new(2.0, 0.0, 0.0),
-                Vec3::new(f32::NAN, 0.0, 0.0),
-            ],
+            positions: vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(2.0, 0.0, 0.0), Vec3::new(f32::NAN, 0.0, 0.0)],
             // A good one, a zero-area one (collinear), a repeated-vertex one, a NaN one.
             triangles: vec![[0, 1, 2], [0, 1, 3], [0, 0, 2], [4, 1, 2]],
             material: 0,
@@ -1005,7 +1027,8 @@ mod tests {
 
     #[test]
     fn out_of_range_indices_are_errors_naming_the_mesh() {
-        let mesh = Mesh { name: "wall".into(), positions: vec![Vec3::ZERO; 3], triangles: vec![[0, 1, 7]], ..Mesh::default() };
+        let mesh =
+            Mesh { name: "wall".into(), positions: vec![Vec3::ZERO; 3], triangles: vec![[0, 1, 7]], ..Mesh::default() };
         let err = Accel::build(&scene_of(vec![mesh])).err().unwrap().to_string();
         assert!(err.contains("\"wall\"") && err.contains("triangle 0") && err.contains('7'), "{err}");
     }
@@ -1082,7 +1105,9 @@ mod tests {
             })
             .collect();
         let answers = |accel: &Accel| -> Vec<(Option<f32>, bool)> {
-            rays.iter().map(|&(o, d)| (accel.intersect(o, d, 0.0, f32::INFINITY).map(|h| h.t), accel.unoccluded(o, d, 1.5))).collect()
+            rays.iter()
+                .map(|&(o, d)| (accel.intersect(o, d, 0.0, f32::INFINITY).map(|h| h.t), accel.unoccluded(o, d, 1.5)))
+                .collect()
         };
         let on_stack = answers(&accel);
         for (&(o, d), &(t, _)) in rays.iter().zip(&on_stack) {
@@ -1097,9 +1122,11 @@ mod tests {
     #[test]
     fn oversized_leaves_split_into_a_node_of_leaves() {
         let accel = Accel::build(&scene_of(vec![soup(300, 6)])).unwrap();
-        let bvh_tris: Vec<Triangle> = accel.triangles().map(|[a, b, c]| Triangle { v0: a.into(), v1: b.into(), v2: c.into() }).collect();
+        let bvh_tris: Vec<Triangle> =
+            accel.triangles().map(|[a, b, c]| Triangle { v0: a.into(), v1: b.into(), v2: c.into() }).collect();
         let bvh2 = build_bvh2_from_tris(&bvh_tris, BvhBuildParams::fastest_build(), &mut Duration::default());
-        let mut builder = Builder { bvh2: &bvh2, tris: &accel.tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
+        let mut builder =
+            Builder { bvh2: &bvh2, tris: &accel.tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
         let all: Vec<u32> = (0..300).collect();
         let (root, stack_need) = builder.leaf(&all);
         assert_eq!(root & LEAF, 0, "300 triangles need more than one leaf reference");
@@ -1109,7 +1136,10 @@ mod tests {
         for _ in 0..500 {
             let o = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * 2.5;
             let d = ((Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) - o).normalize();
-            assert_eq!(bvh.traverse::<false>(o.into(), d.into(), 0.0, f32::INFINITY).map(|f| f.t), intersect_reference(&accel, o, d));
+            assert_eq!(
+                bvh.traverse::<false>(o.into(), d.into(), 0.0, f32::INFINITY).map(|f| f.t),
+                intersect_reference(&accel, o, d)
+            );
         }
     }
 
@@ -1126,7 +1156,12 @@ mod tests {
                 let base = positions.len() as u32;
                 let (x, y) = (i as f32, j as f32);
                 let z = ((i + j) % 3) as f32;
-                positions.extend([Vec3::new(x, y, z), Vec3::new(x + 1.0, y, z), Vec3::new(x + 1.0, y + 1.0, z), Vec3::new(x, y + 1.0, z)]);
+                positions.extend([
+                    Vec3::new(x, y, z),
+                    Vec3::new(x + 1.0, y, z),
+                    Vec3::new(x + 1.0, y + 1.0, z),
+                    Vec3::new(x, y + 1.0, z),
+                ]);
                 triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
             }
         }
@@ -1135,7 +1170,12 @@ mod tests {
         for i in 0..3 {
             let base = positions.len() as u32;
             let x = 2.0 * i as f32 + 0.5;
-            positions.extend([Vec3::new(x, 0.0, 0.0), Vec3::new(x, 6.0, 0.0), Vec3::new(x, 6.0, 3.0), Vec3::new(x, 0.0, 3.0)]);
+            positions.extend([
+                Vec3::new(x, 0.0, 0.0),
+                Vec3::new(x, 6.0, 0.0),
+                Vec3::new(x, 6.0, 3.0),
+                Vec3::new(x, 0.0, 3.0),
+            ]);
             triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
         }
         let mesh = Mesh { name: "steps".into(), positions, triangles, ..Mesh::default() };

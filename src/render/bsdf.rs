@@ -118,9 +118,11 @@ impl MonoMaterial {
                 alpha: clamp(*alpha),
                 twosided: *twosided,
             },
-            Material::Conductor { reflectance, alpha, twosided } => {
-                MonoMaterial::Conductor { f0: clamp(luminance(*reflectance)), alpha: clamp(*alpha), twosided: *twosided }
-            }
+            Material::Conductor { reflectance, alpha, twosided } => MonoMaterial::Conductor {
+                f0: clamp(luminance(*reflectance)),
+                alpha: clamp(*alpha),
+                twosided: *twosided,
+            },
         }
     }
 
@@ -299,7 +301,11 @@ impl Bsdf {
                         BsdfSample { wo: cosine_hemisphere(n, u), weight: diffuse_weight / (1.0 - p_spec) }
                     }
                 } else {
-                    let wo = if u_lobe < p_spec { reflect(wi, ggx_half_vector(n, alpha, u)) } else { cosine_hemisphere(n, u) };
+                    let wo = if u_lobe < p_spec {
+                        reflect(wi, ggx_half_vector(n, alpha, u))
+                    } else {
+                        cosine_hemisphere(n, u)
+                    };
                     let co = n.dot(wo);
                     if co <= 0.0 {
                         return None;

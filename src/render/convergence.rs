@@ -75,7 +75,16 @@ pub fn error_vs_time(
             let path = scratch.join(format!(".error_reference_view_{}.npy", camera.view_index));
             let cube = CubeWriter::create(&path, camera.width, camera.height, bins)?;
             let seed = mix64(options.seed ^ 0x5eed_4e4e_0000_0004);
-            render_tiles(integrator, camera, options.spp.saturating_mul(4), seed, options.tile_size, Some(&cube), None, |_| Ok(()))?;
+            render_tiles(
+                integrator,
+                camera,
+                options.spp.saturating_mul(4),
+                seed,
+                options.tile_size,
+                Some(&cube),
+                None,
+                |_| Ok(()),
+            )?;
             cube.finish()?;
             temporary = Some(path.clone());
             path
@@ -88,13 +97,23 @@ pub fn error_vs_time(
     let rows = result?;
     let mut text = String::from("spp,seconds,rmse,relative_l1,relative_rmse,steady_relative_l1\n");
     for r in &rows {
-        writeln!(text, "{},{:.6},{:.6e},{:.6e},{:.6e},{:.6e}", r.spp, r.seconds, r.rmse, r.relative_l1, r.relative_rmse, r.steady_relative_l1)?;
+        writeln!(
+            text,
+            "{},{:.6},{:.6e},{:.6e},{:.6e},{:.6e}",
+            r.spp, r.seconds, r.rmse, r.relative_l1, r.relative_rmse, r.steady_relative_l1
+        )?;
     }
     io::write_bytes_atomic(csv, text.as_bytes())?;
     Ok(rows)
 }
 
-fn study(integrator: &Integrator, camera: &ViewCamera, options: &RenderOptions, cube: &Path, bins: usize) -> Result<Vec<ErrorRow>> {
+fn study(
+    integrator: &Integrator,
+    camera: &ViewCamera,
+    options: &RenderOptions,
+    cube: &Path,
+    bins: usize,
+) -> Result<Vec<ErrorRow>> {
     let reader = CubeReader::open(cube)?;
     ensure!(
         (reader.height, reader.width, reader.bins) == (camera.height as usize, camera.width as usize, bins),

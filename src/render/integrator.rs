@@ -235,7 +235,12 @@ struct PixelAccumulator {
 }
 
 impl<'a> Integrator<'a> {
-    pub fn new(accel: &'a Accel, materials: Vec<MonoMaterial>, settings: TransportSettings, window: TimeWindow) -> Self {
+    pub fn new(
+        accel: &'a Accel,
+        materials: Vec<MonoMaterial>,
+        settings: TransportSettings,
+        window: TimeWindow,
+    ) -> Self {
         Integrator { accel, materials, settings, window }
     }
 

@@ -221,9 +221,13 @@ impl Prepared {
             Some(i) => i,
             None => scene.emitters.iter().map(|Emitter::Point { intensity, .. }| *intensity).next().unwrap_or(1.0),
         };
-        ensure!(intensity.is_finite() && intensity >= 0.0, "the source intensity must be finite and ≥ 0 (got {intensity})");
+        ensure!(
+            intensity.is_finite() && intensity >= 0.0,
+            "the source intensity must be finite and ≥ 0 (got {intensity})"
+        );
         let materials: Vec<_> = scene.materials.iter().map(bsdf::MonoMaterial::from_material).collect();
-        let settings = TransportSettings { max_bounces: depth.bounces(), rr_depth, illumination: options.illumination, intensity };
+        let settings =
+            TransportSettings { max_bounces: depth.bounces(), rr_depth, illumination: options.illumination, intensity };
 
         let film = scene.sensors.first().map(|s| WindowSpec {
             temporal_bins: s.film.temporal_bins,
@@ -231,7 +235,15 @@ impl Prepared {
             bin_width_opl: s.film.bin_width_opl,
         });
         let film = film.unwrap_or_default();
-        let source = |flag: bool, film: bool| if flag { "flag" } else if film { "film" } else { "derived" };
+        let source = |flag: bool, film: bool| {
+            if flag {
+                "flag"
+            } else if film {
+                "film"
+            } else {
+                "derived"
+            }
+        };
         let window_source = [
             source(options.window.temporal_bins.is_some(), film.temporal_bins.is_some()),
             source(options.window.start_opl.is_some(), film.start_opl.is_some()),
@@ -282,7 +294,8 @@ pub fn validate_camera(camera: &Camera, index: usize) -> Result<()> {
         "camera {index} ({name:?}): the pose's rotation is singular"
     );
     ensure!(
-        !(camera.near_clip.is_nan() || camera.far_clip.is_nan()) && (camera.far_clip <= 0.0 || camera.far_clip > camera.near_clip),
+        !(camera.near_clip.is_nan() || camera.far_clip.is_nan())
+            && (camera.far_clip <= 0.0 || camera.far_clip > camera.near_clip),
         "camera {index} ({name:?}): far clip {} must exceed near clip {}",
         camera.far_clip,
         camera.near_clip
@@ -362,7 +375,8 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
 
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating folder {}", out_dir.display()))?;
     let integrator = prepared.integrator();
-    let settings: Vec<Value> = cameras.iter().enumerate().map(|(i, c)| view_settings(&prepared, options, c, i)).collect();
+    let settings: Vec<Value> =
+        cameras.iter().enumerate().map(|(i, c)| view_settings(&prepared, options, c, i)).collect();
     write_render_json(scene, cameras, options, &prepared, &settings, out_dir, 0.0)?;
 
     let pending: Vec<usize> = slice
@@ -426,8 +440,16 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
     if let Some(reference) = options.convergence.as_ref().filter(|_| !study_done) {
         let i = slice.start;
         let camera = ViewCamera::new(&cameras[i], i as u64);
-        let rows = convergence::error_vs_time(&integrator, &camera, &view_dir_name(i, cameras.len()), options, reference, out_dir, &csv)
-            .with_context(|| format!("measuring error against time on view {i}"))?;
+        let rows = convergence::error_vs_time(
+            &integrator,
+            &camera,
+            &view_dir_name(i, cameras.len()),
+            options,
+            reference,
+            out_dir,
+            &csv,
+        )
+        .with_context(|| format!("measuring error against time on view {i}"))?;
         if let Some(last) = rows.last() {
             log(format!(
                 "error_vs_time.csv: {} rows; at {} spp RMSE {:.3e}, relative L1 {:.4} ({:.2} s)",
@@ -458,7 +480,10 @@ fn progress_bar(enabled: bool, total: u64) -> ProgressBar {
 /// The coaxial source sits at each camera centre; say so when the scene put its light elsewhere.
 fn warn_about_emitters(scene: &Scene, cameras: &[Camera], log: &impl Fn(String)) {
     if scene.emitters.len() > 1 {
-        log(format!("warning: the scene has {} point emitters; the first one's intensity is used", scene.emitters.len()));
+        log(format!(
+            "warning: the scene has {} point emitters; the first one's intensity is used",
+            scene.emitters.len()
+        ));
     }
     if let (Some(Emitter::Point { position, .. }), Some(sensor)) = (scene.emitters.first(), scene.sensors.first()) {
         let origin = sensor.camera.origin();

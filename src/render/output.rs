@@ -81,7 +81,13 @@ impl CubeWriter {
         file.write_all(&header).with_context(|| format!("writing {}", path.display()))?;
         let body = width as u64 * height as u64 * bins as u64 * 4;
         file.set_len(header.len() as u64 + body).with_context(|| format!("preallocating {}", path.display()))?;
-        Ok(CubeWriter { file: Mutex::new(file), header_len: header.len() as u64, width, bins, path: path.to_path_buf() })
+        Ok(CubeWriter {
+            file: Mutex::new(file),
+            header_len: header.len() as u64,
+            width,
+            bins,
+            path: path.to_path_buf(),
+        })
     }
 
     /// Writes a tile's histograms (pixel-major within the tile) at their place in the cube.
@@ -143,7 +149,9 @@ impl CubeReader {
         );
         let open = text.find("'shape'").and_then(|at| text[at..].find('(').map(|p| at + p));
         let close = open.and_then(|at| text[at..].find(')').map(|p| at + p));
-        let (Some(open), Some(close)) = (open, close) else { bail!("{}: malformed .npy shape in {text}", path.display()) };
+        let (Some(open), Some(close)) = (open, close) else {
+            bail!("{}: malformed .npy shape in {text}", path.display())
+        };
         let shape: Vec<usize> = text[open + 1..close]
             .split(',')
             .map(str::trim)
@@ -288,8 +296,15 @@ pub fn settings_fingerprint(settings: &serde_json::Value) -> String {
 }
 
 /// The files a complete view folder has besides `view.json`.
-pub const VIEW_FILES: [&str; 7] =
-    ["transient.npy", "steady.exr", "direct_gt.exr", "indirect_gt.exr", "steady.png", "direct_gt.png", "indirect_gt.png"];
+pub const VIEW_FILES: [&str; 7] = [
+    "transient.npy",
+    "steady.exr",
+    "direct_gt.exr",
+    "indirect_gt.exr",
+    "steady.png",
+    "direct_gt.png",
+    "indirect_gt.png",
+];
 
 /// The report of a complete view in `dir` rendered with exactly `settings`, else None (no
 /// `view.json`, other settings, or a missing file).

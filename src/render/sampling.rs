@@ -223,10 +223,8 @@ mod tests {
             assert!((t.cross(b) - n).length() < 1e-5);
             // E[cos θ] under the cosine pdf is ∫cos²θ/π dω = 2/3.
             let mut rng = Pcg32::new(11, 0);
-            let mean: f64 = (0..20_000)
-                .map(|_| cosine_hemisphere(n, rng.next_2d()).dot(n) as f64)
-                .sum::<f64>()
-                / 20_000.0;
+            let mean: f64 =
+                (0..20_000).map(|_| cosine_hemisphere(n, rng.next_2d()).dot(n) as f64).sum::<f64>() / 20_000.0;
             // σ of cos θ is √(1/2 − 4/9) ≈ 0.236; 5σ/√n ≈ 0.0083.
             assert!((mean - 2.0 / 3.0).abs() < 0.0085, "{mean}");
         }

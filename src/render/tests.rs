@@ -68,12 +68,8 @@ fn look_at(origin: DVec3, target: DVec3, up: DVec3, width: u32, height: u32, fov
     let forward = (target - origin).normalize();
     let right = forward.cross(up).normalize();
     let true_up = right.cross(forward);
-    let world_from_camera = DMat4::from_cols(
-        right.extend(0.0),
-        true_up.extend(0.0),
-        (-forward).extend(0.0),
-        origin.extend(1.0),
-    );
+    let world_from_camera =
+        DMat4::from_cols(right.extend(0.0), true_up.extend(0.0), (-forward).extend(0.0), origin.extend(1.0));
     Camera {
         name: "test".into(),
         world_from_camera,
@@ -84,7 +80,13 @@ fn look_at(origin: DVec3, target: DVec3, up: DVec3, width: u32, height: u32, fov
 }
 
 fn quad(name: &str, corners: [Vec3; 4], material: usize) -> Mesh {
-    Mesh { name: name.into(), positions: corners.to_vec(), triangles: vec![[0, 1, 2], [0, 2, 3]], material, ..Mesh::default() }
+    Mesh {
+        name: name.into(),
+        positions: corners.to_vec(),
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+        material,
+        ..Mesh::default()
+    }
 }
 
 fn diffuse(albedo: f32, twosided: bool) -> Material {
@@ -105,7 +107,11 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
         saa += (x - ma) * (x - ma);
         sbb += (y - mb) * (y - mb);
     }
-    if saa > 0.0 && sbb > 0.0 { sab / (saa * sbb).sqrt() } else { 0.0 }
+    if saa > 0.0 && sbb > 0.0 {
+        sab / (saa * sbb).sqrt()
+    } else {
+        0.0
+    }
 }
 
 fn relative_l1(a: &[f64], b: &[f64]) -> f64 {
@@ -175,7 +181,8 @@ fn mitsuba_all_depths_agree(name: &str) {
     {
         let (ours, prepared) = render_fixture(name, -1, 4096);
         let meta: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(fixture(&format!("mitsuba/{name}/meta.json"))).unwrap()).unwrap();
+            serde_json::from_str(&std::fs::read_to_string(fixture(&format!("mitsuba/{name}/meta.json"))).unwrap())
+                .unwrap();
         // The film's window is honoured exactly.
         assert_eq!(prepared.window.temporal_bins as u64, meta["film"]["temporal_bins"].as_u64().unwrap());
         let reference = read_npy(&fixture(&format!("mitsuba/{name}/transient_all.npy"))).unwrap();
@@ -214,7 +221,11 @@ fn mitsuba_direct_only_agrees_in_image_and_mean_arrival_time() {
             }
         }
         let fraction = within as f64 / lit as f64;
-        eprintln!("{name} direct: image L1 {:.4}, mean arrival within one bin on {:.2} % of {lit} pixels", a.steady_l1, 100.0 * fraction);
+        eprintln!(
+            "{name} direct: image L1 {:.4}, mean arrival within one bin on {:.2} % of {lit} pixels",
+            a.steady_l1,
+            100.0 * fraction
+        );
         assert!(fraction >= 0.98, "{name}: mean arrival within one bin on only {:.2} %", 100.0 * fraction);
         assert!(ours.indirect.data.iter().all(|&v| v == 0.0), "{name}: direct-only has no indirect light");
     }
@@ -224,11 +235,8 @@ fn mitsuba_direct_only_agrees_in_image_and_mean_arrival_time() {
 /// camera at height `d`, everything scaled by `scale`.
 fn plane_scene(d: f64, albedo: f32, scale: f32) -> (Scene, Camera) {
     let s = 1.5 * scale;
-    let mesh = quad(
-        "plane",
-        [Vec3::new(-s, -s, 0.0), Vec3::new(s, -s, 0.0), Vec3::new(s, s, 0.0), Vec3::new(-s, s, 0.0)],
-        0,
-    );
+    let mesh =
+        quad("plane", [Vec3::new(-s, -s, 0.0), Vec3::new(s, -s, 0.0), Vec3::new(s, s, 0.0), Vec3::new(-s, s, 0.0)], 0);
     let scene = Scene { meshes: vec![mesh], materials: vec![diffuse(albedo, false)], ..Scene::default() };
     let k = scale as f64;
     let camera = look_at(DVec3::new(0.0, 0.0, d * k), DVec3::ZERO, DVec3::Y, 16, 16, 40.0);
@@ -332,7 +340,8 @@ fn images_do_not_depend_on_threads_or_tiles() {
     let (scene, camera) = plane_scene(2.0, 0.8, 1.0);
     let corner = crate::scene::load(&fixture("mitsuba/corner/corner.xml"), &[]).unwrap();
     for (scene, camera) in [(scene, camera), (corner.clone(), corner.sensors[0].camera.clone())] {
-        let prepared = Prepared::new(&scene, std::slice::from_ref(&camera), &options(16, None, WindowSpec::default())).unwrap();
+        let prepared =
+            Prepared::new(&scene, std::slice::from_ref(&camera), &options(16, None, WindowSpec::default())).unwrap();
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
         let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
         let a = one.install(|| render_cube(&prepared, &camera, 16, 9, 16));
@@ -348,14 +357,24 @@ fn images_do_not_depend_on_threads_or_tiles() {
 /// wall points y, and no two-bounce light arrives earlier.
 #[test]
 fn perpendicular_planes_second_bounce_arrival_matches_geometry() {
-    let floor = quad("floor", [Vec3::new(-1.0, 0.0, 2.0), Vec3::new(1.0, 0.0, 2.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(-1.0, 0.0, 0.0)], 0);
-    let wall = quad("wall", [Vec3::new(-1.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 2.0, 0.0), Vec3::new(-1.0, 2.0, 0.0)], 0);
+    let floor = quad(
+        "floor",
+        [Vec3::new(-1.0, 0.0, 2.0), Vec3::new(1.0, 0.0, 2.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(-1.0, 0.0, 0.0)],
+        0,
+    );
+    let wall = quad(
+        "wall",
+        [Vec3::new(-1.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 2.0, 0.0), Vec3::new(-1.0, 2.0, 0.0)],
+        0,
+    );
     let scene = Scene { meshes: vec![floor, wall], materials: vec![diffuse(0.8, false)], ..Scene::default() };
     let c = DVec3::new(0.0, 1.5, 3.0);
     let camera = look_at(c, DVec3::new(0.0, 0.3, 0.8), DVec3::Y, 8, 8, 50.0);
     let window = WindowSpec { temporal_bins: Some(500), start_opl: Some(2.0), bin_width_opl: Some(0.02) };
     let render = |bounces| {
-        let prepared = Prepared::new(&scene, std::slice::from_ref(&camera), &options(512, Some(Depth::Bounces(bounces)), window)).unwrap();
+        let prepared =
+            Prepared::new(&scene, std::slice::from_ref(&camera), &options(512, Some(Depth::Bounces(bounces)), window))
+                .unwrap();
         (render_cube(&prepared, &camera, 512, 4, 8), prepared)
     };
     let (one, prepared) = render(1);
@@ -459,11 +478,13 @@ fn scaled_scenes_render_the_same_relative_to_scale() {
         let sa: f64 = base.steady.data.iter().map(|&v| v as f64).sum();
         let sb: f64 = scaled.steady.data.iter().map(|&v| v as f64).sum::<f64>() * k * k;
         assert!((sa / sb - 1.0).abs() < 1e-3, "scale {scale}: steady {sb} vs {sa}");
-        let peak = |c: &Cube| (0..c.bins).max_by(|&x, &y| {
-            let sx: f32 = (0..c.width * c.height).map(|p| c.data[p * c.bins + x]).sum();
-            let sy: f32 = (0..c.width * c.height).map(|p| c.data[p * c.bins + y]).sum();
-            sx.total_cmp(&sy)
-        });
+        let peak = |c: &Cube| {
+            (0..c.bins).max_by(|&x, &y| {
+                let sx: f32 = (0..c.width * c.height).map(|p| c.data[p * c.bins + x]).sum();
+                let sy: f32 = (0..c.width * c.height).map(|p| c.data[p * c.bins + y]).sum();
+                sx.total_cmp(&sy)
+            })
+        };
         assert_eq!(peak(&base), peak(&scaled), "scale {scale}: the total transient peaks in the same bin");
     }
 }
@@ -497,7 +518,12 @@ fn stiff_windows_one_bin_4096_bins_and_bins_far_below_the_depth_spread() {
 #[test]
 fn derived_window_holds_every_direct_path_and_starts_at_the_nearest_point() {
     let (scene, camera) = plane_scene(2.0, 0.8, 1.0);
-    let prepared = Prepared::new(&scene, std::slice::from_ref(&camera), &options(64, Some(Depth::Bounces(1)), WindowSpec::default())).unwrap();
+    let prepared = Prepared::new(
+        &scene,
+        std::slice::from_ref(&camera),
+        &options(64, Some(Depth::Bounces(1)), WindowSpec::default()),
+    )
+    .unwrap();
     let w = prepared.window;
     // Nearest point: the plane's centre at 2 → OPL 4; farthest vertex √(2² + 1.5²·2) → 2·2.5495.
     assert!((w.start_opl - 4.0).abs() < 1e-4, "{w:?}");
@@ -511,7 +537,8 @@ fn empty_scene_camera_inside_an_object_and_grazing_views_stay_finite() {
     // Empty: all zeros, a valid window, no NaN.
     let empty = Scene::default();
     let camera = look_at(DVec3::new(0.0, 0.0, 2.0), DVec3::ZERO, DVec3::Y, 8, 8, 40.0);
-    let prepared = Prepared::new(&empty, std::slice::from_ref(&camera), &options(4, None, WindowSpec::default())).unwrap();
+    let prepared =
+        Prepared::new(&empty, std::slice::from_ref(&camera), &options(4, None, WindowSpec::default())).unwrap();
     let cube = render_cube(&prepared, &camera, 4, 1, 16);
     assert!(cube.data.iter().all(|&v| v == 0.0) && cube.steady.data.iter().all(|&v| v == 0.0));
 
@@ -528,7 +555,8 @@ fn empty_scene_camera_inside_an_object_and_grazing_views_stay_finite() {
     let inside = look_at(DVec3::new(0.2, 0.1, 0.3), DVec3::new(0.0, 0.0, -1.0), DVec3::Y, 8, 8, 90.0);
     for (twosided, lit) in [(false, false), (true, true)] {
         let scene = Scene { meshes: vec![cube_mesh(0)], materials: vec![diffuse(0.8, twosided)], ..Scene::default() };
-        let prepared = Prepared::new(&scene, std::slice::from_ref(&inside), &options(16, None, WindowSpec::default())).unwrap();
+        let prepared =
+            Prepared::new(&scene, std::slice::from_ref(&inside), &options(16, None, WindowSpec::default())).unwrap();
         let cube = render_cube(&prepared, &inside, 16, 1, 16);
         assert!(cube.data.iter().all(|v| v.is_finite() && *v >= 0.0));
         assert_eq!(cube.steady.data.iter().any(|&v| v > 0.0), lit, "twosided {twosided}");
@@ -538,10 +566,20 @@ fn empty_scene_camera_inside_an_object_and_grazing_views_stay_finite() {
     }
 
     // Grazing: a camera 1 mm above a large floor looking along it.
-    let floor = quad("floor", [Vec3::new(-50.0, 0.0, 50.0), Vec3::new(50.0, 0.0, 50.0), Vec3::new(50.0, 0.0, -50.0), Vec3::new(-50.0, 0.0, -50.0)], 0);
+    let floor = quad(
+        "floor",
+        [
+            Vec3::new(-50.0, 0.0, 50.0),
+            Vec3::new(50.0, 0.0, 50.0),
+            Vec3::new(50.0, 0.0, -50.0),
+            Vec3::new(-50.0, 0.0, -50.0),
+        ],
+        0,
+    );
     let scene = Scene { meshes: vec![floor], materials: vec![diffuse(0.5, false)], ..Scene::default() };
     let grazing = look_at(DVec3::new(0.0, 1e-3, 0.0), DVec3::new(0.0, 1e-3, -10.0), DVec3::Y, 16, 16, 30.0);
-    let prepared = Prepared::new(&scene, std::slice::from_ref(&grazing), &options(16, None, WindowSpec::default())).unwrap();
+    let prepared =
+        Prepared::new(&scene, std::slice::from_ref(&grazing), &options(16, None, WindowSpec::default())).unwrap();
     let cube = render_cube(&prepared, &grazing, 16, 1, 16);
     assert!(cube.data.iter().all(|v| v.is_finite() && *v >= 0.0));
     assert_eq!(cube.stats.non_finite_dropped, 0);

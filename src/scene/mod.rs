@@ -145,7 +145,12 @@ pub fn load(path: &Path, params: &[(String, String)]) -> Result<Scene> {
         }
         "gltf" | "glb" => {
             let loaded = gltf::load(path)?;
-            Scene { meshes: loaded.meshes, materials: loaded.materials, unsupported: loaded.unsupported, ..Scene::default() }
+            Scene {
+                meshes: loaded.meshes,
+                materials: loaded.materials,
+                unsupported: loaded.unsupported,
+                ..Scene::default()
+            }
         }
         "ply" => {
             let mut mesh = ply::load(path)?;
@@ -258,7 +263,11 @@ impl Texture {
                 let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
                 let texel = |col: i64, row: i64| {
                     let p = image.pixel(row.rem_euclid(h) as usize, col.rem_euclid(w) as usize);
-                    if image.channels < 3 { [p[0]; 3] } else { [p[0], p[1], p[2]] }
+                    if image.channels < 3 {
+                        [p[0]; 3]
+                    } else {
+                        [p[0], p[1], p[2]]
+                    }
                 };
                 let (x0, y0) = (x0 as i64, y0 as i64);
                 let corners = [

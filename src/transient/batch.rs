@@ -148,11 +148,8 @@ fn to_radiance(cube: &mut Cube, sensor: Option<&SensorRecord>, coates: bool) {
     let Some(s) = sensor else { return };
     let bins = cube.bins;
     cube.data.par_chunks_mut(bins).for_each(|hist| {
-        let corrected: Vec<f64> = if coates {
-            spad::coates(hist, s.options.cycles)
-        } else {
-            hist.iter().map(|&v| v as f64).collect()
-        };
+        let corrected: Vec<f64> =
+            if coates { spad::coates(hist, s.options.cycles) } else { hist.iter().map(|&v| v as f64).collect() };
         for (v, c) in hist.iter_mut().zip(corrected) {
             *v = ((c - s.dark_counts_per_bin) / s.gain) as f32;
         }
@@ -183,11 +180,8 @@ pub fn separate_render(
     render.check_views()?;
     let (noise, sensor) = input_transform(&render, options.coates)?;
     let exact = read_exact(&render)?;
-    let steady: Vec<f32> = exact
-        .iter()
-        .flatten()
-        .flat_map(|e| e.direct.data.iter().zip(&e.indirect.data).map(|(d, i)| d + i))
-        .collect();
+    let steady: Vec<f32> =
+        exact.iter().flatten().flat_map(|e| e.direct.data.iter().zip(&e.indirect.data).map(|(d, i)| d + i)).collect();
     let white = (!steady.is_empty()).then(|| separation::white_level(&steady));
     let options_json = serde_json::to_value(options)?;
 
@@ -208,7 +202,9 @@ pub fn separate_render(
         let (direct, indirect) = separation::split_cube(&options.method, &cube, &noise);
         let seconds = clock.elapsed().as_secs_f64();
         let (direct_score, indirect_score) = match (exact, white) {
-            (Some(e), Some(w)) => (Some(separation::score(&direct, &e.direct, w)), Some(separation::score(&indirect, &e.indirect, w))),
+            (Some(e), Some(w)) => {
+                (Some(separation::score(&direct, &e.direct, w)), Some(separation::score(&indirect, &e.indirect, w)))
+            }
             _ => (None, None),
         };
         io::write_exr(&view_out.join("direct.exr"), &direct)?;
@@ -227,7 +223,12 @@ pub fn separate_render(
         io::write_json_atomic(&done_path, &Done { options: options_json.clone(), result: result.clone() })?;
         if verbose {
             let db = |s: &Option<Score>| s.and_then(|s| s.psnr).map_or("-".to_string(), |p| format!("{p:.2} dB"));
-            eprintln!("view {}: direct {} indirect {} ({seconds:.3} s)", view.name, db(&direct_score), db(&indirect_score));
+            eprintln!(
+                "view {}: direct {} indirect {} ({seconds:.3} s)",
+                view.name,
+                db(&direct_score),
+                db(&indirect_score)
+            );
         }
         results.push(result);
     }
@@ -285,8 +286,14 @@ pub fn compare(
     let mut rows = Vec::new();
     for method in methods {
         let options = SeparateOptions { method: *method, coates };
-        let report = separate_render(input, &out.join("compare").join(method.name()), &options, complete_only, verbose)?;
-        rows.push(CompareRow { method: report.method, options, mean: report.mean, seconds_total: report.seconds_total });
+        let report =
+            separate_render(input, &out.join("compare").join(method.name()), &options, complete_only, verbose)?;
+        rows.push(CompareRow {
+            method: report.method,
+            options,
+            mean: report.mean,
+            seconds_total: report.seconds_total,
+        });
     }
     io::write_json_atomic(&out.join("compare.json"), &json!({ "input": input, "rows": rows }))?;
     Ok(rows)
@@ -382,7 +389,12 @@ pub fn spad_render(input: &Path, out: &Path, options: &SpadOptions, verbose: boo
             eprintln!("view {}: simulated", view.name);
         }
     }
-    let report = SpadReport { sensor: record, views_simulated: simulated, views_skipped: skipped, seconds: clock.elapsed().as_secs_f64() };
+    let report = SpadReport {
+        sensor: record,
+        views_simulated: simulated,
+        views_skipped: skipped,
+        seconds: clock.elapsed().as_secs_f64(),
+    };
     io::write_json_atomic(&out.join("spad.json"), &report)?;
     Ok(report)
 }
@@ -393,7 +405,11 @@ fn copy_view_files(src: &Path, dst: &Path) -> Result<()> {
         let entry = entry?;
         let name = entry.file_name();
         let name_str = name.to_string_lossy();
-        if !entry.file_type()?.is_file() || name_str == "transient.npy" || name_str == "view.json" || name_str.starts_with('.') {
+        if !entry.file_type()?.is_file()
+            || name_str == "transient.npy"
+            || name_str == "view.json"
+            || name_str.starts_with('.')
+        {
             continue;
         }
         let bytes = fs::read(entry.path()).with_context(|| format!("reading {}", entry.path().display()))?;

@@ -53,8 +53,8 @@ impl Cube {
     /// axis of length 1 is accepted) and finite everywhere.
     pub fn read(path: &Path, view: &str, expected: (usize, usize, usize)) -> Result<Cube> {
         let array = io::read_npy(path)?;
-        let (height, width, bins) = cube_dims(&array.shape)
-            .with_context(|| format!("view {view}: {}", path.display()))?;
+        let (height, width, bins) =
+            cube_dims(&array.shape).with_context(|| format!("view {view}: {}", path.display()))?;
         ensure!(
             (height, width, bins) == expected,
             "view {view}: {} has shape {:?} but render.json says height × width × temporal_bins = {} × {} × {}",

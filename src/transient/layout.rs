@@ -55,7 +55,11 @@ impl RenderDir {
     pub fn open(root: &Path) -> Result<RenderDir> {
         let path = root.join(RENDER_JSON);
         let text = std::fs::read_to_string(&path).with_context(|| {
-            format!("reading {} (is {} a render folder written by `scene2nerf render`?)", path.display(), root.display())
+            format!(
+                "reading {} (is {} a render folder written by `scene2nerf render`?)",
+                path.display(),
+                root.display()
+            )
         })?;
         let json: Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
         Self::from_json(root, json).with_context(|| format!("in {}", path.display()))
@@ -100,7 +104,17 @@ impl RenderDir {
             Some(v) => Some(serde_json::from_value(v.clone()).context("the `spad` section")?),
             None => None,
         };
-        Ok(RenderDir { root: root.to_path_buf(), width, height, temporal_bins, start_opl, bin_width_opl, views, sensor, json })
+        Ok(RenderDir {
+            root: root.to_path_buf(),
+            width,
+            height,
+            temporal_bins,
+            start_opl,
+            bin_width_opl,
+            views,
+            sensor,
+            json,
+        })
     }
 
     /// A view's folder.

@@ -134,8 +134,7 @@ pub fn ln_factorial(k: u64) -> f64 {
         return (2..=k).map(|i| (i as f64).ln()).sum();
     }
     let x = k as f64 + 1.0;
-    (x - 0.5) * x.ln() - x + 0.5 * (2.0 * std::f64::consts::PI).ln() + 1.0 / (12.0 * x)
-        - 1.0 / (360.0 * x.powi(3))
+    (x - 0.5) * x.ln() - x + 0.5 * (2.0 * std::f64::consts::PI).ln() + 1.0 / (12.0 * x) - 1.0 / (360.0 * x.powi(3))
         + 1.0 / (1260.0 * x.powi(5))
 }
 

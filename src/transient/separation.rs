@@ -210,9 +210,7 @@ pub fn first_pulse(hist: &[f32], detector: &Detector, noise: &Noise) -> Option<P
 pub fn split(method: &Method, hist: &[f32], noise: &Noise) -> Split {
     let total: f64 = hist.iter().map(|&v| v as f64).sum();
     let direct = match method {
-        Method::PeakWindow { after, before } => {
-            peak_window(hist, *after, *before).map_or(0.0, |w| sum(&hist[w]))
-        }
+        Method::PeakWindow { after, before } => peak_window(hist, *after, *before).map_or(0.0, |w| sum(&hist[w])),
         Method::FirstReturn(detector) => first_pulse(hist, detector, noise).map_or(0.0, |p| window_sum(hist, &p)),
         // Alone, a pixel has no neighbours: the spatial window spans its own first return.
         Method::SpatialWindow { detector, .. } => {
@@ -428,7 +426,11 @@ mod tests {
     fn a_single_non_zero_bin_is_all_direct_and_zero_is_zero() {
         let mut h = [0.0f32; 300];
         h[123] = 7.0;
-        for method in [Method::PAPER, Method::FirstReturn(Detector::default()), Method::SpatialWindow { detector: Detector::default(), radius: 2 }] {
+        for method in [
+            Method::PAPER,
+            Method::FirstReturn(Detector::default()),
+            Method::SpatialWindow { detector: Detector::default(), radius: 2 },
+        ] {
             let s = split(&method, &h, &Noise::CLEAN);
             assert_eq!(s, Split { direct: 7.0, indirect: 0.0 }, "{}", method.name());
             let z = split(&method, &[0.0; 300], &Noise::CLEAN);
@@ -541,7 +543,8 @@ mod tests {
             *v = 0.8;
         }
         let own = split(&Method::FirstReturn(Detector::default()), cube.histogram(4), &Noise::CLEAN);
-        let (d, i) = split_cube(&Method::SpatialWindow { detector: Detector::default(), radius: 1 }, &cube, &Noise::CLEAN);
+        let (d, i) =
+            split_cube(&Method::SpatialWindow { detector: Detector::default(), radius: 1 }, &cube, &Noise::CLEAN);
         // Its own half maximum falls at 19.375 (between 0.8 and 0): centre (9.5 + 19.375)/2,
         // window [9.5, 19.375), which takes 3 × 0.8 + 0.875 × 0.8 = 3.1 of the 3.2 indirect.
         assert!((own.direct - 9.1).abs() < 1e-5, "{own:?}");

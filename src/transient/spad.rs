@@ -53,7 +53,15 @@ pub struct SpadOptions {
 
 impl Default for SpadOptions {
     fn default() -> SpadOptions {
-        SpadOptions { photons: 1000.0, jitter_ps: 0.0, dark_rate_hz: 0.0, pile_up: false, rep_rate_hz: 10e6, cycles: 100_000, seed: 0 }
+        SpadOptions {
+            photons: 1000.0,
+            jitter_ps: 0.0,
+            dark_rate_hz: 0.0,
+            pile_up: false,
+            rep_rate_hz: 10e6,
+            cycles: 100_000,
+            seed: 0,
+        }
     }
 }
 
@@ -74,7 +82,12 @@ pub struct SensorRecord {
 
 /// Checks the options against a render's time window and derives the record; `mean_pixel_total`
 /// is the mean over all views' pixels of Σ_k x_k of the clean cubes.
-pub fn sensor_record(options: &SpadOptions, bins: usize, bin_width_opl: f64, mean_pixel_total: f64) -> Result<SensorRecord> {
+pub fn sensor_record(
+    options: &SpadOptions,
+    bins: usize,
+    bin_width_opl: f64,
+    mean_pixel_total: f64,
+) -> Result<SensorRecord> {
     let o = options;
     ensure!(o.photons.is_finite() && o.photons > 0.0, "--photons must be a positive number, got {}", o.photons);
     ensure!(o.jitter_ps.is_finite() && o.jitter_ps >= 0.0, "--jitter-ps must be ≥ 0, got {}", o.jitter_ps);
@@ -218,7 +231,8 @@ pub fn erf(x: f64) -> f64 {
     let sign = x.signum();
     let x = x.abs();
     let t = 1.0 / (1.0 + 0.327_591_1 * x);
-    let poly = t * (0.254_829_592 + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let poly =
+        t * (0.254_829_592 + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
     let y = 1.0 - poly * (-x * x).exp();
     sign * y
 }
@@ -261,7 +275,9 @@ mod tests {
     #[test]
     fn erf_matches_known_values() {
         // erf(0.5) = 0.5204998778, erf(1) = 0.8427007929, erf(2) = 0.9953222650 (tables).
-        for (x, want) in [(0.5, 0.520_499_877_8), (1.0, 0.842_700_792_9), (2.0, 0.995_322_265_0), (-1.0, -0.842_700_792_9)] {
+        for (x, want) in
+            [(0.5, 0.520_499_877_8), (1.0, 0.842_700_792_9), (2.0, 0.995_322_265_0), (-1.0, -0.842_700_792_9)]
+        {
             assert!((erf(x) - want).abs() < 2e-7, "erf({x}) = {}", erf(x));
         }
     }
@@ -284,7 +300,10 @@ mod tests {
             if (1.0..=4.0).contains(&sigma) {
                 let mass: f64 = near.iter().map(|p| p.1).sum();
                 let var = near.iter().map(|(x, w)| x * x * w).sum::<f64>() / mass;
-                assert!((var - (sigma * sigma + 1.0 / 12.0)).abs() < 0.02 * (sigma * sigma) + 0.01, "σ={sigma}: var {var}");
+                assert!(
+                    (var - (sigma * sigma + 1.0 / 12.0)).abs() < 0.02 * (sigma * sigma) + 0.01,
+                    "σ={sigma}: var {var}"
+                );
             }
         }
         assert_eq!(jitter_kernel(0.0), vec![1.0]);
@@ -352,7 +371,10 @@ mod tests {
             // The mean of 400 Poisson draws has standard error sqrt(λ/400); 5 of them keep the
             // chance that any of the 240 bins fails a correct sampler below 1e-4, while a wrong
             // gain or a sampler bias of a few percent fails the pulse bins (λ ≈ 20–100) at once.
-            assert!((mean - lambda).abs() < 5.0 * (lambda / seeds as f64).sqrt() + 1e-9, "value {i}: {mean} vs {lambda}");
+            assert!(
+                (mean - lambda).abs() < 5.0 * (lambda / seeds as f64).sqrt() + 1e-9,
+                "value {i}: {mean} vs {lambda}"
+            );
         }
         // The budget: the expected signal photons a pixel average to `photons` exactly.
         let expected: f64 = clean.data.iter().map(|&x| rec.gain * x as f64).sum::<f64>() / clean.pixels() as f64;
@@ -383,7 +405,10 @@ mod tests {
         // Totals are Poisson with means 8000 and 8000 + dark: standard error of the mean of 200
         // is sqrt(8000/200) ≈ 6.3 counts; 5 of them.
         assert!((t0 - signal).abs() < 5.0 * (signal / seeds as f64).sqrt(), "no jitter: {t0}");
-        assert!((t1 - signal - dark).abs() < 5.0 * ((signal + dark) / seeds as f64).sqrt(), "jitter: {t1} (dark {dark})");
+        assert!(
+            (t1 - signal - dark).abs() < 5.0 * ((signal + dark) / seeds as f64).sqrt(),
+            "jitter: {t1} (dark {dark})"
+        );
         // And the jitter really moved photons: the expected histogram is spread.
         let e0 = expected_counts(clean.histogram(0), &r0, bw);
         let e1 = expected_counts(clean.histogram(0), &r1, bw);
@@ -433,9 +458,22 @@ mod tests {
         let flat = Cube::from_data(1, 2, 4096, vec![0.25; 2 * 4096]).unwrap();
         let mut outlier = Cube::from_data(1, 3, 64, vec![1e-3; 3 * 64]).unwrap();
         outlier.data[70] = 1e30;
-        for (name, cube, photons) in [("one bin", &one, 100.0), ("4096 bins", &flat, 5000.0), ("outlier", &outlier, 1e4), ("near zero", &flat, 1e-6)] {
+        for (name, cube, photons) in [
+            ("one bin", &one, 100.0),
+            ("4096 bins", &flat, 5000.0),
+            ("outlier", &outlier, 1e4),
+            ("near zero", &flat, 1e-6),
+        ] {
             for pile_up in [false, true] {
-                let o = SpadOptions { photons, pile_up, jitter_ps: 50.0, dark_rate_hz: 100.0, cycles: 10_000, rep_rate_hz: 1e3, ..Default::default() };
+                let o = SpadOptions {
+                    photons,
+                    pile_up,
+                    jitter_ps: 50.0,
+                    dark_rate_hz: 100.0,
+                    cycles: 10_000,
+                    rep_rate_hz: 1e3,
+                    ..Default::default()
+                };
                 let rec = sensor_record(&o, cube.bins, 0.03, mean_total(cube)).unwrap();
                 let noisy = simulate(cube, &rec, 0.03, 0).unwrap();
                 assert!(noisy.data.iter().all(|v| v.is_finite() && *v >= 0.0), "{name}");
@@ -453,7 +491,8 @@ mod tests {
         }
         // The outlier takes the whole budget: its bin gets ~3e4 counts (the mean pixel total is
         // dominated by it), the rest nearly nothing.
-        let rec = sensor_record(&SpadOptions { photons: 1e4, ..Default::default() }, 64, 0.03, mean_total(&outlier)).unwrap();
+        let rec =
+            sensor_record(&SpadOptions { photons: 1e4, ..Default::default() }, 64, 0.03, mean_total(&outlier)).unwrap();
         let noisy = simulate(&outlier, &rec, 0.03, 0).unwrap();
         assert!((noisy.data[70] - 3e4).abs() < 5.0 * 3e4f32.sqrt(), "{}", noisy.data[70]);
     }

@@ -27,10 +27,17 @@ fn blender_to_instant_ngp_matches_blenders_projection() {
     // transform_matrix equals matrix_world_normalized to 1e-6.
     let dir = tempfile::tempdir().unwrap();
     let input = fixture("bpy/extreme_public.json");
-    run_ok(scene2nerf(dir.path()).arg("convert").arg(&input).args(["--to", "instant-ngp", "-o", "t.json", "--skip-ortho"]));
+    run_ok(scene2nerf(dir.path()).arg("convert").arg(&input).args([
+        "--to",
+        "instant-ngp",
+        "-o",
+        "t.json",
+        "--skip-ortho",
+    ]));
     let out = json(&dir.path().join("t.json"));
     let golden = json(&input);
-    let persp: Vec<&Value> = golden["cameras"].as_array().unwrap().iter().filter(|c| c["data"]["type"] == "PERSP").collect();
+    let persp: Vec<&Value> =
+        golden["cameras"].as_array().unwrap().iter().filter(|c| c["data"]["type"] == "PERSP").collect();
     let frames = out["frames"].as_array().unwrap();
     assert_eq!(frames.len(), persp.len());
     for (f, g) in frames.iter().zip(persp) {
@@ -41,7 +48,8 @@ fn blender_to_instant_ngp_matches_blenders_projection() {
             let want = k[key].as_f64().unwrap();
             assert!((got - want).abs() <= 1e-6 * want, "{}: {key} {got} vs {want}", g["name"]);
         }
-        let (a, b) = (blender::matrix(&f["transform_matrix"]).unwrap(), blender::matrix(&g["matrix_world_normalized"]).unwrap());
+        let (a, b) =
+            (blender::matrix(&f["transform_matrix"]).unwrap(), blender::matrix(&g["matrix_world_normalized"]).unwrap());
         for (x, y) in a.to_cols_array().iter().zip(b.to_cols_array()) {
             assert!((x - y).abs() <= 1e-6 * y.abs().max(1.0), "{}", g["name"]);
         }
@@ -54,7 +62,14 @@ fn chain_through_every_format_returns_the_poses() {
     // on the 200-view ring: poses back to 1e-9 (all f64 maths; the file text is shortest
     // round-trip), intrinsics to 1e-9 relative.
     let dir = tempfile::tempdir().unwrap();
-    let steps = [("blender", "a.xml", "mitsuba-xml"), ("", "b.txt", "mitsuba-vec"), ("", "c.json", "nerfstudio"), ("", "d.json", "instant-ngp"), ("", "e.json", "nerf-synthetic"), ("", "f.json", "blender")];
+    let steps = [
+        ("blender", "a.xml", "mitsuba-xml"),
+        ("", "b.txt", "mitsuba-vec"),
+        ("", "c.json", "nerfstudio"),
+        ("", "d.json", "instant-ngp"),
+        ("", "e.json", "nerf-synthetic"),
+        ("", "f.json", "blender"),
+    ];
     let mut input = fixture("bpy/nerf_ring.json");
     for (_, out, to) in steps {
         let mut cmd = scene2nerf(dir.path());
@@ -79,7 +94,14 @@ fn chain_through_every_format_returns_the_poses() {
 #[test]
 fn split_every_two_is_the_papers_split() {
     let dir = tempfile::tempdir().unwrap();
-    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/nerf_ring.json")).args(["--to", "nerf-synthetic", "-o", "ds", "--split-every", "2"]));
+    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/nerf_ring.json")).args([
+        "--to",
+        "nerf-synthetic",
+        "-o",
+        "ds",
+        "--split-every",
+        "2",
+    ]));
     let train = json(&dir.path().join("ds/transforms_train.json"));
     let test = json(&dir.path().join("ds/transforms_test.json"));
     let (tr, te) = (train["frames"].as_array().unwrap(), test["frames"].as_array().unwrap());
@@ -93,7 +115,13 @@ fn split_every_two_is_the_papers_split() {
 fn template_scenes_keep_the_template_and_take_the_pose() {
     let dir = tempfile::tempdir().unwrap();
     let template = fixture("mitsuba/corner/corner.xml");
-    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/objects.json")).args(["--to", "mitsuba-xml", "-o", "views", "--template"]).arg(&template));
+    run_ok(
+        scene2nerf(dir.path())
+            .arg("convert")
+            .arg(fixture("bpy/objects.json"))
+            .args(["--to", "mitsuba-xml", "-o", "views", "--template"])
+            .arg(&template),
+    );
     let cams = read_cameras(&fixture("bpy/objects.json"));
     let files: Vec<_> = std::fs::read_dir(dir.path().join("views")).unwrap().collect();
     assert_eq!(files.len(), cams.len());
@@ -126,12 +154,18 @@ fn real_mitsuba_sees_what_the_conventions_predict() {
            "render": {"resolution_x": 40, "resolution_y": 60}}]}"#,
     )
     .unwrap();
-    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/extreme_public.json")).args(["--to", "mitsuba-xml", "-o", "s.xml", "--skip-ortho"]));
+    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/extreme_public.json")).args([
+        "--to",
+        "mitsuba-xml",
+        "-o",
+        "s.xml",
+        "--skip-ortho",
+    ]));
     run_ok(scene2nerf(dir.path()).args(["convert", "shifted.json", "--to", "mitsuba-xml", "-o", "t.xml"]));
     for file in ["s.xml", "t.xml"] {
-    let cams = read_cameras(&dir.path().join(file));
-    // For each sensor: its to_world, x_fov and the rays Mitsuba traces through three pixels.
-    let script = r#"
+        let cams = read_cameras(&dir.path().join(file));
+        // For each sensor: its to_world, x_fov and the rays Mitsuba traces through three pixels.
+        let script = r#"
 import sys, json, mitsuba as mi
 mi.set_variant('scalar_rgb')
 scene = mi.load_file(sys.argv[1])
@@ -147,29 +181,29 @@ for s in scene.sensors():
     out.append({"to_world": [[m[r][c] for c in range(4)] for r in range(4)], "x_fov": float(p['x_fov'][0]) if hasattr(p['x_fov'], '__len__') else float(p['x_fov']), "size": [size[0], size[1]], "rays": rays})
 print(json.dumps(out))
 "#;
-    let out = std::process::Command::new(&python).args(["-c", script]).arg(dir.path().join(file)).output().unwrap();
-    assert!(out.status.success(), "mitsuba failed: {}", String::from_utf8_lossy(&out.stderr));
-    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
-    let got = got.as_array().unwrap();
-    assert_eq!(got.len(), cams.len());
-    // Mitsuba's scalar_rgb variant is float32: 1e-5 on unit vectors and fov degrees is ~100 ulps.
-    for (c, g) in cams.iter().zip(got) {
-        let predicted = c.world_from_camera * scene2nerf::converters::mitsuba::sensor::MITSUBA_FROM_OPENGL_CAMERA;
-        let m = blender::matrix(&g["to_world"]).unwrap();
-        for (x, y) in m.to_cols_array().iter().zip(predicted.to_cols_array()) {
-            assert!((x - y).abs() < 1e-5 * y.abs().max(1.0), "{}: to_world {x} vs {y}", c.name);
+        let out = std::process::Command::new(&python).args(["-c", script]).arg(dir.path().join(file)).output().unwrap();
+        assert!(out.status.success(), "mitsuba failed: {}", String::from_utf8_lossy(&out.stderr));
+        let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let got = got.as_array().unwrap();
+        assert_eq!(got.len(), cams.len());
+        // Mitsuba's scalar_rgb variant is float32: 1e-5 on unit vectors and fov degrees is ~100 ulps.
+        for (c, g) in cams.iter().zip(got) {
+            let predicted = c.world_from_camera * scene2nerf::converters::mitsuba::sensor::MITSUBA_FROM_OPENGL_CAMERA;
+            let m = blender::matrix(&g["to_world"]).unwrap();
+            for (x, y) in m.to_cols_array().iter().zip(predicted.to_cols_array()) {
+                assert!((x - y).abs() < 1e-5 * y.abs().max(1.0), "{}: to_world {x} vs {y}", c.name);
+            }
+            let fov = c.intrinsics.fov_x_rad().to_degrees();
+            assert!((g["x_fov"].as_f64().unwrap() - fov).abs() < 1e-4, "{}: x_fov", c.name);
+            assert_eq!(g["size"], serde_json::json!([c.intrinsics.width, c.intrinsics.height]));
+            for r in g["rays"].as_array().unwrap() {
+                let (i, j) = (r[0].as_u64().unwrap() as u32, r[1].as_u64().unwrap() as u32);
+                let d = &r[2];
+                let d = DVec3::new(d[0].as_f64().unwrap(), d[1].as_f64().unwrap(), d[2].as_f64().unwrap());
+                let ours = c.pixel_ray(i, j, 0.5, 0.5);
+                assert!((d - ours).length() < 1e-5, "{}: pixel ({i}, {j}) Mitsuba {d:?} vs ours {ours:?}", c.name);
+            }
         }
-        let fov = c.intrinsics.fov_x_rad().to_degrees();
-        assert!((g["x_fov"].as_f64().unwrap() - fov).abs() < 1e-4, "{}: x_fov", c.name);
-        assert_eq!(g["size"], serde_json::json!([c.intrinsics.width, c.intrinsics.height]));
-        for r in g["rays"].as_array().unwrap() {
-            let (i, j) = (r[0].as_u64().unwrap() as u32, r[1].as_u64().unwrap() as u32);
-            let d = &r[2];
-            let d = DVec3::new(d[0].as_f64().unwrap(), d[1].as_f64().unwrap(), d[2].as_f64().unwrap());
-            let ours = c.pixel_ray(i, j, 0.5, 0.5);
-            assert!((d - ours).length() < 1e-5, "{}: pixel ({i}, {j}) Mitsuba {d:?} vs ours {ours:?}", c.name);
-        }
-    }
     }
 }
 
@@ -237,8 +271,13 @@ fn blender_boxes_converted_equal_the_exported_meshes() {
         for o in &file.objects {
             let (lo, hi) = conv.bounds(o.world_min, o.world_max);
             for (kind, boxes) in [("obj", &obj), ("glb", &glb)] {
-                let (_, blo, bhi) = boxes.iter().find(|b| b.0 == o.name).unwrap_or_else(|| panic!("{name}.{kind}: no {}", o.name));
-                assert!((lo - *blo).abs().max_element() < 2e-6 && (hi - *bhi).abs().max_element() < 2e-6, "{name}.{kind} {}: {lo:?}…{hi:?} vs {blo:?}…{bhi:?}", o.name);
+                let (_, blo, bhi) =
+                    boxes.iter().find(|b| b.0 == o.name).unwrap_or_else(|| panic!("{name}.{kind}: no {}", o.name));
+                assert!(
+                    (lo - *blo).abs().max_element() < 2e-6 && (hi - *bhi).abs().max_element() < 2e-6,
+                    "{name}.{kind} {}: {lo:?}…{hi:?} vs {blo:?}…{bhi:?}",
+                    o.name
+                );
                 compared += 1;
             }
         }
@@ -252,9 +291,26 @@ fn axes_flag_converts_poses_like_the_exporters() {
     // to (1, 3, −2).
     let dir = tempfile::tempdir().unwrap();
     let input = fixture("bpy/objects.json");
-    run_ok(scene2nerf(dir.path()).arg("convert").arg(&input).args(["--to", "blender", "-o", "a.json", "--axes", "blender-to-y-up"]));
-    run_ok(scene2nerf(dir.path()).arg("convert").arg(&input).args(["--to", "blender", "-o", "b.json", "--forward", "-Z", "--up", "Y"]));
-    let (a, b, src) = (read_cameras(&dir.path().join("a.json")), read_cameras(&dir.path().join("b.json")), read_cameras(&input));
+    run_ok(scene2nerf(dir.path()).arg("convert").arg(&input).args([
+        "--to",
+        "blender",
+        "-o",
+        "a.json",
+        "--axes",
+        "blender-to-y-up",
+    ]));
+    run_ok(scene2nerf(dir.path()).arg("convert").arg(&input).args([
+        "--to",
+        "blender",
+        "-o",
+        "b.json",
+        "--forward",
+        "-Z",
+        "--up",
+        "Y",
+    ]));
+    let (a, b, src) =
+        (read_cameras(&dir.path().join("a.json")), read_cameras(&dir.path().join("b.json")), read_cameras(&input));
     for ((a, b), s) in a.iter().zip(&b).zip(&src) {
         assert_eq!(a.world_from_camera, b.world_from_camera);
         let o = s.origin();
@@ -379,7 +435,9 @@ json.dump({"cameras": cams}, open(sys.argv[1], "w"))
         // relative. The tolerance grows with that offset (ε₃₂ = 6e-8, ×5 for the other terms).
         let off = (k.cx - w / 2.0).abs() / w + (k.cy - h / 2.0).abs() / h;
         let tol = 1e-5 + 6e-7 * off;
-        for (got, want, what) in [(k.fl_x, want[0], "fl_x"), (k.fl_y, want[1], "fl_y"), (k.cx, want[2], "cx"), (k.cy, want[3], "cy")] {
+        for (got, want, what) in
+            [(k.fl_x, want[0], "fl_x"), (k.fl_y, want[1], "fl_y"), (k.cx, want[2], "cx"), (k.cy, want[3], "cy")]
+        {
             let scale = want.abs().max(w.max(h));
             assert!((got - want).abs() <= tol * scale, "{} {what}: ours {got}, Blender {want}\n{}", rec.name, g);
         }
@@ -390,19 +448,40 @@ json.dump({"cameras": cams}, open(sys.argv[1], "w"))
 fn width_height_rescale_and_mitsuba_parameters_apply() {
     let dir = tempfile::tempdir().unwrap();
     // --width/--height on a sized input: the same view at another resolution.
-    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/nerf_ring.json")).args(["--to", "instant-ngp", "-o", "half.json", "--width", "400", "--height", "200"]));
+    run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/nerf_ring.json")).args([
+        "--to",
+        "instant-ngp",
+        "-o",
+        "half.json",
+        "--width",
+        "400",
+        "--height",
+        "200",
+    ]));
     let v = json(&dir.path().join("half.json"));
     // 800 px at fl 1111.11 → 400 px: fl_x halves; 800 → 200 rows: fl_y quarters (non-square).
     assert!((v["fl_x"].as_f64().unwrap() - 1111.111068725586 / 2.0).abs() < 1e-3);
     assert!((v["fl_y"].as_f64().unwrap() - 1111.111068725586 / 4.0).abs() < 1e-3);
-    assert_eq!((v["w"].as_u64(), v["h"].as_u64(), v["cx"].as_f64(), v["cy"].as_f64()), (Some(400), Some(200), Some(200.0), Some(100.0)));
+    assert_eq!(
+        (v["w"].as_u64(), v["h"].as_u64(), v["cx"].as_f64(), v["cy"].as_f64()),
+        (Some(400), Some(200), Some(200.0), Some(100.0))
+    );
     // A version 0.6.0 scene with camelCase names and a $parameter, overridden with -D.
     std::fs::write(
         dir.path().join("in_old.xml"),
         "<scene version=\"0.6.0\">\n<default name=\"fov\" value=\"30\"/>\n<sensor type=\"perspective\">\n  <float name=\"fov\" value=\"$fov\"/>\n  <string name=\"fovAxis\" value=\"y\"/>\n  <float name=\"nearClip\" value=\"0.5\"/>\n  <transform name=\"toWorld\"><lookAt origin=\"0,0,5\" target=\"0,0,0\" up=\"0,1,0\"/></transform>\n  <film type=\"hdrfilm\"><integer name=\"width\" value=\"20\"/><integer name=\"height\" value=\"10\"/></film>\n</sensor>\n</scene>\n",
     )
     .unwrap();
-    run_ok(scene2nerf(dir.path()).args(["convert", "in_old.xml", "--to", "nerfstudio", "-o", "old.json", "-D", "fov=60"]));
+    run_ok(scene2nerf(dir.path()).args([
+        "convert",
+        "in_old.xml",
+        "--to",
+        "nerfstudio",
+        "-o",
+        "old.json",
+        "-D",
+        "fov=60",
+    ]));
     let v = json(&dir.path().join("old.json"));
     // fov 60° along y on a 10 px high image: fl = 5 / tan 30°.
     assert!((v["fl_y"].as_f64().unwrap() - 5.0 / 30f64.to_radians().tan()).abs() < 1e-9);

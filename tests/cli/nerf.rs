@@ -19,7 +19,12 @@ fn synthetic(dir: &Path, n: usize, extra: &str, image: impl Fn(usize) -> Image) 
         let back = o.normalize();
         let right = glam::DVec3::Z.cross(back).normalize();
         let up = back.cross(right);
-        let m = [[right.x, up.x, back.x, o.x], [right.y, up.y, back.y, o.y], [right.z, up.z, back.z, o.z], [0.0, 0.0, 0.0, 1.0]];
+        let m = [
+            [right.x, up.x, back.x, o.x],
+            [right.y, up.y, back.y, o.y],
+            [right.z, up.z, back.z, o.z],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
         io::write_exr(&dir.join(format!("v_{v}.exr")), &image(v)).unwrap();
         frames.push(format!("{{\"file_path\": \"v_{v}\", \"transform_matrix\": {m:?}}}"));
     }
@@ -47,8 +52,15 @@ fn log_rows(model: &Path) -> Vec<Vec<f64>> {
 fn mean_image_baseline(every: usize) -> f64 {
     let root = fixture("nerf/suzanne");
     let load = |split: &str| -> Vec<Image> {
-        let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(root.join(format!("transforms_{split}.json"))).unwrap()).unwrap();
-        json["frames"].as_array().unwrap().iter().map(|f| io::read_png(&root.join(format!("{}.png", f["file_path"].as_str().unwrap()))).unwrap()).collect()
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(root.join(format!("transforms_{split}.json"))).unwrap())
+                .unwrap();
+        json["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| io::read_png(&root.join(format!("{}.png", f["file_path"].as_str().unwrap()))).unwrap())
+            .collect()
     };
     let train = load("train");
     let mut mean = Image::new(100, 100, 3);
@@ -68,7 +80,17 @@ fn suzanne_held_out_psnr_render_and_mesh() {
     let train = fixture("nerf/suzanne/transforms_train.json");
     let test = fixture("nerf/suzanne/transforms_test.json");
     // 250 steps of 2^14 samples (~4M samples): about a minute on a busy 2-core machine.
-    run_ok(scene2nerf(dir).args(["train"]).arg(&train).args(["-o", "m.nerf", "--steps", "250", "--batch-samples", "16384", "--log-every", "50", "--quiet"]));
+    run_ok(scene2nerf(dir).args(["train"]).arg(&train).args([
+        "-o",
+        "m.nerf",
+        "--steps",
+        "250",
+        "--batch-samples",
+        "16384",
+        "--log-every",
+        "50",
+        "--quiet",
+    ]));
     let rows = log_rows(&dir.join("m.nerf"));
     assert_eq!(rows.iter().map(|r| r[0] as u64).collect::<Vec<_>>(), [50, 100, 150, 200, 250]);
     // Training-subset PSNR rises as training goes on.
@@ -95,7 +117,12 @@ fn suzanne_held_out_psnr_render_and_mesh() {
         assert!(dir.join("eval").join(format!("{name}.png")).exists());
     }
 
-    run_ok(scene2nerf(dir).args(["render-nerf", "m.nerf", "--poses"]).arg(&test).args(["-o", "novel", "--width", "40", "--height", "30"]));
+    run_ok(
+        scene2nerf(dir)
+            .args(["render-nerf", "m.nerf", "--poses"])
+            .arg(&test)
+            .args(["-o", "novel", "--width", "40", "--height", "30"]),
+    );
     let img = io::read_exr(&dir.join("novel/r_1.exr")).unwrap();
     assert_eq!((img.width, img.height), (40, 30));
     assert!(img.data.iter().all(|v| v.is_finite()) && img.data.iter().any(|&v| v > 0.1));
@@ -104,7 +131,11 @@ fn suzanne_held_out_psnr_render_and_mesh() {
     // fov axis) looking at Suzanne, 32×24.
     std::fs::write(dir.join("cam.txt"), "2.4 0.1 2.4  -0.16 0.08 0.95  0 0 1  45 0.01 100 32 24 0\n").unwrap();
     run_ok(scene2nerf(dir).args(["render-nerf", "m.nerf", "--poses", "cam.txt", "-o", "vec"]));
-    let renders: Vec<_> = std::fs::read_dir(dir.join("vec")).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "exr") && !p.to_string_lossy().ends_with("_depth.exr")).collect();
+    let renders: Vec<_> = std::fs::read_dir(dir.join("vec"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "exr") && !p.to_string_lossy().ends_with("_depth.exr"))
+        .collect();
     assert_eq!(renders.len(), 1, "{renders:?}");
     let img = io::read_exr(&renders[0]).unwrap();
     assert_eq!((img.width, img.height), (32, 24));
@@ -137,7 +168,13 @@ fn resume_continues_and_training_is_deterministic() {
     let args = ["--batch-samples", "4096", "--log-every", "5", "--checkpoint-every", "0", "--quiet"];
     // An interrupted run: a time budget of 1 ms stops it after its first step (the schedule of
     // that step does not depend on the budget: progress is 0 before it).
-    run_ok(scene2nerf(dir).arg("train").arg(&json).args(["-o", "a.nerf", "--steps", "20", "--time-budget", "0.001"]).args(args));
+    run_ok(
+        scene2nerf(dir)
+            .arg("train")
+            .arg(&json)
+            .args(["-o", "a.nerf", "--steps", "20", "--time-budget", "0.001"])
+            .args(args),
+    );
     let out = run_ok(scene2nerf(dir).arg("train").arg(&json).args(["-o", "a.nerf", "--steps", "20"]).args(args));
     assert!(String::from_utf8_lossy(&out.stdout).contains("resumed from step 1"), "{out:?}");
     run_ok(scene2nerf(dir).arg("train").arg(&json).args(["-o", "b.nerf", "--steps", "20"]).args(args));
@@ -169,7 +206,21 @@ fn divergence_stops_with_a_clear_message_and_keeps_the_checkpoint() {
     let dir = tmp.path();
     let json = synthetic(dir, 4, "", |v| constant(0.2 + 0.1 * v as f32));
     // A learning rate of 1e30 overflows the parameters within a few steps.
-    let err = run_err(scene2nerf(dir).arg("train").arg(&json).args(["-o", "d.nerf", "--steps", "50", "--lr", "1e30", "--batch-samples", "4096", "--checkpoint-every", "0", "--log-every", "1", "--quiet"]));
+    let err = run_err(scene2nerf(dir).arg("train").arg(&json).args([
+        "-o",
+        "d.nerf",
+        "--steps",
+        "50",
+        "--lr",
+        "1e30",
+        "--batch-samples",
+        "4096",
+        "--checkpoint-every",
+        "0",
+        "--log-every",
+        "1",
+        "--quiet",
+    ]));
     assert!(err.contains("training diverged at step"), "{err}");
     assert!(err.contains("keeps the last good checkpoint"), "{err}");
     // The kept checkpoint loads (its parameters are finite, checked on load) and renders.
@@ -182,7 +233,17 @@ fn all_black_and_very_dark_hdr_targets() {
     let tmp = tempfile::tempdir().unwrap();
     let json = synthetic(tmp.path(), 4, "", |_| constant(0.0));
     let dir = tmp.path();
-    run_ok(scene2nerf(dir).arg("train").arg(&json).args(["-o", "k.nerf", "--steps", "100", "--batch-samples", "4096", "--log-every", "20", "--quiet"]));
+    run_ok(scene2nerf(dir).arg("train").arg(&json).args([
+        "-o",
+        "k.nerf",
+        "--steps",
+        "100",
+        "--batch-samples",
+        "4096",
+        "--log-every",
+        "20",
+        "--quiet",
+    ]));
     run_ok(scene2nerf(dir).args(["eval", "k.nerf"]).arg(&json).args(["-o", "e"]));
     let m = metrics(&dir.join("e"));
     assert_eq!(m["white_level"].as_f64(), Some(1.0));
@@ -201,7 +262,17 @@ fn all_black_and_very_dark_hdr_targets() {
         }
         im
     });
-    run_ok(scene2nerf(dir).arg("train").arg(&json).args(["-o", "h.nerf", "--steps", "60", "--batch-samples", "4096", "--log-every", "20", "--quiet"]));
+    run_ok(scene2nerf(dir).arg("train").arg(&json).args([
+        "-o",
+        "h.nerf",
+        "--steps",
+        "60",
+        "--batch-samples",
+        "4096",
+        "--log-every",
+        "20",
+        "--quiet",
+    ]));
     run_ok(scene2nerf(dir).args(["eval", "h.nerf"]).arg(&json).args(["-o", "e"]));
     let m = metrics(&dir.join("e"));
     let white = m["white_level"].as_f64().unwrap();
@@ -220,7 +291,17 @@ fn rays_that_miss_and_a_scene_filling_the_box() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let json = synthetic(dir, 4, ", \"aabb\": [[50, 50, 50], [51, 51, 51]]", |_| constant(0.5));
-    run_ok(scene2nerf(dir).arg("train").arg(&json).args(["-o", "x.nerf", "--steps", "20", "--batch-samples", "4096", "--log-every", "10", "--quiet"]));
+    run_ok(scene2nerf(dir).arg("train").arg(&json).args([
+        "-o",
+        "x.nerf",
+        "--steps",
+        "20",
+        "--batch-samples",
+        "4096",
+        "--log-every",
+        "10",
+        "--quiet",
+    ]));
     run_ok(scene2nerf(dir).args(["eval", "x.nerf"]).arg(&json).args(["-o", "e"]));
     // The 0.5 grey images normalise to white (their 0.999 quantile is 0.5), and the black
     // background against white is exactly PSNR 10 log10(1/1) = 0 dB.
@@ -233,7 +314,17 @@ fn rays_that_miss_and_a_scene_filling_the_box() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let json = synthetic(dir, 4, ", \"aabb\": [[-5, -5, -5], [5, 5, 5]]", |_| constant(0.7));
-    run_ok(scene2nerf(dir).arg("train").arg(&json).args(["-o", "f.nerf", "--steps", "120", "--batch-samples", "8192", "--log-every", "40", "--quiet"]));
+    run_ok(scene2nerf(dir).arg("train").arg(&json).args([
+        "-o",
+        "f.nerf",
+        "--steps",
+        "120",
+        "--batch-samples",
+        "8192",
+        "--log-every",
+        "40",
+        "--quiet",
+    ]));
     run_ok(scene2nerf(dir).args(["eval", "f.nerf"]).arg(&json).args(["-o", "e"]));
     // Constant grey learnt to within 0.03 (PSNR 30 dB) in 120 steps.
     let psnr = metrics(&dir.join("e"))["mean_psnr"].as_f64().unwrap();

@@ -19,12 +19,33 @@ fn render_writes_the_layout_and_the_keys_separation_reads() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
     let scene = fixture("mitsuba/corner/corner.xml");
-    run_ok(scene2nerf(tmp.path()).args(["render"]).arg(&scene).args(["-o", "out", "-D", "res=8", "--spp", "16", "--no-progress"]));
+    run_ok(scene2nerf(tmp.path()).args(["render"]).arg(&scene).args([
+        "-o",
+        "out",
+        "-D",
+        "res=8",
+        "--spp",
+        "16",
+        "--no-progress",
+    ]));
     let json = render_json(&out);
-    for key in ["width", "height", "temporal_bins", "start_opl", "bin_width_opl", "views", "spp", "paths_per_second", "timings"] {
+    for key in [
+        "width",
+        "height",
+        "temporal_bins",
+        "start_opl",
+        "bin_width_opl",
+        "views",
+        "spp",
+        "paths_per_second",
+        "timings",
+    ] {
         assert!(json.get(key).is_some(), "render.json lacks {key}");
     }
-    assert_eq!((json["width"].as_u64(), json["height"].as_u64(), json["temporal_bins"].as_u64()), (Some(8), Some(8), Some(300)));
+    assert_eq!(
+        (json["width"].as_u64(), json["height"].as_u64(), json["temporal_bins"].as_u64()),
+        (Some(8), Some(8), Some(300))
+    );
     assert_eq!(json["start_opl"].as_f64(), Some(6.0));
     assert_eq!(json["bin_width_opl"].as_f64(), Some(0.03));
     let view = &json["views"][0];
@@ -38,7 +59,16 @@ fn render_writes_the_layout_and_the_keys_separation_reads() {
     assert_eq!((m[0][3].as_f64(), m[1][3].as_f64(), m[2][3].as_f64()), (Some(3.0), Some(2.2), Some(3.4)));
 
     let dir = out.join("view_0000");
-    for f in ["transient.npy", "steady.exr", "direct_gt.exr", "indirect_gt.exr", "steady.png", "direct_gt.png", "indirect_gt.png", "view.json"] {
+    for f in [
+        "transient.npy",
+        "steady.exr",
+        "direct_gt.exr",
+        "indirect_gt.exr",
+        "steady.png",
+        "direct_gt.png",
+        "indirect_gt.png",
+        "view.json",
+    ] {
         assert!(dir.join(f).is_file(), "missing {f}");
     }
     let cube = read_npy(&dir.join("transient.npy")).unwrap();
@@ -95,7 +125,17 @@ fn obj_scene_with_a_pose_file_and_a_view_slice() {
     let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "--no-progress"]));
     assert!(err.contains("--poses"), "{err}");
     run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).arg("--poses").arg(&poses).args([
-        "-o", "out", "--spp", "2", "--bins", "32", "--views", "1..3", "--max-depth", "2", "--no-progress",
+        "-o",
+        "out",
+        "--spp",
+        "2",
+        "--bins",
+        "32",
+        "--views",
+        "1..3",
+        "--max-depth",
+        "2",
+        "--no-progress",
     ]));
     let out = tmp.path().join("out");
     assert!(!out.join("view_0000").exists());
@@ -115,7 +155,15 @@ fn error_vs_time_csv_is_written_by_default_and_has_falling_error() {
     let tmp = tempfile::tempdir().unwrap();
     let scene = fixture("mitsuba/corner/corner.xml");
     // The study is the default: no flag asks for it.
-    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "-D", "res=8", "--spp", "256", "--no-progress"]));
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args([
+        "-o",
+        "out",
+        "-D",
+        "res=8",
+        "--spp",
+        "256",
+        "--no-progress",
+    ]));
     let csv = fs::read_to_string(tmp.path().join("out/error_vs_time.csv")).unwrap();
     let mut lines = csv.lines();
     assert_eq!(lines.next(), Some("spp,seconds,rmse,relative_l1,relative_rmse,steady_relative_l1"));
@@ -126,11 +174,26 @@ fn error_vs_time_csv_is_written_by_default_and_has_falling_error() {
         assert!(w[1][2] < w[0][2] && w[1][3] < w[0][3], "error does not fall: {rows:?}");
     }
     // A second run finds every view complete and keeps the study rather than redoing it.
-    let again = run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "-D", "res=8", "--spp", "256", "--no-progress"]));
-    assert!(String::from_utf8_lossy(&again.stderr).contains("error_vs_time.csv is kept"), "{}", String::from_utf8_lossy(&again.stderr));
+    let again = run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args([
+        "-o",
+        "out",
+        "-D",
+        "res=8",
+        "--spp",
+        "256",
+        "--no-progress",
+    ]));
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("error_vs_time.csv is kept"),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
     assert_eq!(fs::read_to_string(tmp.path().join("out/error_vs_time.csv")).unwrap(), csv);
     // No scratch file is left behind.
-    let names: Vec<String> = fs::read_dir(tmp.path().join("out")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> = fs::read_dir(tmp.path().join("out"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
 
     // --no-error-vs-time skips it; --error-vs-time (the old opt-in) is accepted and writes it.
@@ -141,13 +204,25 @@ fn error_vs_time_csv_is_written_by_default_and_has_falling_error() {
     run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "alias", "--error-vs-time"]).args(small));
     assert!(tmp.path().join("alias/error_vs_time.csv").is_file());
     // Asking for both is a usage error (clap's exit status 2), not a silent choice.
-    let out = scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "both", "--error-vs-time", "--no-error-vs-time"]).args(small).output().unwrap();
+    let out = scene2nerf(tmp.path())
+        .arg("render")
+        .arg(&scene)
+        .args(["-o", "both", "--error-vs-time", "--no-error-vs-time"])
+        .args(small)
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--no-error-vs-time"), "{err}");
     assert!(!tmp.path().join("both").exists());
 
     // Against the Mitsuba reference cube itself (shape (H, W, T, 1)).
-    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "full", "--spp", "64", "--no-progress", "--reference"]).arg(fixture("mitsuba/corner/transient_all.npy")));
+    run_ok(
+        scene2nerf(tmp.path())
+            .arg("render")
+            .arg(&scene)
+            .args(["-o", "full", "--spp", "64", "--no-progress", "--reference"])
+            .arg(fixture("mitsuba/corner/transient_all.npy")),
+    );
     let csv = fs::read_to_string(tmp.path().join("full/error_vs_time.csv")).unwrap();
     let last: Vec<f64> = csv.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
     // At 64 spp Mitsuba's own relative RMSE is 0.28 (fixtures/mitsuba/README.md); ours is lower.
@@ -160,7 +235,11 @@ fn bad_input_fails_clearly_and_leaves_no_view_marked_done() {
     let scene = fixture("mitsuba/plane/plane.xml");
     let empty = tmp.path().join("empty.txt");
     fs::write(&empty, "# no cameras here\n").unwrap();
-    let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).arg("--poses").arg(&empty).args(["-o", "out", "--no-progress"]));
+    let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).arg("--poses").arg(&empty).args([
+        "-o",
+        "out",
+        "--no-progress",
+    ]));
     assert!(err.contains("empty.txt") && err.contains("no cameras"), "{err}");
     assert!(!tmp.path().join("out/view_0000/view.json").exists());
 
@@ -168,7 +247,11 @@ fn bad_input_fails_clearly_and_leaves_no_view_marked_done() {
     assert!(err.contains("missing.xml"), "{err}");
 
     let broken = tmp.path().join("broken.xml");
-    fs::write(&broken, "<scene version=\"3.0.0\"><shape type=\"obj\"><string name=\"filename\" value=\"nope.obj\"/></shape></scene>").unwrap();
+    fs::write(
+        &broken,
+        "<scene version=\"3.0.0\"><shape type=\"obj\"><string name=\"filename\" value=\"nope.obj\"/></shape></scene>",
+    )
+    .unwrap();
     let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&broken).args(["-o", "out", "--no-progress"]));
     assert!(err.contains("nope.obj"), "{err}");
 
@@ -178,7 +261,15 @@ fn bad_input_fails_clearly_and_leaves_no_view_marked_done() {
         ("--bin-width", "0", "bin width"),
         ("--spp", "0", "spp"),
     ] {
-        let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "out", "-D", "res=4", "--no-progress", flag, value]));
+        let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).args([
+            "-o",
+            "out",
+            "-D",
+            "res=4",
+            "--no-progress",
+            flag,
+            value,
+        ]));
         assert!(err.contains(needle), "{flag} {value}: {err}");
     }
     assert!(!tmp.path().join("out/view_0000/view.json").exists(), "no view is marked done by a failed run");

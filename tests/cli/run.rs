@@ -17,12 +17,20 @@ fn read_json(path: &Path) -> Value {
 /// A small run: 12 views of 24×24, short training. Small enough to run twice in a test.
 fn small_run(dir: &Path, out: &str) -> Command {
     let mut cmd = scene2nerf(dir);
-    cmd.args(["run", "--quick", "-o", out, "--views", "12", "--width", "24", "--height", "24", "--spp", "16", "--steps", "120", "--quiet"]);
+    cmd.args([
+        "run", "--quick", "-o", out, "--views", "12", "--width", "24", "--height", "24", "--spp", "16", "--steps",
+        "120", "--quiet",
+    ]);
     cmd
 }
 
 fn component(metrics: &Value, name: &str) -> (f64, f64) {
-    let row = metrics["components"].as_array().unwrap().iter().find(|r| r["component"] == name).unwrap_or_else(|| panic!("no {name} row"));
+    let row = metrics["components"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["component"] == name)
+        .unwrap_or_else(|| panic!("no {name} row"));
     (row["psnr"].as_f64().unwrap(), row["ssim"].as_f64().unwrap())
 }
 
@@ -50,7 +58,14 @@ fn run_quick_end_to_end_on_the_bundled_scene() {
     }
     let sep = &metrics["separation"];
     assert!(sep["direct_psnr"].as_f64().unwrap().is_finite());
-    for file in ["report.md", "report.html", "mesh_direct.ply", "figures/histogram.png", "figures/nerf_psnr_vs_time.png", "figures/render_error_vs_time.png"] {
+    for file in [
+        "report.md",
+        "report.html",
+        "mesh_direct.ply",
+        "figures/histogram.png",
+        "figures/nerf_psnr_vs_time.png",
+        "figures/render_error_vs_time.png",
+    ] {
         assert!(run.join(file).exists(), "{file} missing");
     }
     let html = std::fs::read_to_string(run.join("report.html")).unwrap();
@@ -63,7 +78,10 @@ fn run_quick_end_to_end_on_the_bundled_scene() {
     assert!(started.elapsed() < Duration::from_secs(30));
     let again = read_json(&run.join("metrics.json"));
     assert_eq!(again["components"], metrics["components"], "skipped stages report their recorded numbers");
-    assert!(again["stages"].as_array().unwrap().iter().filter(|s| s["name"] != "report").all(|s| s["skipped"] == true), "{again:#}");
+    assert!(
+        again["stages"].as_array().unwrap().iter().filter(|s| s["name"] != "report").all(|s| s["skipped"] == true),
+        "{again:#}"
+    );
 
     // Export for each tool: the files each tool's loader needs, with paths that resolve.
     for format in ["nerf-synthetic", "instant-ngp", "nerfstudio"] {
@@ -117,7 +135,8 @@ fn check_transforms_schema(format: &str, json: &Value, root: &Path) {
     for frame in frames {
         let m = frame["transform_matrix"].as_array().expect("transform_matrix");
         assert_eq!(m.len(), 4);
-        let rows: Vec<Vec<f64>> = m.iter().map(|r| r.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()).collect();
+        let rows: Vec<Vec<f64>> =
+            m.iter().map(|r| r.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()).collect();
         assert!(rows.iter().all(|r| r.len() == 4));
         assert_eq!(rows[3], vec![0.0, 0.0, 0.0, 1.0]);
         for i in 0..3 {
@@ -156,7 +175,12 @@ fn a_killed_run_resumes_and_finishes_with_the_same_numbers() {
     let resumed = read_json(&dir.path().join("killed/metrics.json"));
     // Everything but the wall-clock training time is identical.
     let numbers = |m: &Value| -> Vec<(f64, f64, u64)> {
-        m["components"].as_array().unwrap().iter().map(|r| (r["psnr"].as_f64().unwrap(), r["ssim"].as_f64().unwrap(), r["train_steps"].as_u64().unwrap())).collect()
+        m["components"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| (r["psnr"].as_f64().unwrap(), r["ssim"].as_f64().unwrap(), r["train_steps"].as_u64().unwrap()))
+            .collect()
     };
     assert_eq!(numbers(&resumed), numbers(&whole), "resumed numbers differ");
     for key in ["direct_psnr", "indirect_psnr", "direct_ssim", "indirect_ssim"] {

@@ -20,7 +20,9 @@ pub fn mitsuba_render(root: &Path, scene: &str, views: usize, gt: bool) -> PathB
     let all = io::read_npy(&src.join("transient_all.npy")).unwrap();
     let direct = io::read_npy(&src.join("transient_direct.npy")).unwrap();
     let (h, w, t) = (all.shape[0], all.shape[1], all.shape[2]);
-    let sums = |a: &[f32]| -> Vec<f32> { a.chunks_exact(t).map(|c| c.iter().map(|&v| v as f64).sum::<f64>() as f32).collect() };
+    let sums = |a: &[f32]| -> Vec<f32> {
+        a.chunks_exact(t).map(|c| c.iter().map(|&v| v as f64).sum::<f64>() as f32).collect()
+    };
     let d = sums(&direct.data);
     let i: Vec<f32> = sums(&all.data).iter().zip(&d).map(|(a, d)| a - d).collect();
     let dir = root.join(format!("render_{scene}"));
@@ -32,8 +34,10 @@ pub fn mitsuba_render(root: &Path, scene: &str, views: usize, gt: bool) -> PathB
         // mitransient's H×W×T×1 layout, as the renderer may also write it.
         fs::copy(src.join("transient_all.npy"), vd.join("transient.npy")).unwrap();
         if gt {
-            io::write_exr(&vd.join("direct_gt.exr"), &Image { width: w, height: h, channels: 1, data: d.clone() }).unwrap();
-            io::write_exr(&vd.join("indirect_gt.exr"), &Image { width: w, height: h, channels: 1, data: i.clone() }).unwrap();
+            io::write_exr(&vd.join("direct_gt.exr"), &Image { width: w, height: h, channels: 1, data: d.clone() })
+                .unwrap();
+            io::write_exr(&vd.join("indirect_gt.exr"), &Image { width: w, height: h, channels: 1, data: i.clone() })
+                .unwrap();
         }
         fs::write(vd.join("view.json"), json!({"index": v, "seconds": 1.0}).to_string()).unwrap();
         list.push(json!({"index": v, "name": name, "dir": name, "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}));
@@ -71,7 +75,10 @@ fn paper_window_reproduces_the_issue_figure_and_writes_the_layout() {
         assert!(out.join("view_0000").join(f).is_file(), "{f}");
     }
     // direct + indirect is the whole histogram.
-    let (de, ie) = (io::read_exr(&out.join("view_0000/direct.exr")).unwrap(), io::read_exr(&out.join("view_0000/indirect.exr")).unwrap());
+    let (de, ie) = (
+        io::read_exr(&out.join("view_0000/direct.exr")).unwrap(),
+        io::read_exr(&out.join("view_0000/indirect.exr")).unwrap(),
+    );
     let steady = io::read_npy(&fixture("mitsuba/corner/steady_all.npy")).unwrap();
     let total: f64 = de.data.chunks(4).zip(ie.data.chunks(4)).map(|(a, b)| (a[0] + b[0]) as f64).sum();
     let want: f64 = steady.data.iter().map(|&v| v as f64).sum::<f64>() * 0.998_526_6;
@@ -86,7 +93,9 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
     for scene in ["plane", "corner"] {
         let render = mitsuba_render(tmp.path(), scene, 1, true);
         let out = tmp.path().join(format!("cmp_{scene}"));
-        let stdout = run_ok(scene2nerf(tmp.path()).args(["separate", "--compare", "--quiet"]).arg(&render).arg("-o").arg(&out)).stdout;
+        let stdout =
+            run_ok(scene2nerf(tmp.path()).args(["separate", "--compare", "--quiet"]).arg(&render).arg("-o").arg(&out))
+                .stdout;
         let table = String::from_utf8(stdout).unwrap();
         eprintln!("{scene}:\n{table}");
         for m in ["peak-window", "first-return", "spatial-window"] {
@@ -119,16 +128,19 @@ fn views_are_resumed_and_redone_when_the_options_change() {
     let out = tmp.path().join("sep");
     run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
     let first = read_json(&out.join("separation.json"));
-    let again = run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
+    let again =
+        run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
     let log = String::from_utf8_lossy(&again.stderr);
     assert_eq!(log.matches("already separated").count(), 2, "{log}");
     assert_eq!(read_json(&out.join("separation.json"))["views"], first["views"]);
     // A finished view's record is what is reused: delete one view's record and only it is redone.
     fs::remove_file(out.join("view_0001/view.json")).unwrap();
-    let third = run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
+    let third =
+        run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "first-return"]).arg(&render).arg("-o").arg(&out));
     assert_eq!(String::from_utf8_lossy(&third.stderr).matches("already separated").count(), 1);
     // Other options: redone.
-    let other = run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "peak-window"]).arg(&render).arg("-o").arg(&out));
+    let other =
+        run_ok(scene2nerf(tmp.path()).args(["separate", "--method", "peak-window"]).arg(&render).arg("-o").arg(&out));
     assert!(!String::from_utf8_lossy(&other.stderr).contains("already separated"));
     assert_eq!(read_json(&out.join("separation.json"))["method"], "peak-window");
 }
@@ -139,7 +151,13 @@ fn complete_only_separates_the_finished_part_of_a_running_render() {
     let render = mitsuba_render(tmp.path(), "corner", 3, true);
     fs::remove_file(render.join("view_0001/view.json")).unwrap();
     let out = tmp.path().join("sep");
-    run_ok(scene2nerf(tmp.path()).args(["separate", "-q", "--complete-only", "--method", "spatial-window"]).arg(&render).arg("-o").arg(&out));
+    run_ok(
+        scene2nerf(tmp.path())
+            .args(["separate", "-q", "--complete-only", "--method", "spatial-window"])
+            .arg(&render)
+            .arg("-o")
+            .arg(&out),
+    );
     let report = read_json(&out.join("separation.json"));
     assert_eq!(report["views_incomplete"], json!(["view_0001"]));
     assert_eq!(report["views"].as_array().unwrap().len(), 2);

@@ -15,7 +15,13 @@ fn spad_output_has_the_render_layout_and_separates_unchanged() {
     let tmp = tempfile::tempdir().unwrap();
     let render = mitsuba_render(tmp.path(), "corner", 2, true);
     let noisy = tmp.path().join("noisy");
-    run_ok(scene2nerf(tmp.path()).args(["spad", "--photons", "20000", "--jitter-ps", "30", "--dark-rate", "1000", "--seed", "3", "-q"]).arg(&render).arg("-o").arg(&noisy));
+    run_ok(
+        scene2nerf(tmp.path())
+            .args(["spad", "--photons", "20000", "--jitter-ps", "30", "--dark-rate", "1000", "--seed", "3", "-q"])
+            .arg(&render)
+            .arg("-o")
+            .arg(&noisy),
+    );
     let json: Value = serde_json::from_str(&fs::read_to_string(noisy.join("render.json")).unwrap()).unwrap();
     assert_eq!(json["spad"]["options"]["photons"], 20000.0);
     assert_eq!(json["source"], "fixtures/mitsuba/corner", "other render.json keys are kept");
@@ -35,10 +41,19 @@ fn spad_output_has_the_render_layout_and_separates_unchanged() {
     let out = tmp.path().join("sep");
     run_ok(scene2nerf(tmp.path()).args(["separate", "--compare", "-q"]).arg(&noisy).arg("-o").arg(&out));
     let rows: Value = serde_json::from_str(&fs::read_to_string(out.join("compare.json")).unwrap()).unwrap();
-    let psnr = |m: &str| rows["rows"].as_array().unwrap().iter().find(|r| r["method"] == m).unwrap()["mean"]["direct_psnr"].as_f64().unwrap();
+    let psnr = |m: &str| {
+        rows["rows"].as_array().unwrap().iter().find(|r| r["method"] == m).unwrap()["mean"]["direct_psnr"]
+            .as_f64()
+            .unwrap()
+    };
     // Scaled back to radiance, 20 000 photons a pixel still separate far better than the paper's
     // window (16.6 dB clean); measured 2026-12 at seed 3: see the report.
-    eprintln!("noisy corner: peak {} first {} spatial {}", psnr("peak-window"), psnr("first-return"), psnr("spatial-window"));
+    eprintln!(
+        "noisy corner: peak {} first {} spatial {}",
+        psnr("peak-window"),
+        psnr("first-return"),
+        psnr("spatial-window")
+    );
     assert!(psnr("spatial-window") > psnr("peak-window") + 5.0);
 }
 
@@ -48,7 +63,14 @@ fn the_same_seed_gives_the_same_counts_whatever_the_thread_count() {
     let render = mitsuba_render(tmp.path(), "plane", 1, true);
     let run = |name: &str, seed: &str, threads: &str| {
         let out = tmp.path().join(name);
-        run_ok(scene2nerf(tmp.path()).env("RAYON_NUM_THREADS", threads).args(["spad", "-q", "--photons", "500", "--jitter-ps", "10", "--seed", seed]).arg(&render).arg("-o").arg(&out));
+        run_ok(
+            scene2nerf(tmp.path())
+                .env("RAYON_NUM_THREADS", threads)
+                .args(["spad", "-q", "--photons", "500", "--jitter-ps", "10", "--seed", seed])
+                .arg(&render)
+                .arg("-o")
+                .arg(&out),
+        );
         fs::read(out.join("view_0000/transient.npy")).unwrap()
     };
     let a = run("a", "7", "1");
@@ -62,7 +84,13 @@ fn pile_up_with_coates_separates_and_bad_options_are_refused() {
     let render = mitsuba_render(tmp.path(), "plane", 1, true);
     let noisy = tmp.path().join("piled");
     // 5000 photons over 2000 cycles is 2.5 photons a cycle: heavy pile-up.
-    run_ok(scene2nerf(tmp.path()).args(["spad", "-q", "--pile-up", "--photons", "5000", "--cycles", "2000"]).arg(&render).arg("-o").arg(&noisy));
+    run_ok(
+        scene2nerf(tmp.path())
+            .args(["spad", "-q", "--pile-up", "--photons", "5000", "--cycles", "2000"])
+            .arg(&render)
+            .arg("-o")
+            .arg(&noisy),
+    );
     let counts = io::read_npy(&noisy.join("view_0000/transient.npy")).unwrap();
     let max_total = counts.data.chunks(300).map(|c| c.iter().sum::<f32>()).fold(0.0, f32::max);
     assert!(max_total <= 2000.0, "at most one detection a cycle: {max_total}");
@@ -94,7 +122,13 @@ fn pile_up_with_coates_separates_and_bad_options_are_refused() {
     }
     // A near-zero budget: almost every bin is empty; separation still gives finite images.
     let faint = tmp.path().join("faint");
-    run_ok(scene2nerf(tmp.path()).args(["spad", "-q", "--photons", "0.001", "--dark-rate", "10"]).arg(&render).arg("-o").arg(&faint));
+    run_ok(
+        scene2nerf(tmp.path())
+            .args(["spad", "-q", "--photons", "0.001", "--dark-rate", "10"])
+            .arg(&render)
+            .arg("-o")
+            .arg(&faint),
+    );
     let out = tmp.path().join("faint_sep");
     run_ok(scene2nerf(tmp.path()).args(["separate", "-q", "--compare"]).arg(&faint).arg("-o").arg(&out));
     for m in ["peak-window", "first-return", "spatial-window"] {

@@ -17,13 +17,30 @@ fn cameras(path: &Path) -> Vec<Camera> {
 fn orthonormal(c: &Camera) -> bool {
     let m = c.world_from_camera;
     let (x, y, z) = (m.x_axis.truncate(), m.y_axis.truncate(), m.z_axis.truncate());
-    m.is_finite() && [x.dot(y), y.dot(z), z.dot(x), x.length() - 1.0, y.length() - 1.0, z.length() - 1.0].iter().all(|e| e.abs() < 1e-12)
+    m.is_finite()
+        && [x.dot(y), y.dot(z), z.dot(x), x.length() - 1.0, y.length() - 1.0, z.length() - 1.0]
+            .iter()
+            .all(|e| e.abs() < 1e-12)
 }
 
 #[test]
 fn elliptical_ring_looks_at_its_centre() {
     let dir = tempfile::tempdir().unwrap();
-    run_ok(scene2nerf(dir.path()).args(["sweep", "--count", "36", "--to", "blender", "-o", "r.json", "--center", "0.3,-0.2,0.5", "--radius", "4,3,2", "--elevation", "20"]));
+    run_ok(scene2nerf(dir.path()).args([
+        "sweep",
+        "--count",
+        "36",
+        "--to",
+        "blender",
+        "-o",
+        "r.json",
+        "--center",
+        "0.3,-0.2,0.5",
+        "--radius",
+        "4,3,2",
+        "--elevation",
+        "20",
+    ]));
     let c = DVec3::new(0.3, -0.2, 0.5);
     let cams = cameras(&dir.path().join("r.json"));
     assert_eq!(cams.len(), 36);
@@ -49,7 +66,29 @@ fn fit_keeps_every_box_corner_in_every_frame() {
     let objects = blender::read(&fixture("bpy/objects.json")).unwrap().objects;
     assert!(objects.len() >= 5);
     for o in &objects {
-        run_ok(scene2nerf(dir.path()).arg("sweep").args(["--count", "40", "--to", "nerfstudio", "-o", "f.json", "--pattern", "hemisphere", "--width", "320", "--height", "200", "--fov", "50"]).arg("--fit").arg(fixture("bpy/objects.json")).args(["--object", &o.name]));
+        run_ok(
+            scene2nerf(dir.path())
+                .arg("sweep")
+                .args([
+                    "--count",
+                    "40",
+                    "--to",
+                    "nerfstudio",
+                    "-o",
+                    "f.json",
+                    "--pattern",
+                    "hemisphere",
+                    "--width",
+                    "320",
+                    "--height",
+                    "200",
+                    "--fov",
+                    "50",
+                ])
+                .arg("--fit")
+                .arg(fixture("bpy/objects.json"))
+                .args(["--object", &o.name]),
+        );
         let cams = cameras(&dir.path().join("f.json"));
         let center = 0.5 * (o.world_min + o.world_max);
         for c in &cams {
@@ -64,7 +103,11 @@ fn fit_keeps_every_box_corner_in_every_frame() {
                 );
                 let q = view.transform_point3(corner);
                 let (u, v) = (k.cx + k.fl_x * q.x / -q.z, k.cy - k.fl_y * q.y / -q.z);
-                assert!(q.z < 0.0 && (0.0..=k.width as f64).contains(&u) && (0.0..=k.height as f64).contains(&v), "{}: corner at ({u}, {v})", o.name);
+                assert!(
+                    q.z < 0.0 && (0.0..=k.width as f64).contains(&u) && (0.0..=k.height as f64).contains(&v),
+                    "{}: corner at ({u}, {v})",
+                    o.name
+                );
             }
         }
     }
@@ -76,8 +119,20 @@ fn obj_fit_is_the_blender_fit_through_the_exporter_axes() {
     // the second is the first converted by (x, y, z) ↦ (x, z, −y), up to the OBJ's 6 decimals.
     let dir = tempfile::tempdir().unwrap();
     let common = ["--count", "12", "--to", "blender", "--pattern", "spiral", "--object", "Suzanne"];
-    run_ok(scene2nerf(dir.path()).arg("sweep").args(common).args(["-o", "z.json", "--fit"]).arg(fixture("bpy/scenes/suzanne_floor.json")));
-    run_ok(scene2nerf(dir.path()).arg("sweep").args(common).args(["-o", "y.json", "--fit"]).arg(fixture("bpy/scenes/suzanne_floor.obj")));
+    run_ok(
+        scene2nerf(dir.path())
+            .arg("sweep")
+            .args(common)
+            .args(["-o", "z.json", "--fit"])
+            .arg(fixture("bpy/scenes/suzanne_floor.json")),
+    );
+    run_ok(
+        scene2nerf(dir.path())
+            .arg("sweep")
+            .args(common)
+            .args(["-o", "y.json", "--fit"])
+            .arg(fixture("bpy/scenes/suzanne_floor.obj")),
+    );
     let conv = AxisConversion::blender_to_y_up();
     let (z, y) = (cameras(&dir.path().join("z.json")), cameras(&dir.path().join("y.json")));
     assert_eq!(z.len(), y.len());
@@ -96,8 +151,20 @@ fn gltf_fit_equals_obj_fit() {
     // gives the same sweep (float32 glTF vs 6-decimal OBJ: 1e-5).
     let dir = tempfile::tempdir().unwrap();
     let common = ["--count", "8", "--to", "nerfstudio", "--pattern", "hemisphere", "--object", "Suzanne"];
-    run_ok(scene2nerf(dir.path()).arg("sweep").args(common).args(["-o", "g.json", "--fit"]).arg(fixture("bpy/scenes/suzanne_floor.glb")));
-    run_ok(scene2nerf(dir.path()).arg("sweep").args(common).args(["-o", "o.json", "--fit"]).arg(fixture("bpy/scenes/suzanne_floor.obj")));
+    run_ok(
+        scene2nerf(dir.path())
+            .arg("sweep")
+            .args(common)
+            .args(["-o", "g.json", "--fit"])
+            .arg(fixture("bpy/scenes/suzanne_floor.glb")),
+    );
+    run_ok(
+        scene2nerf(dir.path())
+            .arg("sweep")
+            .args(common)
+            .args(["-o", "o.json", "--fit"])
+            .arg(fixture("bpy/scenes/suzanne_floor.obj")),
+    );
     for (a, b) in cameras(&dir.path().join("g.json")).iter().zip(cameras(&dir.path().join("o.json"))) {
         assert!((a.origin() - b.origin()).length() < 1e-5 && (a.forward() - b.forward()).length() < 1e-5);
     }
@@ -107,7 +174,29 @@ fn gltf_fit_equals_obj_fit() {
 fn straight_above_and_below_are_valid() {
     let dir = tempfile::tempdir().unwrap();
     for (el, up) in [("90", "z"), ("-90", "z"), ("90", "y"), ("-90", "y")] {
-        run_ok(scene2nerf(dir.path()).args(["sweep", "--count", "3", "--to", "mitsuba-vec", "-o", "p.txt", "--center", "0,0,0", "--radius", "2", "--pattern", "arc", "--start-angle", "0", "--end-angle", "90", "--elevation", el, "--up", up]));
+        run_ok(scene2nerf(dir.path()).args([
+            "sweep",
+            "--count",
+            "3",
+            "--to",
+            "mitsuba-vec",
+            "-o",
+            "p.txt",
+            "--center",
+            "0,0,0",
+            "--radius",
+            "2",
+            "--pattern",
+            "arc",
+            "--start-angle",
+            "0",
+            "--end-angle",
+            "90",
+            "--elevation",
+            el,
+            "--up",
+            up,
+        ]));
         for c in cameras(&dir.path().join("p.txt")) {
             assert!(orthonormal(&c), "elevation {el} up {up}");
             assert!((c.origin().length() - 2.0).abs() < 1e-12);
@@ -121,7 +210,14 @@ fn mitsuba_scene_fit_writes_template_views() {
     // scene per view from the same template, split-free.
     let dir = tempfile::tempdir().unwrap();
     let scene = fixture("mitsuba/corner/corner.xml");
-    run_ok(scene2nerf(dir.path()).arg("sweep").args(["--count", "6", "--to", "mitsuba-xml", "-o", "views", "--width", "32", "--height", "32", "--fit"]).arg(&scene).arg("--template").arg(&scene));
+    run_ok(
+        scene2nerf(dir.path())
+            .arg("sweep")
+            .args(["--count", "6", "--to", "mitsuba-xml", "-o", "views", "--width", "32", "--height", "32", "--fit"])
+            .arg(&scene)
+            .arg("--template")
+            .arg(&scene),
+    );
     let files: Vec<_> = std::fs::read_dir(dir.path().join("views")).unwrap().collect();
     assert_eq!(files.len(), 6);
     let c = &cameras(&dir.path().join("views/view_000.xml"))[0];
@@ -134,11 +230,21 @@ fn mitsuba_scene_fit_writes_template_views() {
 fn bad_sweeps_fail_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let err = run_err(scene2nerf(d).args(["sweep", "--count", "4", "--to", "blender", "-o", "x.json", "--object", "Nope", "--fit"]).arg(fixture("bpy/objects.json")));
+    let err = run_err(
+        scene2nerf(d)
+            .args(["sweep", "--count", "4", "--to", "blender", "-o", "x.json", "--object", "Nope", "--fit"])
+            .arg(fixture("bpy/objects.json")),
+    );
     assert!(err.contains("no object named \"Nope\"") && err.contains("Suzanne"), "{err}");
-    let err = run_err(scene2nerf(d).args(["sweep", "--count", "4", "--to", "blender", "-o", "x.json", "--center", "0,0,0", "--radius", "-1"]));
+    let err = run_err(
+        scene2nerf(d)
+            .args(["sweep", "--count", "4", "--to", "blender", "-o", "x.json", "--center", "0,0,0", "--radius", "-1"]),
+    );
     assert!(err.contains("radius"), "{err}");
-    let err = run_err(scene2nerf(d).args(["sweep", "--count", "0", "--to", "blender", "-o", "x.json", "--center", "0,0,0", "--radius", "1"]));
+    let err = run_err(
+        scene2nerf(d)
+            .args(["sweep", "--count", "0", "--to", "blender", "-o", "x.json", "--center", "0,0,0", "--radius", "1"]),
+    );
     assert!(err.contains("at least one camera"), "{err}");
     let err = run_err(scene2nerf(d).args(["sweep", "--count", "4", "--to", "blender", "-o", "x.json"]));
     assert!(err.contains("--center") && err.contains("--fit"), "{err}");

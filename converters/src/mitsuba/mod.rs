@@ -35,5 +35,5 @@ pub mod write;
 pub mod xml;
 
 pub use props::Color;
-pub use sensor::{FovAxis, Film, Sensor};
+pub use sensor::{Film, FovAxis, Sensor};
 pub use xml::{parse_file, parse_str, Document, Element, Version};

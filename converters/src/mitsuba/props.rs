@@ -63,10 +63,9 @@ impl Element {
             // The name test first: it rules out almost every child without comparing tags.
             if c.name() == Some(name) && PROPERTY_TAGS.contains(&c.tag.as_str()) {
                 if let Some(first) = found {
-                    return Err(c.error(invalid(format!(
-                        "property \"{name}\" is given twice (first at line {})",
-                        first.line
-                    ))));
+                    return Err(
+                        c.error(invalid(format!("property \"{name}\" is given twice (first at line {})", first.line)))
+                    );
                 }
                 found = Some(c);
             }
@@ -111,7 +110,9 @@ impl Element {
         match v.to_ascii_lowercase().as_str() {
             "true" => Ok(Some(true)),
             "false" => Ok(Some(false)),
-            _ => Err(p.error(invalid(format!("could not parse boolean value \"{v}\" -- must be \"true\" or \"false\"")))),
+            _ => {
+                Err(p.error(invalid(format!("could not parse boolean value \"{v}\" -- must be \"true\" or \"false\""))))
+            }
         }
     }
 
@@ -299,10 +300,7 @@ pub fn coordinate_system(n: DVec3) -> (DVec3, DVec3) {
     let sign = if n.z >= 0.0 { 1.0 } else { -1.0 };
     let a = -1.0 / (sign + n.z);
     let b = n.x * n.y * a;
-    (
-        DVec3::new(n.x * n.x * a * sign + 1.0, b * sign, -n.x * sign),
-        DVec3::new(b, sign + n.y * n.y * a, -n.y),
-    )
+    (DVec3::new(n.x * n.x * a * sign + 1.0, b * sign, -n.x * sign), DVec3::new(b, sign + n.y * n.y * a, -n.y))
 }
 
 /// Mitsuba's `Transform4f::look_at`: columns `[left, new_up, dir, origin]` with `dir =
@@ -357,7 +355,8 @@ mod tests {
 
     #[test]
     fn matrix_is_row_major() {
-        let s = sensor("<transform name=\"to_world\"><matrix value=\"1 0 0 7  0 1 0 8  0 0 1 9  0 0 0 1\"/></transform>");
+        let s =
+            sensor("<transform name=\"to_world\"><matrix value=\"1 0 0 7  0 1 0 8  0 0 1 9  0 0 0 1\"/></transform>");
         let m = s.transform("to_world").unwrap().unwrap();
         assert_eq!(m.w_axis, DVec4::new(7.0, 8.0, 9.0, 1.0));
     }
@@ -397,7 +396,10 @@ mod tests {
         assert_eq!(s.integer("n").unwrap(), Some(3));
         assert_eq!(s.boolean("b").unwrap(), Some(true));
         assert_eq!(s.color("c").unwrap(), Some(Color::Rgb([0.5; 3])));
-        assert_eq!(s.color("k").unwrap(), Some(Color::Sampled { wavelengths_nm: vec![400.0, 700.0], values: vec![1.0, 2.0] }));
+        assert_eq!(
+            s.color("k").unwrap(),
+            Some(Color::Sampled { wavelengths_nm: vec![400.0, 700.0], values: vec![1.0, 2.0] })
+        );
         assert_eq!(s.point("p").unwrap(), Some(DVec3::new(1.0, 0.0, 3.0)));
         assert_eq!(s.string("fov_axis").unwrap(), Some("x"));
         assert_eq!(s.float("absent").unwrap(), None);

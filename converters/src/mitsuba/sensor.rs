@@ -34,8 +34,7 @@ pub const DEFAULT_FAR_CLIP: f64 = 1e4;
 
 /// `diag(−1, 1, −1, 1)`: flips between Mitsuba's camera frame and OpenGL's (it is its own
 /// inverse).
-pub const MITSUBA_FROM_OPENGL_CAMERA: DMat4 =
-    DMat4::from_cols(DVec4::NEG_X, DVec4::Y, DVec4::NEG_Z, DVec4::W);
+pub const MITSUBA_FROM_OPENGL_CAMERA: DMat4 = DMat4::from_cols(DVec4::NEG_X, DVec4::Y, DVec4::NEG_Z, DVec4::W);
 
 /// The axis a Mitsuba `fov` is measured along.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -195,13 +194,25 @@ impl Film {
     fn borrowed(sensor: &Element) -> Result<(Film, Option<&Element>)> {
         let Some(f) = sensor.child_tagged("film") else {
             let (w, h) = DEFAULT_FILM_SIZE;
-            return Ok((Film { kind: "hdrfilm".into(), width: w, height: h, crop_offset: (0, 0), crop_size: (w, h), element: None }, None));
+            return Ok((
+                Film {
+                    kind: "hdrfilm".into(),
+                    width: w,
+                    height: h,
+                    crop_offset: (0, 0),
+                    crop_size: (w, h),
+                    element: None,
+                },
+                None,
+            ));
         };
         let dim = |name: &str, default: u32| -> Result<u32> {
             match f.integer(name)? {
                 None => Ok(default),
                 Some(v) if v >= 0 && v <= u32::MAX as i64 => Ok(v as u32),
-                Some(v) => Err(f.property(name)?.map_or(f, |p| p).error(invalid(format!("film {name} {v} is out of range")))),
+                Some(v) => {
+                    Err(f.property(name)?.map_or(f, |p| p).error(invalid(format!("film {name} {v} is out of range"))))
+                }
             }
         };
         let width = dim("width", DEFAULT_FILM_SIZE.0)?;
@@ -222,7 +233,14 @@ impl Film {
             ))));
         }
         Ok((
-            Film { kind: f.kind().unwrap_or("hdrfilm").to_string(), width, height, crop_offset, crop_size, element: None },
+            Film {
+                kind: f.kind().unwrap_or("hdrfilm").to_string(),
+                width,
+                height,
+                crop_offset,
+                crop_size,
+                element: None,
+            },
             Some(f),
         ))
     }
@@ -260,7 +278,9 @@ impl Sensor {
         let aspect = film.width as f64 / film.height as f64;
         let x_fov_deg = match (e.property("fov")?, e.property("focal_length")?) {
             (Some(p), Some(_)) => {
-                return Err(p.error(invalid("specify either a focal length ('focal_length') or a field of view ('fov'), not both")))
+                return Err(p.error(invalid(
+                    "specify either a focal length ('focal_length') or a field of view ('fov'), not both",
+                )))
             }
             (Some(p), None) => {
                 let fov = e.float("fov")?.expect("present");
@@ -329,7 +349,14 @@ impl Sensor {
             to_world,
             x_fov_deg,
             film,
-            element: Element { tag: String::new(), attributes: Vec::new(), children: Vec::new(), file: e.file.clone(), line: e.line, span: 0..0 },
+            element: Element {
+                tag: String::new(),
+                attributes: Vec::new(),
+                children: Vec::new(),
+                file: e.file.clone(),
+                line: e.line,
+                span: 0..0,
+            },
         })
     }
 }
@@ -423,7 +450,8 @@ mod tests {
         assert!((fl("LARGER", 60.0) - fl("x", 60.0)).abs() < 1e-10);
         // diagonal: half-diagonal in pixels = √(100² + 50²).
         assert!((fl("diagonal", 60.0) - (100f64 * 100.0 + 50.0 * 50.0).sqrt() / t).abs() < 1e-9);
-        let err = one(&format!("<float name=\"fov\" value=\"40\"/>\n<string name=\"fov_axis\" value=\"w\"/>{film}")).unwrap_err();
+        let err = one(&format!("<float name=\"fov\" value=\"40\"/>\n<string name=\"fov_axis\" value=\"w\"/>{film}"))
+            .unwrap_err();
         assert!(err.to_string().starts_with("s.xml:4: camera 0 \"sensor_0\": unknown fov_axis \"w\""), "{err}");
     }
 
@@ -440,12 +468,10 @@ mod tests {
 
     #[test]
     fn principal_point_offset_and_crop() {
-        let s = one(
-            "<float name=\"fov\" value=\"90\"/><float name=\"principal_point_offset_x\" value=\"0.1\"/>\
+        let s = one("<float name=\"fov\" value=\"90\"/><float name=\"principal_point_offset_x\" value=\"0.1\"/>\
              <float name=\"principal_point_offset_y\" value=\"-0.2\"/>\
              <film type=\"hdrfilm\"><integer name=\"width\" value=\"100\"/><integer name=\"height\" value=\"50\"/>\
-             <integer name=\"crop_offset_x\" value=\"10\"/><integer name=\"crop_width\" value=\"20\"/></film>",
-        )
+             <integer name=\"crop_offset_x\" value=\"10\"/><integer name=\"crop_width\" value=\"20\"/></film>")
         .unwrap();
         let k = s.camera.intrinsics;
         assert_eq!((k.width, k.height), (20, 50));
@@ -462,7 +488,9 @@ mod tests {
         assert!(e.to_string().contains("(0, 180)"), "{e}");
         let e = one("<float name=\"near_clip\" value=\"0\"/>").unwrap_err();
         assert!(e.to_string().contains("near_clip"), "{e}");
-        let e = one("<transform name=\"to_world\">\n<lookat origin=\"0,0,0\" target=\"0,1,0\" up=\"0,1,0\"/></transform>").unwrap_err();
+        let e =
+            one("<transform name=\"to_world\">\n<lookat origin=\"0,0,0\" target=\"0,1,0\" up=\"0,1,0\"/></transform>")
+                .unwrap_err();
         assert_eq!(e.line(), Some(4), "{e}");
     }
 }

@@ -15,8 +15,8 @@
 
 use std::fmt::Write as _;
 
-use super::xml::{Document, Element};
 use super::sensor::MITSUBA_FROM_OPENGL_CAMERA;
+use super::xml::{Document, Element};
 use crate::camera::Camera;
 use crate::error::{invalid, missing, unsupported, Result};
 
@@ -101,8 +101,16 @@ fn raw<'a>(doc: &'a Document, e: &Element) -> Result<&'a str> {
 }
 
 /// The properties the writer replaces in a template's sensor.
-const REPLACED: [&str; 8] =
-    ["fov", "fov_axis", "focal_length", "near_clip", "far_clip", "principal_point_offset_x", "principal_point_offset_y", "to_world"];
+const REPLACED: [&str; 8] = [
+    "fov",
+    "fov_axis",
+    "focal_length",
+    "near_clip",
+    "far_clip",
+    "principal_point_offset_x",
+    "principal_point_offset_y",
+    "to_world",
+];
 
 /// The template scene with its first `<sensor>` replaced by `camera` (see the module docs).
 pub fn scene_from_template(doc: &Document, camera: &Camera) -> Result<String> {
@@ -113,7 +121,9 @@ pub fn scene_from_template(doc: &Document, camera: &Camera) -> Result<String> {
         .ok_or_else(|| doc.root.error(missing("the template has no <sensor> to replace")))?;
     let kind = sensor.kind().unwrap_or("");
     if kind != "perspective" && kind != "thinlens" {
-        return Err(sensor.error(unsupported(format!("the template's sensor is \"{kind}\"; only perspective or thinlens can take a pinhole pose"))));
+        return Err(sensor.error(unsupported(format!(
+            "the template's sensor is \"{kind}\"; only perspective or thinlens can take a pinhole pose"
+        ))));
     }
     raw(doc, sensor)?;
     // Indentation of the sensor's line and of its children, to keep the file's layout.

@@ -76,8 +76,7 @@ pub struct Version {
 impl Version {
     /// Parses `major.minor.patch` (three parts, as Mitsuba requires).
     pub fn parse(text: &str) -> Option<Version> {
-        let parts: Vec<&str> =
-            text.split(|c: char| c == '.' || c.is_whitespace()).filter(|p| !p.is_empty()).collect();
+        let parts: Vec<&str> = text.split(|c: char| c == '.' || c.is_whitespace()).filter(|p| !p.is_empty()).collect();
         if parts.len() != 3 {
             return None;
         }
@@ -193,9 +192,7 @@ fn parse_tree(text: &str, file: &Arc<PathBuf>) -> Result<Element> {
     let mut root: Option<Element> = None;
     loop {
         let start = reader.buffer_position();
-        let event = reader
-            .read_event()
-            .map_err(|e| syntax(format!("malformed XML: {e}"), reader.error_position()))?;
+        let event = reader.read_event().map_err(|e| syntax(format!("malformed XML: {e}"), reader.error_position()))?;
         match event {
             Event::Start(e) | Event::Empty(e) if root.is_some() => {
                 let _ = e;
@@ -225,11 +222,17 @@ fn parse_tree(text: &str, file: &Arc<PathBuf>) -> Result<Element> {
                 let raw = t.decode().map_err(|e| syntax(format!("text is not UTF-8: {e}"), start))?;
                 if !raw.trim().is_empty() {
                     let shown: String = raw.trim().chars().take(40).collect();
-                    return Err(syntax(format!("unexpected text content \"{shown}\" (Mitsuba XML holds values in attributes)"), start));
+                    return Err(syntax(
+                        format!("unexpected text content \"{shown}\" (Mitsuba XML holds values in attributes)"),
+                        start,
+                    ));
                 }
             }
             Event::CData(_) | Event::GeneralRef(_) => {
-                return Err(syntax("unexpected content (CDATA or an entity reference outside an attribute)".into(), start));
+                return Err(syntax(
+                    "unexpected content (CDATA or an entity reference outside an attribute)".into(),
+                    start,
+                ));
             }
             Event::Comment(_) | Event::Decl(_) | Event::PI(_) | Event::DocType(_) => {}
             Event::Eof => break,
@@ -241,13 +244,20 @@ fn parse_tree(text: &str, file: &Arc<PathBuf>) -> Result<Element> {
     root.ok_or_else(|| Error::new(ErrorKind::Syntax, "no root element (empty file?)").in_file(file.as_path()))
 }
 
-fn start_element(e: &BytesStart, reader: &Reader<&[u8]>, file: &Arc<PathBuf>, line: usize, start: usize) -> Result<Element> {
+fn start_element(
+    e: &BytesStart,
+    reader: &Reader<&[u8]>,
+    file: &Arc<PathBuf>,
+    line: usize,
+    start: usize,
+) -> Result<Element> {
     let err = |msg: String| Error::new(ErrorKind::Syntax, msg).in_file(file.as_path()).at_line(line);
     let tag = std::str::from_utf8(e.name().as_ref()).map_err(|_| err("tag name is not UTF-8".into()))?.to_string();
     let mut attributes = Vec::new();
     for attr in e.attributes() {
         let attr = attr.map_err(|a| err(format!("malformed attribute in <{tag}>: {a}")))?;
-        let key = std::str::from_utf8(attr.key.as_ref()).map_err(|_| err("attribute name is not UTF-8".into()))?.to_string();
+        let key =
+            std::str::from_utf8(attr.key.as_ref()).map_err(|_| err("attribute name is not UTF-8".into()))?.to_string();
         let value = attr
             .decode_and_unescape_value(reader.decoder())
             .map_err(|x| err(format!("malformed value of attribute \"{key}\" in <{tag}>: {x}")))?
@@ -373,8 +383,9 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
             let filename = e.require_attr("filename")?;
             let base = e.file.parent().unwrap_or(Path::new(""));
             let path = if Path::new(filename).is_absolute() { PathBuf::from(filename) } else { base.join(filename) };
-            let text = std::fs::read_to_string(&path)
-                .map_err(|err| e.error(Error::new(ErrorKind::Io, format!("included file \"{}\": {err}", path.display()))))?;
+            let text = std::fs::read_to_string(&path).map_err(|err| {
+                e.error(Error::new(ErrorKind::Io, format!("included file \"{}\": {err}", path.display())))
+            })?;
             let file = Arc::new(path);
             let mut inc = parse_tree(&text, &file)?;
             if inc.tag == "scene" {
@@ -388,10 +399,13 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
                 }
             } else {
                 let v = inc.attr("version").ok_or_else(|| {
-                    inc.error(missing(format!("missing version attribute in root element <{}> of an included file", inc.tag)))
+                    inc.error(missing(format!(
+                        "missing version attribute in root element <{}> of an included file",
+                        inc.tag
+                    )))
                 })?;
-                let version =
-                    Version::parse(v).ok_or_else(|| inc.error(invalid(format!("could not parse version number \"{v}\""))))?;
+                let version = Version::parse(v)
+                    .ok_or_else(|| inc.error(invalid(format!("could not parse version number \"{v}\""))))?;
                 upgrade_tree(&mut inc, version)?;
                 resolve(inc, params, depth + 1, out)?;
             }
@@ -520,8 +534,16 @@ mod tests {
     fn include_is_relative_and_spliced() {
         let dir = std::env::temp_dir().join(format!("s2n_incl_{}", std::process::id()));
         std::fs::create_dir_all(dir.join("sub")).unwrap();
-        std::fs::write(dir.join("sub/part.xml"), "<scene version=\"0.6.0\">\n<float name=\"nearClip\" value=\"$v\"/>\n</scene>").unwrap();
-        std::fs::write(dir.join("main.xml"), "<scene version=\"3.0.0\"><default name=\"v\" value=\"2\"/><include filename=\"sub/part.xml\"/></scene>").unwrap();
+        std::fs::write(
+            dir.join("sub/part.xml"),
+            "<scene version=\"0.6.0\">\n<float name=\"nearClip\" value=\"$v\"/>\n</scene>",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.join("main.xml"),
+            "<scene version=\"3.0.0\"><default name=\"v\" value=\"2\"/><include filename=\"sub/part.xml\"/></scene>",
+        )
+        .unwrap();
         let doc = parse_file(&dir.join("main.xml"), &[]).unwrap();
         let f = &doc.root.children[1];
         assert_eq!(f.name(), Some("near_clip"));
