@@ -1,5 +1,5 @@
-//! Ray casting over every triangle of a [`Scene`]: a 4-wide BVH (BVH4) collapsed from the
-//! binary BVH that `obvhs` builds, traversed here with four-lane slab tests and four-triangle
+//! Ray casting over every triangle of a [`Scene`]: an 8-wide BVH (BVH8) collapsed from the
+//! binary BVH that `obvhs` builds, traversed here with eight-lane slab tests and four-triangle
 //! leaf blocks; the per-triangle shading data in leaf order; closest-hit and occlusion queries;
 //! and the offset that keeps a ray leaving a surface from hitting that surface again.
 //!
@@ -8,14 +8,18 @@
 //!
 //! Why our own traversal over obvhs's build: obvhs traverses its compressed wide BVH (CWBVH,
 //! quantised child boxes made for GPUs), whose node decoding costs more than it saves on a CPU.
-//! Here a node keeps its four children's boxes uncompressed in SoA, so one SSE slab test (SSE2
-//! is part of x86-64: no run-time dispatch) tests all four; children are visited nearest first,
-//! shadow rays stop at the first hit, and a leaf's triangles are tested four at a time.
-//! Measured (`cargo bench --bench render`, one thread; callgrind on the OBJ fixtures): 1.3×
-//! the camera paths/s of obvhs's traversal on the Mitsuba corner, 1.16× on the plane, and
-//! about 1.6× fewer instructions per path on the 558- and 4910-triangle OBJ fixtures. The tree itself is obvhs's (PLOC, reinsertion,
-//! SAH leaf collapse), opened two levels at a time: each BVH4 node takes the children of a
-//! BVH2 node and repeatedly replaces the inner child of largest surface area by its two.
+//! Here a node keeps its eight children's boxes uncompressed in SoA, so one AVX slab test (or
+//! two SSE ones on a CPU without AVX, chosen once at build time, with the same bits) tests all
+//! eight; children are visited nearest first, shadow rays stop at the first hit, and a leaf's
+//! triangles are tested four at a time. A BVH4 traversal of this kind measured 1.3× the camera
+//! paths/s of obvhs's own on the Mitsuba corner and 1.6× fewer instructions per path on small
+//! OBJ fixtures; eight children a node halve the depth of the tree and with it the dependent
+//! node loads of a ray, which dominate on meshes whose tree outgrows the caches (measurements
+//! in `benches/render.rs` and the README). The tree itself is obvhs's (PLOC, reinsertion, SAH
+//! leaf collapse), opened three levels at a time: each BVH8 node takes the children of a BVH2
+//! node and repeatedly replaces the inner child of largest surface area by its two. (obvhs's
+//! slower presets, with spatial splits and more reinsertion, cut traversal instructions by
+//! under 7 % on a 92k-triangle scan for 3× the build time; larger leaves did not help either.)
 //!
 //! Robustness:
 //! - Degenerate triangles (non-finite vertices, zero area, or so thin that their normal is
@@ -126,7 +130,7 @@ pub struct AccelStats {
 /// The BVH and the triangles it indexes.
 pub struct Accel {
     /// None when the scene has no usable triangle (every ray misses).
-    bvh: Option<Bvh4>,
+    bvh: Option<Bvh8>,
     /// Triangles in leaf order (the order of [`Tri4`] lanes), indexed by a lane's `id`.
     tris: Vec<RtTri>,
     shade: Vec<ShadeTri>,
@@ -214,7 +218,7 @@ impl Accel {
             // Leaves of up to four triangles: one four-lane block each.
             let params = BvhBuildParams { max_prims_per_leaf: 4, ..BvhBuildParams::medium_build() };
             let bvh2 = build_bvh2_from_tris(&bvh_tris, params, &mut Duration::default());
-            let (bvh, order) = Bvh4::from_bvh2(&bvh2, &tris);
+            let (bvh, order) = Bvh8::from_bvh2(&bvh2, &tris);
             // Reorder the triangles into leaf order so that a lane's id indexes them directly.
             let tris = order.iter().map(|&i| tris[i as usize]).collect();
             let shade = order.iter().map(|&i| shade[i as usize].clone()).collect();
@@ -356,8 +360,11 @@ pub fn next_float_down(x: f32) -> f32 {
     -next_float_up(-x)
 }
 
-/// Children of a BVH4 node, and triangles of a leaf block.
-const WIDTH: usize = 4;
+/// Children of a BVH node.
+const WIDTH: usize = 8;
+
+/// Triangles of a leaf block (the lanes of one SSE triangle test).
+const LANES: usize = 4;
 
 /// A child reference with this bit set is a leaf: bits 27..31 hold its block count − 1 and
 /// bits 0..27 its first block; otherwise the reference is a node index.
@@ -376,13 +383,15 @@ const GAMMA3: f32 = 3.0 * f32::EPSILON * 0.5 / (1.0 - 3.0 * f32::EPSILON * 0.5);
 /// Ize's factor: far slab distances scaled by it make the f32 slab test conservative.
 const FAR_SCALE: f32 = 1.0 + 2.0 * GAMMA3;
 
-/// A BVH4 node: its four children's boxes as SoA lanes, and their references. An absent
-/// child has an empty box (lower +∞, upper −∞) that every ray misses.
+/// A BVH8 node: its eight children's boxes as SoA lanes, and their references. An absent
+/// child has an empty box (lower +∞, upper −∞) that every ray misses. Aligned to a cache line
+/// so that a node's 224 bytes touch four lines, never five.
 #[derive(Clone, Copy, Debug)]
-#[repr(C, align(16))]
-struct Node4 {
-    /// [lower x, upper x, lower y, upper y, lower z, upper z], one lane per child.
-    bounds: [[f32; WIDTH]; 6],
+#[repr(C, align(64))]
+struct Node8 {
+    /// [lower x, upper x, lower y, upper y, lower z, upper z], one lane per child, as two halves
+    /// of four (one SSE register each, or together one AVX register).
+    bounds: [[[f32; 4]; 2]; 6],
     child: [u32; WIDTH],
 }
 
@@ -391,18 +400,21 @@ struct Node4 {
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(16))]
 struct Tri4 {
-    v0: [[f32; WIDTH]; 3],
-    e1: [[f32; WIDTH]; 3],
-    e2: [[f32; WIDTH]; 3],
-    id: [u32; WIDTH],
+    v0: [[f32; LANES]; 3],
+    e1: [[f32; LANES]; 3],
+    e2: [[f32; LANES]; 3],
+    id: [u32; LANES],
 }
 
-/// A ray prepared for the four-lane tests: origin, direction and 1/direction splatted, and
-/// per axis which bound is met first (the lower one unless the direction is negative).
+/// A ray prepared for the lane tests: origin, direction and 1/direction (splatted for the
+/// four-lane tests, scalar for the eight-lane AVX slab test), and per axis which bound is met
+/// first (the lower one unless the direction is negative).
 struct Ray4 {
     o: [F4; 3],
     d: [F4; 3],
     inv: [F4; 3],
+    o_scalar: [f32; 3],
+    inv_scalar: [f32; 3],
     near: [usize; 3],
     far: [usize; 3],
 }
@@ -423,6 +435,8 @@ impl Ray4 {
             o: [F4::splat(o.x), F4::splat(o.y), F4::splat(o.z)],
             d: [F4::splat(d.x), F4::splat(d.y), F4::splat(d.z)],
             inv: [F4::splat(inv.x), F4::splat(inv.y), F4::splat(inv.z)],
+            o_scalar: o.to_array(),
+            inv_scalar: inv.to_array(),
             near,
             far: [near[0] ^ 1, near[1] ^ 1, near[2] ^ 1],
         }
@@ -439,34 +453,88 @@ struct Found {
     v: f32,
 }
 
-impl Node4 {
-    const EMPTY: Node4 = Node4 {
+impl Node8 {
+    const EMPTY: Node8 = Node8 {
         bounds: [
-            [f32::INFINITY; WIDTH],
-            [f32::NEG_INFINITY; WIDTH],
-            [f32::INFINITY; WIDTH],
-            [f32::NEG_INFINITY; WIDTH],
-            [f32::INFINITY; WIDTH],
-            [f32::NEG_INFINITY; WIDTH],
+            [[f32::INFINITY; 4]; 2],
+            [[f32::NEG_INFINITY; 4]; 2],
+            [[f32::INFINITY; 4]; 2],
+            [[f32::NEG_INFINITY; 4]; 2],
+            [[f32::INFINITY; 4]; 2],
+            [[f32::NEG_INFINITY; 4]; 2],
         ],
         child: [u32::MAX; WIDTH],
     };
+}
 
-    /// The slab test of all four children against (tmin, tmax): the mask of boxes the ray
-    /// enters and the distance at which it enters each.
+/// The slab test of a node's eight children against (tmin, tmax): the mask of boxes the ray
+/// enters (bit i for child i) and the distance at which it enters each. Two implementations
+/// with the same operations in the same order, so the same bits: SSE on two halves (every
+/// x86-64 CPU; the arrays elsewhere), and AVX on all eight at once where the CPU has it.
+trait Slab {
+    fn slab(node: &Node8, r: &Ray4, tmin: f32, tmax: f32) -> (u32, [f32; WIDTH]);
+}
+
+/// [`Slab`] on four lanes at a time.
+struct SlabHalves;
+
+impl Slab for SlabHalves {
     #[inline(always)]
-    fn slab(&self, r: &Ray4, tmin: F4, tmax: F4) -> (u32, F4) {
-        let mut tnear = tmin;
-        let mut tfar = F4::splat(f32::INFINITY);
-        for a in 0..3 {
-            let t0 = (F4::load(&self.bounds[r.near[a]]) - r.o[a]) * r.inv[a];
-            let t1 = (F4::load(&self.bounds[r.far[a]]) - r.o[a]) * r.inv[a];
-            // A NaN (the ray lies exactly in a slab plane: 0·∞) leaves the accumulator.
-            tnear = t0.max_or(tnear);
-            tfar = t1.min_or(tfar);
+    fn slab(node: &Node8, r: &Ray4, tmin: f32, tmax: f32) -> (u32, [f32; WIDTH]) {
+        let mut mask = 0;
+        let mut out = [0.0; WIDTH];
+        for half in 0..2 {
+            let mut tnear = F4::splat(tmin);
+            let mut tfar = F4::splat(f32::INFINITY);
+            for a in 0..3 {
+                let t0 = (F4::load(&node.bounds[r.near[a]][half]) - r.o[a]) * r.inv[a];
+                let t1 = (F4::load(&node.bounds[r.far[a]][half]) - r.o[a]) * r.inv[a];
+                // A NaN (the ray lies exactly in a slab plane: 0·∞) leaves the accumulator.
+                tnear = t0.max_or(tnear);
+                tfar = t1.min_or(tfar);
+            }
+            let tfar = (tfar * F4::splat(FAR_SCALE)).min_or(F4::splat(tmax));
+            mask |= tnear.le(tfar) << (4 * half);
+            out[4 * half..4 * half + 4].copy_from_slice(&tnear.to_array());
         }
-        let tfar = (tfar * F4::splat(FAR_SCALE)).min_or(tmax);
-        (tnear.le(tfar), tnear)
+        (mask, out)
+    }
+}
+
+/// [`Slab`] on eight AVX lanes. Only reached through [`Bvh8::traverse_avx`], which is compiled
+/// with AVX and called only when the CPU has it; inlined there, these intrinsics are AVX code.
+#[cfg(target_arch = "x86_64")]
+struct SlabAvx;
+
+#[cfg(target_arch = "x86_64")]
+impl Slab for SlabAvx {
+    #[inline(always)]
+    fn slab(node: &Node8, r: &Ray4, tmin: f32, tmax: f32) -> (u32, [f32; WIDTH]) {
+        use std::arch::x86_64::*;
+        // SAFETY: this runs inside `Bvh8::traverse_avx` only, after the CPU was found to have
+        // AVX; the loads read the 8 f32 of one bounds row (two adjacent [f32; 4]) unaligned,
+        // and the store writes the 8 f32 of `out`.
+        unsafe {
+            let mut tnear = _mm256_set1_ps(tmin);
+            let mut tfar = _mm256_set1_ps(f32::INFINITY);
+            for a in 0..3 {
+                let o = _mm256_set1_ps(r.o_scalar[a]);
+                let inv = _mm256_set1_ps(r.inv_scalar[a]);
+                let lo = _mm256_loadu_ps(node.bounds[r.near[a]].as_ptr().cast());
+                let hi = _mm256_loadu_ps(node.bounds[r.far[a]].as_ptr().cast());
+                let t0 = _mm256_mul_ps(_mm256_sub_ps(lo, o), inv);
+                let t1 = _mm256_mul_ps(_mm256_sub_ps(hi, o), inv);
+                // max/min return their second operand when either is NaN, as SSE's do.
+                tnear = _mm256_max_ps(t0, tnear);
+                tfar = _mm256_min_ps(t1, tfar);
+            }
+            let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), _mm256_set1_ps(tmax));
+            // Ordered ≤ (false on NaN), as SSE's cmpleps.
+            let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(tnear, tfar)) as u32;
+            let mut out = [0.0f32; WIDTH];
+            _mm256_storeu_ps(out.as_mut_ptr(), tnear);
+            (mask, out)
+        }
     }
 }
 
@@ -524,43 +592,75 @@ impl Tri4 {
     }
 }
 
-/// The BVH4: nodes (the root first when it is a node), leaf blocks, and the root reference.
-struct Bvh4 {
-    nodes: Vec<Node4>,
+/// The BVH8: nodes (the root first when it is a node), leaf blocks, and the root reference.
+struct Bvh8 {
+    nodes: Vec<Node8>,
     blocks: Vec<Tri4>,
     root: u32,
     /// The most stack entries a traversal can need (pushes along the worst root-to-leaf path).
     stack_need: usize,
+    /// Whether traversals use the AVX slab test (the CPU has AVX).
+    avx: bool,
 }
 
 /// A traversal stack entry: a child reference and the distance at which the ray enters it.
 type Entry = (u32, f32);
 
-impl Bvh4 {
-    /// Collapses `bvh2` (over `tris`, in input order) into a BVH4; also returns the leaf order:
+/// Whether this CPU runs the AVX slab test.
+fn has_avx() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+impl Bvh8 {
+    /// Collapses `bvh2` (over `tris`, in input order) into a BVH8; also returns the leaf order:
     /// entry i is the input index of the triangle in lane position i.
-    fn from_bvh2(bvh2: &Bvh2, tris: &[RtTri]) -> (Bvh4, Vec<u32>) {
+    fn from_bvh2(bvh2: &Bvh2, tris: &[RtTri]) -> (Bvh8, Vec<u32>) {
         let mut builder = Builder { bvh2, tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
         let (root, stack_need) = builder.node(0);
-        let bvh = Bvh4 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need };
+        let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, avx: has_avx() };
         (bvh, builder.order)
     }
 
     /// The closest hit in (tmin, tmax), or with `ANY` the first hit found (occlusion).
     #[inline]
     fn traverse<const ANY: bool>(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> Option<Found> {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx {
+            // SAFETY: `avx` is set only when the CPU has AVX.
+            return unsafe { self.traverse_avx::<ANY>(o, d, tmin, tmax) };
+        }
+        self.traverse_on::<ANY, SlabHalves>(o, d, tmin, tmax)
+    }
+
+    /// [`Bvh8::traverse`] compiled with AVX (for [`SlabAvx`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn traverse_avx<const ANY: bool>(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> Option<Found> {
+        self.traverse_on::<ANY, SlabAvx>(o, d, tmin, tmax)
+    }
+
+    /// The traversal with slab test `S`, on the machine stack or, for a deeper tree, the heap.
+    #[inline(always)]
+    fn traverse_on<const ANY: bool, S: Slab>(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> Option<Found> {
         if self.stack_need <= STACK {
             let mut stack = [const { MaybeUninit::<Entry>::uninit() }; STACK];
-            self.traverse_with::<ANY>(&mut stack, o, d, tmin, tmax)
+            self.traverse_with::<ANY, S>(&mut stack, o, d, tmin, tmax)
         } else {
             let mut stack = vec![MaybeUninit::<Entry>::uninit(); self.stack_need];
-            self.traverse_with::<ANY>(&mut stack, o, d, tmin, tmax)
+            self.traverse_with::<ANY, S>(&mut stack, o, d, tmin, tmax)
         }
     }
 
-    /// [`Bvh4::traverse`] with a stack of at least `stack_need` entries.
+    /// [`Bvh8::traverse`] with a stack of at least `stack_need` entries.
     #[inline(always)]
-    fn traverse_with<const ANY: bool>(
+    fn traverse_with<const ANY: bool, S: Slab>(
         &self,
         stack: &mut [MaybeUninit<Entry>],
         o: Vec3A,
@@ -577,7 +677,7 @@ impl Bvh4 {
         loop {
             if cur & LEAF == 0 {
                 let node = &self.nodes[cur as usize];
-                let (mut mask, tnear) = node.slab(&r, tmin4, F4::splat(tmax));
+                let (mut mask, tnear) = S::slab(node, &r, tmin, tmax);
                 if mask != 0 {
                     let first = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
@@ -585,7 +685,6 @@ impl Bvh4 {
                         cur = node.child[first];
                         continue;
                     }
-                    let tnear = tnear.to_array();
                     if ANY {
                         // Any hit ends an occlusion query: order does not matter.
                         while mask != 0 {
@@ -651,17 +750,17 @@ impl Bvh4 {
     }
 }
 
-/// Collapses an obvhs BVH2 into a [`Bvh4`], depth first (a node's first child follows it).
+/// Collapses an obvhs BVH2 into a [`Bvh8`], depth first (a node's first child follows it).
 struct Builder<'a> {
     bvh2: &'a Bvh2,
     tris: &'a [RtTri],
-    nodes: Vec<Node4>,
+    nodes: Vec<Node8>,
     blocks: Vec<Tri4>,
     order: Vec<u32>,
 }
 
 impl Builder<'_> {
-    /// The reference of BVH2 node `index` as a BVH4 child, and the stack its subtree needs.
+    /// The reference of BVH2 node `index` as a BVH8 child, and the stack its subtree needs.
     fn node(&mut self, index: usize) -> (u32, usize) {
         let bvh2 = self.bvh2;
         let node = &bvh2.nodes[index];
@@ -670,7 +769,7 @@ impl Builder<'_> {
             let prims = &bvh2.primitive_indices[first..first + node.prim_count as usize];
             return self.leaf(prims);
         }
-        // Open the inner child of largest surface area until there are four children: the
+        // Open the inner child of largest surface area until there are eight children: the
         // SAH's choice, which keeps the boxes a ray is likely to enter in one node.
         let mut children = vec![node.first_index as usize, node.first_index as usize + 1];
         while children.len() < WIDTH {
@@ -689,7 +788,7 @@ impl Builder<'_> {
         self.inner(|b, i| b.node(children[i]), &boxes)
     }
 
-    /// A node of `boxes.len()` ≤ 4 children with these boxes, whose references `child` builds.
+    /// A node of `boxes.len()` ≤ 8 children with these boxes, whose references `child` builds.
     fn inner(
         &mut self,
         mut child: impl FnMut(&mut Self, usize) -> (u32, usize),
@@ -697,14 +796,14 @@ impl Builder<'_> {
     ) -> (u32, usize) {
         debug_assert!((1..=WIDTH).contains(&boxes.len()));
         let slot = self.nodes.len();
-        self.nodes.push(Node4::EMPTY);
-        let mut out = Node4::EMPTY;
+        self.nodes.push(Node8::EMPTY);
+        let mut out = Node8::EMPTY;
         let mut deepest = 0;
         for (i, &(lo, hi)) in boxes.iter().enumerate() {
             let (reference, need) = child(self, i);
             for a in 0..3 {
-                out.bounds[2 * a][i] = lo[a];
-                out.bounds[2 * a + 1][i] = hi[a];
+                out.bounds[2 * a][i / 4][i % 4] = lo[a];
+                out.bounds[2 * a + 1][i / 4][i % 4] = hi[a];
             }
             out.child[i] = reference;
             deepest = deepest.max(need);
@@ -716,16 +815,16 @@ impl Builder<'_> {
     /// A leaf over `prims` (input indices): blocks of four, or a node of smaller leaves when
     /// there are more than one reference holds.
     fn leaf(&mut self, prims: &[u32]) -> (u32, usize) {
-        if prims.len() > MAX_LEAF_BLOCKS * WIDTH {
+        if prims.len() > MAX_LEAF_BLOCKS * LANES {
             let chunk = prims.len().div_ceil(WIDTH);
             let parts: Vec<&[u32]> = prims.chunks(chunk).collect();
             let boxes: Vec<(Vec3, Vec3)> = parts.iter().map(|p| self.bounds_of(p)).collect();
             return self.inner(|b, i| b.leaf(parts[i]), &boxes);
         }
         let first = self.blocks.len();
-        for chunk in prims.chunks(WIDTH) {
+        for chunk in prims.chunks(LANES) {
             let mut block =
-                Tri4 { v0: [[0.0; WIDTH]; 3], e1: [[0.0; WIDTH]; 3], e2: [[0.0; WIDTH]; 3], id: [0; WIDTH] };
+                Tri4 { v0: [[0.0; LANES]; 3], e1: [[0.0; LANES]; 3], e2: [[0.0; LANES]; 3], id: [0; LANES] };
             for (lane, &p) in chunk.iter().enumerate() {
                 let t = &self.tris[p as usize];
                 for a in 0..3 {
@@ -1089,8 +1188,9 @@ mod tests {
         }
     }
 
-    /// A larger soup gives a tree several BVH4 levels deep; the heap stack (used when a tree
-    /// needs more than [`STACK`] entries) gives the same answers as the machine stack.
+    /// A larger soup gives a tree several BVH8 levels deep; the heap stack (used when a tree
+    /// needs more than [`STACK`] entries) and the SSE slab test (used without AVX) give the
+    /// same answers as the machine stack and the AVX test.
     #[test]
     fn deep_trees_and_the_heap_stack_agree_with_brute_force() {
         let mut accel = Accel::build(&scene_of(vec![soup(5000, 4)])).unwrap();
@@ -1115,6 +1215,8 @@ mod tests {
         }
         accel.bvh.as_mut().unwrap().stack_need = STACK + 1;
         assert_eq!(answers(&accel), on_stack);
+        accel.bvh.as_mut().unwrap().avx = false;
+        assert_eq!(answers(&accel), on_stack);
     }
 
     /// A leaf of more triangles than one reference holds (obvhs keeps leaves to 4, so only a
@@ -1131,7 +1233,7 @@ mod tests {
         let (root, stack_need) = builder.leaf(&all);
         assert_eq!(root & LEAF, 0, "300 triangles need more than one leaf reference");
         assert_eq!(builder.order.len(), 300);
-        let bvh = Bvh4 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need };
+        let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, avx: has_avx() };
         let mut rng = crate::render::sampling::Pcg32::new(12, 2);
         for _ in 0..500 {
             let o = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * 2.5;
