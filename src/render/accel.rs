@@ -384,10 +384,10 @@ const GAMMA3: f32 = 3.0 * f32::EPSILON * 0.5 / (1.0 - 3.0 * f32::EPSILON * 0.5);
 const FAR_SCALE: f32 = 1.0 + 2.0 * GAMMA3;
 
 /// A BVH8 node: its eight children's boxes as SoA lanes, and their references. An absent
-/// child has an empty box (lower +∞, upper −∞) that every ray misses. Aligned to a cache line
-/// so that a node's 224 bytes touch four lines, never five.
+/// child has an empty box (lower +∞, upper −∞) that every ray misses. Aligned to 128 bytes so
+/// that a node's 224 bytes are two of the 128-byte line pairs the hardware fetches together.
 #[derive(Clone, Copy, Debug)]
-#[repr(C, align(64))]
+#[repr(C, align(128))]
 struct Node8 {
     /// [lower x, upper x, lower y, upper y, lower z, upper z], one lane per child, as two halves
     /// of four (one SSE register each, or together one AVX register).
@@ -424,13 +424,11 @@ impl Ray4 {
     fn new(o: Vec3A, d: Vec3A) -> Ray4 {
         let inv = Vec3A::ONE / d;
         // The sign of 1/d is the sign of d, −0 included (1/−0 = −∞), so a ray with d = −0
-        // meets the upper bound "first" and the slab arithmetic stays consistent. (Written out
+        // meets the upper bound "first" and the slab arithmetic stays consistent. Taken from d,
+        // not 1/d, so that the first node's loads need not wait for the division. (Written out
         // rather than with `array::map`, which the optimiser does not always see through.)
-        let near = [
-            inv.x.is_sign_negative() as usize,
-            2 + inv.y.is_sign_negative() as usize,
-            4 + inv.z.is_sign_negative() as usize,
-        ];
+        let near =
+            [d.x.is_sign_negative() as usize, 2 + d.y.is_sign_negative() as usize, 4 + d.z.is_sign_negative() as usize];
         Ray4 {
             o: [F4::splat(o.x), F4::splat(o.y), F4::splat(o.z)],
             d: [F4::splat(d.x), F4::splat(d.y), F4::splat(d.z)],
@@ -658,6 +656,30 @@ impl Bvh8 {
         }
     }
 
+    /// Asks the CPU to start loading the node or first leaf block that `child` refers to: a
+    /// pushed child is visited later (unless the ray's hit culls it), by which time its lines
+    /// can have arrived, instead of one dependent cache miss after another on trees larger
+    /// than the caches. Its lines 0 and 2: the hardware fetches each line's 128-byte pair.
+    #[inline(always)]
+    fn prefetch(&self, child: u32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let p: *const i8 = if child & LEAF == 0 {
+                self.nodes.as_ptr().wrapping_add(child as usize).cast()
+            } else {
+                self.blocks.as_ptr().wrapping_add((child & LEAF_FIRST_MASK) as usize).cast()
+            };
+            // SAFETY: a prefetch is a hint that never faults, whatever the address.
+            unsafe {
+                _mm_prefetch::<_MM_HINT_T0>(p);
+                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(128));
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = child;
+    }
+
     /// [`Bvh8::traverse`] with a stack of at least `stack_need` entries.
     #[inline(always)]
     fn traverse_with<const ANY: bool, S: Slab>(
@@ -690,6 +712,7 @@ impl Bvh8 {
                         while mask != 0 {
                             let i = mask.trailing_zeros() as usize;
                             mask &= mask - 1;
+                            self.prefetch(node.child[i]);
                             stack[sp].write((node.child[i], tnear[i]));
                             sp += 1;
                         }
@@ -712,6 +735,7 @@ impl Bvh8 {
                         n += 1;
                     }
                     for &entry in hit[1..n].iter().rev() {
+                        self.prefetch(entry.0);
                         stack[sp].write(entry);
                         sp += 1;
                     }
