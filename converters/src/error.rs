@@ -26,6 +26,9 @@ pub enum ErrorKind {
     /// The input is valid but cannot be represented in the requested output format (an
     /// off-centre principal point for the 15-number vector, an orthographic camera, …).
     Unsupported,
+    /// A count or size is beyond the size policy ([`crate::limits`]), or a header claims more
+    /// than its file holds.
+    TooLarge,
 }
 
 /// An error with the place it happened.
@@ -117,6 +120,12 @@ impl fmt::Display for Error {
 }
 
 impl std::error::Error for Error {}
+
+impl From<crate::limits::LimitError> for Error {
+    fn from(err: crate::limits::LimitError) -> Error {
+        Error::new(ErrorKind::TooLarge, err.message())
+    }
+}
 
 /// Shorthand constructors used throughout the crate.
 pub(crate) fn invalid(message: impl Into<String>) -> Error {

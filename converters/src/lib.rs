@@ -8,7 +8,8 @@
 //! element tree, transforms, sensors, writers), [`vec`](mod@vec) (15-number camera vectors), [`nerf`]
 //! (transforms.json for NeRF-synthetic, instant-ngp and nerfstudio), [`formats`] (names,
 //! detection), [`axes`] (world-axis conversion as Blender's exporters do it), [`sweep`]
-//! (camera placements around an object). Errors are one typed [`Error`] naming the file, line
+//! (camera placements around an object), [`limits`] (the size policy every parser and flag is checked
+//! against, shared with the `scene2nerf` crate). Errors are one typed [`Error`] naming the file, line
 //! and camera at fault.
 
 // `!(x > 0.0)` is how this crate rejects NaN together with out-of-range values.
@@ -20,6 +21,7 @@ pub mod camera;
 pub mod error;
 pub mod formats;
 pub mod json;
+pub mod limits;
 pub mod mitsuba;
 pub mod nerf;
 pub mod sweep;

@@ -162,6 +162,11 @@ pub fn parse_file(path: &Path, overrides: &[(String, String)]) -> Result<Documen
 /// Like [`parse_file`] on text already in memory; `path` names it in messages and is the base
 /// for relative `<include>`s.
 pub fn parse_str(text: &str, path: &Path, overrides: &[(String, String)]) -> Result<Document> {
+    parse_str_within(text, path, overrides, crate::limits::XML_BYTES.value()?)
+}
+
+/// [`parse_str`] with a given bound on the bytes the document expands to.
+fn parse_str_within(text: &str, path: &Path, overrides: &[(String, String)], max_bytes: u64) -> Result<Document> {
     let file = Arc::new(path.to_path_buf());
     let mut root = parse_tree(text, &file)?;
     let version_text = root.attr("version").ok_or_else(|| {
@@ -174,10 +179,59 @@ pub fn parse_str(text: &str, path: &Path, overrides: &[(String, String)]) -> Res
         .ok_or_else(|| root.error(invalid(format!("could not parse version number \"{version_text}\""))))?;
     upgrade_tree(&mut root, version)?;
     let mut params: Vec<(String, String)> = overrides.to_vec();
+    let mut budget = Budget::new(text.len(), max_bytes)?;
+    let (root_tag, root_line) = (root.tag.clone(), root.line);
     let mut resolved = Vec::with_capacity(1);
-    resolve(root, &mut params, 0, &mut resolved)?;
-    let root = resolved.pop().expect("the root element resolves to itself");
+    resolve(root, &mut params, 0, 1, &mut budget, &mut resolved)?;
+    // A root `<include>` is replaced by what its file holds: the children of an included
+    // `<scene>` (possibly none, or several) or that file's own root element.
+    if resolved.len() != 1 {
+        return Err(Error::new(
+            ErrorKind::Invalid,
+            format!(
+                "the root element <{root_tag}> resolves to {} elements, but a scene file needs exactly one root \
+                 (a root <include> must name a file whose root is a single element other than <scene>)",
+                resolved.len()
+            ),
+        )
+        .in_file(file.as_path())
+        .at_line(root_line));
+    }
+    let root = resolved.remove(0);
     Ok(Document { root, version, text: Arc::from(text), path: file })
+}
+
+/// What one document may expand to ([`crate::limits::XML_DEPTH`] and
+/// [`crate::limits::XML_BYTES`]): includes can be read many times over (a file that includes
+/// another twice, 15 levels deep, reads it 2^15 times) and `$parameters` can multiply text, so
+/// both are counted as the tree is resolved.
+struct Budget {
+    bytes: u64,
+    max_bytes: u64,
+    max_depth: u64,
+}
+
+impl Budget {
+    fn new(first_file_bytes: usize, max_bytes: u64) -> Result<Budget> {
+        let mut budget = Budget { bytes: 0, max_bytes, max_depth: crate::limits::XML_DEPTH.value()? };
+        budget.spend(first_file_bytes as u64)?;
+        Ok(budget)
+    }
+
+    /// Bytes still allowed.
+    fn left(&self) -> u64 {
+        self.max_bytes.saturating_sub(self.bytes)
+    }
+
+    fn spend(&mut self, bytes: u64) -> Result<()> {
+        self.bytes = self.bytes.saturating_add(bytes);
+        crate::limits::XML_BYTES.check_with(
+            self.bytes,
+            self.max_bytes,
+            "the scene with its includes and parameters",
+        )?;
+        Ok(())
+    }
 }
 
 /// Well-formed XML → raw element tree (no substitution yet).
@@ -200,6 +254,10 @@ fn parse_tree(text: &str, file: &Arc<PathBuf>) -> Result<Element> {
             }
             Event::Start(e) => {
                 let elem = start_element(&e, &reader, file, at(start), start as usize)?;
+                // The passes over the tree recurse, so its depth is bounded where it is built.
+                crate::limits::XML_DEPTH
+                    .check(stack.len() as u64 + 1, format!("<{}>", elem.tag))
+                    .map_err(|err| elem.error(err.into()))?;
                 stack.push(elem);
             }
             Event::Empty(e) => {
@@ -362,8 +420,23 @@ fn upgrade_tree(root: &mut Element, version: Version) -> Result<()> {
 }
 
 /// Substitutes `$parameters`, records `<default>`s and splices `<include>`s, in document order.
-fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out: &mut Vec<Element>) -> Result<()> {
-    substitute(&mut e, params)?;
+///
+/// `depth` counts nested includes; `nesting` is the element's depth in the resolved tree (the
+/// root is 1), which includes can deepen beyond what one file's parse allowed.
+fn resolve(
+    mut e: Element,
+    params: &mut Vec<(String, String)>,
+    depth: usize,
+    nesting: u64,
+    budget: &mut Budget,
+    out: &mut Vec<Element>,
+) -> Result<()> {
+    if nesting > budget.max_depth {
+        let err = crate::limits::XML_DEPTH.check(nesting, format!("<{}> with its includes spliced in", e.tag));
+        return Err(e.error(err.err().map_or_else(|| invalid("nesting too deep"), Error::from)));
+    }
+    let grown = substitute(&mut e, params, budget.bytes, budget.left())?;
+    budget.spend(grown).map_err(|err| e.error(err))?;
     match e.tag.as_str() {
         "default" => {
             let name = e.require_attr("name")?.to_string();
@@ -386,6 +459,7 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
             let text = std::fs::read_to_string(&path).map_err(|err| {
                 e.error(Error::new(ErrorKind::Io, format!("included file \"{}\": {err}", path.display())))
             })?;
+            budget.spend(text.len() as u64).map_err(|err| e.error(err))?;
             let file = Arc::new(path);
             let mut inc = parse_tree(&text, &file)?;
             if inc.tag == "scene" {
@@ -395,7 +469,7 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
                     upgrade_tree(&mut inc, version)?;
                 }
                 for c in inc.children {
-                    resolve(c, params, depth + 1, out)?;
+                    resolve(c, params, depth + 1, nesting, budget, out)?;
                 }
             } else {
                 let v = inc.attr("version").ok_or_else(|| {
@@ -407,14 +481,14 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
                 let version = Version::parse(v)
                     .ok_or_else(|| inc.error(invalid(format!("could not parse version number \"{v}\""))))?;
                 upgrade_tree(&mut inc, version)?;
-                resolve(inc, params, depth + 1, out)?;
+                resolve(inc, params, depth + 1, nesting, budget, out)?;
             }
         }
         _ => {
             let children = std::mem::take(&mut e.children);
             let mut resolved = Vec::with_capacity(children.len());
             for c in children {
-                resolve(c, params, depth, &mut resolved)?;
+                resolve(c, params, depth, nesting + 1, budget, &mut resolved)?;
             }
             e.children = resolved;
             out.push(e);
@@ -424,11 +498,15 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
 }
 
 /// Replaces `$name` in every attribute value, longest names first (so `$res` does not eat the
-/// start of `$resx`), as Mitsuba does; a `$` left over is an undefined parameter.
-fn substitute(e: &mut Element, params: &[(String, String)]) -> Result<()> {
+/// start of `$resx`), as Mitsuba does; a `$` left over is an undefined parameter. Returns the
+/// bytes of the substituted values; a value that would take the document's bytes (`used` so
+/// far) beyond [`crate::limits::XML_BYTES`] is an error before it is built (parameters whose
+/// values repeat other parameters multiply text).
+fn substitute(e: &mut Element, params: &[(String, String)], used: u64, max_bytes: u64) -> Result<u64> {
     if !e.attributes.iter().any(|(_, v)| v.contains('$')) {
-        return Ok(());
+        return Ok(0);
     }
+    let mut grown = 0u64;
     let mut order: Vec<&(String, String)> = params.iter().collect();
     order.sort_by_key(|p| std::cmp::Reverse(p.0.len()));
     let (file, line) = (e.file.clone(), e.line);
@@ -438,7 +516,21 @@ fn substitute(e: &mut Element, params: &[(String, String)]) -> Result<()> {
         }
         let mut v = value.clone();
         for (name, replacement) in &order {
-            v = v.replace(&format!("${name}"), replacement);
+            let pattern = format!("${name}");
+            let count = v.matches(&pattern).count() as u64;
+            if count == 0 {
+                continue;
+            }
+            let after = (v.len() as u64 - count * pattern.len() as u64)
+                .saturating_add(count.saturating_mul(replacement.len() as u64));
+            if grown.saturating_add(after) > max_bytes {
+                let total = used.saturating_add(grown).saturating_add(after);
+                let context = format!("attribute {key} after substituting ${name} {count} times");
+                if let Err(err) = crate::limits::XML_BYTES.check_with(total, used.saturating_add(max_bytes), context) {
+                    return Err(Error::from(err).in_file(file.as_path()).at_line(line));
+                }
+            }
+            v = v.replace(&pattern, replacement);
         }
         if v.contains('$') {
             return Err(invalid(format!(
@@ -447,9 +539,10 @@ fn substitute(e: &mut Element, params: &[(String, String)]) -> Result<()> {
             .in_file(file.as_path())
             .at_line(line));
         }
+        grown = grown.saturating_add(v.len() as u64);
         *value = v;
     }
-    Ok(())
+    Ok(grown)
 }
 
 #[cfg(test)]
@@ -551,5 +644,100 @@ mod tests {
         assert_eq!(f.line, 2);
         assert!(f.file.ends_with("sub/part.xml"));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn root_include_of_an_empty_scene_is_an_error_not_a_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("empty.xml"), "<scene version=\"3.0.0\"/>").unwrap();
+        std::fs::write(
+            dir.path().join("two.xml"),
+            "<scene version=\"3.0.0\"><integer name=\"a\" value=\"1\"/>\
+             <integer name=\"b\" value=\"2\"/></scene>",
+        )
+        .unwrap();
+        for (name, count) in [("empty.xml", 0), ("two.xml", 2)] {
+            let main = dir.path().join("main.xml");
+            std::fs::write(&main, format!("<include version=\"3.0.0\" filename=\"{name}\"/>")).unwrap();
+            let err = parse_file(&main, &[]).unwrap_err();
+            assert_eq!(err.line(), Some(1), "{err}");
+            assert!(err.to_string().contains(&format!("resolves to {count} elements")), "{err}");
+        }
+        // A root include of one element is that element.
+        std::fs::write(dir.path().join("one.xml"), "<shape version=\"3.0.0\" type=\"sphere\"/>").unwrap();
+        let main = dir.path().join("main.xml");
+        std::fs::write(&main, "<include version=\"3.0.0\" filename=\"one.xml\"/>").unwrap();
+        assert_eq!(parse_file(&main, &[]).unwrap().root.tag, "shape");
+    }
+
+    #[test]
+    fn deep_nesting_is_an_error_naming_the_limit() {
+        // 10^5 nested elements would overflow the stack of the recursive passes (and of the
+        // tree's own drop); the parse stops at the limit instead.
+        let n = 100_000;
+        let text = format!("<scene version=\"3.0.0\">{}{}</scene>", "<a>".repeat(n), "</a>".repeat(n));
+        let err = parse(&text).unwrap_err();
+        assert_eq!(err.kind(), ErrorKind::TooLarge);
+        assert!(
+            err.to_string().contains("257 levels") && err.to_string().contains("SCENE2NERF_MAX_XML_DEPTH"),
+            "{err}"
+        );
+        // Just under the limit parses.
+        let ok = format!("<scene version=\"3.0.0\">{}{}</scene>", "<a>".repeat(255), "</a>".repeat(255));
+        assert!(parse(&ok).is_ok());
+    }
+
+    #[test]
+    fn nesting_through_includes_is_bounded_too() {
+        let dir = tempfile::tempdir().unwrap();
+        let deep = |n: usize| format!("{}{}", "<a>".repeat(n), "</a>".repeat(n));
+        std::fs::write(dir.path().join("part.xml"), format!("<scene version=\"3.0.0\">{}</scene>", deep(200))).unwrap();
+        let main = dir.path().join("main.xml");
+        std::fs::write(
+            &main,
+            format!(
+                "<scene version=\"3.0.0\">{}<include filename=\"part.xml\"/>{}</scene>",
+                "<b>".repeat(200),
+                "</b>".repeat(200)
+            ),
+        )
+        .unwrap();
+        let err = parse_file(&main, &[]).unwrap_err();
+        assert_eq!(err.kind(), ErrorKind::TooLarge, "{err}");
+        assert!(err.to_string().contains("includes spliced in"), "{err}");
+    }
+
+    #[test]
+    fn includes_and_parameters_that_multiply_text_are_bounded() {
+        // Each level includes the next ten times: 10^14 reads of the leaf. The byte budget
+        // (1 GiB by default, 1 MiB here so that the test is quick) stops it.
+        let dir = tempfile::tempdir().unwrap();
+        let pad = format!("<!-- {} -->", "x".repeat(1 << 12));
+        for level in 0..15 {
+            let body = if level == 14 {
+                String::new()
+            } else {
+                format!("<include filename=\"l{}.xml\"/>", level + 1).repeat(10)
+            };
+            std::fs::write(
+                dir.path().join(format!("l{level}.xml")),
+                format!("<scene version=\"3.0.0\">{pad}{body}</scene>"),
+            )
+            .unwrap();
+        }
+        let path = dir.path().join("l0.xml");
+        let err = parse_str_within(&std::fs::read_to_string(&path).unwrap(), &path, &[], 1 << 20).unwrap_err();
+        assert_eq!(err.kind(), ErrorKind::TooLarge, "{err}");
+        assert!(err.to_string().contains("SCENE2NERF_MAX_XML_BYTES"), "{err}");
+
+        // Parameters that repeat parameters: 2^40 bytes after five levels of 256 copies.
+        let mut text = String::from("<scene version=\"3.0.0\"><default name=\"p0\" value=\"xxxx\"/>");
+        for k in 1..6 {
+            text.push_str(&format!("<default name=\"p{k}\" value=\"{}\"/>", format!("$p{}", k - 1).repeat(256)));
+        }
+        text.push_str("<string name=\"s\" value=\"$p5\"/></scene>");
+        let err = parse(&text).unwrap_err();
+        assert_eq!(err.kind(), ErrorKind::TooLarge, "{err}");
+        assert!(err.to_string().contains("$p"), "{err}");
     }
 }
