@@ -5,6 +5,10 @@
 //! the destination's folder, which is renamed over the destination only once complete, so a
 //! killed run never leaves a half-written file that a later run would mistake for finished work.
 //!
+//! Image readers check the size a header claims against the size policy
+//! ([`crate::limits`]) and, where the format allows, against the file's length before any
+//! pixel memory is allocated.
+//!
 //! Images are [`Image`]: row-major, row 0 at the top, `channels` interleaved f32 values a pixel.
 //! EXR values are linear radiance. PNG values are the 8-bit code values / 255, left in their
 //! sRGB encoding, which is how NeRF datasets of PNGs are trained and measured.
@@ -209,6 +213,7 @@ pub fn write_exr(path: &Path, image: &Image) -> Result<()> {
 
 /// Reads the first RGB(A) layer of an OpenEXR file as a linear RGBA or RGB image.
 pub fn read_exr(path: &Path) -> Result<Image> {
+    check_exr_header(path).with_context(|| format!("reading EXR {}", path.display()))?;
     let image = exr::prelude::read_first_rgba_layer_from_file(
         path,
         |resolution, _| Image::new(resolution.width(), resolution.height(), 4),
@@ -221,9 +226,43 @@ pub fn read_exr(path: &Path) -> Result<Image> {
     Ok(image.layer_data.channel_data.pixels)
 }
 
+/// The sizes an EXR header claims, checked before its pixels are read: every layer's side
+/// against [`crate::limits::IMAGE_SIDE`], its RGBA f32 image against the memory limit, and its
+/// chunk offset table (8 bytes a chunk, before any pixel data) against the file's length.
+fn check_exr_header(path: &Path) -> Result<()> {
+    use crate::limits;
+    let file_len = fs::metadata(path).with_context(|| format!("reading {}", path.display()))?.len();
+    let meta = exr::meta::MetaData::read_from_file(path, false).context("reading the header")?;
+    for (i, header) in meta.headers.iter().enumerate() {
+        let (w, h) = (header.layer_size.width() as u64, header.layer_size.height() as u64);
+        let layer = format!("layer {i} ({w}×{h})");
+        limits::IMAGE_SIDE.check(w.max(h), &layer)?;
+        limits::check_memory(&layer, &[w, h, 4], 4)?;
+        limits::check_claim(format!("{layer}: the chunk offset table"), header.chunk_count as u64, 8, file_len)?;
+    }
+    Ok(())
+}
+
 /// Reads an 8- or 16-bit PNG: values are code values scaled to [0, 1] (sRGB-encoded, as stored).
+/// The decoder is held to the size policy (side and memory limits) before it allocates.
 pub fn read_png(path: &Path) -> Result<Image> {
-    let decoded = image::open(path).with_context(|| format!("reading PNG {}", path.display()))?;
+    use crate::limits;
+    let decode = || -> Result<image::DynamicImage> {
+        let mut reader = image::ImageReader::open(path)?.with_guessed_format()?;
+        let side = limits::IMAGE_SIDE.value()?.min(u32::MAX as u64) as u32;
+        let mut bounds = image::Limits::default();
+        bounds.max_image_width = Some(side);
+        bounds.max_image_height = Some(side);
+        bounds.max_alloc = Some(limits::MEMORY.value()?);
+        reader.limits(bounds.clone());
+        let (w, h) = reader.into_dimensions()?;
+        // The f32 image below takes 4 bytes a channel, up to 4 channels.
+        limits::check_memory(format!("a {w}×{h} image"), &[w as u64, h as u64, 4], 4)?;
+        let mut reader = image::ImageReader::open(path)?.with_guessed_format()?;
+        reader.limits(bounds);
+        Ok(reader.decode()?)
+    };
+    let decoded = decode().with_context(|| format!("reading PNG {}", path.display()))?;
     let channels = match decoded.color().channel_count() {
         1 | 2 => 1,
         3 => 3,
@@ -370,6 +409,70 @@ mod tests {
         assert!(write_npy(&bad, &[2, 2], &[1.0]).is_err());
         let names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names.len(), 2, "{names:?}");
+    }
+
+    /// Replaces the first `box2i` attribute named `name` of an EXR header with `value`.
+    fn patch_exr_box(bytes: &mut [u8], name: &str, value: [i32; 4]) {
+        let key = format!("{name}\0box2i\0");
+        let at = bytes.windows(key.len()).position(|w| w == key.as_bytes()).unwrap() + key.len() + 4;
+        for (k, v) in value.iter().enumerate() {
+            bytes[at + 4 * k..at + 4 * k + 4].copy_from_slice(&v.to_le_bytes());
+        }
+    }
+
+    #[test]
+    fn exr_header_claiming_a_huge_image_is_an_error_before_allocation() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.exr");
+        write_exr(&path, &Image::new(4, 4, 3)).unwrap();
+        let good = fs::read(&path).unwrap();
+        // 10^6 × 10^6 pixels (16 TB as RGBA f32), and 60000 × 60000 (within the side limit,
+        // 55 GiB as RGBA f32: beyond the memory limit), in a file of a few hundred bytes.
+        for (side, expect) in [(1_000_000, "pixels along an image side"), (60_000, "memory limit")] {
+            let mut bytes = good.clone();
+            patch_exr_box(&mut bytes, "dataWindow", [0, 0, side - 1, side - 1]);
+            patch_exr_box(&mut bytes, "displayWindow", [0, 0, side - 1, side - 1]);
+            fs::write(&path, &bytes).unwrap();
+            let m = format!("{:#}", read_exr(&path).unwrap_err());
+            assert!(m.contains(expect) && m.contains("a.exr"), "{m}");
+        }
+        // 4 × 40000: small in memory, but 40000 scanline chunks need a 320 KB offset table.
+        let mut bytes = good.clone();
+        patch_exr_box(&mut bytes, "dataWindow", [0, 0, 3, 39_999]);
+        patch_exr_box(&mut bytes, "displayWindow", [0, 0, 3, 39_999]);
+        fs::write(&path, &bytes).unwrap();
+        let m = format!("{:#}", read_exr(&path).unwrap_err());
+        assert!(m.contains("offset table") && m.contains("bytes follow"), "{m}");
+    }
+
+    /// The CRC-32 of PNG chunks (ISO 3309, reflected, polynomial 0xEDB88320).
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in bytes {
+            crc ^= b as u32;
+            for _ in 0..8 {
+                crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+            }
+        }
+        !crc
+    }
+
+    #[test]
+    fn png_header_claiming_a_huge_image_is_an_error_before_allocation() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        write_png(&path, &Image::new(4, 4, 3)).unwrap();
+        let mut bytes = fs::read(&path).unwrap();
+        // IHDR: length (4) and type (4) at byte 8, then width and height, the rest, the CRC.
+        for (w, h) in [(100_000u32, 100_000u32), (60_000, 60_000)] {
+            bytes[16..20].copy_from_slice(&w.to_be_bytes());
+            bytes[20..24].copy_from_slice(&h.to_be_bytes());
+            let crc = crc32(&bytes[12..29]);
+            bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+            fs::write(&path, &bytes).unwrap();
+            let m = format!("{:#}", read_png(&path).unwrap_err());
+            assert!(m.contains("a.png") && (m.contains("limit") || m.contains("Limit")), "{w}×{h}: {m}");
+        }
     }
 
     #[test]

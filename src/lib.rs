@@ -9,11 +9,13 @@
 //!   → transient (separation, SPAD model) → nerf (hash-grid radiance field) → pipeline (run, report, export)
 //! ```
 //!
-//! `io` (npy/EXR/PNG, atomic writes) and `metrics` (PSNR/SSIM) are shared by every stage.
+//! `io` (npy/EXR/PNG, atomic writes), `metrics` (PSNR/SSIM) and `limits` (the size policy every
+//! parser and flag is checked against, from the converters crate) are shared by every stage.
 //! This crate is the application's library: its functions return `anyhow::Result` with context
 //! naming the file and element at fault; the standalone converters crate has a typed error.
 
 pub mod io;
+pub use scene2nerf_converters::limits;
 pub mod metrics;
 pub mod nerf;
 pub mod pipeline;

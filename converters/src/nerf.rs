@@ -154,6 +154,7 @@ pub fn parse(text: &str, base: &Path, image_size: Option<(u32, u32)>) -> Result<
         .get("frames")
         .and_then(Value::as_array)
         .ok_or_else(|| missing("no \"frames\" array (not a transforms.json?)"))?;
+    crate::limits::CAMERAS.check(frames.len() as u64, "\"frames\"")?;
     let mut cameras = Vec::with_capacity(frames.len());
     for (i, f) in frames.iter().enumerate() {
         let path = f.get("file_path").and_then(Value::as_str).unwrap_or("");
@@ -168,6 +169,44 @@ pub fn parse(text: &str, base: &Path, image_size: Option<(u32, u32)>) -> Result<
     Ok(cameras)
 }
 
+/// A frame's number `key`, the frame's own value over the top level's (instant-ngp and
+/// nerfstudio both do this): None when neither has it; an error when it is present but not a
+/// finite number. The one rule for every reader of transforms.json (the NeRF dataset too).
+pub fn frame_number(root: &Value, frame: &Value, key: &str) -> Result<Option<f64>> {
+    match frame.get(key).or_else(|| root.get(key)) {
+        None => Ok(None),
+        Some(x) => {
+            let n = x.as_f64().ok_or_else(|| invalid(format!("\"{key}\" must be a number, found {x}")))?;
+            if !n.is_finite() {
+                return Err(Error::new(ErrorKind::NonFinite, format!("\"{key}\" is not finite")));
+            }
+            Ok(Some(n))
+        }
+    }
+}
+
+/// A frame's pixel count `key` (`w`, `h`; see [`frame_number`]): a whole number from 1 to the
+/// image side limit ([`crate::limits::IMAGE_SIDE`]).
+pub fn frame_pixels(root: &Value, frame: &Value, key: &str) -> Result<Option<u32>> {
+    match frame_number(root, frame, key)? {
+        None => Ok(None),
+        Some(n) if n >= 1.0 && n.fract() == 0.0 => {
+            let n = crate::limits::IMAGE_SIDE.check_f64(n, format!("\"{key}\""))?;
+            Ok(Some(n.min(u32::MAX as u64) as u32))
+        }
+        Some(n) => Err(invalid(format!("\"{key}\" must be a positive whole number of pixels, found {n}"))),
+    }
+}
+
+/// A frame's `transform_matrix` (row-major camera-to-world) as a rigid pose: non-finite,
+/// projective, singular and mirrored matrices are errors; scale and shear are removed as
+/// [`orthonormal_pose`] documents.
+pub fn frame_pose(frame: &Value) -> Result<glam::DMat4> {
+    let m = frame.get("transform_matrix").ok_or_else(|| missing("missing field \"transform_matrix\""))?;
+    let m = matrix(m).map_err(|e| Error::new(e.kind(), format!("transform_matrix: {}", e.message())))?;
+    orthonormal_pose(&m).map_err(pose_error)
+}
+
 fn frame(
     root: &Value,
     f: &Value,
@@ -176,29 +215,9 @@ fn frame(
     path: &str,
     image_size: Option<(u32, u32)>,
 ) -> Result<Camera> {
-    let m = f.get("transform_matrix").ok_or_else(|| missing("missing field \"transform_matrix\""))?;
-    let m = matrix(m).map_err(|e| Error::new(e.kind(), format!("transform_matrix: {}", e.message())))?;
-    let world_from_camera = orthonormal_pose(&m).map_err(pose_error)?;
-    // Per-frame values override the top-level ones (instant-ngp and nerfstudio both do this).
-    let get = |k: &str| -> Result<Option<f64>> {
-        match f.get(k).or_else(|| root.get(k)) {
-            None => Ok(None),
-            Some(x) => {
-                let n = x.as_f64().ok_or_else(|| invalid(format!("\"{k}\" must be a number, found {x}")))?;
-                if !n.is_finite() {
-                    return Err(Error::new(ErrorKind::NonFinite, format!("\"{k}\" is not finite")));
-                }
-                Ok(Some(n))
-            }
-        }
-    };
-    let dim = |k: &str| -> Result<Option<u32>> {
-        match get(k)? {
-            None => Ok(None),
-            Some(n) if n >= 1.0 && n.fract() == 0.0 && n <= u32::MAX as f64 => Ok(Some(n as u32)),
-            Some(n) => Err(invalid(format!("\"{k}\" must be a positive whole number of pixels, found {n}"))),
-        }
-    };
+    let world_from_camera = frame_pose(f)?;
+    let get = |k: &str| frame_number(root, f, k);
+    let dim = |k: &str| frame_pixels(root, f, k);
     let (width, height) = match (dim("w")?, dim("h")?) {
         (Some(w), Some(h)) => (w, h),
         _ => match image_size {

@@ -6,6 +6,12 @@
 //! ([`Header`]), then the f32 arrays the header lists, in order: `params`, `occupancy`
 //! (values), then with training state `adam_m`, `adam_v`. Occupied flags are recomputed from
 //! the values on load exactly as training thresholds them.
+//!
+//! Reading trusts nothing in the file: the header length and every array length are checked
+//! against the bytes that follow, the occupancy resolution against the size policy
+//! ([`crate::limits`]), and every number a render loop depends on (march step, sample cap,
+//! scene box, white level) for being finite and in range, so that a broken or hostile file is
+//! an error naming what is wrong, never a panic, a huge allocation or a loop without end.
 
 use std::fs;
 use std::io::{BufWriter, Read, Write};
@@ -82,18 +88,61 @@ pub fn load(path: &Path) -> Result<(Model, Option<(TrainState, Adam)>)> {
     parse(&bytes).with_context(|| format!("reading model {}", path.display()))
 }
 
+/// The largest march sample cap a model may ask for (`ModelConfig::for_dataset` chooses at most
+/// 4096): the cap bounds the work a ray can take when the step is tiny.
+const MAX_MARCH_SAMPLES: usize = 1 << 16;
+
+/// Checks the header's numbers that loops and allocations depend on.
+fn check_header(header: &Header) -> Result<()> {
+    let m = &header.model;
+    m.field.validate().context("invalid field configuration")?;
+    let march = &m.render.march;
+    ensure!(march.step.is_finite() && march.step > 0.0, "the march step must be positive, got {}", march.step);
+    ensure!(
+        (1..=MAX_MARCH_SAMPLES).contains(&march.max_samples),
+        "the march sample cap must be 1..={MAX_MARCH_SAMPLES}, got {}",
+        march.max_samples
+    );
+    ensure!(march.near.is_finite() && march.near >= 0.0, "the near distance must be ≥ 0, got {}", march.near);
+    ensure!(
+        m.scene.min.iter().all(|v| v.is_finite()) && m.scene.size.is_finite() && m.scene.size > 0.0,
+        "the scene box must be finite with a positive size, got min {:?} size {}",
+        m.scene.min,
+        m.scene.size
+    );
+    ensure!(
+        m.render.background.iter().all(|v| v.is_finite()) && m.render.stop_transmittance.is_finite(),
+        "the background and stop transmittance must be finite"
+    );
+    ensure!(
+        header.white_level.is_finite() && header.white_level > 0.0,
+        "the white level must be positive, got {}",
+        header.white_level
+    );
+    ensure!(header.occupancy_threshold.is_finite(), "the occupancy threshold is {}", header.occupancy_threshold);
+    let r = m.occupancy.resolution as u64;
+    ensure!(r >= 1, "the occupancy resolution must be at least 1");
+    crate::limits::OCCUPANCY_RESOLUTION.check(r, "the occupancy grid")?;
+    crate::limits::check_memory("the occupancy grid", &[r, r, r], 4)?;
+    Ok(())
+}
+
 fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
     ensure!(bytes.len() >= 16 && &bytes[..8] == MAGIC, "not a scene2nerf model file (bad magic)");
-    let len = u64::from_le_bytes(bytes[8..16].try_into().unwrap()) as usize;
-    ensure!(bytes.len() >= 16 + len, "truncated header");
+    let claimed = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
+    let after = (bytes.len() - 16) as u64;
+    ensure!(claimed <= after, "the header length is {claimed} bytes but only {after} bytes follow it (truncated?)");
+    let len = claimed as usize;
     let header: Header = serde_json::from_slice(&bytes[16..16 + len]).context("malformed header")?;
-    header.model.field.validate().context("invalid field configuration")?;
+    check_header(&header)?;
     let mut at = 16 + len;
     let mut arrays = std::collections::HashMap::new();
     for (name, n) in &header.arrays {
+        let left = (bytes.len() - at) as u64;
+        crate::limits::check_claim(format!("array {name:?}"), *n as u64, 4, left)?;
         let end = at + n * 4;
-        ensure!(bytes.len() >= end, "truncated array {name:?}");
-        let a: Vec<f32> = bytes[at..end].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+        let a: Vec<f32> =
+            bytes[at..end].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
         arrays.insert(name.clone(), a);
         at = end;
     }
@@ -124,4 +173,110 @@ fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
     let model =
         Model { config: header.model, field, params, occupancy, white_level: header.white_level, hdr: header.hdr };
     Ok((model, train))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nerf::field::FieldConfig;
+    use crate::nerf::hash_grid::HashGridConfig;
+    use crate::nerf::march::{MarchConfig, SceneBox};
+    use crate::nerf::model::RenderConfig;
+    use crate::nerf::occupancy::OccupancyConfig;
+
+    /// The bytes of a tiny model file (2 hash levels of 16 entries, one 32-wide MLP layer each).
+    fn tiny_model_bytes() -> Vec<u8> {
+        let config = ModelConfig {
+            field: FieldConfig {
+                grid: HashGridConfig {
+                    levels: 2,
+                    features_per_level: 2,
+                    log2_table_size: 4,
+                    base_resolution: 4.0,
+                    finest_resolution: 8.0,
+                },
+                hidden_width: 32,
+                density_hidden_layers: 1,
+                colour_hidden_layers: 1,
+            },
+            render: RenderConfig {
+                march: MarchConfig { step: 0.05, max_samples: 64, near: 0.0 },
+                background: [0.0; 3],
+                stop_transmittance: 1e-4,
+            },
+            occupancy: OccupancyConfig { resolution: 4, ..OccupancyConfig::default() },
+            scene: SceneBox { min: [-1.0; 3], size: 2.0 },
+        };
+        let model = Model::new(config, 7, 1.0, false);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.model");
+        save(&path, &model, None).unwrap();
+        fs::read(&path).unwrap()
+    }
+
+    /// The same file with its header changed by `edit` (and its length field updated).
+    fn with_header(bytes: &[u8], edit: impl FnOnce(&mut Header)) -> Vec<u8> {
+        let len = u64::from_le_bytes(bytes[8..16].try_into().unwrap()) as usize;
+        let mut header: Header = serde_json::from_slice(&bytes[16..16 + len]).unwrap();
+        edit(&mut header);
+        let json = serde_json::to_vec(&header).unwrap();
+        [MAGIC.as_slice(), &(json.len() as u64).to_le_bytes(), &json, &bytes[16 + len..]].concat()
+    }
+
+    fn message(bytes: &[u8]) -> String {
+        format!("{:#}", parse(bytes).err().expect("the file must be rejected"))
+    }
+
+    #[test]
+    fn a_saved_model_parses_back() {
+        let bytes = tiny_model_bytes();
+        let (model, train) = parse(&bytes).unwrap();
+        assert!(train.is_none());
+        assert_eq!(model.occupancy.values.len(), 64);
+        assert_eq!(model.params.len(), model.field.n_params);
+    }
+
+    #[test]
+    fn header_length_of_u64_max_is_an_error_not_a_wrapped_slice() {
+        let mut bytes = tiny_model_bytes();
+        for claimed in [u64::MAX, u64::MAX - 15, bytes.len() as u64] {
+            bytes[8..16].copy_from_slice(&claimed.to_le_bytes());
+            let m = message(&bytes);
+            assert!(m.contains("header length") && m.contains(&claimed.to_string()), "{m}");
+        }
+    }
+
+    #[test]
+    fn array_lengths_near_2_pow_62_are_errors_not_wrapped_slices() {
+        let bytes = tiny_model_bytes();
+        for n in [1usize << 62, (1 << 62) + 1, usize::MAX / 4 + 1, usize::MAX] {
+            let broken = with_header(&bytes, |h| h.arrays[0].1 = n);
+            let m = message(&broken);
+            assert!(m.contains("\"params\"") && m.contains(&n.to_string()), "{m}");
+        }
+    }
+
+    #[test]
+    fn occupancy_resolution_whose_cube_overflows_is_an_error() {
+        let bytes = tiny_model_bytes();
+        // (2^22)^3 = 2^66 overflows usize; 2000^3 × 4 bytes = 32 GB is beyond the memory limit.
+        for (r, expect) in [(1usize << 22, "occupancy grid cells a side"), (1025, "occupancy grid cells a side")] {
+            let m = message(&with_header(&bytes, |h| h.model.occupancy.resolution = r));
+            assert!(m.contains(expect) && m.contains(&r.to_string()), "{m}");
+        }
+        assert!(message(&with_header(&bytes, |h| h.model.occupancy.resolution = 0)).contains("at least 1"));
+    }
+
+    #[test]
+    fn numbers_render_loops_depend_on_are_checked() {
+        let bytes = tiny_model_bytes();
+        let m = message(&with_header(&bytes, |h| h.model.render.march.step = 0.0));
+        assert!(m.contains("march step"), "{m}");
+        let m = message(&with_header(&bytes, |h| h.model.render.march.max_samples = usize::MAX));
+        assert!(m.contains("sample cap"), "{m}");
+        let m = message(&with_header(&bytes, |h| h.model.scene.size = -2.0));
+        assert!(m.contains("scene box"), "{m}");
+        let m = message(&with_header(&bytes, |h| h.white_level = -1.0));
+        assert!(m.contains("white level"), "{m}");
+    }
 }

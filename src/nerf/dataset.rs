@@ -6,6 +6,10 @@
 //! (relative to the json's folder; with an extension `.png`/`.exr` it is used as is, without one
 //! `.png` is appended — the NeRF-synthetic layout — falling back to `.exr` when no PNG exists)
 //! and `transform_matrix` (camera-to-world, OpenGL convention, see `converters::camera`).
+//! Numbers, image sizes and matrices follow the converters crate's rules for transforms.json
+//! (`converters::nerf::frame_number`, `frame_pixels`, `frame_pose`): a key that is present but
+//! not a finite number is an error, sizes are whole pixels within the size policy, and mirrored
+//! matrices are rejected while scale and shear are removed the one documented way.
 //! Optional top-level keys read here: `white_level` (see below) and `aabb`
 //! (`[[xmin, ymin, zmin], [xmax, ymax, zmax]]`, the scene box; the cube around it is used).
 //!
@@ -23,10 +27,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, ensure, Context, Result};
-use glam::DMat4;
 use serde_json::Value;
 
-use crate::converters::{Camera, Intrinsics};
+use crate::converters::{nerf, Camera, Intrinsics};
 use crate::io;
 
 /// The quantile of training values that sets an EXR dataset's white level.
@@ -74,14 +77,15 @@ pub fn read_cameras(json_path: &Path) -> Result<(Vec<(String, PathBuf, Camera)>,
             .get("file_path")
             .and_then(Value::as_str)
             .with_context(|| format!("{}: expected a \"file_path\" string", at()))?;
-        let matrix = read_matrix(frame.get("transform_matrix")).with_context(at)?;
+        let matrix = nerf::frame_pose(frame).with_context(at)?;
         let image_path = resolve_image(dir, file);
         let name = Path::new(file)
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| format!("view_{i}"));
-        let size = match (number(frame, &root, "w"), number(frame, &root, "h")) {
-            (Some(w), Some(h)) => Some((w as u32, h as u32)),
+        let size = match (nerf::frame_pixels(&root, frame, "w"), nerf::frame_pixels(&root, frame, "h")) {
+            (Ok(Some(w)), Ok(Some(h))) => Some((w, h)),
+            (Err(e), _) | (_, Err(e)) => return Err(anyhow::Error::new(e).context(at())),
             _ => None,
         };
         let camera = Camera {
@@ -107,47 +111,17 @@ pub fn read_cameras(json_path: &Path) -> Result<(Vec<(String, PathBuf, Camera)>,
 /// override top-level keys).
 fn intrinsics(frame: &Value, root: &Value, width: u32, height: u32, at: &str) -> Result<Intrinsics> {
     let (w, h) = (width as f64, height as f64);
-    if let Some(fl_x) = number(frame, root, "fl_x") {
-        let fl_y = number(frame, root, "fl_y").unwrap_or(fl_x);
-        let cx = number(frame, root, "cx").unwrap_or(0.5 * w);
-        let cy = number(frame, root, "cy").unwrap_or(0.5 * h);
+    let number = |key: &str| nerf::frame_number(root, frame, key).with_context(|| at.to_string());
+    if let Some(fl_x) = number("fl_x")? {
+        let fl_y = number("fl_y")?.unwrap_or(fl_x);
+        let cx = number("cx")?.unwrap_or(0.5 * w);
+        let cy = number("cy")?.unwrap_or(0.5 * h);
         ensure!(fl_x > 0.0 && fl_y > 0.0, "{at}: focal lengths must be positive, got {fl_x}, {fl_y}");
         return Ok(Intrinsics { width, height, fl_x, fl_y, cx, cy });
     }
-    let angle = number(frame, root, "camera_angle_x")
-        .with_context(|| format!("{at}: expected \"camera_angle_x\" or \"fl_x\""))?;
+    let angle = number("camera_angle_x")?.with_context(|| format!("{at}: expected \"camera_angle_x\" or \"fl_x\""))?;
     ensure!(angle > 0.0 && angle < std::f64::consts::PI, "{at}: camera_angle_x must be in (0, π), got {angle}");
     Ok(Intrinsics::from_fov_x(width, height, angle))
-}
-
-fn number(frame: &Value, root: &Value, key: &str) -> Option<f64> {
-    frame.get(key).or_else(|| root.get(key)).and_then(Value::as_f64)
-}
-
-fn read_matrix(v: Option<&Value>) -> Result<DMat4> {
-    let rows = v.and_then(Value::as_array).context("expected \"transform_matrix\" as 4 rows of 4 numbers")?;
-    ensure!(rows.len() == 4, "\"transform_matrix\" has {} rows, expected 4", rows.len());
-    let mut m = [[0.0f64; 4]; 4];
-    for (r, row) in rows.iter().enumerate() {
-        let row = row
-            .as_array()
-            .filter(|a| a.len() == 4)
-            .with_context(|| format!("\"transform_matrix\" row {r} is not 4 numbers"))?;
-        for (c, x) in row.iter().enumerate() {
-            m[r][c] = x
-                .as_f64()
-                .filter(|x| x.is_finite())
-                .with_context(|| format!("\"transform_matrix\"[{r}][{c}] is not a finite number"))?;
-        }
-    }
-    // The json is row-major; glam is column-major.
-    let mat = DMat4::from_cols_array_2d(&m).transpose();
-    let rot = glam::DMat3::from_mat4(mat);
-    ensure!(rot.determinant().abs() > 1e-9, "\"transform_matrix\" is singular");
-    // Remove any scale so that the rotation is orthonormal (DESIGN.md: Blender matrices may
-    // carry scale).
-    let (x, y, z) = (rot.x_axis.normalize(), rot.y_axis.normalize(), rot.z_axis.normalize());
-    Ok(DMat4::from_cols(x.extend(0.0), y.extend(0.0), z.extend(0.0), mat.w_axis))
 }
 
 /// `file_path` with `.png` appended when it has no extension, or `.exr` when only that exists.
@@ -205,7 +179,9 @@ pub fn load(json_path: &Path, background: [f32; 3], white_level: Option<f32>) ->
     let (white, source) = match white_level {
         Some(w) => (w, "model".to_string()),
         None if !hdr => (1.0, "png".to_string()),
-        None => match root.get("white_level").and_then(Value::as_f64) {
+        None => match nerf::frame_number(&root, &Value::Null, "white_level")
+            .with_context(|| json_path.display().to_string())?
+        {
             Some(w) => {
                 ensure!(w.is_finite() && w > 0.0, "{}: \"white_level\" must be positive, got {w}", json_path.display());
                 (w as f32, "json".to_string())
@@ -350,4 +326,52 @@ pub fn cameras_with_intrinsics(json_path: &Path, width: Option<u32>, height: Opt
         out.push(camera);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `cameras_with_intrinsics` on a one-frame transforms.json whose frame has `extra` keys
+    /// and `matrix` as its transform; the error (or camera) it gives.
+    fn camera_of(extra: &str, matrix: &str) -> Result<Camera> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("transforms.json");
+        let text = format!(r#"{{"frames": [{{"file_path": "r_0", {extra} "transform_matrix": {matrix}}}]}}"#);
+        std::fs::write(&path, text).unwrap();
+        cameras_with_intrinsics(&path, None, None).map(|mut c| c.remove(0))
+    }
+
+    const IDENTITY: &str = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+
+    #[test]
+    fn sizes_and_focal_lengths_follow_the_converters_rules() {
+        let ok = camera_of(r#""w": 8, "h": 6, "fl_x": 10,"#, IDENTITY).unwrap();
+        assert_eq!((ok.intrinsics.width, ok.intrinsics.height, ok.intrinsics.fl_y), (8, 6, 10.0));
+        // -5 became 0 and 1e20 became u32::MAX through `as u32`; a text focal length was ignored.
+        for (extra, expect) in [
+            (r#""w": -5, "h": 6, "fl_x": 10,"#, "\"w\" must be a positive whole number"),
+            (r#""w": 1e20, "h": 6, "fl_x": 10,"#, "pixels along an image side"),
+            (r#""w": 8, "h": 6.5, "fl_x": 10,"#, "\"h\" must be a positive whole number"),
+            (r#""w": 8, "h": 6, "fl_x": "ten","#, "\"fl_x\" must be a number"),
+            (r#""w": 8, "h": 6, "fl_x": 10, "cy": "3","#, "\"cy\" must be a number"),
+        ] {
+            let m = format!("{:#}", camera_of(extra, IDENTITY).unwrap_err());
+            assert!(m.contains(expect) && m.contains("frame 0"), "{extra}: {m}");
+        }
+    }
+
+    #[test]
+    fn mirrored_matrices_are_rejected_and_shear_is_removed_as_the_converters_do() {
+        let keys = r#""w": 8, "h": 6, "fl_x": 10,"#;
+        let m = format!("{:#}", camera_of(keys, "[[-1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]").unwrap_err());
+        assert!(m.contains("mirrors"), "{m}");
+        // A sheared matrix: its rotation comes out orthonormal and equal to the converters' pose.
+        let sheared = "[[1,0,0.5,0],[0,1,0,0],[0,0,1,2],[0,0,0,1]]";
+        let cam = camera_of(keys, sheared).unwrap();
+        let value: Value = serde_json::from_str(&format!(r#"{{"transform_matrix": {sheared}}}"#)).unwrap();
+        assert_eq!(cam.world_from_camera, nerf::frame_pose(&value).unwrap());
+        let r = glam::DMat3::from_mat4(cam.world_from_camera);
+        assert!((r.transpose() * r - glam::DMat3::IDENTITY).abs_diff_eq(glam::DMat3::ZERO, 1e-12));
+    }
 }

@@ -74,6 +74,16 @@ impl Property {
             Property::Scalar { name, .. } | Property::List { name, .. } => name,
         }
     }
+
+    /// The fewest bytes one value of this property takes in the body: its binary size (an
+    /// empty list is its count alone), or in ASCII one character and a separator.
+    fn min_bytes(&self, format: Format) -> u64 {
+        match (format, self) {
+            (Format::Ascii, _) => 2,
+            (_, Property::Scalar { ty, .. }) => ty.size() as u64,
+            (_, Property::List { count, .. }) => count.size() as u64,
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -93,6 +103,7 @@ pub fn load(path: &Path) -> Result<Mesh> {
 pub fn parse(bytes: &[u8]) -> Result<Mesh> {
     let (format, elements, body_start, header_lines) = parse_header(bytes)?;
     let body = &bytes[body_start..];
+    check_counts(&elements, format, body.len())?;
     let mut reader: Box<dyn ValueReader> = match format {
         Format::Ascii => Box::new(AsciiReader::new(body, header_lines)),
         Format::BinaryLittle => Box::new(BinaryReader { bytes: body, at: 0, big_endian: false }),
@@ -110,6 +121,8 @@ pub fn parse(bytes: &[u8]) -> Result<Mesh> {
                 read_vertices(element, reader.as_mut(), &mut mesh.positions, &mut normals, &mut uvs)?
             }
             "face" => read_faces(element, reader.as_mut(), &mut mesh.triangles)?,
+            // An element without properties has nothing to read, however many it claims.
+            _ if element.properties.is_empty() => {}
             _ => {
                 for _ in 0..element.count {
                     for property in &element.properties {
@@ -133,6 +146,25 @@ pub fn parse(bytes: &[u8]) -> Result<Mesh> {
         mesh.uvs = Some(uvs);
     }
     Ok(mesh)
+}
+
+/// Checks every element's count against the bytes of the body before anything is reserved
+/// for it: a header claiming `element vertex 1000000000000` over a short body is an error, not
+/// a 12 TB reservation. In ASCII the last value may lack its separator, hence the one byte.
+fn check_counts(elements: &[Element], format: Format, body_len: usize) -> Result<()> {
+    let mut need = 0u64;
+    for element in elements {
+        let record: u64 = element.properties.iter().map(|p| p.min_bytes(format)).sum();
+        let available = (body_len as u64 + 1).saturating_sub(need);
+        scene2nerf_converters::limits::check_claim(
+            format!("element {} {}", element.name, element.count),
+            element.count as u64,
+            record,
+            available,
+        )?;
+        need = need.saturating_add(element.count as u64 * record);
+    }
+    Ok(())
 }
 
 fn parse_header(bytes: &[u8]) -> Result<(Format, Vec<Element>, usize, usize)> {
@@ -446,6 +478,33 @@ element edge 1\nproperty int vertex1\nproperty int vertex2\nend_header\n"
     }
 
     #[test]
+    fn huge_element_counts_are_errors_before_any_reservation() {
+        // The header claims 10^12 vertices (12 TB of positions) over a body of 4 vertices.
+        for body in [ASCII.as_bytes().to_vec(), binary(false)] {
+            let text = String::from_utf8_lossy(&body).replacen("element vertex 5", "element vertex 1000000000000", 1);
+            let bytes: Vec<u8> = if body.starts_with(b"ply\nformat ascii") {
+                text.into_bytes()
+            } else {
+                let at = body.windows(16).position(|w| w == b"element vertex 5").unwrap();
+                [&body[..at], b"element vertex 1000000000000".as_slice(), &body[at + 16..]].concat()
+            };
+            let m = format!("{:#}", parse(&bytes).unwrap_err());
+            assert!(m.contains("1000000000000") && m.contains("bytes follow"), "{m}");
+        }
+        let faces = ASCII.replace("element face 2", "element face 18446744073709551615");
+        let m = format!("{:#}", parse(faces.as_bytes()).unwrap_err());
+        assert!(m.contains("element face") && m.contains("bytes follow"), "{m}");
+    }
+
+    #[test]
+    fn elements_without_properties_cost_nothing_however_many() {
+        // 2^64 − 1 records of nothing: the loop over them used never to end.
+        let text = ASCII.replace("element edge 1", "element nothing 18446744073709551615\nelement edge 1");
+        let mesh = parse(text.as_bytes()).unwrap();
+        assert_eq!(mesh.triangles.len(), 3);
+    }
+
+    #[test]
     fn normals_and_uvs_are_read() {
         let text = "ply\r\nformat ascii 1.0\r\nelement vertex 3\r\nproperty double x\r\nproperty double y\r\n\
 property double z\r\nproperty float nx\r\nproperty float ny\r\nproperty float nz\r\nproperty float s\r\n\
@@ -468,6 +527,7 @@ property float t\r\nelement face 1\r\nproperty list uint8 uint32 vertex_index\r\
         let bad_index = ASCII.replace("3 0 1 4", "3 0 1 9");
         assert!(message(&bad_index).contains("vertex 9"), "{}", message(&bad_index));
         let short = &binary(false)[..binary(false).len() - 6];
+        // The claims fit (a face's list may be empty), so the body is found short while reading.
         assert!(format!("{:#}", parse(short).unwrap_err()).contains("ends early"));
         let truncated = ASCII.replace("0 1\n", "");
         assert!(message(&truncated).contains("ends early"));
