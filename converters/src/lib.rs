@@ -20,6 +20,7 @@ pub mod blender;
 pub mod camera;
 pub mod error;
 pub mod formats;
+pub mod hash;
 pub mod json;
 pub mod limits;
 pub mod mitsuba;

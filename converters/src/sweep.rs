@@ -144,11 +144,7 @@ struct SplitMix64(u64);
 
 impl SplitMix64 {
     fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
+        let z = crate::hash::splitmix64(&mut self.0);
         (z >> 11) as f64 / (1u64 << 53) as f64
     }
 }
@@ -196,6 +192,8 @@ pub fn sweep(o: &Options) -> Result<Vec<Camera>> {
     if o.count == 0 {
         return Err(invalid("a sweep needs at least one camera (--count ≥ 1)"));
     }
+    crate::limits::CAMERAS.check(o.count as u64, "--count")?;
+    crate::limits::IMAGE_SIDE.check(o.width.max(o.height) as u64, "--width/--height")?;
     if !(o.radii.min_element() > 0.0) || !o.radii.is_finite() {
         return Err(invalid(format!("radii must be positive and finite, got {:?}", o.radii.to_array())));
     }

@@ -3,6 +3,8 @@
 //! (seed, purpose, index) with [`Rng::stream`], so results do not depend on thread count or on
 //! which thread handled which ray.
 
+use crate::converters::hash::{mix64 as mix, splitmix64, GOLDEN_GAMMA};
+
 /// SplitMix64 (Steele, Lea, Flood 2014): 64 bits of state, passes BigCrush, trivially seedable.
 #[derive(Clone, Debug)]
 pub struct Rng {
@@ -17,14 +19,13 @@ impl Rng {
     /// An independent stream for (`seed`, `purpose`, `index`): the three are mixed through the
     /// SplitMix finaliser so that nearby indices give unrelated sequences.
     pub fn stream(seed: u64, purpose: u64, index: u64) -> Rng {
-        let mut r = Rng::new(seed ^ mix(purpose.wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+        let mut r = Rng::new(seed ^ mix(purpose.wrapping_mul(GOLDEN_GAMMA)));
         r.state ^= mix(index.wrapping_add(0xD1B5_4A32_D192_ED03));
         Rng { state: mix(r.state) }
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        mix(self.state)
+        splitmix64(&mut self.state)
     }
 
     /// Uniform in [0, 1) with 24 bits of precision.
@@ -37,12 +38,6 @@ impl Rng {
         debug_assert!(n > 0);
         ((self.next_u64() as u128 * n as u128) >> 64) as u64
     }
-}
-
-fn mix(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 #[cfg(test)]

@@ -85,16 +85,7 @@ impl Stages {
     }
 }
 
-/// FNV-1a, 64 bits.
-pub fn fnv1a(bytes: &[u8], mut hash: u64) -> u64 {
-    for b in bytes {
-        hash ^= *b as u64;
-        hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    hash
-}
-
-const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+pub use crate::converters::hash::{fnv1a, FNV_OFFSET};
 
 /// The fingerprint of a JSON value (its compact serialisation, keys in insertion order).
 pub fn fingerprint_value(value: &Value) -> String {

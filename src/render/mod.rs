@@ -279,6 +279,7 @@ pub fn validate_camera(camera: &Camera, index: usize) -> Result<()> {
     let k = &camera.intrinsics;
     let name = &camera.name;
     ensure!(k.width >= 1 && k.height >= 1, "camera {index} ({name:?}): the image is {}×{} pixels", k.width, k.height);
+    crate::limits::IMAGE_SIDE.check(k.width.max(k.height) as u64, format!("camera {index} ({name:?})"))?;
     ensure!(
         [k.fl_x, k.fl_y].iter().all(|f| f.is_finite() && *f > 0.0) && k.cx.is_finite() && k.cy.is_finite(),
         "camera {index} ({name:?}): focal lengths must be positive and finite (fl_x {}, fl_y {}, cx {}, cy {})",
@@ -314,24 +315,48 @@ pub fn parse_view_range(text: &str, count: usize) -> Result<Range<usize>> {
     let num = |s: &str, what: &str| -> Result<usize> {
         s.trim().parse::<usize>().with_context(|| format!("--views {text:?}: {what} {s:?} is not a view index"))
     };
+    // An inclusive end or a single index of usize::MAX has no exclusive end; it is past the
+    // last view anyway, so it saturates into the range check below.
     let range = if let Some((a, b)) = text.split_once("..=") {
         let a = if a.trim().is_empty() { 0 } else { num(a, "start")? };
-        a..num(b, "end")? + 1
+        a..num(b, "end")?.saturating_add(1)
     } else if let Some((a, b)) = text.split_once("..") {
         let a = if a.trim().is_empty() { 0 } else { num(a, "start")? };
         let b = if b.trim().is_empty() { count } else { num(b, "end")? };
         a..b
     } else {
         let a = num(text, "index")?;
-        a..a + 1
+        a..a.saturating_add(1)
     };
     ensure!(range.start < range.end, "--views {text:?} selects no view");
     ensure!(
         range.end <= count,
         "--views {text:?} goes up to view {} but there are {count} views (0..{count})",
-        range.end - 1
+        range.end.saturating_sub(1)
     );
     Ok(range)
+}
+
+/// The memory a render takes, checked before anything is allocated ([`crate::limits`]): the
+/// histograms of the tiles rendered at once (tile² × bins on each thread), one view's images
+/// (steady, direct, indirect and the preview buffers, f32). The cube itself goes to disk a tile
+/// at a time, so a film larger than memory still renders.
+fn preflight(cameras: &[Camera], options: &RenderOptions, window: &window::TimeWindow) -> Result<()> {
+    let bins = window.temporal_bins as u64;
+    let tile = options.tile_size as u64;
+    let threads = rayon::current_num_threads() as u64;
+    crate::limits::check_memory(
+        format!("the histograms of {threads} tiles of {tile}×{tile} pixels rendered at once"),
+        &[tile, tile, bins, threads],
+        4,
+    )?;
+    if let Some((i, c)) =
+        cameras.iter().enumerate().max_by_key(|(_, c)| c.intrinsics.width as u64 * c.intrinsics.height as u64)
+    {
+        let (w, h) = (c.intrinsics.width as u64, c.intrinsics.height as u64);
+        crate::limits::check_memory(format!("the images of view {i} ({w}×{h})"), &[w, h, 8], 4)?;
+    }
+    Ok(())
 }
 
 /// Renders `cameras` of `scene` into `out_dir` (the layout above). Complete views are skipped.
@@ -339,6 +364,8 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
     let started = Instant::now();
     ensure!(!cameras.is_empty(), "{}: there are no cameras to render", scene.source.display());
     ensure!(options.spp >= 1, "--spp must be at least 1");
+    crate::limits::SPP.check(options.spp as u64, "--spp")?;
+    crate::limits::CAMERAS.check(cameras.len() as u64, "the render")?;
     for (i, camera) in cameras.iter().enumerate() {
         validate_camera(camera, i)?;
     }
@@ -352,6 +379,7 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
     );
 
     let prepared = Prepared::new(scene, cameras, options)?;
+    preflight(cameras, options, &prepared.window)?;
     let log = |line: String| eprintln!("render: {line}");
     log(format!(
         "{} triangles in the BVH ({} degenerate skipped), built in {:.3} s",
@@ -614,13 +642,9 @@ fn write_render_json(
 /// A stable FNV-1a fingerprint of everything in the scene that changes the images: geometry,
 /// attributes, materials and emitters (hex).
 pub fn scene_fingerprint(scene: &Scene) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for b in bytes {
-            h ^= *b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    };
+    use crate::converters::hash::{fnv1a, FNV_OFFSET};
+    let mut h: u64 = FNV_OFFSET;
+    let mut eat = |bytes: &[u8]| h = fnv1a(bytes, h);
     for mesh in &scene.meshes {
         eat(&(mesh.material as u64).to_le_bytes());
         for p in &mesh.positions {

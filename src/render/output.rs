@@ -287,11 +287,7 @@ pub fn render_view_to_dir(
 
 /// The FNV-1a hash (hex) of the settings' canonical JSON text, stored in `view.json`.
 pub fn settings_fingerprint(settings: &serde_json::Value) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in settings.to_string().bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
+    let h = crate::converters::hash::fnv1a(settings.to_string().as_bytes(), crate::converters::hash::FNV_OFFSET);
     format!("{h:016x}")
 }
 

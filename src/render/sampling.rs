@@ -12,12 +12,11 @@
 
 use glam::Vec3;
 
-/// SplitMix64's finaliser: a bijective 64-bit mix used to derive independent seeds.
-pub fn mix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+/// The first output of a SplitMix64 stream started at `z`: a bijective 64-bit mix used to
+/// derive independent seeds (`converters::hash`).
+pub fn mix64(z: u64) -> u64 {
+    let mut state = z;
+    crate::converters::hash::splitmix64(&mut state)
 }
 
 /// The 64-bit key of one pixel of one view of one render seed. Every random decision made for

@@ -50,6 +50,7 @@ impl TimeWindow {
     /// A validated window: at least one bin, a finite positive width, a finite start.
     pub fn new(temporal_bins: u32, start_opl: f64, bin_width_opl: f64) -> Result<TimeWindow> {
         ensure!(temporal_bins >= 1, "the time window needs at least one bin (got {temporal_bins})");
+        crate::limits::TEMPORAL_BINS.check(temporal_bins as u64, "the time window")?;
         ensure!(
             bin_width_opl.is_finite() && bin_width_opl > 0.0,
             "the bin width must be a positive optical path length (got {bin_width_opl})"

@@ -528,6 +528,9 @@ impl<'d> Loader<'d> {
                             at(f.property("temporal_bins").map_err(|x| in_element(x, f))?.unwrap_or(f))
                         );
                     }
+                    crate::limits::TEMPORAL_BINS
+                        .check(bins as u64, "temporal_bins")
+                        .with_context(|| at(f.property("temporal_bins").ok().flatten().unwrap_or(f)))?;
                     film.temporal_bins = Some(bins as u32);
                 }
                 film.start_opl = f.float("start_opl").map_err(|x| in_element(x, f))?;

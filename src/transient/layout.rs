@@ -79,6 +79,14 @@ impl RenderDir {
             Ok(x)
         };
         let (width, height, temporal_bins) = (count("width")?, count("height")?, count("temporal_bins")?);
+        // Separation and the SPAD model hold one view's cube whole.
+        crate::limits::IMAGE_SIDE.check(width.max(height) as u64, "`width`/`height`")?;
+        crate::limits::TEMPORAL_BINS.check(temporal_bins as u64, "`temporal_bins`")?;
+        crate::limits::check_memory(
+            format!("a view's cube ({width}×{height}×{temporal_bins} float32)"),
+            &[width as u64, height as u64, temporal_bins as u64],
+            4,
+        )?;
         let (start_opl, bin_width_opl) = (real("start_opl")?, real("bin_width_opl")?);
         ensure!(bin_width_opl > 0.0, "`bin_width_opl` must be positive, found {bin_width_opl}");
         let list = json.get("views").and_then(Value::as_array).context("missing array `views`")?;

@@ -17,13 +17,7 @@ pub struct Stream {
     state: u64,
 }
 
-const GOLDEN_GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
-
-fn mix(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
+use crate::converters::hash::{mix64 as mix, splitmix64, GOLDEN_GAMMA};
 
 impl Stream {
     /// The stream of (seed, view, pixel): the three are hashed in turn, so neighbouring pixels
@@ -35,8 +29,7 @@ impl Stream {
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(GOLDEN_GAMMA);
-        mix(self.state)
+        splitmix64(&mut self.state)
     }
 
     /// Uniform in [0, 1) with 53 random bits.

@@ -119,14 +119,21 @@ pub fn sensor_record(
 
 /// The jitter kernel over bin offsets −r..=r (r = ⌈5σ⌉ bins), each weight the Gaussian mass of
 /// one bin width around that offset, normalised to sum to 1. `[1]` for σ = 0.
-pub fn jitter_kernel(sigma_bins: f64) -> Vec<f64> {
-    if sigma_bins <= 0.0 {
+///
+/// Offsets of `bins` or more move every photon out of a window of `bins` bins, so the kernel
+/// stops at r = `bins` (a jitter of 10^12 ps asked for terabytes of weights); it is then
+/// normalised by the mass of the whole −⌈5σ⌉..=⌈5σ⌉ kernel, erf((⌈5σ⌉ + ½)/(σ√2)), so the
+/// photons it drops are lost from the window exactly as the untruncated kernel loses them.
+pub fn jitter_kernel(sigma_bins: f64, bins: usize) -> Vec<f64> {
+    if !(sigma_bins > 0.0) {
         return vec![1.0];
     }
-    let r = (5.0 * sigma_bins).ceil() as i64;
-    let cdf = |x: f64| 0.5 * (1.0 + erf(x / (sigma_bins * std::f64::consts::SQRT_2)));
+    let full = (5.0 * sigma_bins).ceil();
+    let r = full.min(bins as f64) as i64;
+    let s = sigma_bins * std::f64::consts::SQRT_2;
+    let cdf = |x: f64| 0.5 * (1.0 + libm::erf(x / s));
     let weights: Vec<f64> = (-r..=r).map(|j| cdf(j as f64 + 0.5) - cdf(j as f64 - 0.5)).collect();
-    let total: f64 = weights.iter().sum();
+    let total: f64 = if (r as f64) < full { libm::erf((full + 0.5) / s) } else { weights.iter().sum() };
     weights.into_iter().map(|w| w / total).collect()
 }
 
@@ -151,7 +158,7 @@ pub fn convolve(values: &[f32], kernel: &[f64]) -> Vec<f64> {
 
 /// The expected counts a bin of one clean histogram (steps 1–3 of the model).
 pub fn expected_counts(hist: &[f32], record: &SensorRecord, bin_width_opl: f64) -> Vec<f64> {
-    let kernel = jitter_kernel(record.jitter_opl / bin_width_opl);
+    let kernel = jitter_kernel(record.jitter_opl / bin_width_opl, hist.len());
     convolve(hist, &kernel).into_iter().map(|x| record.gain * x + record.dark_counts_per_bin).collect()
 }
 
@@ -225,18 +232,6 @@ pub fn coates(counts: &[f32], cycles: u64) -> Vec<f64> {
         .collect()
 }
 
-/// erf by Abramowitz & Stegun 7.1.26 (absolute error below 1.5e-7, ample for kernel weights
-/// that are renormalised anyway).
-pub fn erf(x: f64) -> f64 {
-    let sign = x.signum();
-    let x = x.abs();
-    let t = 1.0 / (1.0 + 0.327_591_1 * x);
-    let poly =
-        t * (0.254_829_592 + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
-    let y = 1.0 - poly * (-x * x).exp();
-    sign * y
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -273,13 +268,21 @@ mod tests {
     }
 
     #[test]
-    fn erf_matches_known_values() {
-        // erf(0.5) = 0.5204998778, erf(1) = 0.8427007929, erf(2) = 0.9953222650 (tables).
-        for (x, want) in
-            [(0.5, 0.520_499_877_8), (1.0, 0.842_700_792_9), (2.0, 0.995_322_265_0), (-1.0, -0.842_700_792_9)]
-        {
-            assert!((erf(x) - want).abs() < 2e-7, "erf({x}) = {}", erf(x));
-        }
+    fn jitter_far_wider_than_the_window_is_capped_and_loses_its_share() {
+        // 10^12 ps of jitter on 0.03 m bins is σ ≈ 10^10 bins: the kernel stops at the window's
+        // 300 bins instead of asking for 10^11 weights.
+        let r = record(SpadOptions { jitter_ps: 1e12, ..Default::default() }, 1.0);
+        let sigma = r.jitter_opl / 0.03;
+        let kernel = jitter_kernel(sigma, 300);
+        assert_eq!(kernel.len(), 601);
+        // A spike keeps the mass of ±300 bins of a Gaussian of σ bins: about 601 / (σ √(2π)).
+        let mut h = vec![0.0f32; 300];
+        h[150] = 1.0;
+        let kept: f64 = convolve(&h, &kernel).iter().sum();
+        let want = 300.0 / (sigma * (2.0 * std::f64::consts::PI).sqrt());
+        assert!((kept - want).abs() < 1e-3 * want, "kept {kept}, want {want}");
+        // A kernel that fits is the untruncated one, bit for bit.
+        assert_eq!(jitter_kernel(4.0, 300), jitter_kernel(4.0, 1 << 20));
     }
 
     #[test]
@@ -289,7 +292,7 @@ mod tests {
         h[200] = 1000.0;
         h[140] = 5.0;
         for sigma in [0.3, 1.0, 4.0, 12.5] {
-            let out = convolve(&h, &jitter_kernel(sigma));
+            let out = convolve(&h, &jitter_kernel(sigma, h.len()));
             let total: f64 = out.iter().sum();
             // The kernel is normalised, so only float rounding (≪ 1e-9 relative) differs.
             assert!((total - 1005.0).abs() < 1e-9, "σ={sigma}: total {total}");
@@ -306,7 +309,7 @@ mod tests {
                 );
             }
         }
-        assert_eq!(jitter_kernel(0.0), vec![1.0]);
+        assert_eq!(jitter_kernel(0.0, 400), vec![1.0]);
     }
 
     #[test]

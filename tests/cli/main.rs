@@ -3,6 +3,7 @@
 
 mod blender;
 mod convert;
+mod limits;
 mod nerf;
 mod render;
 mod run;

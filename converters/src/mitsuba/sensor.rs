@@ -217,6 +217,11 @@ impl Film {
         };
         let width = dim("width", DEFAULT_FILM_SIZE.0)?;
         let height = dim("height", DEFAULT_FILM_SIZE.1)?;
+        for (name, v) in [("width", width), ("height", height)] {
+            crate::limits::IMAGE_SIDE
+                .check(v as u64, format!("film {name}"))
+                .map_err(|e| f.property(name).ok().flatten().map_or(f, |p| p).error(e.into()))?;
+        }
         if width == 0 || height == 0 {
             return Err(f.error(invalid(format!("film size {width} × {height} must be at least 1 × 1"))));
         }
