@@ -8,13 +8,21 @@
 //!   or from the first frame's PNG header). Frames have `file_path` (no extension), `rotation`.
 //! - instant-ngp: `fl_x, fl_y, cx, cy, w, h`, `camera_angle_x/y`, `aabb_scale` at the top; a
 //!   frame may carry its own `fl_x … h`, which instant-ngp reads per frame.
-//! - nerfstudio: `camera_model` (`OPENCV` written; `PINHOLE`/`OPENCV` read without distortion),
-//!   `fl_x, fl_y, cx, cy, w, h`, frames with `file_path` (with extension); per-frame intrinsics
-//!   override the top-level ones.
+//! - nerfstudio (1.1.5's `nerfstudio-data` parser, `nerfstudio_dataparser.py`): one
+//!   `transforms.json` in the dataset folder (`ns-train nerfacto --data DIR` opens
+//!   `DIR/transforms.json`), `camera_model` (`OPENCV` written; `PINHOLE`/`OPENCV` read without
+//!   distortion), `fl_x, fl_y, cx, cy, w, h`, frames with `file_path` relative to the folder
+//!   (with extension). A top-level intrinsic applies to every frame and the frames' own values
+//!   of it are ignored, so the writer puts one at the top only when every camera shares it.
+//!   `applied_transform` (world of the saved poses from the original world) is the identity:
+//!   the poses are the scene's own. The split is given by `train_filenames`, `val_filenames`
+//!   and `test_filenames` ([`nerfstudio_with_splits`]); without them nerfstudio splits 90/10
+//!   itself.
 //!
 //! Writers put the intrinsics shared by every camera at the top and per frame only those that
-//! differ. Frame names derive from camera names; reading takes the camera name from the
-//! `file_path` stem. Clip ranges are not stored (read back as 0.1 … 1000, Blender's defaults).
+//! differ (nerfstudio: all of them per frame when any differs). Frame names derive from camera
+//! names; reading takes the camera name from the `file_path` stem. Clip ranges are not stored
+//! (read back as 0.1 … 1000, Blender's defaults).
 
 use std::path::Path;
 
@@ -82,6 +90,7 @@ fn intrinsics_json(k: &Intrinsics, out: &mut Map<String, Value>) {
 /// The transforms.json of `cameras` in `flavor`, frames' images in `folder`.
 pub fn to_json(flavor: Flavor, cameras: &[Camera], folder: &str) -> Result<Value> {
     let first = cameras.first().map(|c| c.intrinsics);
+    let all_share = first.is_some_and(|k| cameras.iter().all(|c| intrinsics_equal(&c.intrinsics, &k)));
     let mut root = Map::new();
     if let Some(k) = first {
         match flavor {
@@ -115,7 +124,13 @@ pub fn to_json(flavor: Flavor, cameras: &[Camera], folder: &str) -> Result<Value
             }
             Flavor::Nerfstudio => {
                 root.insert("camera_model".into(), json!("OPENCV"));
-                intrinsics_json(&k, &mut root);
+                if all_share {
+                    intrinsics_json(&k, &mut root);
+                }
+                root.insert(
+                    "applied_transform".into(),
+                    json!([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]]),
+                );
             }
         }
     }
@@ -128,7 +143,13 @@ pub fn to_json(flavor: Flavor, cameras: &[Camera], folder: &str) -> Result<Value
                 f.insert("rotation".into(), json!(0.0));
             }
             f.insert("transform_matrix".into(), matrix_json(&c.world_from_camera));
-            if flavor != Flavor::NerfSynthetic && !intrinsics_equal(&c.intrinsics, first.as_ref().expect("non-empty")) {
+            let own = match flavor {
+                Flavor::NerfSynthetic => false,
+                // instant-ngp lets a frame's values override the top-level ones.
+                Flavor::InstantNgp => !intrinsics_equal(&c.intrinsics, first.as_ref().expect("non-empty")),
+                Flavor::Nerfstudio => !all_share,
+            };
+            if own {
                 intrinsics_json(&c.intrinsics, &mut f);
             }
             Value::Object(f)
@@ -136,6 +157,43 @@ pub fn to_json(flavor: Flavor, cameras: &[Camera], folder: &str) -> Result<Value
         .collect();
     root.insert("frames".into(), Value::Array(frames));
     Ok(Value::Object(root))
+}
+
+/// One nerfstudio `transforms.json` holding both splits, so that nerfstudio trains and
+/// evaluates on exactly ours: `train` cameras' images in `train/`, `test` cameras' in `test/`,
+/// and `train_filenames`, `val_filenames` and `test_filenames` listing them by the frames'
+/// `file_path` (nerfstudio resolves both against the folder and matches them as paths). Its
+/// evaluation split is `val` during training and `test` in `ns-eval`: both are our test views.
+pub fn nerfstudio_with_splits(train: &[Camera], test: &[Camera]) -> Result<Value> {
+    if train.is_empty() || test.is_empty() {
+        return Err(invalid(format!(
+            "a nerfstudio split needs training and test views (got {} and {}); nerfstudio stops without either",
+            train.len(),
+            test.len()
+        )));
+    }
+    let all: Vec<Camera> = train.iter().chain(test).cloned().collect();
+    let mut root = to_json(Flavor::Nerfstudio, &all, "train")?;
+    let paths: Vec<String> = train
+        .iter()
+        .map(|c| file_path(Flavor::Nerfstudio, "train", &c.name))
+        .chain(test.iter().map(|c| file_path(Flavor::Nerfstudio, "test", &c.name)))
+        .collect();
+    let mut seen = std::collections::HashSet::new();
+    for (i, (frame, path)) in root["frames"].as_array_mut().expect("frames").iter_mut().zip(&paths).enumerate() {
+        if !seen.insert(path.clone()) {
+            return Err(invalid(format!(
+                "two cameras have the same image {path}; nerfstudio's split would be ambiguous"
+            ))
+            .for_camera(i, all[i].name.clone()));
+        }
+        frame["file_path"] = json!(path);
+    }
+    let (train_paths, test_paths) = paths.split_at(train.len());
+    root["train_filenames"] = json!(train_paths);
+    root["val_filenames"] = json!(test_paths);
+    root["test_filenames"] = json!(test_paths);
+    Ok(root)
 }
 
 /// Reads a transforms.json of any flavour. `image_size` is needed for NeRF-synthetic files,
@@ -179,9 +237,12 @@ fn frame(
     let m = f.get("transform_matrix").ok_or_else(|| missing("missing field \"transform_matrix\""))?;
     let m = matrix(m).map_err(|e| Error::new(e.kind(), format!("transform_matrix: {}", e.message())))?;
     let world_from_camera = orthonormal_pose(&m).map_err(pose_error)?;
-    // Per-frame values override the top-level ones (instant-ngp and nerfstudio both do this).
+    // instant-ngp lets a frame's value override the top-level one; nerfstudio (a file with a
+    // `camera_model`) takes a top-level value for every frame and ignores the frame's.
+    let nerfstudio = root.get("camera_model").is_some();
     let get = |k: &str| -> Result<Option<f64>> {
-        match f.get(k).or_else(|| root.get(k)) {
+        let value = if nerfstudio { root.get(k).or_else(|| f.get(k)) } else { f.get(k).or_else(|| root.get(k)) };
+        match value {
             None => Ok(None),
             Some(x) => {
                 let n = x.as_f64().ok_or_else(|| invalid(format!("\"{k}\" must be a number, found {x}")))?;
@@ -285,12 +346,51 @@ mod tests {
         ];
         cams[1].intrinsics.cx = 4.0;
         let v = to_json(Flavor::Nerfstudio, &cams, "images").unwrap();
-        assert!(v["frames"][0].get("cx").is_none());
+        // Intrinsics that differ go to every frame and none to the top, where nerfstudio would
+        // apply them to all frames.
+        assert!(v.get("cx").is_none() && v.get("fl_x").is_none());
+        assert_eq!(v["frames"][0]["cx"], json!(k.cx));
         assert_eq!(v["frames"][1]["cx"], json!(4.0));
         assert_eq!(v["frames"][1]["file_path"], json!("images/b_c.png"));
         let back = parse(&v.to_string(), Path::new("."), None).unwrap();
         assert_eq!(back[1].intrinsics, cams[1].intrinsics);
         let e = to_json(Flavor::NerfSynthetic, &cams, "train").unwrap_err();
         assert!(e.to_string().contains("camera 1 \"b c\""), "{e}");
+    }
+
+    #[test]
+    fn nerfstudio_splits_list_the_frames_file_paths() {
+        let k = Intrinsics { width: 8, height: 6, fl_x: 7.0, fl_y: 7.0, cx: 4.0, cy: 3.0 };
+        let cam = |name: &str| Camera {
+            name: name.into(),
+            world_from_camera: glam::DMat4::IDENTITY,
+            intrinsics: k,
+            near_clip: 0.1,
+            far_clip: 1000.0,
+        };
+        let v = nerfstudio_with_splits(&[cam("v0"), cam("v2")], &[cam("v1")]).unwrap();
+        let paths: Vec<&str> =
+            v["frames"].as_array().unwrap().iter().map(|f| f["file_path"].as_str().unwrap()).collect();
+        assert_eq!(paths, ["train/v0.png", "train/v2.png", "test/v1.png"]);
+        assert_eq!(v["train_filenames"], json!(["train/v0.png", "train/v2.png"]));
+        assert_eq!(v["val_filenames"], json!(["test/v1.png"]));
+        assert_eq!(v["test_filenames"], v["val_filenames"]);
+        assert_eq!(v["fl_x"], json!(7.0), "shared intrinsics at the top");
+        assert!(nerfstudio_with_splits(&[cam("v0")], &[]).is_err());
+        assert!(nerfstudio_with_splits(&[cam("v0")], &[cam("v0")]).is_ok(), "different folders");
+        assert!(nerfstudio_with_splits(&[cam("v0"), cam("v0")], &[cam("v1")]).is_err());
+    }
+
+    /// A top-level intrinsic wins over a frame's in a nerfstudio file, as nerfstudio reads it,
+    /// and loses in an instant-ngp one.
+    #[test]
+    fn top_level_intrinsics_rule_per_flavour() {
+        let frame =
+            r#"{"file_path": "a.png", "fl_x": 9, "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#;
+        let text = |model: &str| format!(r#"{{{model} "fl_x": 5, "w": 8, "h": 6, "frames": [{frame}]}}"#);
+        let ns = parse(&text(r#""camera_model": "OPENCV","#), Path::new("."), None).unwrap();
+        assert_eq!(ns[0].intrinsics.fl_x, 5.0);
+        let ngp = parse(&text(""), Path::new("."), None).unwrap();
+        assert_eq!(ngp[0].intrinsics.fl_x, 9.0);
     }
 }

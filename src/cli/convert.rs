@@ -11,7 +11,10 @@
 //!   template's sensor replaced and everything else kept;
 //! - nerf-synthetic, instant-ngp, nerfstudio: `OUTPUT` is a `.json` file, or a folder that gets
 //!   `transforms.json`; with `--split-every K`, a folder with `transforms_train.json` (views
-//!   0, K, 2K, …) and `transforms_test.json` (the rest), frames in `./train/`, `./test/`.
+//!   0, K, 2K, …) and `transforms_test.json` (the rest), frames in `./train/`, `./test/`;
+//!   for nerfstudio instead one `transforms.json` of all views whose `train_filenames`,
+//!   `val_filenames` and `test_filenames` give that split (nerfstudio opens `DIR/transforms.json`
+//!   and would split a one-split file again).
 
 use std::path::{Path, PathBuf};
 
@@ -71,7 +74,8 @@ pub struct OutputArgs {
     #[arg(long)]
     pub template: Option<PathBuf>,
     /// NeRF outputs: every K-th view (from 0) to transforms_train.json, the rest to
-    /// transforms_test.json (K = 2 is the paper's split).
+    /// transforms_test.json (K = 2 is the paper's split); nerfstudio: one transforms.json
+    /// with the split in train_filenames / val_filenames / test_filenames.
     #[arg(long, value_name = "K")]
     pub split_every: Option<usize>,
     /// `$name` values for the template scene, NAME=VALUE (repeatable).
@@ -81,15 +85,6 @@ pub struct OutputArgs {
 
 pub fn parse_format(s: &str) -> Result<Format, String> {
     Format::parse(s).ok_or_else(|| format!("unknown pose format \"{s}\" (one of {})", formats::names()))
-}
-
-pub fn parse_defines(defs: &[String]) -> Result<Vec<(String, String)>> {
-    defs.iter()
-        .map(|d| match d.split_once('=') {
-            Some((k, v)) if !k.is_empty() => Ok((k.to_string(), v.to_string())),
-            _ => bail!("-D {d:?}: expected NAME=VALUE"),
-        })
-        .collect()
 }
 
 fn axis(s: &str) -> Result<Axis> {
@@ -117,7 +112,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let opts = ReadOptions {
         image_size: if from.flavor() == Some(scene2nerf_converters::nerf::Flavor::NerfSynthetic) { size } else { None },
-        overrides: parse_defines(&args.define)?,
+        overrides: mitsuba::parse_defines(&args.define)?,
         skip_ortho: args.skip_ortho,
     };
     let mut cameras = formats::read(&args.input, from, &opts)
@@ -163,7 +158,7 @@ pub fn write_output(format: Format, cameras: &[Camera], output: &Path, out: &Out
     }
     match (format, &out.template, out.split_every) {
         (Format::MitsubaXml, Some(template), _) => {
-            let defs = parse_defines(&out.template_define)?;
+            let defs = mitsuba::parse_defines(&out.template_define)?;
             let doc = mitsuba::parse_file(template, &defs)?;
             let mut seen = std::collections::HashSet::new();
             for (i, c) in cameras.iter().enumerate() {
@@ -185,11 +180,20 @@ pub fn write_output(format: Format, cameras: &[Camera], output: &Path, out: &Out
             let strip = |v: Vec<(usize, &Camera)>| v.into_iter().map(|(_, c)| c.clone()).collect::<Vec<_>>();
             let (train, test) = (strip(train), strip(test));
             if output.extension().is_some_and(|e| e == "json") {
-                bail!("with --split-every, -o is a folder (it gets transforms_train.json and transforms_test.json)");
+                bail!(
+                    "with --split-every, -o is a folder (it gets transforms_train.json and transforms_test.json, \
+                     or one transforms.json with the split for nerfstudio)"
+                );
             }
-            files.push((output.join("transforms_train.json"), formats::write_string(f, &train, "train")?));
-            if !test.is_empty() {
-                files.push((output.join("transforms_test.json"), formats::write_string(f, &test, "test")?));
+            if f == Format::Nerfstudio {
+                // nerfstudio reads one DIR/transforms.json and takes the split from its lists.
+                let json = scene2nerf_converters::nerf::nerfstudio_with_splits(&train, &test)?;
+                files.push((output.join("transforms.json"), scene2nerf_converters::json::to_string(&json)));
+            } else {
+                files.push((output.join("transforms_train.json"), formats::write_string(f, &train, "train")?));
+                if !test.is_empty() {
+                    files.push((output.join("transforms_test.json"), formats::write_string(f, &test, "test")?));
+                }
             }
         }
         (f, None, None) if f.flavor().is_some() => {

@@ -10,9 +10,11 @@
 //! `max_depth`/`rr_depth`, its point emitter's intensity), then defaults. Without `--poses` the
 //! scene's sensors are rendered; a scene without sensors (OBJ, glTF, PLY) needs `--poses`.
 //!
-//! `--max-depth` counts bounces (surface vertices of a path): 1 = direct light only, −1 =
-//! unbounded. Mitsuba's `max_depth` counts one more (2 = direct only); a scene's integrator
-//! value is converted, so `max_depth = 2` in the XML and `--max-depth 1` mean the same.
+//! `--max-depth` is Mitsuba's `max_depth`, counted exactly as the scene's integrator, `mitsuba`
+//! and mitransient's `transient_path` count it: 1 = emitters seen directly, 2 = direct light
+//! only, −1 = unbounded. `--bounces` is the same limit as a bounce count (surface vertices:
+//! 1 = direct only), so `--max-depth 3` and `--bounces 2` render the same paths; `render.json`
+//! records both (`max_depth`, `bounces`).
 //!
 //! `DIR/error_vs_time.csv` (the convergence study of `render::convergence`) is written by
 //! default, for the first view of the slice against a 4× spp render or `--reference`;
@@ -22,11 +24,11 @@
 //! `--views $A..$((A + 10))`; re-running skips the complete views.
 
 use std::ops::Range;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, ensure, Context, Result};
 use scene2nerf::converters::formats::{self, Format, ReadOptions};
-use scene2nerf::converters::Camera;
+use scene2nerf::converters::{mitsuba, Camera};
 use scene2nerf::render::{self, Depth, Illumination, Reference, RenderOptions, WindowSpec};
 
 const SLURM_EXAMPLE: &str = "\
@@ -76,10 +78,13 @@ pub struct Args {
     /// Start of bin 0 as optical path length (default: the film's, else derived).
     #[arg(long, value_name = "OPL", allow_hyphen_values = true)]
     pub start: Option<f64>,
-    /// Bounces per path: 1 = direct light only, −1 = unbounded (Mitsuba's max_depth minus
-    /// one; default: the scene integrator's, else unbounded).
-    #[arg(long, allow_hyphen_values = true)]
-    pub max_depth: Option<i32>,
+    /// Mitsuba's max_depth: 1 = emitters seen directly, 2 = direct light only, 3 = up to two
+    /// bounces, −1 = unbounded (default: the scene integrator's, else unbounded).
+    #[arg(long, allow_hyphen_values = true, value_name = "DEPTH")]
+    pub max_depth: Option<i64>,
+    /// The same limit as a bounce count: 1 = direct light only, −1 = unbounded (max_depth − 1).
+    #[arg(long, allow_hyphen_values = true, value_name = "N", conflicts_with = "max_depth")]
+    pub bounces: Option<i64>,
     /// Russian roulette starts after this many bounces (default: the scene's rr_depth, else 5).
     #[arg(long)]
     pub rr_depth: Option<u32>,
@@ -93,7 +98,8 @@ pub struct Args {
     /// Render a slice of the views: A..B (half-open), A..=B, A.., ..B or a single index.
     #[arg(long, value_name = "A..B")]
     pub views: Option<String>,
-    /// A Mitsuba `$name` value, NAME=VALUE (repeatable), like `mitsuba -D`.
+    /// Set the scene's `$NAME` to VALUE, over its `<default>` (repeatable), with `mitsuba -D`'s
+    /// rules: a name the scene (or a Mitsuba-XML --poses file) never references is an error.
     #[arg(short = 'D', value_name = "NAME=VALUE")]
     pub define: Vec<String>,
     /// Tile edge in pixels (the unit of parallel work and of memory).
@@ -130,22 +136,50 @@ fn parse_format(name: &str) -> Result<Format, String> {
     Format::parse(name).ok_or_else(|| format!("unknown pose format {name:?} (one of {})", formats::names()))
 }
 
-fn parse_defines(defines: &[String]) -> Result<Vec<(String, String)>> {
-    defines
+/// Which `-D` values go to the scene and which to a Mitsuba-XML pose file: each file gets the
+/// ones it references, and a value neither references is an error, as Mitsuba rejects a
+/// parameter its file never uses (converters::mitsuba::xml). Files other than XML take none.
+fn route_defines(
+    scene: &Path,
+    xml_poses: Option<&Path>,
+    params: &[(String, String)],
+) -> Result<(Vec<(String, String)>, Vec<(String, String)>)> {
+    if params.is_empty() {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    let used_by = |path: &Path| -> Result<Vec<(String, String)>> {
+        if scene2nerf::io::extension(path) != "xml" && Some(path) != xml_poses {
+            return Ok(Vec::new());
+        }
+        let doc = mitsuba::parse_file_allowing_unused(path, params)?;
+        Ok(params.iter().filter(|(n, _)| !doc.unused_overrides.contains(n)).cloned().collect())
+    };
+    let for_scene = used_by(scene).with_context(|| format!("loading scene {}", scene.display()))?;
+    let for_poses = match xml_poses {
+        Some(p) => used_by(p).with_context(|| format!("reading poses {}", p.display()))?,
+        None => Vec::new(),
+    };
+    let unused: Vec<String> = params
         .iter()
-        .map(|d| match d.split_once('=') {
-            Some((k, v)) if !k.trim().is_empty() => Ok((k.trim().to_string(), v.to_string())),
-            _ => bail!("-D {d:?}: expected NAME=VALUE"),
-        })
-        .collect()
+        .filter(|p| !for_scene.contains(p) && !for_poses.contains(p))
+        .map(|(n, v)| format!("-D {n}={v}"))
+        .collect();
+    if !unused.is_empty() {
+        let files = match xml_poses {
+            Some(p) => format!("neither {} nor {} references it", scene.display(), p.display()),
+            None => format!("{} never references it", scene.display()),
+        };
+        bail!("unused parameter {}: {files} (Mitsuba rejects unused parameters)", unused.join(", "));
+    }
+    Ok((for_scene, for_poses))
 }
 
-/// The depth from `--max-depth` (bounces; −1 unbounded).
-pub fn depth_from_flag(max_depth: i32) -> Result<Depth> {
-    match max_depth {
-        -1 => Ok(Depth::Unbounded),
-        d if d >= 1 => Ok(Depth::Bounces(d as u32)),
-        d => bail!("--max-depth {d}: expected a bounce count ≥ 1 (1 = direct only) or −1 (unbounded)"),
+/// The depth from `--max-depth` (Mitsuba's counting) or `--bounces` (at most one is given).
+pub fn depth_from_flags(max_depth: Option<i64>, bounces: Option<i64>) -> Result<Option<Depth>> {
+    match (max_depth, bounces) {
+        (Some(d), _) => Depth::from_mitsuba(d).map(Some).context("--max-depth"),
+        (None, Some(b)) => Depth::from_bounces(b).map(Some).context("--bounces"),
+        (None, None) => Ok(None),
     }
 }
 
@@ -172,20 +206,26 @@ pub fn run(args: Args) -> Result<()> {
     ensure!(args.spp >= 1, "--spp must be at least 1");
     ensure!(args.tile_size >= 1, "--tile-size must be at least 1");
     ensure!(args.width != Some(0) && args.height != Some(0), "--width and --height must be at least 1");
-    let depth = args.max_depth.map(depth_from_flag).transpose()?;
-    let params = parse_defines(&args.define)?;
-    let scene = scene2nerf::scene::load(&args.scene, &params)
+    let depth = depth_from_flags(args.max_depth, args.bounces)?;
+    let params = mitsuba::parse_defines(&args.define)?;
+    let poses_format = match &args.poses {
+        Some(poses) => Some(match args.poses_format {
+            Some(f) => f,
+            None => formats::detect(poses).with_context(|| format!("reading poses {}", poses.display()))?,
+        }),
+        None => None,
+    };
+    let xml_poses = args.poses.as_deref().filter(|_| poses_format == Some(Format::MitsubaXml));
+    let (scene_params, poses_params) = route_defines(&args.scene, xml_poses, &params)?;
+    let scene = scene2nerf::scene::load(&args.scene, &scene_params)
         .with_context(|| format!("loading scene {}", args.scene.display()))?;
 
     let cameras: Vec<Camera> = match &args.poses {
         Some(poses) => {
-            let format = match args.poses_format {
-                Some(f) => f,
-                None => formats::detect(poses).with_context(|| format!("reading poses {}", poses.display()))?,
-            };
+            let format = poses_format.expect("detected above");
             let opts = ReadOptions {
                 image_size: args.width.zip(args.height),
-                overrides: if format == Format::MitsubaXml { params.clone() } else { Vec::new() },
+                overrides: poses_params,
                 ..ReadOptions::default()
             };
             let cameras =
@@ -205,7 +245,7 @@ pub fn run(args: Args) -> Result<()> {
     let cameras: Vec<Camera> = cameras.into_iter().map(|c| resized(c, args.width, args.height)).collect();
     let views: Option<Range<usize>> =
         args.views.as_deref().map(|v| render::parse_view_range(v, cameras.len())).transpose()?;
-    // The convergence study is on by default (issue 3: "by default against a 4× spp render");
+    // The convergence study is on by default, against a 4× spp render (render::convergence);
     // `--error-vs-time` is the old opt-in spelling and changes nothing.
     let convergence = match (&args.reference, args.no_error_vs_time) {
         (Some(path), _) => {
@@ -230,6 +270,7 @@ pub fn run(args: Args) -> Result<()> {
         tile_size: args.tile_size,
         progress: !args.no_progress,
         convergence,
+        defines: params,
     };
     let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(n) = args.threads {

@@ -1,4 +1,7 @@
 //! `scene2nerf run [SCENE] -o DIR [--quick]`: the whole pipeline (src/pipeline/run.rs).
+//!
+//! `--max-depth` and `--bounces` are `render`'s (Mitsuba's counting, and the bounce count);
+//! `-D NAME=VALUE` sets a Mitsuba scene's `$NAME` as `mitsuba -D` does.
 
 use std::path::PathBuf;
 
@@ -46,6 +49,17 @@ pub struct Args {
     /// Room the object leaves in the frame (1 = its bounding sphere touches the frame).
     #[arg(long)]
     pub margin: Option<f64>,
+    /// Mitsuba's max_depth of the transient renders: 2 = direct light only, 3 = up to two
+    /// bounces, −1 = unbounded (default: the preset's, 4 for --quick and 5 otherwise).
+    #[arg(long, allow_hyphen_values = true, value_name = "DEPTH")]
+    pub max_depth: Option<i64>,
+    /// The same limit as a bounce count: 1 = direct light only, −1 = unbounded (max_depth − 1).
+    #[arg(long, allow_hyphen_values = true, value_name = "N", conflicts_with = "max_depth")]
+    pub bounces: Option<i64>,
+    /// Set the Mitsuba scene's `$NAME` to VALUE, over its `<default>` (repeatable), with
+    /// `mitsuba -D`'s rules: a name the scene never references is an error.
+    #[arg(short = 'D', value_name = "NAME=VALUE")]
+    pub define: Vec<String>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// No progress bars.
@@ -55,8 +69,15 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let mut preset = if args.quick { Preset::quick() } else { Preset::default_preset() };
-    let custom =
-        [args.views.is_some(), args.width.is_some(), args.height.is_some(), args.spp.is_some(), args.steps.is_some()];
+    let depth = super::render::depth_from_flags(args.max_depth, args.bounces)?;
+    let custom = [
+        args.views.is_some(),
+        args.width.is_some(),
+        args.height.is_some(),
+        args.spp.is_some(),
+        args.steps.is_some(),
+        depth.is_some(),
+    ];
     if custom.iter().any(|c| *c) || args.elevation.is_some() || args.fov.is_some() || args.margin.is_some() {
         preset.name = format!("{} (customised)", preset.name);
     }
@@ -68,6 +89,7 @@ pub fn run(args: Args) -> Result<()> {
     preset.elevation_deg = args.elevation.unwrap_or(preset.elevation_deg);
     preset.fov_deg = args.fov.unwrap_or(preset.fov_deg);
     preset.margin = args.margin.unwrap_or(preset.margin);
+    preset.depth = depth.unwrap_or(preset.depth);
     anyhow::ensure!(preset.views >= 2, "--views must be at least 2 (one train and one test view)");
     anyhow::ensure!(preset.width >= 1 && preset.height >= 1, "--width and --height must be at least 1");
     anyhow::ensure!(preset.spp >= 1, "--spp must be at least 1");
@@ -88,6 +110,7 @@ pub fn run(args: Args) -> Result<()> {
         object: args.object,
         seed: args.seed,
         progress: !args.quiet,
+        defines: scene2nerf::converters::mitsuba::parse_defines(&args.define)?,
     })?;
     println!("{}", report.summary_table());
     println!("report: {}", args.output.join("report.html").display());

@@ -1,5 +1,8 @@
 //! `scene2nerf export`: a run's direct and indirect datasets in the layout external NeRF tools
-//! load — `OUT/<component>/transforms_train.json`, `transforms_test.json`, `train/`, `test/`.
+//! load — `OUT/<component>/train/` and `test/` images with, for NeRF-synthetic and instant-ngp,
+//! `transforms_train.json` and `transforms_test.json`, and for nerfstudio one
+//! `transforms.json` whose `train_filenames` / `val_filenames` / `test_filenames` carry the
+//! run's split (`ns-train nerfacto --data OUT/direct` reads it; see converters::nerf).
 //!
 //! Images: the run's datasets are linear EXR with a white level (see `run`). Every tool gets
 //! 8-bit PNGs of `srgb(clip(value / white_level))`, the encoding NeRF tools assume for PNGs;
@@ -47,15 +50,32 @@ pub fn export(run_dir: &Path, flavor: Flavor, out: &Path) -> Result<Vec<Exported
     }
     let mut written = Vec::new();
     for component in COMPONENTS {
+        let mut split_cameras = Vec::new();
         for split in ["train", "test"] {
             let source = datasets.join(component).join(format!("transforms_{split}.json"));
-            written.push(export_split(&source, flavor, component, split, &out.join(component))?);
+            let (exported, cameras) = export_split(&source, flavor, component, split, &out.join(component))?;
+            written.push(exported);
+            split_cameras.push(cameras);
+        }
+        if flavor == Flavor::Nerfstudio {
+            // One file for both splits: nerfstudio opens DIR/transforms.json, and a file of one
+            // split would be split again 90/10 by it.
+            let json = nerf_format::nerfstudio_with_splits(&split_cameras[0], &split_cameras[1])
+                .with_context(|| format!("the nerfstudio dataset of {component}"))?;
+            io::write_json_atomic(&out.join(component).join("transforms.json"), &json)?;
         }
     }
     Ok(written)
 }
 
-fn export_split(source: &Path, flavor: Flavor, component: &str, split: &str, out: &Path) -> Result<Exported> {
+/// Writes one split's images (and, but for nerfstudio, its transforms); returns its cameras.
+fn export_split(
+    source: &Path,
+    flavor: Flavor,
+    component: &str,
+    split: &str,
+    out: &Path,
+) -> Result<(Exported, Vec<Camera>)> {
     let text = std::fs::read_to_string(source).with_context(|| format!("reading {}", source.display()))?;
     let original: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", source.display()))?;
     let white =
@@ -84,9 +104,11 @@ fn export_split(source: &Path, flavor: Flavor, component: &str, split: &str, out
             json["frames"][i]["file_path"] = json!(format!("./{split}/{name}.exr"));
         }
     }
-    let path = out.join(format!("transforms_{split}.json"));
-    io::write_json_atomic(&path, &json)?;
-    Ok(Exported { component: component.into(), split: split.into(), frames: cameras.len() })
+    if flavor != Flavor::Nerfstudio {
+        io::write_json_atomic(&out.join(format!("transforms_{split}.json")), &json)?;
+    }
+    let exported = Exported { component: component.into(), split: split.into(), frames: cameras.len() };
+    Ok((exported, cameras))
 }
 
 /// The cameras of a render, from its `render.json` views (pose and intrinsics).

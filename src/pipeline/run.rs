@@ -50,8 +50,8 @@ pub struct Preset {
     pub width: u32,
     pub height: u32,
     pub spp: u32,
-    /// Surface bounces a path may make (1 = direct only).
-    pub max_bounces: u32,
+    /// How deep paths go (`Depth::Bounces(1)` = direct only, Mitsuba's `max_depth` 2).
+    pub depth: Depth,
     /// Histogram bin width as a fraction of the object's bounding-box half-diagonal: the time
     /// resolution scales with the scene, so a scene in millimetres gets the same histograms as
     /// one in metres. The renderer derives the start and the bin count so every path fits.
@@ -76,7 +76,7 @@ impl Preset {
             width: 48,
             height: 48,
             spp: 256,
-            max_bounces: 3,
+            depth: Depth::Bounces(3),
             bin_width_rel: 0.08,
             fov_deg: 40.0,
             elevation_deg: 30.0,
@@ -94,7 +94,7 @@ impl Preset {
             width: 100,
             height: 100,
             spp: 128,
-            max_bounces: 4,
+            depth: Depth::Bounces(4),
             bin_width_rel: 0.04,
             fov_deg: 40.0,
             elevation_deg: 30.0,
@@ -117,6 +117,9 @@ pub struct RunOptions {
     pub object: Option<String>,
     pub seed: u64,
     pub progress: bool,
+    /// `-D name=value` parameters of a Mitsuba XML scene (Mitsuba's rules, see
+    /// converters::mitsuba::xml); part of the stage keys, so a changed value re-runs the stages.
+    pub defines: Vec<(String, String)>,
 }
 
 /// The two components a run reconstructs.
@@ -133,8 +136,8 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let preset = &options.preset;
 
     let input = input::resolve(options.scene.as_deref(), out, options.object.as_deref())?;
-    let mut scene =
-        scene::load(&input.scene_path, &[]).with_context(|| format!("loading {}", input.scene_path.display()))?;
+    let mut scene = scene::load(&input.scene_path, &options.defines)
+        .with_context(|| format!("loading {}", input.scene_path.display()))?;
     ensure!(!scene.meshes.is_empty(), "{}: the scene has no shapes to render", input.scene_path.display());
     // The views of the run replace the scene's own sensor, and with it the film's fixed time
     // window, which was chosen for that sensor: the renderer derives one that fits every view.
@@ -152,7 +155,19 @@ pub fn run(options: &RunOptions) -> Result<Report> {
 
     // 1. Cameras.
     let cameras_path = out.join("cameras.json");
-    let key = json!({"scene": scene_key, "object": input.object, "preset": [preset.views, preset.width, preset.height, preset.fov_deg, preset.elevation_deg, preset.margin], "given": input.cameras.len(), "seed": options.seed});
+    let mut key = json!({
+        "scene": scene_key,
+        "object": input.object,
+        "preset": [preset.views, preset.width, preset.height, preset.fov_deg, preset.elevation_deg, preset.margin],
+        "given": input.cameras.len(),
+        "seed": options.seed,
+    });
+    // The key only grows a `defines` entry when there are some, so runs without -D keep the
+    // keys (and the finished stages) they had.
+    let defines: Vec<String> = options.defines.iter().map(|(n, v)| format!("{n}={v}")).collect();
+    if !defines.is_empty() {
+        key["defines"] = json!(defines);
+    }
     let outcome = stages.run("cameras", key, || {
         let cameras = place_cameras(&input, (object_lo, object_hi), preset, options.seed)?;
         let json = nerf_format::to_json(Flavor::InstantNgp, &cameras, "views")?;
@@ -169,12 +184,23 @@ pub fn run(options: &RunOptions) -> Result<Report> {
 
     // 2. Transient renders.
     let render_dir = out.join("render");
-    let key = json!({"cameras": outcome.record.fingerprint, "scene": scene_key, "spp": preset.spp, "bounces": preset.max_bounces, "bin_width_opl": bin_width_opl, "seed": options.seed});
+    let mut key = json!({
+        "cameras": outcome.record.fingerprint,
+        "scene": scene_key,
+        "spp": preset.spp,
+        "bounces": preset.depth.to_bounces(),
+        "bin_width_opl": bin_width_opl,
+        "seed": options.seed,
+    });
+    if !defines.is_empty() {
+        key["defines"] = json!(defines);
+    }
     let outcome = stages.run("render", key, || {
         let render_options = RenderOptions {
             spp: preset.spp,
             seed: options.seed,
-            depth: Some(Depth::Bounces(preset.max_bounces)),
+            depth: Some(preset.depth),
+            defines: options.defines.clone(),
             window: render::WindowSpec { bin_width_opl: Some(bin_width_opl), ..Default::default() },
             progress: options.progress,
             convergence: Some(render::Reference::FourTimesSpp),
@@ -192,14 +218,13 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     })?;
     timings.push(timing(&outcome));
     let render_summary = outcome.record.summary.clone();
-    commands.push(format!(
-        "scene2nerf render {} --poses {} -o {} --spp {} --max-depth {} --bin-width {bin_width_opl} --seed {}",
-        input.scene_path.display(),
-        cameras_path.display(),
-        render_dir.display(),
-        preset.spp,
-        preset.max_bounces + 1,
-        options.seed
+    commands.push(render_command(
+        &input.scene_path,
+        &cameras_path,
+        &render_dir,
+        preset,
+        options,
+        (&render_summary, bin_width_opl),
     ));
 
     // 3. Separation.
@@ -379,6 +404,55 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     };
     report.write(out)?;
     Ok(report)
+}
+
+/// The `scene2nerf render` command that renders exactly what the render stage rendered: the
+/// same cameras, spp, seed, depth (as Mitsuba's `max_depth`, which `--max-depth` takes) and
+/// `-D` values, and the stage's whole time window, so that neither the scene's film nor the
+/// window derivation can choose another one. A run without a recorded window (an older stage
+/// record) gives the bin width alone, as the stage did.
+fn render_command(
+    scene_path: &Path,
+    cameras_path: &Path,
+    render_dir: &Path,
+    preset: &Preset,
+    options: &RunOptions,
+    (summary, bin_width_opl): (&Value, f64),
+) -> String {
+    let mut words: Vec<String> =
+        vec!["scene2nerf".into(), "render".into(), shell_word(&scene_path.display().to_string())];
+    words.extend(["--poses".into(), shell_word(&cameras_path.display().to_string())]);
+    words.extend(["--poses-format".into(), "instant-ngp".into()]);
+    words.extend(["-o".into(), shell_word(&render_dir.display().to_string())]);
+    words.extend(["--spp".into(), preset.spp.to_string()]);
+    words.extend(["--max-depth".into(), preset.depth.to_mitsuba().to_string()]);
+    // Rust prints an f64 with the fewest digits that read back to the same value, so the
+    // window given on the command line is bit for bit the stage's.
+    match (summary["temporal_bins"].as_u64(), summary["start_opl"].as_f64(), summary["bin_width_opl"].as_f64()) {
+        (Some(bins), Some(start), Some(width)) => {
+            words.extend(["--bins".into(), bins.to_string(), "--start".into(), start.to_string()]);
+            words.extend(["--bin-width".into(), width.to_string()]);
+        }
+        _ => words.extend(["--bin-width".into(), bin_width_opl.to_string()]),
+    }
+    words.extend(["--seed".into(), options.seed.to_string()]);
+    for (name, value) in &options.defines {
+        words.extend(["-D".into(), shell_word(&format!("{name}={value}"))]);
+    }
+    words.join(" ")
+}
+
+/// `word` as one POSIX shell word: unchanged when it is plain, else single-quoted.
+fn shell_word(word: &str) -> String {
+    let plain = !word.is_empty()
+        && word
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '/' | '.' | '_' | '-' | '=' | ':' | ',' | '+'));
+    if plain {
+        word.to_string()
+    } else {
+        format!("'{}'", word.replace('\'', "'\\''"))
+    }
 }
 
 fn read_white_level(transforms: &Path) -> Result<f32> {

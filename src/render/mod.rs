@@ -92,6 +92,13 @@ use crate::converters::Camera;
 use crate::scene::{Emitter, Scene};
 
 /// How deep paths go.
+///
+/// Two countings meet here. Mitsuba's `max_depth` (the scene's `<integer name="max_depth">`,
+/// `render --max-depth`, mitransient's `transient_path` alike) counts path vertices including
+/// the camera's: 1 = emitters seen directly, 2 = direct illumination only, −1 = unbounded, and
+/// 0 = nothing at all. The bounce count (`--bounces`, [`Depth::Bounces`]) counts surface
+/// vertices: 1 = direct only. So bounces = max_depth − 1. The coaxial/confocal source is a point
+/// no camera ray can hit, so Mitsuba's 0 and 1 render the same black image, `Bounces(0)`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Depth {
     /// At most this many surface vertices: 1 = direct light only (Mitsuba's `max_depth` 2).
@@ -101,20 +108,42 @@ pub enum Depth {
 }
 
 impl Depth {
-    /// From Mitsuba's `max_depth` counting (1 = emitters seen directly, 2 = direct only,
-    /// −1 = unbounded): bounces = max_depth − 1.
-    pub fn from_mitsuba(max_depth: i32) -> Result<Depth> {
+    /// From Mitsuba's `max_depth` counting (see [`Depth`]), with Mitsuba's own rule for the
+    /// values it accepts: −1 or at least 0.
+    pub fn from_mitsuba(max_depth: i64) -> Result<Depth> {
         match max_depth {
             -1 => Ok(Depth::Unbounded),
-            d if d >= 1 => Ok(Depth::Bounces(d as u32 - 1)),
-            d => bail!("max_depth {d} is not valid: Mitsuba counts 1 = emitters only, 2 = direct, −1 = unbounded"),
+            0 => Ok(Depth::Bounces(0)),
+            d if d >= 1 && d - 1 <= u32::MAX as i64 => Ok(Depth::Bounces((d - 1) as u32)),
+            d => bail!(
+                "max_depth {d}: Mitsuba's max_depth must be −1 (unbounded) or a value ≥ 0 \
+                 (1 = emitters seen directly, 2 = direct light only)"
+            ),
         }
     }
 
-    /// Mitsuba's `max_depth` for this depth.
+    /// From a bounce count: −1 = unbounded, else at most that many surface vertices (≥ 0).
+    pub fn from_bounces(bounces: i64) -> Result<Depth> {
+        match bounces {
+            -1 => Ok(Depth::Unbounded),
+            b if (0..=u32::MAX as i64 - 1).contains(&b) => Ok(Depth::Bounces(b as u32)),
+            b => bail!("bounces {b}: expected −1 (unbounded) or a count ≥ 0 (1 = direct light only)"),
+        }
+    }
+
+    /// Mitsuba's `max_depth` for this depth (−1 = unbounded; `Bounces(0)` gives 1, which renders
+    /// the same image as Mitsuba's 0).
     pub fn to_mitsuba(self) -> i64 {
         match self {
             Depth::Bounces(b) => b as i64 + 1,
+            Depth::Unbounded => -1,
+        }
+    }
+
+    /// The bounce count of `--bounces`: −1 = unbounded.
+    pub fn to_bounces(self) -> i64 {
+        match self {
+            Depth::Bounces(b) => b as i64,
             Depth::Unbounded => -1,
         }
     }
@@ -160,6 +189,9 @@ pub struct RenderOptions {
     pub progress: bool,
     /// Write `error_vs_time.csv` for the first view of the slice against this reference.
     pub convergence: Option<Reference>,
+    /// The `-D name=value` parameters the scene was loaded with, recorded in `render.json`
+    /// (`defines`). What they change in the scene is already in the scene fingerprint.
+    pub defines: Vec<(String, String)>,
 }
 
 impl Default for RenderOptions {
@@ -176,9 +208,15 @@ impl Default for RenderOptions {
             tile_size: 16,
             progress: true,
             convergence: None,
+            defines: Vec::new(),
         }
     }
 }
+
+/// How `render.json` explains its `max_depth` and `bounces`.
+pub const DEPTH_CONVENTION: &str = "max_depth counts as Mitsuba's (the scene's integrator, --max-depth): \
+1 = emitters seen directly, 2 = direct light only, -1 = unbounded; bounces (--bounces) = max_depth - 1 surface \
+vertices, -1 = unbounded";
 
 /// What a render did.
 #[derive(Clone, Debug)]
@@ -208,7 +246,7 @@ impl Prepared {
         let accel = Accel::build(scene)?;
         let depth = match (options.depth, scene.integrator) {
             (Some(d), _) => d,
-            (None, Some(integrator)) => Depth::from_mitsuba(integrator.max_depth)
+            (None, Some(integrator)) => Depth::from_mitsuba(integrator.max_depth as i64)
                 .with_context(|| format!("{}: the integrator's max_depth", scene.source.display()))?,
             (None, None) => Depth::Unbounded,
         };
@@ -582,8 +620,10 @@ fn write_render_json(
         "time_unit": "optical path length in scene units; time = OPL / 299792458 m/s for metres",
         "spp": options.spp,
         "seed": options.seed,
-        "max_bounces": prepared.settings.max_bounces,
-        "mitsuba_max_depth": prepared.depth.to_mitsuba(),
+        "max_depth": prepared.depth.to_mitsuba(),
+        "bounces": prepared.depth.to_bounces(),
+        "depth_convention": DEPTH_CONVENTION,
+        "defines": options.defines.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>(),
         "rr_depth": prepared.settings.rr_depth,
         "illumination": prepared.settings.illumination,
         "intensity": prepared.settings.intensity,

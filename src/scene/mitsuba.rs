@@ -33,7 +33,9 @@
 //! - `sensor` `perspective` (and `thinlens`, read as a pinhole and reported) through the
 //!   converters, with its `film` (`hdrfilm` or mitransient's `transient_hdr_film`:
 //!   `temporal_bins`, `start_opl`, `bin_width_opl`; width and height of the crop window).
-//! - `integrator` `path` / `transient_path`: `max_depth` (default −1) and `rr_depth`.
+//! - `integrator` `path` / `transient_path`: `max_depth` in Mitsuba's counting (1 = emitters
+//!   seen directly, 2 = direct only, −1 = unbounded; when absent, −1 for `path` as Mitsuba's
+//!   C++ integrator and 6 for `transient_path` as mitransient's) and `rr_depth`.
 //! - `emitter` `point`: `position` or `to_world`'s translation; `intensity` (default 1) reduced to
 //!   luminance Y = 0.2126 R + 0.7152 G + 0.0722 B.
 //!
@@ -569,8 +571,13 @@ impl<'d> Loader<'d> {
                 ),
             }
         };
-        self.scene.integrator =
-            Some(IntegratorSettings { max_depth: depth("max_depth")?.unwrap_or(-1), rr_depth: depth("rr_depth")? });
+        // The defaults differ between the two plugins: Mitsuba's `path` is unbounded, while
+        // mitransient's `transient_path` inherits Mitsuba's Python ADIntegrator default of 6.
+        let default_max_depth = if kind == "transient_path" { 6 } else { -1 };
+        self.scene.integrator = Some(IntegratorSettings {
+            max_depth: depth("max_depth")?.unwrap_or(default_max_depth),
+            rr_depth: depth("rr_depth")?,
+        });
         Ok(())
     }
 

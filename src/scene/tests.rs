@@ -262,6 +262,18 @@ fn mitsuba_params_override_defaults() {
     assert_eq!(scene.sensors[0].camera.intrinsics.width, 16);
 }
 
+/// Without a `max_depth`, each integrator takes its own plugin's default: Mitsuba's C++ `path`
+/// is unbounded (−1), mitransient's `transient_path` inherits the 6 of Mitsuba's Python
+/// `ADIntegrator` (mitsuba/python/ad/integrators/common.py).
+#[test]
+fn integrator_max_depth_defaults_follow_each_plugin() {
+    for (kind, expected) in [("path", -1), ("transient_path", 6)] {
+        let xml = format!(r#"<scene version="3.0.0"><integrator type="{kind}"/><shape type="sphere"/></scene>"#);
+        let (_dir, scene) = load_written(&[("s.xml", &xml)]);
+        assert_eq!(scene.unwrap().integrator.unwrap().max_depth, expected, "{kind}");
+    }
+}
+
 /// Writes `files` (name, text) into a fresh folder and loads the first one.
 fn load_written(files: &[(&str, &str)]) -> (tempfile::TempDir, Result<Scene>) {
     let dir = tempfile::tempdir().unwrap();

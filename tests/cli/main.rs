@@ -4,6 +4,7 @@
 mod blender;
 mod convert;
 mod nerf;
+mod nerfstudio;
 mod render;
 mod run;
 mod scene;

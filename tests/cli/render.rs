@@ -134,7 +134,7 @@ fn obj_scene_with_a_pose_file_and_a_view_slice() {
         "--views",
         "1..3",
         "--max-depth",
-        "2",
+        "3",
         "--no-progress",
     ]));
     let out = tmp.path().join("out");
@@ -144,10 +144,45 @@ fn obj_scene_with_a_pose_file_and_a_view_slice() {
     assert_eq!(json["views"].as_array().unwrap().len(), 3);
     assert_eq!(json["views"][0]["complete"], false);
     assert_eq!(json["views"][2]["complete"], true);
-    assert_eq!(json["max_bounces"], 2);
-    assert_eq!(json["mitsuba_max_depth"], 3);
+    // Mitsuba's max_depth 3 is two bounces; render.json records both countings.
+    assert_eq!(json["max_depth"], 3);
+    assert_eq!(json["bounces"], 2);
     assert_eq!(json["window_source"]["start_opl"], "derived");
     assert_eq!(read_npy(&out.join("view_0001/transient.npy")).unwrap().shape, vec![4, 6, 32]);
+
+    // `--bounces 2` is the same limit: the same bytes. `--max-depth 2` is direct light only
+    // (Mitsuba's counting), so its indirect image is exactly zero while max_depth 3's is not.
+    let again = |dir: &str, flag: &str, value: &str| {
+        run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).arg("--poses").arg(&poses).args([
+            "-o",
+            dir,
+            "--spp",
+            "2",
+            "--bins",
+            "32",
+            "--views",
+            "1..3",
+            flag,
+            value,
+            "--no-error-vs-time",
+            "--no-progress",
+        ]));
+        tmp.path().join(dir)
+    };
+    let bounces = again("bounces", "--bounces", "2");
+    assert_eq!(render_json(&bounces)["max_depth"], 3);
+    for view in ["view_0001", "view_0002"] {
+        let a = fs::read(out.join(view).join("transient.npy")).unwrap();
+        assert!(a == fs::read(bounces.join(view).join("transient.npy")).unwrap(), "{view}");
+    }
+    let direct = again("direct", "--max-depth", "2");
+    assert_eq!(
+        (render_json(&direct)["max_depth"].clone(), render_json(&direct)["bounces"].clone()),
+        (2.into(), 1.into())
+    );
+    let indirect = |dir: &Path| read_exr(&dir.join("view_0001/indirect_gt.exr")).unwrap().to_rgb().data;
+    assert!(indirect(&direct).iter().all(|v| *v == 0.0));
+    assert!(indirect(&out).iter().any(|v| *v > 0.0));
 }
 
 #[test]
@@ -257,7 +292,10 @@ fn bad_input_fails_clearly_and_leaves_no_view_marked_done() {
 
     for (flag, value, needle) in [
         ("--views", "3..5", "views"),
-        ("--max-depth", "0", "--max-depth"),
+        ("--max-depth", "-2", "--max-depth"),
+        ("--bounces", "-3", "--bounces"),
+        ("-D", "nothing_uses_this=1", "unused parameter"),
+        ("-D", "res", "NAME=VALUE"),
         ("--bin-width", "0", "bin width"),
         ("--spp", "0", "spp"),
     ] {

@@ -88,8 +88,21 @@ fn run_quick_end_to_end_on_the_bundled_scene() {
         let target = format!("export-{format}");
         run_ok(scene2nerf(dir.path()).args(["export", "quick", "--format", format, "-o", &target]));
         for component in ["direct", "indirect"] {
+            let root = dir.path().join(&target).join(component);
+            if format == "nerfstudio" {
+                // One transforms.json (what `ns-train --data DIR` opens) with our split in it.
+                let json = read_json(&root.join("transforms.json"));
+                check_transforms_schema(format, &json, &root);
+                assert!(!root.join("transforms_train.json").exists());
+                let listed = |key: &str| json[key].as_array().map_or(0, Vec::len);
+                assert_eq!(
+                    listed("train_filenames") + listed("val_filenames"),
+                    json["frames"].as_array().unwrap().len()
+                );
+                assert_eq!(json["val_filenames"], json["test_filenames"]);
+                continue;
+            }
             for split in ["train", "test"] {
-                let root = dir.path().join(&target).join(component);
                 let json = read_json(&root.join(format!("transforms_{split}.json")));
                 check_transforms_schema(format, &json, &root);
             }
@@ -201,4 +214,74 @@ fn bad_run_inputs_fail_clearly_and_leave_no_report() {
     assert!(err.contains("nope") && err.contains("shapes:"), "{err}");
     let err = run_err(scene2nerf(dir.path()).args(["export", "out3", "--format", "colmap", "-o", "x"]));
     assert!(err.contains("colmap"), "{err}");
+}
+
+/// The report's command for the render stage, run as printed (into a fresh folder), renders
+/// exactly what the stage rendered: the same bytes in every view's cube and steady image. The
+/// bundled scene's film carries its own time window, which the command must not fall back to,
+/// and a `-D` the scene references travels with it.
+#[test]
+fn printed_render_command_reproduces_the_render_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = [
+        "run",
+        "--quick",
+        "-o",
+        "r",
+        "--views",
+        "2",
+        "--width",
+        "8",
+        "--height",
+        "8",
+        "--spp",
+        "4",
+        "--steps",
+        "5",
+        "--bounces",
+        "2",
+        "--quiet",
+        "-D",
+    ];
+    run_ok(scene2nerf(dir.path()).args(base).arg("res=16"));
+    let metrics = read_json(&dir.path().join("r/metrics.json"));
+    let command = metrics["commands"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .find(|c| c.starts_with("scene2nerf render "))
+        .expect("a render command")
+        .to_string();
+    assert!(command.contains("--max-depth 3") && command.contains("-D res=16"), "{command}");
+    let mut words: Vec<String> = command.split_whitespace().skip(1).map(str::to_string).collect();
+    let o = words.iter().position(|w| w == "-o").unwrap();
+    words[o + 1] = "again".into();
+    words.push("--no-progress".into());
+    run_ok(scene2nerf(dir.path()).args(&words));
+    let (stage, again) = (dir.path().join("r/render"), dir.path().join("again"));
+    let (a, b) = (read_json(&stage.join("render.json")), read_json(&again.join("render.json")));
+    for key in ["temporal_bins", "start_opl", "bin_width_opl", "max_depth", "bounces", "spp", "seed", "defines"] {
+        assert_eq!(a[key], b[key], "{key}");
+    }
+    assert_eq!((a["max_depth"].as_i64(), a["bounces"].as_i64()), (Some(3), Some(2)));
+    for view in ["view_0000", "view_0001"] {
+        for file in ["transient.npy", "steady.exr"] {
+            let (x, y) = (
+                std::fs::read(stage.join(view).join(file)).unwrap(),
+                std::fs::read(again.join(view).join(file)).unwrap(),
+            );
+            assert!(x == y, "{view}/{file} differs between the stage and its printed command");
+        }
+    }
+
+    // A changed -D is part of the stage keys: the render stage runs again instead of being
+    // skipped.
+    run_ok(scene2nerf(dir.path()).args(base).arg("res=32"));
+    let metrics = read_json(&dir.path().join("r/metrics.json"));
+    let render = metrics["stages"].as_array().unwrap().iter().find(|s| s["name"] == "render").unwrap().clone();
+    assert_eq!(render["skipped"], false, "{metrics:#}");
+    // A -D the scene never references is refused, as Mitsuba refuses it.
+    let err = run_err(scene2nerf(dir.path()).args(base).arg("nothing_uses_this=1"));
+    assert!(err.contains("unused parameter"), "{err}");
 }

@@ -216,3 +216,79 @@ fn first_hit(
     }
     nearest
 }
+
+/// Loads each `(file, params)` case with real Mitsuba and prints, per case, the integrator's
+/// `max_depth` or null when Mitsuba refuses the file (the message is printed to stderr).
+const PARAMS_SCRIPT: &str = r#"
+import json, re, sys
+import mitsuba as mi
+mi.set_variant('scalar_rgb')
+out = []
+for case in json.load(open(sys.argv[1])):
+    try:
+        scene = mi.load_file(case['file'], **case['params'])
+        depth = int(re.search(r'max_depth = (-?\d+)', str(scene.integrator())).group(1))
+        out.append(-1 if depth == 0xffffffff else depth)
+    except Exception as e:
+        print(case['file'], case['params'], e, file=sys.stderr)
+        out.append(None)
+print(json.dumps(out))
+"#;
+
+/// `$name` parameters, `<default>`s and overrides (`-D`) resolve as in the real Mitsuba: the
+/// same value where Mitsuba loads the file, an error where it refuses it. Each case puts the
+/// parameter into the integrator's `max_depth`, which both loaders expose.
+#[test]
+fn parameters_resolve_as_in_real_mitsuba() {
+    let Some(python) = util::python_with("mitsuba") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let scene = |defaults: &str, value: &str, after: &str| {
+        format!(
+            "<scene version=\"3.0.0\">{defaults}<integrator type=\"path\">\
+             <integer name=\"max_depth\" value=\"{value}\"/></integrator>{after}</scene>"
+        )
+    };
+    let d3 = "<default name=\"d\" value=\"3\"/>";
+    let cases: Vec<(String, Vec<(&str, &str)>)> = vec![
+        (scene(d3, "$d", ""), vec![]),
+        (scene(d3, "$d", ""), vec![("d", "5")]),
+        (scene("", "4", ""), vec![("foo", "1")]),
+        (scene(d3, "4", ""), vec![("d", "5")]),
+        (scene("", "$d", ""), vec![]),
+        (scene("", "$d", ""), vec![("d", "2")]),
+        (scene(d3, "$d", ""), vec![("d", "")]),
+        (scene("<default name=\"res\" value=\"1\"/><default name=\"resx\" value=\"7\"/>", "$resx", ""), vec![]),
+        (scene("<default name=\"res\" value=\"1\"/><default name=\"resx\" value=\"7\"/>", "$res", ""), vec![]),
+        (scene("<default name=\"d\" value=\"3\"/><default name=\"d\" value=\"6\"/>", "$d", ""), vec![]),
+        (scene("", "$d", d3), vec![]),
+        (scene(d3, "$dd", ""), vec![]),
+        (scene("<default name=\"e\" value=\"9\"/><default name=\"d\" value=\"$e\"/>", "$d", ""), vec![]),
+        (scene("<default name=\"e\" value=\"9\"/><default name=\"d\" value=\"$e\"/>", "$d", ""), vec![("e", "4")]),
+        (scene(d3, "$d", ""), vec![("d", "2.0")]),
+        (scene("", "0", ""), vec![]),
+        (scene("", "-1", ""), vec![]),
+        (scene("", "-2", ""), vec![]),
+    ];
+    let mut listing = Vec::new();
+    let mut ours = Vec::new();
+    for (i, (text, params)) in cases.iter().enumerate() {
+        let path = dir.path().join(format!("case{i}.xml"));
+        std::fs::write(&path, text).unwrap();
+        let params: Vec<(String, String)> = params.iter().map(|(n, v)| (n.to_string(), v.to_string())).collect();
+        let map: serde_json::Map<String, serde_json::Value> =
+            params.iter().map(|(n, v)| (n.clone(), serde_json::Value::from(v.clone()))).collect();
+        listing.push(serde_json::json!({"file": path, "params": map}));
+        ours.push(scene2nerf::scene::load(&path, &params).map(|s| s.integrator.unwrap().max_depth as i64).ok());
+    }
+    let list = dir.path().join("cases.json");
+    std::fs::write(&list, serde_json::to_string(&listing).unwrap()).unwrap();
+    let out = Command::new(python).arg("-c").arg(PARAMS_SCRIPT).arg(&list).output().expect("running Python");
+    assert!(out.status.success(), "Python failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let reference: Vec<Option<i64>> =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    for (i, ((text, params), (ours, mitsuba))) in cases.iter().zip(ours.iter().zip(&reference)).enumerate() {
+        assert_eq!(ours, mitsuba, "case {i}: {text} with {params:?} (None = refused)");
+    }
+    // The cases exercise both outcomes.
+    assert!(reference.iter().any(Option::is_some) && reference.iter().any(Option::is_none));
+}

@@ -5,7 +5,9 @@
 //! ```text
 //! xml::parse_file(path, &overrides) -> Result<Document>     // version check, 0.6 upgrade,
 //! xml::parse_str(text, path, &overrides) -> Result<Document> //   $param/<default>, <include>
-//! Document { root: Element, version, text, path }
+//! xml::parse_file_allowing_unused(path, &overrides)          // unused overrides recorded, not errors
+//! xml::parse_defines(&["name=value", ..]) -> Result<Vec<(name, value)>>  // Mitsuba's -D rules
+//! Document { root: Element, version, text, path, unused_overrides }
 //! Element { tag, attributes, children, file, line, span }
 //!   .attr(k) .require_attr(k) .name() .id() .kind() .children_tagged(t) .child_tagged(t)
 //!   .descendants() .location() .error(err)                  // attach file:line to an Error
@@ -23,7 +25,8 @@
 //!
 //! Every getter returns `Ok(None)` for an absent property and an [`Error`](crate::Error)
 //! carrying the file and line for a malformed one. `overrides` are `(name, value)` pairs that
-//! win over the file's `<default>`s, like Mitsuba's `-D name=value`.
+//! win over the file's `<default>`s, like Mitsuba's `-D name=value`, and must each be referenced
+//! by the file (Mitsuba's rule; see [`xml`]).
 //!
 //! Conventions: Mitsuba's camera looks along local +Z, +Y up, +X left;
 //! `world_from_camera (OpenGL) = to_world · diag(−1, 1, −1, 1)`. Transform operations compose in
@@ -36,4 +39,4 @@ pub mod xml;
 
 pub use props::Color;
 pub use sensor::{Film, FovAxis, Sensor};
-pub use xml::{parse_file, parse_str, Document, Element, Version};
+pub use xml::{parse_defines, parse_file, parse_file_allowing_unused, parse_str, Document, Element, Version};

@@ -9,9 +9,15 @@
 //!   `<lookAt>` becomes `<lookat>`, ids with a leading underscore are renamed, and a diffuse
 //!   BSDF's `diffuse_reflectance` becomes `reflectance`; files of version ≥ 2.0.0 that still use
 //!   camelCase property names are rejected, as Mitsuba rejects them (with a hint);
-//! - `<default name value>` defines `$name` unless the caller overrides it (Mitsuba's `-D`);
-//!   every attribute is substituted in document order, longest names first, and a `$` left
-//!   over is an error;
+//! - `$name` parameters follow Mitsuba 3's parser (`src/core/parser.cpp`, checked against the
+//!   real Mitsuba 3.9.1 in `tests/cli/scene.rs`): the caller's overrides (`-D name=value`) come
+//!   first; a `<default name value>` adds `$name` only when no override or earlier default
+//!   defined it, and only for the elements after it; every attribute is substituted in
+//!   document order, longest names first (so `$res` does not eat the start of `$resx`); `\$`
+//!   escapes a dollar sign; a `$name` left over is an error naming it; and an override the file
+//!   never references is an error too ("unused parameter", as Mitsuba reports it), unless the
+//!   caller asks for [`parse_file_allowing_unused`] because it hands the same overrides to
+//!   several files;
 //! - `<include filename>` is resolved relative to the including file; an included `<scene>`
 //!   has its children spliced in place of the `<include>`.
 //!
@@ -63,6 +69,9 @@ pub struct Document {
     pub text: Arc<str>,
     /// The file the document was read from.
     pub path: Arc<PathBuf>,
+    /// The caller's overrides the file never referenced (empty unless parsed with
+    /// [`parse_file_allowing_unused`]).
+    pub unused_overrides: Vec<String>,
 }
 
 /// A scene file's `version` attribute.
@@ -153,15 +162,78 @@ impl Element {
 /// Reads and resolves the Mitsuba scene at `path`.
 ///
 /// `overrides` are `$name` values from the caller (Mitsuba's `-D name=value`); they take
-/// precedence over the file's `<default>`s.
+/// precedence over the file's `<default>`s, and each must be referenced by the file.
 pub fn parse_file(path: &Path, overrides: &[(String, String)]) -> Result<Document> {
+    let doc = parse_file_allowing_unused(path, overrides)?;
+    check_all_used(&doc, overrides)?;
+    Ok(doc)
+}
+
+/// Like [`parse_file`], but an override the file does not reference is only recorded in
+/// [`Document::unused_overrides`]: for a caller that gives the same overrides to several files
+/// (a scene and a pose file) and requires each to be used by one of them.
+pub fn parse_file_allowing_unused(path: &Path, overrides: &[(String, String)]) -> Result<Document> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e, "reading Mitsuba scene"))?;
-    parse_str(&text, path, overrides)
+    parse_str_allowing_unused(&text, path, overrides)
 }
 
 /// Like [`parse_file`] on text already in memory; `path` names it in messages and is the base
 /// for relative `<include>`s.
 pub fn parse_str(text: &str, path: &Path, overrides: &[(String, String)]) -> Result<Document> {
+    let doc = parse_str_allowing_unused(text, path, overrides)?;
+    check_all_used(&doc, overrides)?;
+    Ok(doc)
+}
+
+/// Mitsuba's `-D NAME=VALUE` arguments as `(name, value)` pairs: split at the first `=`, the
+/// name taken as written (Mitsuba does not trim it) and non-empty. A name given twice is an
+/// error: Mitsuba would substitute the first and reject the second as unused.
+pub fn parse_defines(defines: &[String]) -> Result<Vec<(String, String)>> {
+    let mut out: Vec<(String, String)> = Vec::with_capacity(defines.len());
+    for d in defines {
+        let Some((name, value)) = d.split_once('=') else {
+            return Err(invalid(format!("-D {d:?}: expected NAME=VALUE (as mitsuba -D key=value)")));
+        };
+        if name.is_empty() {
+            return Err(invalid(format!("-D {d:?}: the parameter name before '=' is empty")));
+        }
+        if out.iter().any(|(n, _)| n == name) {
+            return Err(invalid(format!("-D {name}=…: the parameter is given twice")));
+        }
+        out.push((name.to_string(), value.to_string()));
+    }
+    Ok(out)
+}
+
+/// The error for overrides `doc` never referenced, as Mitsuba's "unused parameters".
+fn check_all_used(doc: &Document, overrides: &[(String, String)]) -> Result<()> {
+    if doc.unused_overrides.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = overrides
+        .iter()
+        .filter(|(n, _)| doc.unused_overrides.contains(n))
+        .map(|(n, v)| format!("-D {n}={v}"))
+        .collect();
+    Err(invalid(format!(
+        "unused parameter{} {}: the file never references {} (Mitsuba rejects unused parameters)",
+        if list.len() == 1 { "" } else { "s" },
+        list.join(", "),
+        doc.unused_overrides.iter().map(|n| format!("${n}")).collect::<Vec<_>>().join(", ")
+    ))
+    .in_file(doc.path.as_path()))
+}
+
+/// One `$name` the substitution knows: an override or a `<default>`.
+#[derive(Clone, Debug)]
+struct Param {
+    name: String,
+    value: String,
+    /// Referenced at least once; defaults count as used, as in Mitsuba.
+    used: bool,
+}
+
+fn parse_str_allowing_unused(text: &str, path: &Path, overrides: &[(String, String)]) -> Result<Document> {
     let file = Arc::new(path.to_path_buf());
     let mut root = parse_tree(text, &file)?;
     let version_text = root.attr("version").ok_or_else(|| {
@@ -173,11 +245,13 @@ pub fn parse_str(text: &str, path: &Path, overrides: &[(String, String)]) -> Res
     let version = Version::parse(version_text)
         .ok_or_else(|| root.error(invalid(format!("could not parse version number \"{version_text}\""))))?;
     upgrade_tree(&mut root, version)?;
-    let mut params: Vec<(String, String)> = overrides.to_vec();
+    let mut params: Vec<Param> =
+        overrides.iter().map(|(n, v)| Param { name: n.clone(), value: v.clone(), used: false }).collect();
     let mut resolved = Vec::with_capacity(1);
     resolve(root, &mut params, 0, &mut resolved)?;
+    let unused_overrides = params.iter().filter(|p| !p.used).map(|p| p.name.clone()).collect();
     let root = resolved.pop().expect("the root element resolves to itself");
-    Ok(Document { root, version, text: Arc::from(text), path: file })
+    Ok(Document { root, version, text: Arc::from(text), path: file, unused_overrides })
 }
 
 /// Well-formed XML → raw element tree (no substitution yet).
@@ -362,7 +436,7 @@ fn upgrade_tree(root: &mut Element, version: Version) -> Result<()> {
 }
 
 /// Substitutes `$parameters`, records `<default>`s and splices `<include>`s, in document order.
-fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out: &mut Vec<Element>) -> Result<()> {
+fn resolve(mut e: Element, params: &mut Vec<Param>, depth: usize, out: &mut Vec<Element>) -> Result<()> {
     substitute(&mut e, params)?;
     match e.tag.as_str() {
         "default" => {
@@ -371,8 +445,8 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
             if name.is_empty() {
                 return Err(e.error(invalid("<default>: name must be non-empty")));
             }
-            if !params.iter().any(|(k, _)| *k == name) {
-                params.push((name, value));
+            if !params.iter().any(|p| p.name == name) {
+                params.push(Param { name, value, used: true });
             }
             out.push(e);
         }
@@ -423,31 +497,49 @@ fn resolve(mut e: Element, params: &mut Vec<(String, String)>, depth: usize, out
     Ok(())
 }
 
-/// Replaces `$name` in every attribute value, longest names first (so `$res` does not eat the
-/// start of `$resx`), as Mitsuba does; a `$` left over is an undefined parameter.
-fn substitute(e: &mut Element, params: &[(String, String)]) -> Result<()> {
+/// Replaces `$name` in every attribute value as Mitsuba does: longest names first (so `$res`
+/// does not eat the start of `$resx`), each occurrence once, scanning on after the inserted
+/// value; `\$` is an escaped dollar sign, kept as `$`; any other `$` left over is an
+/// undefined parameter.
+fn substitute(e: &mut Element, params: &mut [Param]) -> Result<()> {
     if !e.attributes.iter().any(|(_, v)| v.contains('$')) {
         return Ok(());
     }
-    let mut order: Vec<&(String, String)> = params.iter().collect();
-    order.sort_by_key(|p| std::cmp::Reverse(p.0.len()));
+    // A stable sort: among names of one length, overrides (in the order given) come before
+    // defaults (in document order), which is where Mitsuba inserts them.
+    let mut order: Vec<usize> = (0..params.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(params[i].name.len()));
     let (file, line) = (e.file.clone(), e.line);
     for (key, value) in e.attributes.iter_mut() {
         if !value.contains('$') {
             continue;
         }
         let mut v = value.clone();
-        for (name, replacement) in &order {
-            v = v.replace(&format!("${name}"), replacement);
+        for &i in &order {
+            let needle = format!("${}", params[i].name);
+            let mut from = 0;
+            while let Some(found) = v[from..].find(&needle) {
+                let at = from + found;
+                if at > 0 && v.as_bytes()[at - 1] == b'\\' {
+                    from = at + needle.len();
+                    continue;
+                }
+                v.replace_range(at..at + needle.len(), &params[i].value);
+                params[i].used = true;
+                from = at + params[i].value.len();
+            }
         }
-        if v.contains('$') {
+        let bytes = v.as_bytes();
+        if let Some(at) = (0..bytes.len()).find(|&i| bytes[i] == b'$' && (i == 0 || bytes[i - 1] != b'\\')) {
+            let name: String = v[at + 1..].chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect();
             return Err(invalid(format!(
-                "undefined parameter in attribute {key}=\"{value}\" (define it with <default name=.. value=..> or pass it as an override)"
+                "undefined parameter ${name} in attribute {key}=\"{value}\" (define it with \
+                 <default name=\"{name}\" value=\"..\"/> or pass -D {name}=VALUE)"
             ))
             .in_file(file.as_path())
             .at_line(line));
         }
-        *value = v;
+        *value = v.replace("\\$", "$");
     }
     Ok(())
 }
@@ -497,6 +589,64 @@ mod tests {
         assert_eq!(doc.root.children[3].attr("value"), Some("32"));
         let doc = parse_str(text, Path::new("m.xml"), &[("res".into(), "8".into())]).unwrap();
         assert_eq!(doc.root.children[3].attr("value"), Some("8"));
+    }
+
+    /// Each case was run through the real Mitsuba 3.9.1 (`mi.load_file(path, **params)` and
+    /// `mitsuba -D`); the expected outcomes are what it did.
+    #[test]
+    fn parameter_rules_follow_mitsuba() {
+        let o = |pairs: &[(&str, &str)]| pairs.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect::<Vec<_>>();
+        let value = |text: &str, overrides: &[(String, String)]| {
+            parse_str(text, Path::new("m.xml"), overrides)
+                .map(|d| d.root.children.last().unwrap().attr("value").unwrap().to_string())
+        };
+        // An override nothing references is an error naming it.
+        let plain = r#"<scene version="3.0.0"><integer name="d" value="4"/></scene>"#;
+        let err = value(plain, &o(&[("foo", "1")])).unwrap_err();
+        assert!(err.to_string().contains("-D foo=1") && err.to_string().contains("unused"), "{err}");
+        // So is one that only names a <default> the file never references.
+        let default_only =
+            r#"<scene version="3.0.0"><default name="d" value="2"/><integer name="x" value="4"/></scene>"#;
+        assert!(value(default_only, &o(&[("d", "5")])).is_err());
+        assert_eq!(value(default_only, &[]).unwrap(), "4", "an unreferenced default is fine");
+        // The first <default> wins over a later one; an override over both.
+        let two = concat!(
+            r#"<scene version="3.0.0"><default name="d" value="3"/><default name="d" value="6"/>"#,
+            r#"<integer name="x" value="$d"/></scene>"#
+        );
+        assert_eq!(value(two, &[]).unwrap(), "3");
+        assert_eq!(value(two, &o(&[("d", "7")])).unwrap(), "7");
+        // A default applies only after it.
+        let late = r#"<scene version="3.0.0"><integer name="x" value="$d"/><default name="d" value="3"/></scene>"#;
+        let err = value(late, &[]).unwrap_err();
+        assert!(err.to_string().contains("undefined parameter $d"), "{err}");
+        // A default's value may use an earlier parameter; \$ is an escaped dollar sign.
+        let chained = concat!(
+            r#"<scene version="3.0.0"><default name="e" value="9"/><default name="d" value="$e"/>"#,
+            r#"<string name="x" value="$d \$d"/></scene>"#
+        );
+        assert_eq!(value(chained, &[]).unwrap(), "9 $d");
+        // Not a prefix match: $dd with only $d defined substitutes "$d" + "d".
+        let prefix = r#"<scene version="3.0.0"><default name="d" value="3"/><string name="x" value="$dd"/></scene>"#;
+        assert_eq!(value(prefix, &[]).unwrap(), "3d");
+        // An empty value is substituted as empty.
+        let one = r#"<scene version="3.0.0"><default name="d" value="3"/><string name="x" value="a$d"/></scene>"#;
+        assert_eq!(value(one, &o(&[("d", "")])).unwrap(), "a");
+        // The lenient parse records instead of failing.
+        let doc = parse_str_allowing_unused(plain, Path::new("m.xml"), &o(&[("foo", "1")])).unwrap();
+        assert_eq!(doc.unused_overrides, vec!["foo".to_string()]);
+    }
+
+    #[test]
+    fn defines_parse_as_mitsuba_splits_them() {
+        let d = |args: &[&str]| parse_defines(&args.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+        assert_eq!(
+            d(&["a=1", "b=x=y", "c="]).unwrap(),
+            vec![("a".into(), "1".into()), ("b".into(), "x=y".into()), ("c".into(), "".into())]
+        );
+        assert!(d(&["a"]).unwrap_err().to_string().contains("NAME=VALUE"));
+        assert!(d(&["=1"]).is_err());
+        assert!(d(&["a=1", "a=2"]).unwrap_err().to_string().contains("twice"));
     }
 
     #[test]
