@@ -77,7 +77,7 @@ pub fn resolve(scene: Option<&str>, run_dir: &Path, object: Option<&str>) -> Res
                     scene_path: path.to_path_buf(),
                     cameras: Vec::new(),
                     object: Vec::new(),
-                    // Mitsuba, OBJ and glTF files are Y-up by convention (DESIGN.md, issue 2).
+                    // Mitsuba, OBJ and glTF files are Y-up by convention (DESIGN.md, "Conventions").
                     up: Up::Y,
                 }
             } else if let Some(b) = bundled::find(text) {

@@ -118,7 +118,7 @@ fn relative_l1(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / b.iter().map(|y| y.abs()).sum::<f64>()
 }
 
-/// The agreement numbers of issue 3 between our cube and a Mitsuba reference (H, W, T, 1).
+/// The agreement numbers between our cube and a Mitsuba reference (H, W, T, 1).
 struct Agreement {
     steady_l1: f64,
     total_corr: f64,
@@ -174,7 +174,7 @@ fn mitsuba_corner_agrees_at_4096_spp() {
     mitsuba_all_depths_agree("corner");
 }
 
-/// Issue 3's numbers against the 262,144-spp reference, all depths. Mitsuba re-rendered at
+/// The numbers against the 262,144-spp reference, all depths. Mitsuba re-rendered at
 /// 4096 spp with another seed reaches steady L1 0.4–0.6 %, total correlation 0.99997 and
 /// per-pixel median 0.999, so the thresholds leave room for Monte Carlo noise only.
 fn mitsuba_all_depths_agree(name: &str) {

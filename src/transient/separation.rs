@@ -6,9 +6,9 @@
 //! the direct and indirect images that `pipeline` trains radiance fields on.
 //!
 //! Methods (all per pixel, so results do not depend on threads):
-//! - [`Method::PeakWindow`] — the paper's heuristic (seed/paper.txt §3.2): the highest bin is the
-//!   direct peak; it, the `before` bins ahead of it and the `after` bins behind it are direct,
-//!   the rest indirect. Ties go to the earliest bin; an all-zero pixel is zero in both.
+//! - [`Method::PeakWindow`] — the paper's heuristic (its §3.2, summarised in DESIGN.md): the
+//!   highest bin is the direct peak; it, the `before` bins ahead of it and the `after` bins
+//!   behind it are direct, the rest indirect. Ties go to the earliest bin; an all-zero pixel is zero in both.
 //! - [`Method::FirstReturn`] — a first-return detector with a noise-aware threshold and a window
 //!   sized from the pulse itself. A direct pulse at 32×32 spans the depth range of the pixel's
 //!   footprint (a median of 8–17 bins on the fixture scenes) and, for a locally planar surface,
