@@ -5,6 +5,7 @@ mod blender;
 mod convert;
 mod limits;
 mod nerf;
+mod nerfstudio;
 mod render;
 mod run;
 mod scene;
