@@ -4,6 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use scene2nerf::pipeline::run::{self, Preset, RunOptions};
+use scene2nerf::transient::footprint::Footprint;
+use scene2nerf::transient::gmm::Mixture;
 use scene2nerf::transient::separation::{Detector, Method};
 
 #[derive(clap::Args)]
@@ -17,8 +19,8 @@ pub struct Args {
     /// The small preset (what CI runs, about a minute) instead of the full experiment.
     #[arg(long)]
     pub quick: bool,
-    /// Separation method (see `scene2nerf separate --help`).
-    #[arg(long, default_value = "peak-window")]
+    /// Separation method (see `scene2nerf separate --help`); `peak-window` is the paper's.
+    #[arg(long, default_value = Method::DEFAULT.name())]
     pub method: String,
     /// Shapes to fit the cameras to, comma-separated (default: the scene's object, or all).
     #[arg(long)]
@@ -78,6 +80,8 @@ pub fn run(args: Args) -> Result<()> {
         "peak-window" => Method::PAPER,
         "first-return" => Method::FirstReturn(Detector::default()),
         "spatial-window" => Method::SpatialWindow { detector: Detector::default(), radius: Method::SPATIAL_RADIUS },
+        "footprint" => Method::Footprint(Footprint::default()),
+        "gaussian-mixture" => Method::GaussianMixture(Mixture::default()),
         other => anyhow::bail!("unknown --method {other:?}: expected one of {}", Method::NAMES.join(", ")),
     };
     let report = run::run(&RunOptions {

@@ -9,6 +9,8 @@ use anyhow::{ensure, Result};
 use clap::ValueEnum;
 
 use scene2nerf::transient::batch::{self, SeparateOptions};
+use scene2nerf::transient::footprint::Footprint;
+use scene2nerf::transient::gmm::Mixture;
 use scene2nerf::transient::separation::{Detector, Method};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -18,8 +20,14 @@ pub enum MethodName {
     /// First return above a noise-aware threshold, window mirrored about the half-maximum centre.
     FirstReturn,
     /// The first-return window with the neighbourhood's median length, minus the indirect ramp
-    /// under its falling half (the best).
+    /// under its falling half.
     SpatialWindow,
+    /// From the first arrival to the end of the footprint's depth range (the neighbours' latest
+    /// first arrival, or the pulse's own mirrored end), minus the indirect ramp (the best; the
+    /// default).
+    Footprint,
+    /// Flying with Photons' Gaussian mixture: components at or before the direct return.
+    GaussianMixture,
 }
 
 #[derive(clap::Args)]
@@ -29,7 +37,8 @@ pub struct Args {
     /// Where the images and separation.json go.
     #[arg(short, long)]
     pub output: PathBuf,
-    #[arg(long, value_enum, default_value = "peak-window")]
+    /// The separation method; `peak-window` with the default --after/--before is the paper's.
+    #[arg(long, value_enum, default_value = Method::DEFAULT.name())]
     pub method: MethodName,
     /// peak-window: bins after the peak counted as direct.
     #[arg(long, default_value_t = 5)]
@@ -37,22 +46,25 @@ pub struct Args {
     /// peak-window: bins before the peak counted as direct.
     #[arg(long, default_value_t = 0)]
     pub before: usize,
-    /// first-return/spatial-window: a bin is signal above this many noise σ (SPAD input).
+    /// first-return/spatial-window/footprint: a bin is signal above this many noise σ (SPAD input).
     #[arg(long, default_value_t = Detector::default().threshold_sigmas)]
     pub threshold_sigmas: f64,
-    /// first-return/spatial-window: ... and above this fraction of the pixel's highest bin.
+    /// first-return/spatial-window/footprint: ... and above this fraction of the pixel's highest bin.
     #[arg(long, default_value_t = Detector::default().relative_threshold)]
     pub relative_threshold: f64,
-    /// first-return/spatial-window: a dip of this fraction below the top ends the climb.
+    /// first-return/spatial-window/footprint: a dip of this fraction below the top ends the climb.
     #[arg(long, default_value_t = Detector::default().prominence)]
     pub prominence: f64,
-    /// first-return/spatial-window: half-width in bins of the box filter used for detection
+    /// first-return/spatial-window/footprint: half-width in bins of the box filter used for detection
     /// [default: 0 for clean renders; for SPAD output the jitter's σ in bins, at least 1].
     #[arg(long)]
     pub smooth_bins: Option<usize>,
     /// spatial-window: neighbourhood radius in pixels ((2r+1)² pixels).
     #[arg(long, default_value_t = Method::SPATIAL_RADIUS)]
     pub radius: usize,
+    /// gaussian-mixture: Gaussians fitted to each histogram.
+    #[arg(long, default_value_t = Mixture::default().components)]
+    pub components: usize,
     /// Undo pile-up with Coates' correction first (SPAD output simulated with --pile-up).
     #[arg(long)]
     pub coates: bool,
@@ -90,10 +102,14 @@ pub fn run(args: Args) -> Result<()> {
     let render = scene2nerf::transient::layout::RenderDir::open(&args.render_dir)?;
     let sigma_bins = render.sensor.map(|s| s.jitter_opl / render.bin_width_opl);
     let detector = detector(&args, sigma_bins)?;
+    ensure!(args.components >= 1, "--components must be at least 1");
+    let jitter_bins = sigma_bins.unwrap_or(0.0);
     let all = [
         Method::PeakWindow { after: args.after, before: args.before },
         Method::FirstReturn(detector),
         Method::SpatialWindow { detector, radius: args.radius },
+        Method::Footprint(Footprint { detector, jitter_bins }),
+        Method::GaussianMixture(Mixture { components: args.components, jitter_bins, ..Mixture::default() }),
     ];
     if args.compare {
         let rows = batch::compare(&args.render_dir, &args.output, &all, args.coates, args.complete_only, !args.quiet)?;
@@ -104,6 +120,8 @@ pub fn run(args: Args) -> Result<()> {
         MethodName::PeakWindow => all[0],
         MethodName::FirstReturn => all[1],
         MethodName::SpatialWindow => all[2],
+        MethodName::Footprint => all[3],
+        MethodName::GaussianMixture => all[4],
     };
     let options = SeparateOptions { method, coates: args.coates };
     let report = batch::separate_render(&args.render_dir, &args.output, &options, args.complete_only, !args.quiet)?;

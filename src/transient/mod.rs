@@ -8,6 +8,8 @@
 //!   promises) with errors naming the view and the pixel.
 //! - [`separation`]: per-pixel direct/indirect separation methods (the paper's peak window and
 //!   better ones) and their error against the renderer's exact split.
+//! - [`footprint`]: the footprint window, the best measured separation (the default).
+//! - [`gmm`]: the Gaussian-mixture split of Flying with Photons, a baseline.
 //! - [`spad`]: the SPAD sensor model (photon budget, Poisson counts, timing jitter, dark counts,
 //!   pile-up) and Coates' pile-up correction.
 //! - [`batch`]: both applied to a whole render folder, resumable view by view.
@@ -18,6 +20,8 @@
 
 pub mod batch;
 pub mod cube;
+pub mod footprint;
+pub mod gmm;
 pub mod layout;
 pub mod rng;
 pub mod separation;

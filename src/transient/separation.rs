@@ -26,6 +26,16 @@
 //!   inside the window is then removed as a ramp under the pulse's falling half, from zero at
 //!   the centre to the level measured just behind the window. The best on the fixture scenes.
 //!
+//! - [`Method::Footprint`] — the footprint window (`super::footprint`): from the first arrival to
+//!   the latest first arrival among the 8 neighbours (the end of the footprint's depth range) or
+//!   the pulse's own mirrored end, minus the indirect ramp under it. The best measured, and the
+//!   default ([`Method::DEFAULT`]).
+//! - [`Method::GaussianMixture`] — the Gaussian-mixture split of Flying with Photons
+//!   (`super::gmm`), a baseline.
+//!
+//! [`Method::support_radius`] says how many neighbour rows and columns a method reads, so that a
+//! reader that streams tiles can give each tile that halo.
+//!
 //! Time is in bins here (bin k covers [k, k+1) in bin units); OPL only enters through the noise
 //! model and the sensor's jitter.
 
@@ -35,6 +45,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::cube::Cube;
+use super::footprint::{self, Footprint};
+use super::gmm::{self, Mixture};
 use crate::io::Image;
 use crate::metrics;
 
@@ -97,6 +109,8 @@ pub enum Method {
     PeakWindow { after: usize, before: usize },
     FirstReturn(Detector),
     SpatialWindow { detector: Detector, radius: usize },
+    Footprint(Footprint),
+    GaussianMixture(Mixture),
 }
 
 impl Method {
@@ -109,11 +123,31 @@ impl Method {
             Method::PeakWindow { .. } => "peak-window",
             Method::FirstReturn(_) => "first-return",
             Method::SpatialWindow { .. } => "spatial-window",
+            Method::Footprint(_) => "footprint",
+            Method::GaussianMixture(_) => "gaussian-mixture",
         }
     }
 
     /// Every method name `--method` accepts.
-    pub const NAMES: [&'static str; 3] = ["peak-window", "first-return", "spatial-window"];
+    pub const NAMES: [&'static str; 5] =
+        ["peak-window", "first-return", "spatial-window", "footprint", "gaussian-mixture"];
+
+    /// The method `separate` and `run` use unless told otherwise: the one that measures best
+    /// (`cargo bench --bench separate`; README, "Separation"), for clean renders.
+    pub const DEFAULT: Method = Method::Footprint(Footprint {
+        detector: Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.05, smooth_bins: 0 },
+        jitter_bins: 0.0,
+    });
+
+    /// How many neighbour rows and columns around a pixel the method reads: a tile of a cube
+    /// split on its own must carry this many rows and columns of its neighbours (a halo).
+    pub fn support_radius(&self) -> usize {
+        match self {
+            Method::PeakWindow { .. } | Method::FirstReturn(_) | Method::GaussianMixture(_) => 0,
+            Method::SpatialWindow { radius, .. } => *radius,
+            Method::Footprint(_) => footprint::SUPPORT_RADIUS,
+        }
+    }
 
     /// The spatial window with its default 5×5 neighbourhood.
     pub const SPATIAL_RADIUS: usize = 2;
@@ -216,11 +250,13 @@ pub fn split(method: &Method, hist: &[f32], noise: &Noise) -> Split {
         Method::SpatialWindow { detector, .. } => {
             first_pulse(hist, detector, noise).map_or(0.0, |p| window_sum(hist, &p) - indirect_ramp(hist, &p))
         }
+        Method::Footprint(f) => return footprint::split_pixel(hist, f, noise),
+        Method::GaussianMixture(m) => return gmm::split_pixel(hist, m),
     };
     finish(direct, total)
 }
 
-fn finish(direct: f64, total: f64) -> Split {
+pub(crate) fn finish(direct: f64, total: f64) -> Split {
     // An all-zero (or all-negative after background subtraction) pixel has no direct pulse.
     if direct <= 0.0 && total <= 0.0 {
         return Split { direct: 0.0, indirect: total.max(0.0) };
@@ -271,7 +307,7 @@ fn indirect_ramp(hist: &[f32], pulse: &Pulse) -> f64 {
     ramp
 }
 
-fn sum(values: &[f32]) -> f64 {
+pub(crate) fn sum(values: &[f32]) -> f64 {
     values.iter().map(|&v| v as f64).sum()
 }
 
@@ -332,6 +368,7 @@ fn spatial_window(cube: &Cube, detector: &Detector, radius: usize, noise: &Noise
 pub fn split_cube(method: &Method, cube: &Cube, noise: &Noise) -> (Image, Image) {
     let splits: Vec<Split> = match method {
         Method::SpatialWindow { detector, radius } => spatial_window(cube, detector, *radius, noise),
+        Method::Footprint(f) => footprint::split_cube(cube, f, noise),
         _ => (0..cube.pixels()).into_par_iter().map(|p| split(method, cube.histogram(p), noise)).collect(),
     };
     let image = |f: fn(&Split) -> f64| Image {
@@ -426,11 +463,7 @@ mod tests {
     fn a_single_non_zero_bin_is_all_direct_and_zero_is_zero() {
         let mut h = [0.0f32; 300];
         h[123] = 7.0;
-        for method in [
-            Method::PAPER,
-            Method::FirstReturn(Detector::default()),
-            Method::SpatialWindow { detector: Detector::default(), radius: 2 },
-        ] {
+        for method in all_methods() {
             let s = split(&method, &h, &Noise::CLEAN);
             assert_eq!(s, Split { direct: 7.0, indirect: 0.0 }, "{}", method.name());
             let z = split(&method, &[0.0; 300], &Noise::CLEAN);
@@ -464,9 +497,23 @@ mod tests {
         assert_eq!(peak_window(&h, 5, 0), Some(4..10));
     }
 
-    fn all_methods() -> [Method; 3] {
+    fn all_methods() -> [Method; 5] {
         let d = Detector::default();
-        [Method::PAPER, Method::FirstReturn(d), Method::SpatialWindow { detector: d, radius: 2 }]
+        [
+            Method::PAPER,
+            Method::FirstReturn(d),
+            Method::SpatialWindow { detector: d, radius: 2 },
+            Method::DEFAULT,
+            Method::GaussianMixture(Mixture::default()),
+        ]
+    }
+
+    #[test]
+    fn the_default_is_the_footprint_window_with_the_default_detector() {
+        assert_eq!(Method::DEFAULT, Method::Footprint(Footprint::default()));
+        assert!(Method::NAMES.contains(&Method::DEFAULT.name()));
+        let radii: Vec<usize> = all_methods().iter().map(|m| m.support_radius()).collect();
+        assert_eq!(radii, [0, 0, 2, 1, 0]);
     }
 
     #[test]

@@ -60,7 +60,14 @@ fn paper_window_reproduces_the_issue_figure_and_writes_the_layout() {
     let tmp = tempfile::tempdir().unwrap();
     let render = mitsuba_render(tmp.path(), "corner", 1, true);
     let out = tmp.path().join("sep");
-    run_ok(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out).arg("--quiet"));
+    run_ok(
+        scene2nerf(tmp.path())
+            .args(["separate", "--method", "peak-window"])
+            .arg(&render)
+            .arg("-o")
+            .arg(&out)
+            .arg("--quiet"),
+    );
     let report = read_json(&out.join("separation.json"));
     assert_eq!(report["method"], "peak-window");
     // The issue measured ≈ 16.6 dB for K = 5 on corner; our white level (q99 of the exact steady
@@ -90,6 +97,7 @@ fn paper_window_reproduces_the_issue_figure_and_writes_the_layout() {
 fn compare_ranks_the_methods_on_both_fixture_scenes() {
     let tmp = tempfile::tempdir().unwrap();
     let mut best = vec![];
+    let mut footprint = vec![];
     for scene in ["plane", "corner"] {
         let render = mitsuba_render(tmp.path(), scene, 1, true);
         let out = tmp.path().join(format!("cmp_{scene}"));
@@ -98,7 +106,7 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
                 .stdout;
         let table = String::from_utf8(stdout).unwrap();
         eprintln!("{scene}:\n{table}");
-        for m in ["peak-window", "first-return", "spatial-window"] {
+        for m in ["peak-window", "first-return", "spatial-window", "footprint", "gaussian-mixture"] {
             assert!(table.contains(m), "{table}");
             assert!(out.join("compare").join(m).join("separation.json").is_file());
         }
@@ -109,7 +117,12 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
             d.min(i)
         };
         best.push((scene, psnr("peak-window"), psnr("first-return"), psnr("spatial-window")));
+        footprint.push(psnr("footprint"));
     }
+    // The footprint window, measured 98.7 dB on plane (its windows hold every pulse whole and
+    // there is no indirect light: only float rounding is left) and 29.95 dB on corner, where
+    // indirect light from the adjacent walls arrives inside the direct bins at the creases.
+    assert!(footprint[0] > 90.0 && footprint[1] > 29.8, "footprint {footprint:?}");
     // Measured (clean Mitsuba references, 32×32): plane 7.53 / 42.32 / 51.12 dB, corner
     // 16.60 / 28.23 / 30.38 dB for peak-window K=5 / first-return / spatial-window. The methods
     // are deterministic, so only a change of method moves these; the bounds are the issue's
@@ -119,6 +132,19 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
     let (_, pw, fr, sw) = best[1];
     assert!((pw - 16.6).abs() < 0.05 && fr > 28.1 && sw >= 30.0, "corner {best:?}");
     assert!(sw > fr && fr > pw);
+}
+
+#[test]
+fn the_default_method_is_the_footprint_window() {
+    let tmp = tempfile::tempdir().unwrap();
+    let render = mitsuba_render(tmp.path(), "plane", 1, true);
+    let out = tmp.path().join("sep");
+    run_ok(scene2nerf(tmp.path()).args(["separate", "-q"]).arg(&render).arg("-o").arg(&out));
+    let report = read_json(&out.join("separation.json"));
+    assert_eq!(report["method"], "footprint");
+    assert_eq!(report["options"]["method"]["name"], "footprint");
+    let help = String::from_utf8(run_ok(scene2nerf(tmp.path()).args(["separate", "--help"])).stdout).unwrap();
+    assert!(help.contains("[default: footprint]"), "{help}");
 }
 
 #[test]
