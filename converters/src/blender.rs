@@ -305,11 +305,16 @@ fn vec3(v: &Value, what: &str) -> Result<DVec3> {
 /// A row-major 4×4 JSON matrix (`m[row][col]`). NaN cannot be written in JSON; `null`s or
 /// strings there are reported as not numbers.
 pub fn matrix(v: &Value) -> Result<DMat4> {
-    let rows = v.as_array().filter(|r| r.len() == 4).ok_or_else(|| invalid("matrix must be 4 rows of 4 numbers"))?;
+    let rows = v.as_array().ok_or_else(|| invalid(format!("matrix must be 4 rows of 4 numbers, found {v}")))?;
+    if rows.len() != 4 {
+        return Err(invalid(format!("matrix must be 4 rows of 4 numbers, found {} rows", rows.len())));
+    }
     let mut m = [[0.0; 4]; 4];
     for (r, row) in rows.iter().enumerate() {
-        let row =
-            row.as_array().filter(|c| c.len() == 4).ok_or_else(|| invalid("matrix must be 4 rows of 4 numbers"))?;
+        let row = row.as_array().filter(|c| c.len() == 4).ok_or_else(|| {
+            let found = row.as_array().map_or_else(|| row.to_string(), |c| format!("{} numbers", c.len()));
+            invalid(format!("matrix row {r} must be 4 numbers, found {found}"))
+        })?;
         for (c, x) in row.iter().enumerate() {
             m[r][c] = num(x, "matrix")?;
         }
