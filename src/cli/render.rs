@@ -136,18 +136,17 @@ fn parse_format(name: &str) -> Result<Format, String> {
     Format::parse(name).ok_or_else(|| format!("unknown pose format {name:?} (one of {})", formats::names()))
 }
 
+/// `-D` values as `(name, value)` pairs.
+type Defines = Vec<(String, String)>;
+
 /// Which `-D` values go to the scene and which to a Mitsuba-XML pose file: each file gets the
 /// ones it references, and a value neither references is an error, as Mitsuba rejects a
 /// parameter its file never uses (converters::mitsuba::xml). Files other than XML take none.
-fn route_defines(
-    scene: &Path,
-    xml_poses: Option<&Path>,
-    params: &[(String, String)],
-) -> Result<(Vec<(String, String)>, Vec<(String, String)>)> {
+fn route_defines(scene: &Path, xml_poses: Option<&Path>, params: &[(String, String)]) -> Result<(Defines, Defines)> {
     if params.is_empty() {
         return Ok((Vec::new(), Vec::new()));
     }
-    let used_by = |path: &Path| -> Result<Vec<(String, String)>> {
+    let used_by = |path: &Path| -> Result<Defines> {
         if scene2nerf::io::extension(path) != "xml" && Some(path) != xml_poses {
             return Ok(Vec::new());
         }
