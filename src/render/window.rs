@@ -65,8 +65,11 @@ impl TimeWindow {
     /// The bin holding optical path length `opl`, or None outside the window (NaN included).
     #[inline]
     pub fn bin(&self, opl: f64) -> Option<usize> {
-        let k = ((opl - self.start_opl) / self.bin_width_opl).floor();
-        (k >= 0.0 && k < self.temporal_bins as f64).then_some(k as usize)
+        // For x ≥ 0, floor(x) is the truncation `as usize` does, and x < bins exactly when
+        // floor(x) < bins (bins is an integer): so no floor, which x86-64 without SSE4.1 makes
+        // a libm call on every contribution.
+        let x = (opl - self.start_opl) / self.bin_width_opl;
+        (x >= 0.0 && x < self.temporal_bins as f64).then_some(x as usize)
     }
 
     pub fn end_opl(&self) -> f64 {
