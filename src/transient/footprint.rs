@@ -264,13 +264,13 @@ mod tests {
         // window and far behind it. The ramp model is exact for such light, so the split is exact.
         let bins = 120;
         let (mut cube, direct) = tilted_plane(3, 3, 30.0, 3.0, 1.5, bins);
-        let mut exact_indirect = vec![0.0f64; 9];
-        for p in 0..9 {
+        let mut exact_indirect = [0.0f64; 9];
+        for (p, indirect) in exact_indirect.iter_mut().enumerate() {
             let start = first_pulse(cube.histogram(p), &Detector::default(), &Noise::CLEAN).unwrap().start;
             for k in start..bins {
                 let v = 0.001 * (k as f64 + 0.5 - start as f64);
                 cube.data[p * bins + k] += v as f32;
-                exact_indirect[p] += v;
+                *indirect += v;
             }
         }
         let splits = split_cube(&cube, &Footprint::default(), &Noise::CLEAN);

@@ -73,7 +73,7 @@ pub fn fit(hist: &[f32], mixture: &Mixture) -> Option<Fit> {
     let points: Vec<(f64, f64)> =
         hist.iter().enumerate().filter(|(_, &v)| v > 0.0).map(|(k, &v)| (k as f64, v as f64)).collect();
     let total: f64 = points.iter().map(|p| p.1).sum();
-    if points.is_empty() || !(total > 0.0) || !total.is_finite() {
+    if points.is_empty() || total.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || !total.is_finite() {
         return None;
     }
     let n = mixture.components.max(1);
@@ -112,7 +112,7 @@ pub fn fit(hist: &[f32], mixture: &Mixture) -> Option<Fit> {
                 resp[j] = weights[j] * gauss(x, means[j], sigmas[j]);
                 norm += resp[j];
             }
-            if !(norm > 0.0) {
+            if norm.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                 // Far from every component: give it to the nearest one.
                 let j = (0..n).min_by(|&a, &b| (x - means[a]).abs().total_cmp(&(x - means[b]).abs())).unwrap_or(0);
                 resp.iter_mut().for_each(|r| *r = 0.0);
@@ -167,7 +167,9 @@ fn best_correlation(signal: &[f64], sigma: f64) -> (usize, f64) {
     let sm = signal.iter().sum::<f64>() / signal.len() as f64;
     let centred: Vec<f64> = signal.iter().map(|v| v - sm).collect();
     let sn = centred.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if !(sn > 0.0) || !(pn > 0.0) {
+    if sn.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+        || pn.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+    {
         return (0, 0.0);
     }
     let mut best = (0, f64::NEG_INFINITY);
