@@ -166,6 +166,13 @@ pub struct BlockStats {
 
 impl Field {
     pub fn new(config: &FieldConfig) -> Field {
+        Field::with_outputs(config, 3)
+    }
+
+    /// A field whose colour MLP ends in `outputs` values instead of RGB (the transient field's
+    /// direct response and indirect coefficients, `nerf::transient::field`); the steady
+    /// training and query paths of this module assume 3.
+    pub fn with_outputs(config: &FieldConfig, outputs: usize) -> Field {
         let grid = HashGrid::new(&config.grid);
         let enc_rows = grid.output_dim().div_ceil(32) * 32;
         let h = config.hidden_width;
@@ -174,7 +181,7 @@ impl Field {
         ddims.push(DENSITY_OUT);
         let mut cdims = vec![SH_DIM + DENSITY_OUT];
         cdims.extend(std::iter::repeat_n(h, config.colour_hidden_layers));
-        cdims.push(3);
+        cdims.push(outputs);
         let density_mlp = Mlp::new(ddims);
         let colour_mlp = Mlp::new(cdims);
         let density_offset = grid.n_params();
@@ -245,7 +252,7 @@ fn mlp_forward_chunk<G: Gemm>(mlp: &Mlp, w: &[f32], input: &[f32], acts: &mut [V
 /// input. `xt` needs max_dim · CHUNK values, `scratch` 2 · max_dim · CHUNK.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn mlp_backward_chunk<G: Gemm>(
+pub(crate) fn mlp_backward_chunk<G: Gemm>(
     mlp: &Mlp,
     w_t: &[f32],
     input: &[f32],
@@ -288,16 +295,16 @@ fn mlp_backward_chunk<G: Gemm>(
 
 /// Per-block activations.
 #[derive(Default)]
-struct Activations {
-    enc: Vec<f32>,
-    dens: Vec<Vec<f32>>,
-    colour_in: Vec<f32>,
-    colour: Vec<Vec<f32>>,
+pub(crate) struct Activations {
+    pub(crate) enc: Vec<f32>,
+    pub(crate) dens: Vec<Vec<f32>>,
+    pub(crate) colour_in: Vec<f32>,
+    pub(crate) colour: Vec<Vec<f32>>,
 }
 
 /// `v` as `n` copies of `x`, reusing its allocation.
 #[inline(always)]
-fn reset<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
+pub(crate) fn reset<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
     v.clear();
     v.resize(n, x);
 }
@@ -305,7 +312,7 @@ fn reset<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
 /// `v` with length `n`, its old contents left in place: only for buffers that are then
 /// written whole (matrix products, copies), where zeroing a megabyte a block is wasted work.
 #[inline(always)]
-fn fit(v: &mut Vec<f32>, n: usize) {
+pub(crate) fn fit(v: &mut Vec<f32>, n: usize) {
     if v.len() < n {
         v.resize(n, 0.0);
     }
@@ -354,7 +361,7 @@ pub fn with_scratch<R>(f: impl FnOnce(&mut BlockScratch) -> R) -> R {
 /// otherwise it is computed into `acts.enc`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn forward_block<G: Gemm>(
+pub(crate) fn forward_block<G: Gemm>(
     field: &Field,
     params: &[f32],
     positions: &[[f32; 3]],
@@ -418,7 +425,7 @@ fn forward_block<G: Gemm>(
 
 /// σ of sample i from the activations.
 #[inline(always)]
-fn sigma_at(acts: &Activations, i: usize) -> f32 {
+pub(crate) fn sigma_at(acts: &Activations, i: usize) -> f32 {
     let (c, j) = (i / CHUNK, i % CHUNK);
     density_activation(acts.dens.last().unwrap()[c * DENSITY_OUT * CHUNK + j])
 }

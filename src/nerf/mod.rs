@@ -58,3 +58,4 @@ pub mod occupancy;
 pub mod rng;
 pub mod sh;
 pub mod trainer;
+pub mod transient;

@@ -1,0 +1,728 @@
+//! The time-resolved field: the steady field's hash grid and density MLP (shared density, the
+//! same truncated exponential), and a head MLP `[SH₄(d), density features] → hidden → 1 + J`
+//! giving per sample a direct response r and J indirect coefficients a_j (softplus, ≥ 0),
+//! composited into a ray's histogram by [`TimeModel`]. Forward and backward by hand over blocks
+//! of whole rays, as `nerf::field` does (the same kernels, scratch reuse and determinism).
+//!
+//! Per ray with samples k at distance t_k (scene units), weights w_k = T_k (1 − e^{−σ_k δ_k})
+//! (`nerf::composite`, early stop below `stop_transmittance`) and source falloff
+//! g_k = (t_ref / t_k)²:
+//! - direct(b) = Σ_k w_k g_k r_k S_b(2 t_k), S the linear splat of `time` (the coaxial and the
+//!   confocal source both sit at the camera centre, so one bounce at distance t has OPL 2t);
+//! - indirect(b) = Σ_j (B_j ∗ e_j)(b), e_j(b) = Σ_k w_k g_k a_kj S_b(2 t_k): each sample's
+//!   indirect light starts at its direct arrival and spreads over the delay basis B_j;
+//! - measured = IRF ∗ (direct + indirect).
+//!
+//! Radiometry: the renderer's one-bounce radiance is f·cos θ·I/t² (`render::integrator`: the
+//! BRDF f, the cosine between the normal and the direction to the camera, which for a coaxial
+//! source is the viewing direction too, and the inverse square of the distance). r learns
+//! f·cos θ (a function of position and viewing direction only, scaled by I / (W t_ref²) for
+//! the dataset's white level W) and g_k applies the falloff, so the field holds at any camera
+//! distance. The indirect light reaching a point from a source at distance t falls about as
+//! 1/t² too (the surfaces around the point are at about that distance from the source), so
+//! the same g_k scales a_kj: exact for direct light, a first-order model for indirect light.
+//!
+//! Backward: with G(k) the gathered histogram gradients at 2t_k, ∂L/∂r_k = w_k g_k G_d(k),
+//! ∂L/∂a_kj = w_k g_k G_j(k), and with q_k = ∂L/∂w_k = g_k (r_k G_d(k) + Σ_j a_kj G_j(k)),
+//! ∂L/∂σ_k = δ_k (T_{k+1} q_k − Σ_{i>k} w_i q_i) (the weights' derivative, `composite`).
+
+use serde::{Deserialize, Serialize};
+
+use super::time::{Basis, HistogramLoss, Irf, TimeAxis};
+use crate::nerf::field::{fit, forward_block, mlp_backward_chunk, reset, sigma_at, Activations, Field, DENSITY_OUT};
+use crate::nerf::mlp::{Gemm, CHUNK};
+use crate::nerf::sh::SH_DIM;
+
+/// Pre-activation shifts of the head's outputs: softplus(x − 1) ≈ 0.31 for the direct response
+/// and softplus(x − 3) ≈ 0.05 for each indirect coefficient at initialisation (x ≈ 0), so that
+/// the first steps start from a dim direct image and a fainter indirect one rather than from
+/// an indirect part four times brighter than the direct.
+const DIRECT_SHIFT: f32 = 1.0;
+const INDIRECT_SHIFT: f32 = 3.0;
+
+#[inline(always)]
+fn softplus(x: f32) -> f32 {
+    if x > 20.0 {
+        x
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+#[inline(always)]
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+#[inline(always)]
+fn shift(c: usize) -> f32 {
+    if c == 0 {
+        DIRECT_SHIFT
+    } else {
+        INDIRECT_SHIFT
+    }
+}
+
+/// Everything that turns per-sample outputs into a ray's histogram.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TimeModel {
+    pub axis: TimeAxis,
+    pub basis: Basis,
+    pub irf: Irf,
+    /// t_ref of the falloff g = (t_ref / t)²: the median camera distance to the scene centre,
+    /// so that r is about the normalised pixel value on the training ring.
+    pub reference_distance: f32,
+}
+
+impl TimeModel {
+    /// Outputs of the head MLP: the direct response and one coefficient a basis kernel.
+    pub fn outputs(&self) -> usize {
+        1 + self.basis.len()
+    }
+
+    #[inline(always)]
+    fn falloff(&self, t: f32) -> f32 {
+        let r = self.reference_distance / t.max(1e-6 * self.reference_distance);
+        r * r
+    }
+}
+
+/// One ray's buffers and results, reused between rays.
+#[derive(Default)]
+pub struct RayScratch {
+    /// The direct histogram (bins).
+    pub direct: Vec<f32>,
+    /// The indirect histogram (bins), before the instrument response.
+    pub indirect: Vec<f32>,
+    /// IRF ∗ (direct + indirect): what the sensor records.
+    pub measured: Vec<f32>,
+    impulses: Vec<f32>,
+    total: Vec<f32>,
+    weights: Vec<f32>,
+    trans_after: Vec<f32>,
+    d_total: Vec<f32>,
+    d_impulses: Vec<f32>,
+}
+
+/// What compositing a ray gives besides its histograms.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RayTotals {
+    /// Σ_b direct, Σ_b indirect (inside the window).
+    pub direct: f32,
+    pub indirect: f32,
+    /// Σ w_k: the ray's opacity.
+    pub opacity: f32,
+    /// Samples before the early stop.
+    pub used: usize,
+}
+
+/// Composites one ray: `heads` holds the activated outputs, `tm.outputs()` a sample.
+pub fn ray_forward(
+    tm: &TimeModel,
+    sigma: &[f32],
+    heads: &[f32],
+    t: &[f32],
+    delta: &[f32],
+    stop_transmittance: f32,
+    s: &mut RayScratch,
+) -> RayTotals {
+    let bins = tm.axis.bins;
+    let m = tm.outputs();
+    let nb = tm.basis.len();
+    reset(&mut s.direct, bins, 0.0);
+    reset(&mut s.impulses, nb * bins, 0.0);
+    s.weights.clear();
+    s.trans_after.clear();
+    let mut trans = 1.0f32;
+    for k in 0..sigma.len() {
+        if trans < stop_transmittance {
+            break;
+        }
+        let next = trans * (-sigma[k] * delta[k]).exp();
+        let w = trans - next;
+        s.weights.push(w);
+        s.trans_after.push(next);
+        let wg = w * tm.falloff(t[k]);
+        let opl = 2.0 * t[k];
+        let h = &heads[k * m..(k + 1) * m];
+        tm.axis.splat(opl, wg * h[0], &mut s.direct);
+        for j in 0..nb {
+            tm.axis.splat(opl, wg * h[1 + j], &mut s.impulses[j * bins..(j + 1) * bins]);
+        }
+        trans = next;
+    }
+    reset(&mut s.indirect, bins, 0.0);
+    for j in 0..nb {
+        let e = &mut s.impulses[j * bins..(j + 1) * bins];
+        tm.basis.apply(j, e);
+        for (a, b) in s.indirect.iter_mut().zip(e.iter()) {
+            *a += *b;
+        }
+    }
+    fit(&mut s.total, bins);
+    for b in 0..bins {
+        s.total[b] = s.direct[b] + s.indirect[b];
+    }
+    fit(&mut s.measured, bins);
+    tm.irf.apply(&s.total, &mut s.measured);
+    RayTotals {
+        direct: s.direct.iter().sum(),
+        indirect: s.indirect.iter().sum(),
+        opacity: 1.0 - trans,
+        used: s.weights.len(),
+    }
+}
+
+/// The backward of [`ray_forward`] (called right after it on the same scratch): from
+/// `d_measured` (bins) to ∂L/∂σ (`d_sigma`) and ∂L/∂(activated head outputs) (`d_heads`), for
+/// the used samples; later samples get zeros.
+#[allow(clippy::too_many_arguments)]
+pub fn ray_backward(
+    tm: &TimeModel,
+    heads: &[f32],
+    t: &[f32],
+    delta: &[f32],
+    d_measured: &[f32],
+    s: &mut RayScratch,
+    d_sigma: &mut [f32],
+    d_heads: &mut [f32],
+) {
+    let bins = tm.axis.bins;
+    let m = tm.outputs();
+    let nb = tm.basis.len();
+    fit(&mut s.d_total, bins);
+    // The response is symmetric: its transpose is itself.
+    tm.irf.apply(d_measured, &mut s.d_total);
+    fit(&mut s.d_impulses, nb * bins);
+    for j in 0..nb {
+        let g = &mut s.d_impulses[j * bins..(j + 1) * bins];
+        g.copy_from_slice(&s.d_total);
+        tm.basis.apply_transpose(j, g);
+    }
+    let used = s.weights.len();
+    d_sigma.fill(0.0);
+    d_heads.fill(0.0);
+    // q_k = ∂L/∂w_k, summed from the back for the transmittance terms.
+    let mut suffix = 0.0f32;
+    for k in (0..used).rev() {
+        let g = tm.falloff(t[k]);
+        let opl = 2.0 * t[k];
+        let w = s.weights[k];
+        let h = &heads[k * m..(k + 1) * m];
+        let dh = &mut d_heads[k * m..(k + 1) * m];
+        let gd = tm.axis.gather(opl, &s.d_total);
+        dh[0] = w * g * gd;
+        let mut q = h[0] * gd;
+        for j in 0..nb {
+            let gj = tm.axis.gather(opl, &s.d_impulses[j * bins..(j + 1) * bins]);
+            dh[1 + j] = w * g * gj;
+            q += h[1 + j] * gj;
+        }
+        q *= g;
+        d_sigma[k] = delta[k] * (s.trans_after[k] * q - suffix);
+        suffix += w * q;
+    }
+}
+
+/// The loss of one ray's measured histogram against its target, and its gradient into
+/// `d_measured`: Σ_b loss(y_b, x_b) · `hist_scale` + `image_weight` · (Σ y − Σ x)² · `image_scale`
+/// (the time-integrated image's squared error).
+pub fn ray_loss(
+    loss: &HistogramLoss,
+    measured: &[f32],
+    target: &[f32],
+    hist_scale: f32,
+    image_weight: f32,
+    image_scale: f32,
+    d_measured: &mut [f32],
+) -> (f64, f64) {
+    let mut hist = 0.0f64;
+    let (mut sum_y, mut sum_x) = (0.0f32, 0.0f32);
+    for b in 0..measured.len() {
+        let (l, d) = loss.eval(measured[b], target[b]);
+        hist += l as f64;
+        d_measured[b] = d * hist_scale;
+        sum_y += measured[b];
+        sum_x += target[b];
+    }
+    let e = sum_y - sum_x;
+    let g = 2.0 * image_weight * e * image_scale;
+    for v in d_measured.iter_mut() {
+        *v += g;
+    }
+    (hist * hist_scale as f64 + (image_weight * e * e * image_scale) as f64, (e * e) as f64)
+}
+
+/// One block of a training batch (as `field::BlockInput`, with histograms as targets).
+pub struct BlockInput<'a> {
+    pub positions: &'a [[f32; 3]],
+    pub enc: &'a [f32],
+    pub t: &'a [f32],
+    pub delta: &'a [f32],
+    pub rays: &'a [(u32, u32)],
+    pub sh: &'a [[f32; SH_DIM]],
+    /// Per ray its target histogram, `bins` values, normalised by the white level.
+    pub target: &'a [f32],
+    pub time: &'a TimeModel,
+    pub loss: HistogramLoss,
+    pub image_weight: f32,
+    pub stop_transmittance: f32,
+    /// 1 / rays in the whole batch: the loss is a mean over rays.
+    pub loss_scale: f32,
+}
+
+/// What a block's pass gives besides gradients.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlockStats {
+    /// Σ over rays of the loss (already scaled).
+    pub loss: f64,
+    /// Σ over rays of the time-integrated image's squared error.
+    pub image_squared_error: f64,
+    pub used_samples: usize,
+}
+
+/// A worker thread's buffers, kept between blocks (see `field::BlockScratch`).
+#[derive(Default)]
+pub struct BlockScratch {
+    acts: Activations,
+    ray_of: Vec<u32>,
+    heads: Vec<f32>,
+    d_heads: Vec<f32>,
+    d_sigma: Vec<f32>,
+    d_measured: Vec<f32>,
+    ray: RayScratch,
+    xt: Vec<f32>,
+    scratch: Vec<f32>,
+    d_out: Vec<f32>,
+    d_cin: Vec<f32>,
+    d_dens: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<BlockScratch> = std::cell::RefCell::new(BlockScratch::default());
+}
+
+/// Runs `f` on this thread's scratch buffers.
+pub fn with_scratch<R>(f: impl FnOnce(&mut BlockScratch) -> R) -> R {
+    SCRATCH.with_borrow_mut(f)
+}
+
+/// The activated head outputs of block sample i into `out` (m values).
+#[inline(always)]
+fn heads_at(acts: &Activations, m: usize, i: usize, out: &mut [f32]) {
+    let (c, j) = (i / CHUNK, i % CHUNK);
+    let raw = acts.colour.last().unwrap();
+    for (r, o) in out.iter_mut().enumerate() {
+        *o = softplus(raw[c * m * CHUNK + r * CHUNK + j] - shift(r));
+    }
+}
+
+#[inline(always)]
+fn train_block_generic<G: Gemm>(
+    field: &Field,
+    params: &[f32],
+    mlp_t: &[f32],
+    input: &BlockInput,
+    d_enc: &mut [f32],
+    d_mlp: &mut [f32],
+    s: &mut BlockScratch,
+) -> BlockStats {
+    let n = input.positions.len();
+    let nch = n / CHUNK;
+    let tm = input.time;
+    let m = tm.outputs();
+    let bins = tm.axis.bins;
+    debug_assert_eq!(field.colour_mlp.dims.last(), Some(&m));
+    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, ray, xt, scratch, d_out, d_cin, d_dens } = s;
+    reset(ray_of, n, u32::MAX);
+    for (r, &(s, len)) in input.rays.iter().enumerate() {
+        ray_of[s as usize..(s + len) as usize].fill(r as u32);
+    }
+    let sh_of = |i: usize| (ray_of[i] != u32::MAX).then(|| input.sh[ray_of[i] as usize]);
+    forward_block::<G>(field, params, input.positions, Some(input.enc), &sh_of, true, acts);
+
+    reset(heads, n * m, 0.0);
+    for i in 0..n {
+        heads_at(acts, m, i, &mut heads[i * m..(i + 1) * m]);
+    }
+    reset(d_heads, n * m, 0.0);
+    reset(d_sigma, n, 0.0);
+    fit(d_measured, bins);
+    let mut stats = BlockStats::default();
+    let mut sig = Vec::new();
+    for (r, &(s0, len)) in input.rays.iter().enumerate() {
+        let range = s0 as usize..(s0 + len) as usize;
+        sig.clear();
+        sig.extend(range.clone().map(|i| sigma_at(acts, i)));
+        let hr = range.start * m..range.end * m;
+        let totals = ray_forward(
+            tm,
+            &sig,
+            &heads[hr.clone()],
+            &input.t[range.clone()],
+            &input.delta[range.clone()],
+            input.stop_transmittance,
+            ray,
+        );
+        stats.used_samples += totals.used;
+        let (l, se) = ray_loss(
+            &input.loss,
+            &ray.measured,
+            &input.target[r * bins..(r + 1) * bins],
+            input.loss_scale,
+            input.image_weight,
+            input.loss_scale,
+            d_measured,
+        );
+        stats.loss += l;
+        stats.image_squared_error += se;
+        ray_backward(
+            tm,
+            &heads[hr.clone()],
+            &input.t[range.clone()],
+            &input.delta[range.clone()],
+            d_measured,
+            ray,
+            &mut d_sigma[range.clone()],
+            &mut d_heads[hr],
+        );
+        for (k, i) in range.enumerate() {
+            // dσ/dx = σ (the truncated exponential's straight-through gradient, as `field`).
+            d_sigma[i] *= sig[k];
+        }
+    }
+
+    let (dm, cm) = (&field.density_mlp, &field.colour_mlp);
+    let (dt, ct) = mlp_t.split_at(dm.n_params());
+    let (d_dw, d_cw) = d_mlp.split_at_mut(dm.n_params());
+    let er = field.enc_rows;
+    let cin = cm.dims[0];
+    let max_dim = dm.dims.iter().chain(&cm.dims).copied().max().unwrap();
+    fit(xt, max_dim * CHUNK);
+    fit(scratch, 2 * max_dim * CHUNK);
+    fit(d_out, m * CHUNK);
+    fit(d_cin, cin * CHUNK);
+    fit(d_dens, DENSITY_OUT * CHUNK);
+    let raw = acts.colour.last().unwrap();
+    for c in 0..nch {
+        let live = (c * CHUNK..(c + 1) * CHUNK)
+            .any(|i| d_sigma[i] != 0.0 || d_heads[i * m..(i + 1) * m].iter().any(|&v| v != 0.0));
+        if !live {
+            d_enc[c * er * CHUNK..][..er * CHUNK].fill(0.0);
+            continue;
+        }
+        for j in 0..CHUNK {
+            let i = c * CHUNK + j;
+            for r in 0..m {
+                // softplus' = sigmoid.
+                d_out[r * CHUNK + j] = d_heads[i * m + r] * sigmoid(raw[c * m * CHUNK + r * CHUNK + j] - shift(r));
+            }
+        }
+        mlp_backward_chunk::<G>(
+            cm,
+            ct,
+            &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK],
+            &acts.colour,
+            c,
+            d_out,
+            d_cin,
+            d_cw,
+            xt,
+            scratch,
+        );
+        d_dens.copy_from_slice(&d_cin[SH_DIM * CHUNK..]);
+        for j in 0..CHUNK {
+            d_dens[j] += d_sigma[c * CHUNK + j];
+        }
+        let dx = &mut d_enc[c * er * CHUNK..][..er * CHUNK];
+        mlp_backward_chunk::<G>(
+            dm,
+            dt,
+            &input.enc[c * er * CHUNK..][..er * CHUNK],
+            &acts.dens,
+            c,
+            d_dens,
+            dx,
+            d_dw,
+            xt,
+            scratch,
+        );
+    }
+    stats
+}
+
+per_isa! {
+    /// Forward and backward of one training block: writes the encoding gradient of the block's
+    /// samples to `d_enc` and adds the MLP gradient to `d_mlp` (as `field::train_block`).
+    pub fn train_block(field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32], scratch: &mut BlockScratch) -> BlockStats = train_block_generic
+}
+
+#[inline(always)]
+fn query_block_generic<G: Gemm>(
+    field: &Field,
+    params: &[f32],
+    positions: &[[f32; 3]],
+    sh: &[[f32; SH_DIM]],
+    sigma: &mut [f32],
+    heads: &mut [f32],
+    scratch: &mut BlockScratch,
+) {
+    let m = *field.colour_mlp.dims.last().unwrap();
+    let sh_of = |i: usize| sh.get(i).copied();
+    let acts = &mut scratch.acts;
+    forward_block::<G>(field, params, positions, None, &sh_of, true, acts);
+    for i in 0..positions.len() {
+        sigma[i] = sigma_at(acts, i);
+        heads_at(acts, m, i, &mut heads[i * m..(i + 1) * m]);
+    }
+}
+
+per_isa! {
+    /// [`query_block`] on the given scratch buffers.
+    fn query_block_isa(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], heads: &mut [f32], scratch: &mut BlockScratch) -> () = query_block_generic
+}
+
+/// Evaluates the field at `positions` (a multiple of CHUNK long, one SH encoding a sample):
+/// density into `sigma`, the activated head outputs (outputs a sample) into `heads`.
+pub fn query_block(
+    field: &Field,
+    params: &[f32],
+    positions: &[[f32; 3]],
+    sh: &[[f32; SH_DIM]],
+    sigma: &mut [f32],
+    heads: &mut [f32],
+) {
+    with_scratch(|s| query_block_isa(field, params, positions, sh, sigma, heads, s))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nerf::field::FieldConfig;
+    use crate::nerf::hash_grid::HashGridConfig;
+    use crate::nerf::sh::sh4;
+
+    fn tiny(tm: &TimeModel) -> (Field, Vec<f32>) {
+        let config = FieldConfig {
+            grid: HashGridConfig {
+                levels: 4,
+                features_per_level: 2,
+                log2_table_size: 10,
+                base_resolution: 4.0,
+                finest_resolution: 32.0,
+            },
+            hidden_width: 32,
+            density_hidden_layers: 1,
+            colour_hidden_layers: 1,
+        };
+        let field = Field::with_outputs(&config, tm.outputs());
+        let mut params = field.init_params(1);
+        // Larger hash values than the 1e-4 initialisation so that the field varies in space.
+        for p in &mut params[..field.density_offset] {
+            *p *= 5000.0;
+        }
+        (field, params)
+    }
+
+    fn time_model() -> TimeModel {
+        // 32 bins of 0.05 from OPL 0.4: the rays' samples at t ∈ [0.2, 1.0] land at OPL
+        // 0.4–2.0, inside the window, the basis spreads them further (some past its end).
+        TimeModel {
+            axis: TimeAxis { bins: 32, start_opl: 0.4, bin_width_opl: 0.05 },
+            basis: Basis::with_means(&[1.0, 6.0]),
+            irf: Irf::gaussian(1.2),
+            reference_distance: 0.6,
+        }
+    }
+
+    /// The loss recomputed from `query_block` and `ray_forward` (no gradients).
+    fn loss(field: &Field, params: &[f32], input: &BlockInput) -> f64 {
+        let n = input.positions.len();
+        let tm = input.time;
+        let m = tm.outputs();
+        let mut sh = vec![[0.0; SH_DIM]; n];
+        for (r, &(s, len)) in input.rays.iter().enumerate() {
+            sh[s as usize..(s + len) as usize].fill(input.sh[r]);
+        }
+        let mut sigma = vec![0.0; n];
+        let mut heads = vec![0.0; n * m];
+        query_block(field, params, input.positions, &sh, &mut sigma, &mut heads);
+        let mut ray = RayScratch::default();
+        let mut d = vec![0.0; tm.axis.bins];
+        let mut total = 0.0;
+        for (r, &(s, len)) in input.rays.iter().enumerate() {
+            let range = s as usize..(s + len) as usize;
+            ray_forward(
+                tm,
+                &sigma[range.clone()],
+                &heads[range.start * m..range.end * m],
+                &input.t[range.clone()],
+                &input.delta[range.clone()],
+                input.stop_transmittance,
+                &mut ray,
+            );
+            let bins = tm.axis.bins;
+            total += ray_loss(
+                &input.loss,
+                &ray.measured,
+                &input.target[r * bins..(r + 1) * bins],
+                input.loss_scale,
+                input.image_weight,
+                input.loss_scale,
+                &mut d,
+            )
+            .0;
+        }
+        total
+    }
+
+    fn check_gradients(loss_kind: HistogramLoss) {
+        let tm = time_model();
+        let (field, params) = tiny(&tm);
+        // Two rays of 40 and 50 samples along x, padded to 128 samples; distances 0.2 … 1.0.
+        let mut positions = Vec::new();
+        let mut t = Vec::new();
+        for r in 0..2 {
+            let len = [40, 50][r];
+            for k in 0..len {
+                positions.push([0.1 + 0.8 * k as f32 / len as f32, 0.3 + 0.3 * r as f32, 0.5]);
+                t.push(0.2 + 0.8 * k as f32 / len as f32);
+            }
+        }
+        positions.resize(128, [0.5; 3]);
+        t.resize(128, 0.0);
+        let delta = vec![0.02; 128];
+        let rays = [(0u32, 40u32), (40, 50)];
+        let sh = [sh4([0.6, 0.0, 0.8]), sh4([0.0, 1.0, 0.0])];
+        // Targets: a peak and a tail for one ray, a broad bump for the other.
+        let bins = tm.axis.bins;
+        let mut target = vec![0.0f32; 2 * bins];
+        target[6] = 0.8;
+        target[7] = 0.3;
+        for b in 8..20 {
+            target[b] = 0.02;
+        }
+        for b in 10..18 {
+            target[bins + b] = 0.1;
+        }
+        let mut enc = vec![0.0; 2 * field.enc_rows * CHUNK];
+        field.grid.encode(&params[..field.density_offset], &positions, &mut enc, field.enc_rows);
+        let input = BlockInput {
+            positions: &positions,
+            enc: &enc,
+            t: &t,
+            delta: &delta,
+            rays: &rays,
+            sh: &sh,
+            target: &target,
+            time: &tm,
+            loss: loss_kind,
+            image_weight: 0.5,
+            stop_transmittance: 0.0,
+            loss_scale: 0.5,
+        };
+        let mlp_t = field.transposed_mlp(&params);
+        let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
+        let mut d_mlp = vec![0.0; field.n_mlp_params()];
+        let stats = with_scratch(|s| train_block(&field, &params, &mlp_t, &input, &mut d_enc, &mut d_mlp, s));
+        let base = loss(&field, &params, &input);
+        assert!((stats.loss - base).abs() < 1e-5 * base.max(1e-3), "{} vs {base}", stats.loss);
+        let mut grads = vec![0.0; field.n_params];
+        field.grid.backward(&positions, &d_enc, field.enc_rows, &mut grads[..field.density_offset]);
+        grads[field.density_offset..].copy_from_slice(&d_mlp);
+
+        // Central differences of the f32 forward accumulated in f64, as the steady field's
+        // check (`nerf::field`): h = 1e-2 · scale, tolerance 5 % plus an absolute floor (wider
+        // than the steady check's: the histogram losses sum 32 bins of f32 rounding).
+        let mut checked = 0;
+        let mut probe = |j: usize| {
+            let h = 1e-2 * params[j].abs().max(0.05);
+            let mut p = params.clone();
+            p[j] += h;
+            let up = loss(&field, &p, &input);
+            p[j] -= 2.0 * h;
+            let down = loss(&field, &p, &input);
+            let fd = (up - down) / (2.0 * h as f64);
+            let g = grads[j] as f64;
+            assert!(
+                (g - fd).abs() < 0.05 * fd.abs().max(g.abs()) + 5e-4,
+                "{loss_kind:?}: param {j}: backward {g} vs fd {fd}"
+            );
+            checked += (g.abs() > 1e-3) as usize;
+        };
+        let hash_touched: Vec<usize> = (0..field.density_offset).filter(|&j| grads[j].abs() > 1e-3).collect();
+        for &j in hash_touched.iter().step_by(hash_touched.len() / 15 + 1) {
+            probe(j);
+        }
+        for j in (field.density_offset..field.n_params).step_by(89) {
+            probe(j);
+        }
+        assert!(checked > 15, "only {checked} parameters had a gradient");
+    }
+
+    #[test]
+    fn whole_field_gradient_matches_finite_differences() {
+        // A smooth loss: the L1 losses have kinks that central differences straddle, and the
+        // relative MSE holds its denominator constant, so finite differences of their values
+        // are not their gradients; `time`'s loss test checks each per-bin derivative, and the
+        // chain behind them is the same.
+        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 });
+    }
+
+    #[test]
+    fn ray_gradient_matches_f64_finite_differences_of_sigma_and_heads() {
+        // The compositing into histograms alone, on hand-made σ and heads, against central
+        // differences in f64 of the same f32 forward: isolates `ray_backward` from the MLPs.
+        let tm = time_model();
+        let m = tm.outputs();
+        let n = 20;
+        let mut rng = crate::nerf::rng::Rng::new(11);
+        let sigma: Vec<f32> = (0..n).map(|_| rng.uniform() * 4.0).collect();
+        let heads: Vec<f32> = (0..n * m).map(|_| rng.uniform()).collect();
+        let t: Vec<f32> = (0..n).map(|k| 0.25 + 0.035 * k as f32).collect();
+        let delta = vec![0.035; n];
+        let g: Vec<f32> = (0..tm.axis.bins).map(|_| rng.uniform() - 0.5).collect();
+        let f = |sigma: &[f32], heads: &[f32]| {
+            let mut s = RayScratch::default();
+            ray_forward(&tm, sigma, heads, &t, &delta, 0.0, &mut s);
+            s.measured.iter().zip(&g).map(|(a, b)| (*a as f64) * (*b as f64)).sum::<f64>()
+        };
+        let mut s = RayScratch::default();
+        ray_forward(&tm, &sigma, &heads, &t, &delta, 0.0, &mut s);
+        let (mut ds, mut dh) = (vec![0.0; n], vec![0.0; n * m]);
+        ray_backward(&tm, &heads, &t, &delta, &g, &mut s, &mut ds, &mut dh);
+        let h = 1e-3f32;
+        for k in 0..n {
+            let (mut up, mut down) = (sigma.clone(), sigma.clone());
+            up[k] += h;
+            down[k] -= h;
+            let fd = (f(&up, &heads) - f(&down, &heads)) / (2.0 * h as f64);
+            // f32 sums of ~30 terms of size ≤ 1: absolute error ~1e-6, over 2h = 2e-3: ~1e-3.
+            assert!((ds[k] as f64 - fd).abs() < 2e-3 + 1e-2 * fd.abs(), "d_sigma[{k}] {} vs {fd}", ds[k]);
+            for c in 0..m {
+                let (mut up, mut down) = (heads.clone(), heads.clone());
+                up[k * m + c] += h;
+                down[k * m + c] -= h;
+                let fd = (f(&sigma, &up) - f(&sigma, &down)) / (2.0 * h as f64);
+                assert!((dh[k * m + c] as f64 - fd).abs() < 2e-3 + 1e-2 * fd.abs(), "d_heads[{k}][{c}]");
+            }
+        }
+    }
+
+    #[test]
+    fn an_opaque_sample_lands_at_twice_its_distance_with_the_falloff() {
+        // One opaque sample at t = 0.6 = t_ref: all its weight (1) × g (1) × r lands at OPL 1.2,
+        // the centre of bin (1.2 − 0.4)/0.05 − 0.5 = 15.5, so half in bin 15, half in 16
+        // (before the IRF; measured keeps the sum).
+        let mut tm = time_model();
+        tm.irf = Irf::gaussian(0.0);
+        let heads = [0.5, 0.0, 0.0];
+        let mut s = RayScratch::default();
+        let out = ray_forward(&tm, &[1e4], &heads, &[0.6], &[1.0], 1e-4, &mut s);
+        assert!((s.direct[15] - 0.25).abs() < 1e-4 && (s.direct[16] - 0.25).abs() < 1e-4, "{:?}", s.direct);
+        assert!((out.direct - 0.5).abs() < 1e-4 && out.indirect == 0.0 && out.used == 1);
+        // At 1.5 times the distance (OPL 1.8, still inside the window) the falloff is 1/2.25.
+        let out = ray_forward(&tm, &[1e4], &heads, &[0.9], &[1.0], 1e-4, &mut s);
+        assert!((out.direct - 0.5 / 2.25).abs() < 1e-4, "{}", out.direct);
+    }
+}

@@ -1,0 +1,177 @@
+//! A trained (or training) transient field with everything needed to render it: the steady
+//! model's configuration (field, march, occupancy grid, scene box), the time model, the
+//! illumination it was trained under and the white level; and rendering of rays and whole views
+//! into histograms and their direct and indirect parts.
+//!
+//! Rendered values are on the normalised scale (cube ÷ white level); multiply by `white_level`
+//! for the render's own units. `direct` and `indirect` are the field's clean histograms (what a
+//! render would record); `measured` adds the instrument response (what the training sensor
+//! recorded, equal to their sum for clean renders).
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::field::{query_block, ray_forward, RayScratch, TimeModel};
+use super::time::HistogramLoss;
+use crate::converters::Camera;
+use crate::nerf::dataset;
+use crate::nerf::field::Field;
+use crate::nerf::march::{march, Samples};
+use crate::nerf::mlp::CHUNK;
+use crate::nerf::model::ModelConfig;
+use crate::nerf::occupancy::OccupancyGrid;
+use crate::nerf::sh::{sh4, SH_DIM};
+use crate::render::Illumination;
+
+/// Hyperparameters of a transient model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TransientConfig {
+    /// The steady model's settings: field (its colour MLP becomes the head), march, occupancy
+    /// grid, scene box, early stop.
+    pub base: ModelConfig,
+    pub time: TimeModel,
+    pub illumination: Illumination,
+    pub loss: HistogramLoss,
+    /// Weight of the time-integrated image's squared error against the histogram loss.
+    pub image_weight: f32,
+}
+
+#[derive(Clone, Debug)]
+pub struct TransientModel {
+    pub config: TransientConfig,
+    pub field: Field,
+    pub params: Vec<f32>,
+    pub occupancy: OccupancyGrid,
+    /// The training cubes' white level: rendered value × white_level = the render's units.
+    pub white_level: f32,
+}
+
+/// A rendered view: H×W×T histograms (pixel-major, as a cube) and per-pixel images.
+pub struct RenderedView {
+    pub width: usize,
+    pub height: usize,
+    pub bins: usize,
+    pub direct: Vec<f32>,
+    pub indirect: Vec<f32>,
+    pub measured: Vec<f32>,
+    pub direct_image: Vec<f32>,
+    pub indirect_image: Vec<f32>,
+    pub opacity: Vec<f32>,
+    pub samples: usize,
+}
+
+/// One rendered ray.
+#[derive(Clone, Debug, Default)]
+pub struct RenderedRay {
+    pub direct: Vec<f32>,
+    pub indirect: Vec<f32>,
+    pub measured: Vec<f32>,
+    pub direct_total: f32,
+    pub indirect_total: f32,
+    pub opacity: f32,
+}
+
+impl TransientModel {
+    pub fn new(config: TransientConfig, seed: u64, white_level: f32) -> TransientModel {
+        let field = Field::with_outputs(&config.base.field, config.time.outputs());
+        let params = field.init_params(seed);
+        let occupancy = OccupancyGrid::new(config.base.occupancy.resolution);
+        TransientModel { config, field, params, occupancy, white_level }
+    }
+
+    /// Renders rays (world origin, unit direction); returns them and the samples evaluated.
+    /// Parallel over groups of rays; deterministic.
+    pub fn render_rays(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<RenderedRay>, usize) {
+        const GROUP: usize = 128;
+        let results: Vec<(Vec<RenderedRay>, usize)> =
+            rays.par_chunks(GROUP).map(|group| self.render_group(group)).collect();
+        let total = results.iter().map(|r| r.1).sum();
+        (results.into_iter().flat_map(|r| r.0).collect(), total)
+    }
+
+    fn render_group(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<RenderedRay>, usize) {
+        let base = &self.config.base;
+        let tm = &self.config.time;
+        let m = tm.outputs();
+        let mut samples = Samples::default();
+        let mut spans = Vec::with_capacity(rays.len());
+        let mut sh: Vec<[f32; SH_DIM]> = Vec::new();
+        for &(o, d) in rays {
+            let start = samples.len();
+            let n = march(o, d, &base.scene, &self.occupancy, &base.render.march, 0.0, &mut samples);
+            spans.push((start, n));
+            sh.extend(std::iter::repeat_n(sh4(d), n));
+        }
+        let n = samples.len();
+        let mut sigma = vec![0.0f32; n];
+        let mut heads = vec![0.0f32; n * m];
+        // Pieces of at most 2048 samples keep the activations in cache (as `nerf::model`).
+        const PIECE: usize = 32 * CHUNK;
+        for start in (0..n).step_by(PIECE) {
+            let end = (start + PIECE).min(n);
+            let padded = (end - start).div_ceil(CHUNK) * CHUNK;
+            let mut pos = samples.positions[start..end].to_vec();
+            pos.resize(padded, [0.5; 3]);
+            let mut s = sh[start..end].to_vec();
+            s.resize(padded, [0.0; SH_DIM]);
+            let (mut sg, mut hd) = (vec![0.0; padded], vec![0.0; padded * m]);
+            query_block(&self.field, &self.params, &pos, &s, &mut sg, &mut hd);
+            sigma[start..end].copy_from_slice(&sg[..end - start]);
+            heads[start * m..end * m].copy_from_slice(&hd[..(end - start) * m]);
+        }
+        let mut scratch = RayScratch::default();
+        let out = spans
+            .iter()
+            .map(|&(s, len)| {
+                let r = s..s + len;
+                let totals = ray_forward(
+                    tm,
+                    &sigma[r.clone()],
+                    &heads[s * m..(s + len) * m],
+                    &samples.t[r.clone()],
+                    &samples.delta[r],
+                    base.render.stop_transmittance,
+                    &mut scratch,
+                );
+                RenderedRay {
+                    direct: scratch.direct.clone(),
+                    indirect: scratch.indirect.clone(),
+                    measured: scratch.measured.clone(),
+                    direct_total: totals.direct,
+                    indirect_total: totals.indirect,
+                    opacity: totals.opacity,
+                }
+            })
+            .collect();
+        (out, n)
+    }
+
+    /// Renders the view of `camera` at its intrinsics' resolution (pixel-centre rays).
+    pub fn render_view(&self, camera: &Camera) -> RenderedView {
+        let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
+        let bins = self.config.time.axis.bins;
+        let rays: Vec<_> = (0..h * w).map(|i| dataset::pixel_ray(camera, (i / w) as u32, (i % w) as u32)).collect();
+        let (out, samples) = self.render_rays(&rays);
+        let mut v = RenderedView {
+            width: w,
+            height: h,
+            bins,
+            direct: Vec::with_capacity(w * h * bins),
+            indirect: Vec::with_capacity(w * h * bins),
+            measured: Vec::with_capacity(w * h * bins),
+            direct_image: Vec::with_capacity(w * h),
+            indirect_image: Vec::with_capacity(w * h),
+            opacity: Vec::with_capacity(w * h),
+            samples,
+        };
+        for r in out {
+            v.direct.extend_from_slice(&r.direct);
+            v.indirect.extend_from_slice(&r.indirect);
+            v.measured.extend_from_slice(&r.measured);
+            v.direct_image.push(r.direct_total);
+            v.indirect_image.push(r.indirect_total);
+            v.opacity.push(r.opacity);
+        }
+        v
+    }
+}
