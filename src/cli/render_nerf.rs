@@ -6,6 +6,9 @@
 //! to `--width/--height` when given. Writes
 //! `DIR/<name>.exr` (dataset units), `DIR/<name>.png` (as `eval` does) and
 //! `DIR/<name>_depth.exr` (expected depth along the ray, scene units; 0 where transparent).
+//! A transient model (`train --transient`) writes a render folder instead (render.json and
+//! `view_NNNN/` with transient.npy, steady, direct_gt and indirect_gt EXRs: the layout of
+//! `render/mod.rs`, see `nerf::transient::evaluate`), which `separate` and the rest read.
 
 use std::path::PathBuf;
 
@@ -13,7 +16,7 @@ use anyhow::{ensure, Context, Result};
 
 use scene2nerf::converters::{self, Camera, Format};
 use scene2nerf::io::{self, Image};
-use scene2nerf::nerf::{checkpoint, dataset};
+use scene2nerf::nerf::{checkpoint, dataset, transient};
 
 /// `camera` with its intrinsics scaled to the requested size (the field of view is kept).
 fn resize(mut camera: Camera, width: Option<u32>, height: Option<u32>) -> Camera {
@@ -51,19 +54,15 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    let cameras = read_cameras(&args)?;
+    if transient::checkpoint::is_transient_model(&args.model) {
+        let (model, _) = transient::checkpoint::load(&args.model)?;
+        let source = format!("{} at the poses of {}", args.model.display(), args.poses.display());
+        transient::evaluate::write_render_folder(&model, &cameras, &args.output, &source)?;
+        println!("rendered {} transient views into {}", cameras.len(), args.output.display());
+        return Ok(());
+    }
     let (model, _) = checkpoint::load(&args.model)?;
-    let format = converters::formats::detect(&args.poses)?;
-    let cameras = match format {
-        Format::NerfSynthetic | Format::InstantNgp => {
-            dataset::cameras_with_intrinsics(&args.poses, args.width, args.height)?
-        }
-        _ => {
-            let options =
-                converters::formats::ReadOptions { image_size: args.width.zip(args.height), ..Default::default() };
-            let cams = converters::formats::read(&args.poses, format, &options)?;
-            cams.into_iter().map(|c| resize(c, args.width, args.height)).collect()
-        }
-    };
     std::fs::create_dir_all(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
     for camera in &cameras {
         ensure!(
@@ -88,4 +87,21 @@ pub fn run(args: Args) -> Result<()> {
     }
     println!("rendered {} views into {}", cameras.len(), args.output.display());
     Ok(())
+}
+
+/// The cameras of `--poses`, sized as the module documentation says.
+fn read_cameras(args: &Args) -> Result<Vec<Camera>> {
+    let format = converters::formats::detect(&args.poses)?;
+    let cameras = match format {
+        Format::NerfSynthetic | Format::InstantNgp => {
+            dataset::cameras_with_intrinsics(&args.poses, args.width, args.height)?
+        }
+        _ => {
+            let options =
+                converters::formats::ReadOptions { image_size: args.width.zip(args.height), ..Default::default() };
+            let cams = converters::formats::read(&args.poses, format, &options)?;
+            cams.into_iter().map(|c| resize(c, args.width, args.height)).collect()
+        }
+    };
+    Ok(cameras)
 }

@@ -1,18 +1,36 @@
 //! `scene2nerf train TRANSFORMS_JSON -o MODEL`: trains a radiance field on a NeRF-synthetic
 //! style dataset (see `nerf::dataset` for the format and HDR normalisation, `nerf::trainer` for
-//! the loop, checkpoints and `MODEL.log.csv`). Re-running the same command resumes an
+//! the loop, checkpoints and `MODEL.log.csv`). `scene2nerf train RENDER_DIR --transient -o MODEL`
+//! trains the time-resolved field on a render folder's cubes instead (`nerf::transient`; even
+//! views train unless `--holdout-every` says otherwise). Re-running the same command resumes an
 //! interrupted run; a finished one is left alone.
 
 use std::path::PathBuf;
 
 use anyhow::{ensure, Context, Result};
 
+use scene2nerf::nerf::transient::{self, data::Split, time::HistogramLoss};
 use scene2nerf::nerf::{dataset, model::ModelConfig, trainer};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The training transforms json (e.g. transforms_train.json).
+    /// The training transforms json (e.g. transforms_train.json); with --transient, a render
+    /// folder (what `render` or `spad` wrote; `run` writes one in DIR/render).
     pub transforms: PathBuf,
+    /// Train one time-resolved field on the render folder's transient cubes.
+    #[arg(long)]
+    pub transient: bool,
+    /// With --transient: view i is held out when i % N == 1 (2: odd views; 1: none).
+    #[arg(long, default_value_t = 2, requires = "transient")]
+    pub holdout_every: usize,
+    /// With --transient: the histogram loss. power-l2 is the default: on a 12-view plane
+    /// (24×24, 100 bins, 300 steps of 8192 samples) it reached a held-out relative L1 of 0.30
+    /// where log-l1 collapsed to an empty field (0.95; its 1/ε gradient on empty bins wins).
+    #[arg(long, value_enum, default_value_t = LossArg::PowerL2, requires = "transient")]
+    pub loss: LossArg,
+    /// With --transient: weight of the time-integrated image's squared error.
+    #[arg(long, default_value_t = 1.0, requires = "transient")]
+    pub image_weight: f32,
     /// The model file to write (also the checkpoint an interrupted run resumes from).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -54,6 +72,27 @@ pub struct Args {
     pub quiet: bool,
 }
 
+/// The histogram losses of `nerf::transient::time`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LossArg {
+    /// |log(1 + y/ε) − log(1 + x/ε)|, ε = 1e-3.
+    LogL1,
+    /// (y^(1/2.2) − x^(1/2.2))².
+    PowerL2,
+    /// (y − x)² / (y + ε)², ε = 1e-2, the denominator held constant.
+    RelativeMse,
+}
+
+impl LossArg {
+    pub fn loss(self) -> HistogramLoss {
+        match self {
+            LossArg::LogL1 => HistogramLoss::LogL1 { epsilon: 1e-3 },
+            LossArg::PowerL2 => HistogramLoss::PowerL2 { gamma: 2.2, epsilon: 1e-4 },
+            LossArg::RelativeMse => HistogramLoss::RelativeMse { epsilon: 1e-2 },
+        }
+    }
+}
+
 pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let v: Vec<f32> =
         s.split(',').map(|x| x.trim().parse::<f32>().map_err(|e| format!("{x:?}: {e}"))).collect::<Result<_, _>>()?;
@@ -70,19 +109,6 @@ pub fn run(args: Args) -> Result<()> {
         args.time_budget.is_none_or(|t| t > 0.0 && t.is_finite()),
         "--time-budget must be a positive number of seconds"
     );
-    let data = dataset::load(&args.transforms, args.background, None)
-        .with_context(|| format!("loading the dataset {}", args.transforms.display()))?;
-    let mut model = ModelConfig::for_dataset(&data, args.background);
-    if let Some(t) = args.log2_table {
-        model.field.grid.log2_table_size = t;
-    }
-    if let Some(r) = args.finest_resolution {
-        model.field.grid.finest_resolution = r;
-    }
-    if let Some(l) = args.levels {
-        model.field.grid.levels = l;
-    }
-    model.field.validate()?;
     let mut config = trainer::TrainConfig {
         steps: args.steps,
         time_budget_s: args.time_budget,
@@ -102,6 +128,22 @@ pub fn run(args: Args) -> Result<()> {
         ensure!(b >= 256, "--batch-samples must be at least 256");
         config.target_samples = b;
     }
+    if args.transient {
+        return run_transient(args, config);
+    }
+    let data = dataset::load(&args.transforms, args.background, None)
+        .with_context(|| format!("loading the dataset {}", args.transforms.display()))?;
+    let mut model = ModelConfig::for_dataset(&data, args.background);
+    if let Some(t) = args.log2_table {
+        model.field.grid.log2_table_size = t;
+    }
+    if let Some(r) = args.finest_resolution {
+        model.field.grid.finest_resolution = r;
+    }
+    if let Some(l) = args.levels {
+        model.field.grid.levels = l;
+    }
+    model.field.validate()?;
     if !args.quiet {
         eprintln!(
             "{} views of {}×{}, white level {} ({}), box side {:.3}, hash 16×2 up to {} at 2^{}, step {:.4}",
@@ -129,6 +171,60 @@ pub fn run(args: Args) -> Result<()> {
             last.map_or(f64::NAN, |r| r.psnr),
             args.output.display(),
             trainer::log_path(&args.output).display()
+        );
+    }
+    Ok(())
+}
+
+fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
+    ensure!(args.holdout_every >= 1, "--holdout-every must be at least 1");
+    ensure!(args.image_weight.is_finite() && args.image_weight >= 0.0, "--image-weight must be ≥ 0");
+    let split = Split { holdout_every: args.holdout_every };
+    let data = transient::data::RenderData::open(&args.transforms, split)
+        .with_context(|| format!("loading the render folder {}", args.transforms.display()))?;
+    let mut model = transient::trainer::config_for(&data, args.loss.loss(), args.image_weight);
+    if let Some(t) = args.log2_table {
+        model.base.field.grid.log2_table_size = t;
+    }
+    if let Some(r) = args.finest_resolution {
+        model.base.field.grid.finest_resolution = r;
+    }
+    if let Some(l) = args.levels {
+        model.base.field.grid.levels = l;
+    }
+    model.base.field.validate()?;
+    if !args.quiet {
+        eprintln!(
+            "{} training and {} held-out views of {}×{}×{} bins, {:?} light, box side {:.3}, hash up to {} at 2^{}, \
+             step {:.4}, {} delay kernels, response σ {:.2} bins",
+            data.train.len(),
+            data.test.len(),
+            data.render.width,
+            data.render.height,
+            data.axis.bins,
+            data.illumination,
+            model.base.scene.size,
+            model.base.field.grid.finest_resolution,
+            model.base.field.grid.log2_table_size,
+            model.base.render.march.step,
+            model.time.basis.len(),
+            data.irf_sigma_bins
+        );
+    }
+    let summary = transient::trainer::train(&data, &args.output, model, config, !args.quiet)?;
+    let last = summary.state.log.last();
+    if summary.already_done {
+        println!("{} is already trained ({} steps); nothing to do", args.output.display(), summary.state.step);
+    } else {
+        println!(
+            "trained {} steps in {:.1} s{}: held-out relative L1 {:.4}, image PSNR {:.2} dB; model {}, log {}",
+            summary.state.step,
+            summary.state.seconds,
+            summary.resumed_from.map(|s| format!(" (resumed from step {s})")).unwrap_or_default(),
+            last.map_or(f64::NAN, |r| r.heldout_relative_l1),
+            last.map_or(f64::NAN, |r| r.heldout_image_psnr),
+            args.output.display(),
+            transient::trainer::log_path(&args.output).display()
         );
     }
     Ok(())

@@ -10,4 +10,5 @@ mod scene;
 mod separate;
 mod spad;
 mod sweep;
+mod tfield;
 mod util;

@@ -454,7 +454,10 @@ fn train_block_generic<G: Gemm>(
 per_isa! {
     /// Forward and backward of one training block: writes the encoding gradient of the block's
     /// samples to `d_enc` and adds the MLP gradient to `d_mlp` (as `field::train_block`).
-    pub fn train_block(field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32], scratch: &mut BlockScratch) -> BlockStats = train_block_generic
+    pub fn train_block(
+        field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32],
+        scratch: &mut BlockScratch,
+    ) -> BlockStats = train_block_generic
 }
 
 #[inline(always)]
@@ -479,7 +482,10 @@ fn query_block_generic<G: Gemm>(
 
 per_isa! {
     /// [`query_block`] on the given scratch buffers.
-    fn query_block_isa(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], heads: &mut [f32], scratch: &mut BlockScratch) -> () = query_block_generic
+    fn query_block_isa(
+        field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32],
+        heads: &mut [f32], scratch: &mut BlockScratch,
+    ) -> () = query_block_generic
 }
 
 /// Evaluates the field at `positions` (a multiple of CHUNK long, one SH encoding a sample):
@@ -599,12 +605,8 @@ mod tests {
         let mut target = vec![0.0f32; 2 * bins];
         target[6] = 0.8;
         target[7] = 0.3;
-        for b in 8..20 {
-            target[b] = 0.02;
-        }
-        for b in 10..18 {
-            target[bins + b] = 0.1;
-        }
+        target[8..20].fill(0.02);
+        target[bins + 10..bins + 18].fill(0.1);
         let mut enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         field.grid.encode(&params[..field.density_offset], &positions, &mut enc, field.enc_rows);
         let input = BlockInput {

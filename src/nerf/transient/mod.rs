@@ -12,6 +12,7 @@
 
 pub mod checkpoint;
 pub mod data;
+pub mod evaluate;
 pub mod field;
 pub mod model;
 pub mod time;

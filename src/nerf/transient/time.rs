@@ -142,7 +142,8 @@ impl Irf {
     /// A Gaussian of σ bins truncated at 3σ; none below σ = 0.05 bins (under 1e-3 of a bin's
     /// mass would move).
     pub fn gaussian(sigma_bins: f64) -> Irf {
-        if !(sigma_bins >= 0.05) {
+        // NaN is no response either.
+        if sigma_bins.is_nan() || sigma_bins < 0.05 {
             return Irf { taps: Vec::new() };
         }
         let r = (3.0 * sigma_bins).ceil() as isize;
@@ -191,8 +192,9 @@ pub enum HistogramLoss {
 }
 
 impl Default for HistogramLoss {
+    /// The loss that trained best where measured (the `train --loss` help gives the numbers).
     fn default() -> HistogramLoss {
-        HistogramLoss::LogL1 { epsilon: 1e-3 }
+        HistogramLoss::PowerL2 { gamma: 2.2, epsilon: 1e-4 }
     }
 }
 
@@ -219,7 +221,7 @@ impl HistogramLoss {
         }
     }
 
-    /// The per-bin value the loss compares, φ(v) (for metrics: the log-compressed cube).
+    /// A short name for logs.
     pub fn name(&self) -> &'static str {
         match self {
             HistogramLoss::LogL1 { .. } => "log_l1",

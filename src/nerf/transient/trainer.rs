@@ -40,12 +40,20 @@ use crate::transient::cube::Cube;
 /// light that took a short detour near a surface to light that crossed the scene twice.
 pub const BASIS_MEANS_OF_BOX: [f64; 4] = [0.02, 0.08, 0.3, 1.0];
 
-/// The model's settings for a render folder: the steady defaults for its cameras (`ModelConfig::for_dataset`),
-/// its time window, illumination and sensor response.
+/// The model's settings for a render folder: the steady defaults for its cameras
+/// (`ModelConfig::for_dataset`) with a march step fine enough for its bins, its time window,
+/// illumination and sensor response.
 pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> TransientConfig {
     let cams = data.camera_dataset();
-    let base = ModelConfig::for_dataset(&cams, [0.0; 3]);
+    let mut base = ModelConfig::for_dataset(&cams, [0.0; 3]);
     let box_side = base.scene.size as f64;
+    // One sample per bin of OPL at most (a step of t is two of OPL): a surface's return then
+    // lands where its depth says to within a bin, not where a coarser sample grid happens to
+    // fall (at the steady field's one sample a pixel footprint a step spans several bins, and
+    // the per-ray jitter would move a sharp peak by as many between steps).
+    let step = base.render.march.step.min((0.5 * data.axis.bin_width_opl) as f32);
+    base.render.march.step = step;
+    base.render.march.max_samples = ((3f32.sqrt() * base.scene.size / step).ceil() as usize + 1).min(8192);
     let means: Vec<f64> = BASIS_MEANS_OF_BOX.iter().map(|f| f * box_side / data.axis.bin_width_opl).collect();
     let c = base.scene.min.map(|v| v as f64 + 0.5 * box_side);
     let mut dist: Vec<f64> =
@@ -184,7 +192,8 @@ pub fn train(
         if !loss.is_finite() || grads.iter().any(|g| !g.is_finite()) {
             bar.abandon();
             bail!(
-                "training diverged at step {step}: the loss is {loss} or a gradient is NaN/infinite; {} keeps the last good checkpoint{}",
+                "training diverged at step {step}: the loss is {loss} or a gradient is NaN/infinite; \
+                 {} keeps the last good checkpoint{}",
                 model_path.display(),
                 state.log.last().map(|r| format!(" (step {})", r.step)).unwrap_or_default()
             );
