@@ -242,7 +242,7 @@ class BuildDatasetTest(unittest.TestCase):
         # The scene's two cameras are the views (one train, one test), rendered at its 96×64.
         self.assertEqual((metrics["views"], metrics["width"], metrics["height"]), (2, 96, 64))
         for row in metrics["components"]:
-            self.assertTrue(math.isfinite(row["psnr"]) and math.isfinite(row["ssim"]), row)
+            self.assertTrue(math.isfinite(row["psnr_exact"]) and math.isfinite(row["ssim_exact"]), row)
         self.assertTrue(os.path.isfile(os.path.join(run, "report.html")))
         with open(os.path.join(run, "cameras.json"), encoding="utf-8") as f:
             frames = json.load(f)["frames"]

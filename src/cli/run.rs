@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use scene2nerf::pipeline::run::{self, Preset, RunOptions};
+use scene2nerf::pipeline::run::{self, Preset, RunOptions, Training};
 use scene2nerf::transient::separation::{Detector, Method};
 
 #[derive(clap::Args)]
@@ -17,9 +17,14 @@ pub struct Args {
     /// The small preset (what CI runs, about a minute) instead of the full experiment.
     #[arg(long)]
     pub quick: bool,
-    /// Separation method (see `scene2nerf separate --help`).
-    #[arg(long, default_value = "peak-window")]
+    /// Separation method (see `scene2nerf separate --help`); peak-window is the paper's.
+    /// The paper's separation of the same renders is always scored beside the run's.
+    #[arg(long, default_value = Method::DEFAULT.name())]
     pub method: String,
+    /// Also train and evaluate fields on the paper's peak-window separation, for the report's
+    /// side-by-side (doubles the training time).
+    #[arg(long)]
+    pub paper_fields: bool,
     /// Shapes to fit the cameras to, comma-separated (default: the scene's object, or all).
     #[arg(long)]
     pub object: Option<String>,
@@ -34,9 +39,13 @@ pub struct Args {
     /// Samples per pixel of the transient renders.
     #[arg(long)]
     pub spp: Option<u32>,
-    /// Training steps of each radiance field.
-    #[arg(long)]
+    /// Training steps of each radiance field (deterministic; replaces the preset's time budget).
+    #[arg(long, conflicts_with = "train_seconds")]
     pub steps: Option<u64>,
+    /// Training time of the direct and indirect fields together, seconds (shared between them
+    /// as the preset does; replaces the preset's step count).
+    #[arg(long)]
+    pub train_seconds: Option<f64>,
     /// Camera elevation above the object's centre, degrees.
     #[arg(long)]
     pub elevation: Option<f64>,
@@ -55,16 +64,24 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let mut preset = if args.quick { Preset::quick() } else { Preset::default_preset() };
-    let custom =
-        [args.views.is_some(), args.width.is_some(), args.height.is_some(), args.spp.is_some(), args.steps.is_some()];
-    if custom.iter().any(|c| *c) || args.elevation.is_some() || args.fov.is_some() || args.margin.is_some() {
+    let custom = [args.views.is_some(), args.width.is_some(), args.height.is_some(), args.spp.is_some()];
+    let training = args.steps.is_some() || args.train_seconds.is_some();
+    if custom.iter().any(|c| *c) || training || args.elevation.is_some() || args.fov.is_some() || args.margin.is_some()
+    {
         preset.name = format!("{} (customised)", preset.name);
     }
     preset.views = args.views.unwrap_or(preset.views);
     preset.width = args.width.unwrap_or(preset.width);
     preset.height = args.height.unwrap_or(preset.height);
     preset.spp = args.spp.unwrap_or(preset.spp);
-    preset.train_steps = args.steps.unwrap_or(preset.train_steps);
+    if let Some(steps) = args.steps {
+        anyhow::ensure!(steps >= 1, "--steps must be at least 1");
+        preset.training = Training::Steps(steps);
+    }
+    if let Some(seconds) = args.train_seconds {
+        anyhow::ensure!(seconds > 0.0 && seconds.is_finite(), "--train-seconds must be a positive number of seconds");
+        preset.training = Training::seconds(seconds);
+    }
     preset.elevation_deg = args.elevation.unwrap_or(preset.elevation_deg);
     preset.fov_deg = args.fov.unwrap_or(preset.fov_deg);
     preset.margin = args.margin.unwrap_or(preset.margin);
@@ -75,6 +92,7 @@ pub fn run(args: Args) -> Result<()> {
     anyhow::ensure!(preset.margin > 0.0 && preset.margin.is_finite(), "--margin must be positive");
     // Each method with its defaults; `scene2nerf separate` exposes their options.
     let method = match args.method.as_str() {
+        name if name == Method::DEFAULT.name() => Method::DEFAULT,
         "peak-window" => Method::PAPER,
         "first-return" => Method::FirstReturn(Detector::default()),
         "spatial-window" => Method::SpatialWindow { detector: Detector::default(), radius: Method::SPATIAL_RADIUS },
@@ -88,6 +106,7 @@ pub fn run(args: Args) -> Result<()> {
         object: args.object,
         seed: args.seed,
         progress: !args.quiet,
+        paper_fields: args.paper_fields,
     })?;
     println!("{}", report.summary_table());
     println!("report: {}", args.output.join("report.html").display());

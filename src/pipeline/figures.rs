@@ -1,13 +1,14 @@
 //! The report's figures, built from the stages' own outputs: a pixel's transient histogram with
-//! the direct window marked, render error against time, NeRF PSNR against time, and ground
-//! truth next to the NeRF for a few test views.
+//! the direct window marked, render error against time, NeRF PSNR against time (SVG charts,
+//! `plot`), and for a few test views the exact split, the separated image and the field's
+//! render side by side (PNG, enlarged by pixel repetition to at least [`MIN_DISPLAY_WIDTH`]).
 
 use std::path::Path;
 
 use anyhow::{ensure, Context, Result};
 
 use super::plot::{Band, LineChart, Series, PALETTE};
-use super::report::{side_by_side, Figure};
+use super::report::{side_by_side, Figure, Graphic};
 use crate::io::{self, Image};
 
 /// Reads a CSV with a header into (header, rows of numbers); unparsable cells are NaN.
@@ -64,9 +65,9 @@ pub fn histogram_figure(
     let points: Vec<(f64, f64)> =
         (first..last).flat_map(|k| [(opl(k as f64), hist[k] as f64), (opl(k as f64 + 1.0), hist[k] as f64)]).collect();
     let chart = LineChart {
-        title: format!("transient of pixel (row {}, col {})", best.0, best.1),
+        title: format!("Transient of pixel (row {}, col {})", best.0, best.1),
         x_label: "optical path length (scene units)".into(),
-        y_label: "radiance per bin".into(),
+        y_label: "radiance per bin (linear)".into(),
         series: vec![Series { name: "histogram".into(), points, color: PALETTE[0] }],
         bands: vec![Band {
             x0: opl(peak.saturating_sub(before) as f64),
@@ -76,14 +77,15 @@ pub fn histogram_figure(
         }],
         log_x: false,
         log_y: false,
+        x_include: None,
     };
     Ok(Figure {
         caption: format!(
             "The transient histogram of the brightest direct pixel of {}; shaded, the bins the paper's peak-window heuristic calls direct (the peak and the {after} after it).",
             view_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
         ),
-        image: chart.render(640, 320),
-        file: "figures/histogram.png".into(),
+        graphic: Graphic::Svg(chart.svg(CHART_WIDTH, CHART_HEIGHT)),
+        file: "figures/histogram.svg".into(),
     })
 }
 
@@ -92,32 +94,35 @@ pub fn render_error_figure(csv: &Path) -> Result<Figure> {
     let (header, rows) = read_csv(csv)?;
     let seconds = column(&header, &rows, "seconds").context("error_vs_time.csv has no seconds column")?;
     let mut series = Vec::new();
-    for (i, name) in ["relative_rmse", "relative_l1"].iter().enumerate() {
-        if let Some(values) = column(&header, &rows, name) {
+    for (i, (column_name, name)) in
+        [("relative_rmse", "relative RMSE"), ("relative_l1", "relative L1")].iter().enumerate()
+    {
+        if let Some(values) = column(&header, &rows, column_name) {
             series.push(Series {
-                name: name.replace('_', " "),
+                name: name.to_string(),
                 points: seconds.iter().copied().zip(values).collect(),
                 color: PALETTE[i],
             });
         }
     }
     let chart = LineChart {
-        title: "render error against time (one view, vs a 4x spp reference)".into(),
-        x_label: "seconds".into(),
-        y_label: "error".into(),
+        title: "Render error against time (one view, against a 4× spp reference)".into(),
+        x_label: "render time (s)".into(),
+        y_label: "relative error".into(),
         series,
         bands: Vec::new(),
         log_x: true,
         log_y: true,
+        x_include: None,
     };
     Ok(Figure {
         caption: "Transient render error against run time (log–log): the cube's relative RMSE and L1 against a render at four times the samples; Monte Carlo error falls as 1/√time.".into(),
-        image: chart.render(640, 320),
-        file: "figures/render_error_vs_time.png".into(),
+        graphic: Graphic::Svg(chart.svg(CHART_WIDTH, CHART_HEIGHT)),
+        file: "figures/render_error_vs_time.svg".into(),
     })
 }
 
-/// NeRF PSNR against training time, one line per component, from the models' `.log.csv`.
+/// NeRF PSNR against training time, one line per field (its label and its model's `.log.csv`).
 pub fn psnr_figure(logs: &[(&str, &Path)]) -> Result<Figure> {
     let mut series = Vec::new();
     for (i, (name, path)) in logs.iter().enumerate() {
@@ -128,34 +133,65 @@ pub fn psnr_figure(logs: &[(&str, &Path)]) -> Result<Figure> {
         series.push(Series {
             name: name.to_string(),
             points: seconds.into_iter().zip(psnr).collect(),
-            color: PALETTE[i],
+            color: PALETTE[i % PALETTE.len()],
         });
     }
     let chart = LineChart {
-        title: "NeRF training PSNR against time (training rays)".into(),
-        x_label: "seconds".into(),
+        title: "Field PSNR against training time (a fixed subset of training pixels)".into(),
+        x_label: "training time (s)".into(),
         y_label: "PSNR (dB)".into(),
         series,
         bands: Vec::new(),
         log_x: false,
         log_y: false,
+        x_include: Some(0.0),
     };
     Ok(Figure {
         caption: "PSNR of each radiance field on a fixed subset of training rays against training time.".into(),
-        image: chart.render(640, 320),
-        file: "figures/nerf_psnr_vs_time.png".into(),
+        graphic: Graphic::Svg(chart.svg(CHART_WIDTH, CHART_HEIGHT)),
+        file: "figures/nerf_psnr_vs_time.svg".into(),
     })
 }
 
-/// Ground truth | NeRF for one test view of one component, both divided by the white level and
-/// sRGB-encoded, enlarged by pixel repetition so small renders stay visible.
-pub fn comparison_figure(component: &str, view: &str, truth: &Image, nerf: &Image, white: f32, file: String) -> Figure {
-    let show = |image: &Image| enlarge(&display(image, white), (256 / image.width.max(1)).max(1));
+/// The charts' size in SVG units: the report's text column is 1100 px wide at most.
+const CHART_WIDTH: u32 = 760;
+const CHART_HEIGHT: u32 = 360;
+
+/// Small renders are enlarged by an integer factor to at least this many pixels wide, so that a
+/// 48-pixel view is not a thumbnail in the report.
+pub const MIN_DISPLAY_WIDTH: usize = 256;
+
+/// One test view of one component: the renderer's exact split | the separated image (the
+/// field's training target) | the field's render, each divided by the white level and
+/// sRGB-encoded, enlarged by pixel repetition.
+pub fn comparison_figure(
+    component: &str,
+    view: &str,
+    [exact, separated, nerf]: [&Image; 3],
+    white: f32,
+    file: String,
+) -> Figure {
+    let factor = MIN_DISPLAY_WIDTH.div_ceil(exact.width.max(1));
+    let show = |image: &Image| enlarge(&display(image, white), factor);
     Figure {
-        caption: format!("{component}, test view {view}: ground truth (left) and the {component} NeRF (right)."),
-        image: side_by_side(&[&show(truth), &show(nerf)]),
+        caption: format!(
+            "{component}, test view {view}: the renderer's exact split (left), the separated image (middle) and \
+             the {component} field's render (right), linear values divided by the white level {}, sRGB.",
+            significant(white as f64, 3)
+        ),
+        graphic: Graphic::Raster(side_by_side(&[&show(exact), &show(separated), &show(nerf)])),
         file,
     }
+}
+
+/// `value` to `digits` significant digits, without an exponent for the values a white level
+/// takes (1e-4 to 1e4).
+fn significant(value: f64, digits: i32) -> String {
+    if value == 0.0 || !value.is_finite() {
+        return format!("{value}");
+    }
+    let decimals = (digits - 1 - value.abs().log10().floor() as i32).max(0) as usize;
+    format!("{value:.decimals$}")
 }
 
 fn display(image: &Image, white: f32) -> Image {
@@ -196,8 +232,10 @@ mod tests {
         io::write_exr(&dir.path().join("direct_gt.exr"), &direct).unwrap();
         let figure = histogram_figure(dir.path(), 2.0, 0.5, 0, 5).unwrap();
         assert!(figure.caption.contains("the 5 after it"));
-        assert_eq!((figure.image.width, figure.image.height), (640, 320));
-        assert!(figure.image.data.iter().all(|v| v.is_finite()));
+        let Graphic::Svg(svg) = &figure.graphic else { panic!("a chart is SVG") };
+        let texts = crate::pipeline::plot::tests::svg_texts(svg);
+        assert!(texts.iter().any(|t| t == "peak window (+5 bins)"), "{texts:?}");
+        assert!(texts.iter().any(|t| t == "optical path length (scene units)"), "{texts:?}");
     }
 
     #[test]
@@ -209,6 +247,22 @@ mod tests {
         assert_eq!(column(&header, &rows, "psnr").unwrap(), vec![10.0, 20.5]);
         assert!(column(&header, &rows, "ssim").is_none());
         let figure = psnr_figure(&[("direct", &path)]).unwrap();
-        assert_eq!(figure.file, "figures/nerf_psnr_vs_time.png");
+        assert_eq!(figure.file, "figures/nerf_psnr_vs_time.svg");
+    }
+
+    #[test]
+    fn comparisons_are_enlarged_to_the_display_width_with_square_pixels() {
+        let mut exact = Image::new(48, 32, 1);
+        exact.data[0] = 2.0;
+        let separated = Image::new(48, 32, 3);
+        let nerf = Image::new(48, 32, 3);
+        let figure = comparison_figure("direct", "view_0001", [&exact, &separated, &nerf], 2.0, "f.png".into());
+        let Graphic::Raster(image) = &figure.graphic else { panic!("a comparison is a raster") };
+        // 256 / 48 rounds up to 6: three 288-pixel images and two 2-pixel gaps.
+        assert_eq!((image.width, image.height), (3 * 288 + 4, 192));
+        // The top-left pixel, at the white level, is white over its whole 6×6 block (sRGB's
+        // 1.055 · 1^(1/2.4) − 0.055 is 1 − 2⁻²⁴ in f32).
+        assert!(image.pixel(5, 5).iter().all(|v| (v - 1.0).abs() < 1e-6), "{:?}", image.pixel(5, 5));
+        assert_eq!(image.pixel(6, 6), &[0.0, 0.0, 0.0]);
     }
 }

@@ -1,8 +1,12 @@
-//! The run report: `report.md`, a self-contained `report.html` (images embedded as base64 PNG,
-//! no external files), and `metrics.json` with the same numbers for machines.
+//! The run report: `report.md`, a self-contained `report.html` (charts inline as SVG, images
+//! embedded as base64 PNG, no external files), and `metrics.json` with the same numbers for
+//! machines.
 //!
 //! The report is built from a plain [`Report`] that the pipeline fills from the stages' own
 //! outputs; nothing here reads the stage folders, so the layout can be tested on its own.
+//! Truth first (DESIGN.md): the Fig. 5 table scores each field's test-view renders against the
+//! renderer's exact per-bounce split of the same views, then against the separated images it was
+//! trained on; the separation table scores the separated images against the exact split.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -11,21 +15,29 @@ use anyhow::Result;
 use base64::Engine as _;
 use serde::{Deserialize, Serialize};
 
+use super::plot::escape;
 use crate::io::{self, Image};
 
-/// One row of the paper's Fig. 5 table: a component's NeRF metrics over the test views.
+/// One row of the paper's Fig. 5 table: a component's field, trained on one separation method's
+/// images, scored over the test views.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ComponentRow {
     /// "direct" or "indirect".
     pub component: String,
-    pub psnr: f64,
-    pub ssim: f64,
+    /// The separation method whose images trained the field (its CLI name).
+    pub method: String,
+    /// Against the renderer's exact split of the test views (`direct_gt.exr`/`indirect_gt.exr`).
+    pub psnr_exact: f64,
+    pub ssim_exact: f64,
+    /// Against the separated test images (what the paper reports).
+    pub psnr_separated: f64,
+    pub ssim_separated: f64,
     pub test_views: usize,
     pub train_seconds: f64,
     pub train_steps: u64,
 }
 
-/// How well the separation matched the renderer's exact per-bounce split (mean over views).
+/// How well a separation matched the renderer's exact per-bounce split (mean over views).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SeparationRow {
     pub method: String,
@@ -33,6 +45,7 @@ pub struct SeparationRow {
     pub indirect_psnr: f64,
     pub direct_ssim: f64,
     pub indirect_ssim: f64,
+    /// Mean seconds a view (reading the cube, splitting, scoring, writing).
     pub seconds: f64,
 }
 
@@ -40,17 +53,28 @@ pub struct SeparationRow {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct StageTiming {
     pub name: String,
+    /// Wall-clock seconds (of the run that did the work, for a skipped stage).
     pub seconds: f64,
     /// True when the stage was skipped because it had finished before with the same inputs.
     pub skipped: bool,
 }
 
-/// A figure: a PNG image with a caption.
+/// What a figure shows.
+#[derive(Clone, Debug)]
+pub enum Graphic {
+    /// A chart as a standalone SVG document (`plot::LineChart::svg`), inlined in the HTML.
+    Svg(String),
+    /// Display-encoded RGB pixels (values in [0, 1]), already enlarged to their display size;
+    /// the HTML keeps the pixels square and sharp (`image-rendering: pixelated`).
+    Raster(Image),
+}
+
+/// A figure with a caption.
 #[derive(Clone, Debug)]
 pub struct Figure {
     pub caption: String,
-    pub image: Image,
-    /// The file name it is saved under next to the report (e.g. `figures/psnr_vs_time.png`).
+    pub graphic: Graphic,
+    /// The file name it is saved under next to the report (`figures/psnr_vs_time.svg`, `.png`).
     pub file: String,
 }
 
@@ -63,10 +87,19 @@ pub struct Report {
     pub width: u32,
     pub height: u32,
     pub spp: u32,
+    /// The separation method the run's fields were trained on.
+    pub method: String,
+    /// Fig. 5 rows: the run's method first, then any other method trained for comparison.
     pub components: Vec<ComponentRow>,
-    pub separation: Option<SeparationRow>,
+    /// Each separation of the renders against the exact split, the run's method first.
+    pub separation: Vec<SeparationRow>,
+    /// Sentences the pipeline adds under the Fig. 5 table (what was compared and why).
+    pub notes: Vec<String>,
     pub stages: Vec<StageTiming>,
     pub total_seconds: f64,
+    /// The 1-minute load average when the run started and ended (Linux's /proc/loadavg), so a
+    /// reader can tell a run timed on a busy machine.
+    pub load_average: Option<(f64, f64)>,
     /// The commands that reproduce each stage by hand.
     pub commands: Vec<String>,
     #[serde(skip)]
@@ -81,11 +114,31 @@ pub const PAPER_TABLE: [(&str, &str, f64, f64); 4] = [
     ("Car", "indirect", 33.01, 0.90),
 ];
 
+/// The Fig. 5 table's header; both the Markdown and the HTML tables use it.
+const FIG5_HEADER: [&str; 9] = [
+    "scene",
+    "separation",
+    "component",
+    "PSNR vs exact (dB)",
+    "SSIM vs exact",
+    "PSNR vs separated (dB)",
+    "SSIM vs separated",
+    "test views",
+    "training",
+];
+
+const SEPARATION_HEADER: [&str; 6] =
+    ["method", "direct PSNR (dB)", "indirect PSNR (dB)", "direct SSIM", "indirect SSIM", "seconds a view"];
+
 impl Report {
-    /// Writes `report.md`, `report.html`, `metrics.json` and the figures' PNGs into `dir`.
+    /// Writes `report.md`, `report.html`, `metrics.json` and the figures' files into `dir`.
     pub fn write(&self, dir: &Path) -> Result<()> {
         for figure in &self.figures {
-            io::write_png(&dir.join(&figure.file), &figure.image)?;
+            let path = dir.join(&figure.file);
+            match &figure.graphic {
+                Graphic::Svg(svg) => io::write_bytes_atomic(&path, svg.as_bytes())?,
+                Graphic::Raster(image) => io::write_png(&path, image)?,
+            }
         }
         io::write_json_atomic(&dir.join("metrics.json"), self)?;
         io::write_bytes_atomic(&dir.join("report.md"), self.markdown().as_bytes())?;
@@ -95,11 +148,18 @@ impl Report {
 
     /// The Fig. 5 table as plain text, for the terminal.
     pub fn summary_table(&self) -> String {
-        let mut text = format!("{:<16} {:<10} {:>10} {:>7}\n", "scene", "component", "PSNR (dB)", "SSIM");
+        let mut text = format!(
+            "{:<16} {:<15} {:<9} {:>15} {:>6} {:>19}\n",
+            "scene", "separation", "component", "PSNR vs exact", "SSIM", "PSNR vs separated"
+        );
         for row in &self.components {
-            let _ = writeln!(text, "{:<16} {:<10} {:>10.2} {:>7.3}", self.scene, row.component, row.psnr, row.ssim);
+            let _ = writeln!(
+                text,
+                "{:<16} {:<15} {:<9} {:>12.2} dB {:>6.3} {:>16.2} dB",
+                self.scene, row.method, row.component, row.psnr_exact, row.ssim_exact, row.psnr_separated
+            );
         }
-        if let Some(sep) = &self.separation {
+        for sep in &self.separation {
             let _ = writeln!(
                 text,
                 "separation ({}): direct {:.2} dB, indirect {:.2} dB against the exact split",
@@ -110,44 +170,76 @@ impl Report {
         text
     }
 
+    fn fig5_cells(&self, row: &ComponentRow) -> [String; 9] {
+        [
+            self.scene.clone(),
+            row.method.clone(),
+            row.component.clone(),
+            format!("{:.2}", row.psnr_exact),
+            format!("{:.3}", row.ssim_exact),
+            format!("{:.2}", row.psnr_separated),
+            format!("{:.3}", row.ssim_separated),
+            row.test_views.to_string(),
+            format!("{} steps, {:.0} s", row.train_steps, row.train_seconds),
+        ]
+    }
+
+    fn separation_cells(sep: &SeparationRow) -> [String; 6] {
+        [
+            sep.method.clone(),
+            format!("{:.2}", sep.direct_psnr),
+            format!("{:.2}", sep.indirect_psnr),
+            format!("{:.3}", sep.direct_ssim),
+            format!("{:.3}", sep.indirect_ssim),
+            format!("{:.3}", sep.seconds),
+        ]
+    }
+
+    fn preamble(&self) -> String {
+        format!(
+            "Preset {}: {} views ({}×{} px, {} spp), even views train, odd views test; fields trained on the {} \
+             separation.",
+            self.preset, self.views, self.width, self.height, self.spp, self.method
+        )
+    }
+
+    fn load_note(&self) -> Option<String> {
+        self.load_average.map(|(start, end)| {
+            format!("Load average (1 min) {start:.1} at the start and {end:.1} at the end of the run.")
+        })
+    }
+
     /// The report as Markdown (figures linked as files next to it).
     pub fn markdown(&self) -> String {
         let mut md = String::new();
         let _ = writeln!(md, "# scene2nerf report: {}\n", self.scene);
-        let _ = writeln!(
-            md,
-            "Preset `{}`: {} views ({}×{} px, {} spp), even views train, odd views test.\n",
-            self.preset, self.views, self.width, self.height, self.spp
+        let _ = writeln!(md, "{}\n", self.preamble());
+        md.push_str("## Fig. 5: the fields on the test views\n\n");
+        md.push_str(&md_table(&FIG5_HEADER, self.components.iter().map(|r| self.fig5_cells(r))));
+        for note in &self.notes {
+            let _ = writeln!(md, "\n{note}");
+        }
+        md.push_str(
+            "\nThe paper's Fig. 5 for comparison (other scenes, 100 test views, against separated images):\n\n",
         );
-        md.push_str("## NeRF on the separated components (test views)\n\n");
-        md.push_str("| scene | component | PSNR (dB) | SSIM | test views | training |\n|---|---|---|---|---|---|\n");
-        for row in &self.components {
-            let _ = writeln!(
-                md,
-                "| {} | {} | {:.2} | {:.3} | {} | {} steps, {:.0} s |",
-                self.scene, row.component, row.psnr, row.ssim, row.test_views, row.train_steps, row.train_seconds
-            );
-        }
-        md.push_str("\nThe paper's Fig. 5 for comparison (other scenes, 100 test views):\n\n");
-        md.push_str("| scene | component | PSNR (dB) | SSIM |\n|---|---|---|---|\n");
-        for (scene, component, psnr, ssim) in PAPER_TABLE {
-            let _ = writeln!(md, "| {scene} | {component} | {psnr:.2} | {ssim:.2} |");
-        }
-        if let Some(sep) = &self.separation {
+        md.push_str(&md_table(
+            &["scene", "component", "PSNR (dB)", "SSIM"],
+            PAPER_TABLE.iter().map(|(s, c, p, q)| [s.to_string(), c.to_string(), format!("{p:.2}"), format!("{q:.2}")]),
+        ));
+        if !self.separation.is_empty() {
             md.push_str("\n## Separation against the renderer's exact split\n\n");
-            md.push_str("| method | direct PSNR | indirect PSNR | direct SSIM | indirect SSIM | seconds |\n|---|---|---|---|---|---|\n");
-            let _ = writeln!(
-                md,
-                "| {} | {:.2} | {:.2} | {:.3} | {:.3} | {:.2} |",
-                sep.method, sep.direct_psnr, sep.indirect_psnr, sep.direct_ssim, sep.indirect_ssim, sep.seconds
-            );
+            md.push_str(&md_table(&SEPARATION_HEADER, self.separation.iter().map(Self::separation_cells)));
         }
-        md.push_str("\n## Stages\n\n| stage | seconds | |\n|---|---|---|\n");
-        for stage in &self.stages {
-            let note = if stage.skipped { "skipped (unchanged)" } else { "" };
-            let _ = writeln!(md, "| {} | {:.1} | {note} |", stage.name, stage.seconds);
+        md.push_str("\n## Stages\n\n");
+        let rows = self.stages.iter().map(|s| {
+            let note = if s.skipped { "skipped (unchanged)" } else { "" };
+            [s.name.clone(), format!("{:.1}", s.seconds), note.to_string()]
+        });
+        let total = [["total".to_string(), format!("{:.1}", self.total_seconds), String::new()]];
+        md.push_str(&md_table(&["stage", "seconds", ""], rows.chain(total)));
+        if let Some(note) = self.load_note() {
+            let _ = writeln!(md, "\n{note}");
         }
-        let _ = writeln!(md, "| total | {:.1} | |", self.total_seconds);
         if !self.figures.is_empty() {
             md.push_str("\n## Figures\n\n");
             for figure in &self.figures {
@@ -164,64 +256,55 @@ impl Report {
         md
     }
 
-    /// The report as one HTML file with every image embedded.
+    /// The report as one HTML file with every figure embedded.
     pub fn html(&self) -> Result<String> {
         let mut body = String::new();
         let _ = write!(body, "<h1>scene2nerf report: {}</h1>", escape(&self.scene));
-        let _ = write!(
-            body,
-            "<p>Preset <code>{}</code>: {} views ({}×{} px, {} spp), even views train, odd views test.</p>",
-            escape(&self.preset),
-            self.views,
-            self.width,
-            self.height,
-            self.spp
-        );
-        body.push_str("<h2>NeRF on the separated components (test views)</h2><table><tr><th>scene</th><th>component</th><th>PSNR (dB)</th><th>SSIM</th><th>test views</th><th>training</th></tr>");
-        for row in &self.components {
-            let _ = write!(
-                body,
-                "<tr><td>{}</td><td>{}</td><td>{:.2}</td><td>{:.3}</td><td>{}</td><td>{} steps, {:.0} s</td></tr>",
-                escape(&self.scene),
-                escape(&row.component),
-                row.psnr,
-                row.ssim,
-                row.test_views,
-                row.train_steps,
-                row.train_seconds
-            );
+        let _ = write!(body, "<p>{}</p>", escape(&self.preamble()));
+        body.push_str("<h2>Fig. 5: the fields on the test views</h2>");
+        body.push_str(&html_table(&FIG5_HEADER, self.components.iter().map(|r| self.fig5_cells(r))));
+        for note in &self.notes {
+            let _ = write!(body, "<p>{}</p>", escape(note));
         }
-        body.push_str("</table><p>The paper's Fig. 5 for comparison (other scenes):</p><table><tr><th>scene</th><th>component</th><th>PSNR (dB)</th><th>SSIM</th></tr>");
-        for (scene, component, psnr, ssim) in PAPER_TABLE {
-            let _ = write!(body, "<tr><td>{scene}</td><td>{component}</td><td>{psnr:.2}</td><td>{ssim:.2}</td></tr>");
+        body.push_str("<p>The paper's Fig. 5 for comparison (other scenes, against separated images):</p>");
+        body.push_str(&html_table(
+            &["scene", "component", "PSNR (dB)", "SSIM"],
+            PAPER_TABLE.iter().map(|(s, c, p, q)| [s.to_string(), c.to_string(), format!("{p:.2}"), format!("{q:.2}")]),
+        ));
+        if !self.separation.is_empty() {
+            body.push_str("<h2>Separation against the renderer's exact split</h2>");
+            body.push_str(&html_table(&SEPARATION_HEADER, self.separation.iter().map(Self::separation_cells)));
         }
-        body.push_str("</table>");
-        if let Some(sep) = &self.separation {
-            let _ = write!(
-                body,
-                "<h2>Separation against the exact split</h2><table><tr><th>method</th><th>direct PSNR</th><th>indirect PSNR</th><th>direct SSIM</th><th>indirect SSIM</th><th>seconds</th></tr><tr><td>{}</td><td>{:.2}</td><td>{:.2}</td><td>{:.3}</td><td>{:.3}</td><td>{:.2}</td></tr></table>",
-                escape(&sep.method),
-                sep.direct_psnr,
-                sep.indirect_psnr,
-                sep.direct_ssim,
-                sep.indirect_ssim,
-                sep.seconds
-            );
+        body.push_str("<h2>Stages</h2>");
+        let rows = self.stages.iter().map(|s| {
+            let note = if s.skipped { "skipped (unchanged)" } else { "" };
+            [s.name.clone(), format!("{:.1}", s.seconds), note.to_string()]
+        });
+        let total = [["total".to_string(), format!("{:.1}", self.total_seconds), String::new()]];
+        body.push_str(&html_table(&["stage", "seconds", ""], rows.chain(total)));
+        if let Some(note) = self.load_note() {
+            let _ = write!(body, "<p>{}</p>", escape(&note));
         }
-        body.push_str("<h2>Stages</h2><table><tr><th>stage</th><th>seconds</th><th></th></tr>");
-        for stage in &self.stages {
-            let note = if stage.skipped { "skipped (unchanged)" } else { "" };
-            let _ =
-                write!(body, "<tr><td>{}</td><td>{:.1}</td><td>{note}</td></tr>", escape(&stage.name), stage.seconds);
+        if !self.figures.is_empty() {
+            body.push_str("<h2>Figures</h2>");
         }
-        let _ = write!(body, "<tr><th>total</th><th>{:.1}</th><th></th></tr></table>", self.total_seconds);
         for figure in &self.figures {
-            let _ = write!(
-                body,
-                "<figure><img alt=\"{0}\" src=\"data:image/png;base64,{1}\"><figcaption>{0}</figcaption></figure>",
-                escape(&figure.caption),
-                png_base64(&figure.image)?
-            );
+            body.push_str("<figure>");
+            match &figure.graphic {
+                // An SVG document is valid inline HTML5 once its XML prolog, if any, is gone.
+                Graphic::Svg(svg) => body.push_str(svg.trim_start_matches(|c| c != '<').trim()),
+                Graphic::Raster(image) => {
+                    let _ = write!(
+                        body,
+                        "<img alt=\"{}\" width=\"{}\" height=\"{}\" src=\"data:image/png;base64,{}\">",
+                        escape(&figure.caption),
+                        image.width,
+                        image.height,
+                        png_base64(image)?
+                    );
+                }
+            }
+            let _ = write!(body, "<figcaption>{}</figcaption></figure>", escape(&figure.caption));
         }
         if !self.commands.is_empty() {
             body.push_str("<h2>Reproduce by hand</h2><pre>");
@@ -232,14 +315,44 @@ impl Report {
         }
         Ok(format!(
             "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>scene2nerf: {}</title><style>\
-             body{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}\
+             body{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222;line-height:1.4}}\
              table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}\
-             th{{background:#f3f3f3}}figure{{margin:1.5em 0}}img{{max-width:100%;image-rendering:pixelated}}\
-             figcaption{{color:#555;font-size:90%}}pre{{background:#f6f6f6;padding:1em;overflow-x:auto}}\
-             </style></head><body>{body}</body></html>\n",
+             td:first-child,th:first-child{{text-align:left}}th{{background:#f3f3f3}}figure{{margin:1.5em 0}}\
+             img{{max-width:100%;height:auto;image-rendering:pixelated}}svg{{max-width:100%;height:auto}}\
+             figcaption{{color:#555;font-size:90%;max-width:760px}}\
+             pre{{background:#f6f6f6;padding:1em;overflow-x:auto}}</style></head><body>{body}</body></html>\n",
             escape(&self.scene)
         ))
     }
+}
+
+/// A Markdown table (cells escaped for `|`).
+fn md_table<const N: usize>(header: &[&str], rows: impl Iterator<Item = [String; N]>) -> String {
+    let cell = |c: &str| c.replace('|', "\\|");
+    let mut md = format!("| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len()));
+    for row in rows {
+        let cells: Vec<String> = row.iter().map(|c| cell(c)).collect();
+        let _ = writeln!(md, "| {} |", cells.join(" | "));
+    }
+    md
+}
+
+/// An HTML table with a header row; the last row of the stage table is a plain row too.
+fn html_table<const N: usize>(header: &[&str], rows: impl Iterator<Item = [String; N]>) -> String {
+    let mut html = String::from("<table><tr>");
+    for h in header {
+        let _ = write!(html, "<th>{}</th>", escape(h));
+    }
+    html.push_str("</tr>");
+    for row in rows {
+        html.push_str("<tr>");
+        for c in &row {
+            let _ = write!(html, "<td>{}</td>", escape(c));
+        }
+        html.push_str("</tr>");
+    }
+    html.push_str("</table>");
+    html
 }
 
 /// Encodes an image (display values in [0, 1]) as PNG, base64.
@@ -268,17 +381,35 @@ pub fn side_by_side(images: &[&Image]) -> Image {
     out
 }
 
-fn escape(text: &str) -> String {
-    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::pipeline::plot::{LineChart, Series, PALETTE};
+
+    fn row(component: &str, method: &str, psnr_exact: f64, psnr_separated: f64) -> ComponentRow {
+        ComponentRow {
+            component: component.into(),
+            method: method.into(),
+            psnr_exact,
+            ssim_exact: 0.95,
+            psnr_separated,
+            ssim_separated: 0.96,
+            test_views: 12,
+            train_seconds: 20.0,
+            train_steps: 500,
+        }
+    }
 
     fn sample() -> Report {
         let mut tiny = Image::new(4, 3, 3);
         tiny.data.fill(0.5);
+        let chart = LineChart {
+            title: "PSNR against time".into(),
+            x_label: "training time (s)".into(),
+            y_label: "PSNR (dB)".into(),
+            series: vec![Series { name: "direct".into(), points: vec![(0.0, 10.0), (5.0, 20.0)], color: PALETTE[0] }],
+            ..Default::default()
+        };
         Report {
             scene: "toy <loader>".into(),
             preset: "quick".into(),
@@ -286,19 +417,29 @@ mod tests {
             width: 48,
             height: 48,
             spp: 64,
-            components: vec![ComponentRow {
-                component: "direct".into(),
-                psnr: 31.234,
-                ssim: 0.95,
-                test_views: 12,
-                train_seconds: 20.0,
-                train_steps: 500,
+            method: "first-return".into(),
+            components: vec![row("direct", "first-return", 31.234, 32.5), row("direct", "peak-window", 27.5, 33.0)],
+            separation: vec![SeparationRow {
+                method: "first-return".into(),
+                direct_psnr: 35.0,
+                indirect_psnr: 30.0,
+                direct_ssim: 0.99,
+                indirect_ssim: 0.9,
+                seconds: 1.5,
             }],
-            separation: None,
+            notes: vec!["The paper's fields were trained too.".into()],
             stages: vec![StageTiming { name: "render".into(), seconds: 3.0, skipped: true }],
             total_seconds: 30.0,
+            load_average: Some((1.5, 2.25)),
             commands: vec!["scene2nerf render a.xml -o out".into()],
-            figures: vec![Figure { caption: "a figure".into(), image: tiny, file: "figures/a.png".into() }],
+            figures: vec![
+                Figure {
+                    caption: "a chart".into(),
+                    graphic: Graphic::Svg(chart.svg(400, 200)),
+                    file: "figures/a.svg".into(),
+                },
+                Figure { caption: "an image".into(), graphic: Graphic::Raster(tiny), file: "figures/b.png".into() },
+            ],
         }
     }
 
@@ -310,14 +451,38 @@ mod tests {
         let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
         assert!(html.contains("toy &lt;loader&gt;"));
         assert!(html.contains("data:image/png;base64,iVBORw0KGgo"), "PNG signature, base64");
+        assert!(html.contains("<svg xmlns=\"http://www.w3.org/2000/svg\""), "the chart inline");
         assert!(!html.contains("src=\"figures/"), "no external image references");
-        let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
-        assert!(md.contains("| toy <loader> | direct | 31.23 | 0.950 | 12 |"));
-        assert!(md.contains("| Lego | direct | 33.64 | 0.98 |"));
-        assert!(dir.path().join("figures/a.png").exists());
+        // The raster keeps its size in the page, drawn with square pixels.
+        assert!(html.contains("width=\"4\" height=\"3\"") && html.contains("image-rendering:pixelated"));
+        assert!(html.contains("Load average (1 min) 1.5 at the start and 2.2 at the end"), "{html}");
+        assert!(dir.path().join("figures/a.svg").exists() && dir.path().join("figures/b.png").exists());
         let metrics: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.path().join("metrics.json")).unwrap()).unwrap();
-        assert_eq!(metrics["components"][0]["psnr"], 31.234);
+        assert_eq!(metrics["components"][0]["psnr_exact"], 31.234);
+        assert_eq!(metrics["components"][1]["method"], "peak-window");
+        assert_eq!(metrics["separation"][0]["indirect_psnr"], 30.0);
+    }
+
+    #[test]
+    fn fig5_puts_the_exact_split_first_and_both_methods_side_by_side() {
+        let md = sample().markdown();
+        let header = md.lines().find(|l| l.starts_with("| scene | separation |")).unwrap();
+        let exact = header.find("PSNR vs exact").unwrap();
+        assert!(exact < header.find("PSNR vs separated").unwrap(), "{header}");
+        assert!(md.contains(
+            "| toy <loader> | first-return | direct | 31.23 | 0.950 | 32.50 | 0.960 | 12 | 500 steps, 20 s |"
+        ));
+        assert!(md.contains("| toy <loader> | peak-window | direct | 27.50 |"));
+        // The notes follow the table; the paper's own numbers follow them.
+        let at = |needle: &str| md.find(needle).unwrap_or_else(|| panic!("{needle:?} missing:\n{md}"));
+        assert!(at("| peak-window | direct") < at("The paper's fields were trained too."));
+        assert!(at("The paper's fields were trained too.") < at("| Lego | direct | 33.64 | 0.98 |"));
+        assert!(at("| first-return | 35.00 | 30.00 | 0.990 | 0.900 | 1.500 |") < at("## Stages"));
+        assert!(md.contains("| render | 3.0 | skipped (unchanged) |") && md.contains("| total | 30.0 |  |"));
+        assert!(md.contains("![a chart](figures/a.svg)"));
+        let text = sample().summary_table();
+        assert!(text.contains("first-return") && text.contains("31.23 dB") && text.contains("32.50 dB"), "{text}");
     }
 
     #[test]

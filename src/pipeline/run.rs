@@ -4,20 +4,31 @@
 //! ```text
 //! DIR/scene/…                    the bundled scene, written out (when no SCENE is given)
 //! DIR/cameras.json               the views (instant-ngp transforms: per-frame intrinsics kept)
-//! DIR/render/                    transient renders (render layout, src/render/mod.rs)
+//! DIR/render/                    transient renders (render layout, src/render/mod.rs), with the
+//!                                exact split direct_gt.exr / indirect_gt.exr of every view
 //! DIR/separate/                  direct.exr / indirect.exr per view + separation.json
 //! DIR/datasets/{direct,indirect} transforms_train.json (even views), transforms_test.json (odd
 //!                                views), train/ and test/ EXR images, the component's white level
 //! DIR/models/{direct,indirect}   the trained fields (+ .log.csv: PSNR against time)
-//! DIR/eval/{direct,indirect}     test-view renders and metrics.json
+//! DIR/eval/{direct,indirect}     test-view renders, metrics.json (against the separated images)
+//!                                and exact.json (against the renderer's exact split)
+//! DIR/paper/…                    the paper's peak-window separation of the same renders (when the
+//!                                run's method is another), with separate/, and with --paper-fields
+//!                                also datasets/, models/ and eval/ as above
 //! DIR/mesh_direct.ply            marching cubes on the direct field's density
 //! DIR/report.md, report.html, metrics.json, figures/
 //! DIR/stages/<stage>.json        what each finished stage was keyed on and reported
 //! ```
 //!
-//! Reproducibility: every stage is deterministic for the run's seed (renders are seeded per
-//! pixel and view; training runs a fixed number of steps from a seeded state), so a killed run
-//! that is started again finishes with the same numbers as one that was never interrupted.
+//! Training: a preset gives either a step count per field or a time budget for the run's two
+//! fields, shared between them by [`Preset::indirect_share`] (each field's learning-rate schedule
+//! spans its own share, `nerf::trainer`). The default preset trains by time, so a busy machine
+//! gets fewer steps in the same minutes rather than a longer run.
+//!
+//! Reproducibility: renders are seeded per pixel and view, so every stage up to the datasets is
+//! deterministic for the run's seed; training is too when it runs a step count (`--steps`, the
+//! quick preset), so a killed run that is started again finishes with the same numbers as one
+//! that was never interrupted. A run trained by time resumes with the budget it has left.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -35,6 +46,7 @@ use crate::converters::nerf::{self as nerf_format, Flavor};
 use crate::converters::sweep::{self, Pattern};
 use crate::converters::Camera;
 use crate::io::{self, Image};
+use crate::metrics;
 use crate::nerf;
 use crate::render::{self, Depth, RenderOptions};
 use crate::scene;
@@ -61,8 +73,8 @@ pub struct Preset {
     pub elevation_deg: f64,
     /// How much room the fitted object leaves in the frame (1 = its bounding sphere touches it).
     pub margin: f64,
-    /// Training steps of each radiance field.
-    pub train_steps: u64,
+    /// How long each radiance field trains.
+    pub training: Training,
     /// Marching-cubes grid of the mesh.
     pub mesh_resolution: u32,
 }
@@ -81,12 +93,13 @@ impl Preset {
             fov_deg: 40.0,
             elevation_deg: 30.0,
             margin: 1.1,
-            train_steps: 300,
+            training: Training::Steps(300),
             mesh_resolution: 96,
         }
     }
 
-    /// The paper's experiment: 200 views (100 train, 100 test), in at most 15 minutes.
+    /// The paper's experiment: 200 views (100 train, 100 test), trained by time so that the run
+    /// takes about six minutes on two idle cores ([`DEFAULT_TRAIN_SECONDS`]).
     pub fn default_preset() -> Preset {
         Preset {
             name: "default".into(),
@@ -99,8 +112,53 @@ impl Preset {
             fov_deg: 40.0,
             elevation_deg: 30.0,
             margin: 1.1,
-            train_steps: 2500,
+            training: Training::Seconds { total: DEFAULT_TRAIN_SECONDS, indirect_share: INDIRECT_SHARE },
             mesh_resolution: 192,
+        }
+    }
+}
+
+/// The default preset's training time for both fields together, wall-clock seconds. Measured in
+/// CPU seconds on the toy loader (the 2-core machine was shared, load 16): the stages before
+/// training cost about 155 CPU s (render 128 spp ≈ 92, one separation ≈ 61, datasets ≈ 3) and a
+/// training step 0.176 CPU s; two separations, 220 s of training on two cores and the
+/// evaluations and mesh come to about six minutes on an idle machine, where the fixed
+/// 2 × 2500 steps alone took about nine.
+pub const DEFAULT_TRAIN_SECONDS: f64 = 220.0;
+
+/// The share of a run's training time the indirect field gets. Measured on the toy loader's
+/// 200-view datasets (PSNR on the training subset, `MODEL.log.csv`): the direct field gains
+/// 2.0, 1.4, 0.7 dB in its first three hundred-step intervals and 0.3–0.5 dB an interval from
+/// step 400 to 1900; the indirect field, whose targets are noisier, gains 0.4 and 0.35 dB from
+/// step 100 to 300. Past the first few hundred steps, where both fields are at the default budget,
+/// a second spent on either buys about the same, so the budget is split evenly.
+pub const INDIRECT_SHARE: f64 = 0.5;
+
+/// How long the fields of a run train.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Training {
+    /// This many steps for each field: deterministic for the seed, whatever the machine's load.
+    Steps(u64),
+    /// This many seconds of training for the direct and the indirect field together, the
+    /// indirect field getting `indirect_share` of them.
+    Seconds { total: f64, indirect_share: f64 },
+}
+
+impl Training {
+    /// A time budget for both fields, shared as measured ([`INDIRECT_SHARE`]).
+    pub fn seconds(total: f64) -> Training {
+        Training::Seconds { total, indirect_share: INDIRECT_SHARE }
+    }
+
+    /// The trainer's stopping rule for one component: (steps, seconds).
+    fn limits(&self, component: &str) -> (Option<u64>, Option<f64>) {
+        match *self {
+            Training::Steps(steps) => (Some(steps), None),
+            Training::Seconds { total, indirect_share } => {
+                let share = if component == "indirect" { indirect_share } else { 1.0 - indirect_share };
+                (None, Some(total * share))
+            }
         }
     }
 }
@@ -117,6 +175,9 @@ pub struct RunOptions {
     pub object: Option<String>,
     pub seed: u64,
     pub progress: bool,
+    /// Also train and evaluate fields on the paper's peak-window separation (when the run's
+    /// method is another), for the Fig. 5 table's side-by-side; its separation is always scored.
+    pub paper_fields: bool,
 }
 
 /// The two components a run reconstructs.
@@ -125,6 +186,7 @@ pub const COMPONENTS: [&str; 2] = ["direct", "indirect"];
 /// Runs the pipeline and writes the report; returns it.
 pub fn run(options: &RunOptions) -> Result<Report> {
     let started = Instant::now();
+    let load_at_start = load_average();
     let out = &options.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let stages = Stages::new(out);
@@ -202,91 +264,36 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         options.seed
     ));
 
-    // 3. Separation.
-    let separate_dir = out.join("separate");
-    let separate_options = SeparateOptions { method: options.method, coates: false };
-    let key = json!({"render": outcome.record.fingerprint, "method": serde_json::to_value(options.method)?});
-    let outcome = stages.run("separate", key, || {
-        let report = separate_render(&render_dir, &separate_dir, &separate_options, false, false)?;
-        Ok(serde_json::to_value(&report.mean)?)
-    })?;
-    timings.push(timing(&outcome));
-    let separation = separation_row(&options.method, &outcome.record.summary);
-    commands.push(format!(
-        "scene2nerf separate {} -o {} --method {}",
-        render_dir.display(),
-        separate_dir.display(),
-        options.method.name()
-    ));
-
-    // 4. Datasets: even views train, odd views test (the paper's split).
-    let datasets_dir = out.join("datasets");
-    let key = json!({"separate": outcome.record.fingerprint});
-    let outcome = stages.run("datasets", key, || {
-        let mut summary = serde_json::Map::new();
-        let aabb = reconstruction_box(&scene, (object_lo, object_hi), &cameras);
-        for component in COMPONENTS {
-            let white = write_dataset(&cameras, &separate_dir, component, Some(aabb), &datasets_dir.join(component))?;
-            summary.insert(component.into(), json!({"white_level": white}));
-        }
-        Ok(Value::Object(summary))
-    })?;
-    timings.push(timing(&outcome));
-    let datasets_key = outcome.record.fingerprint.clone();
-
-    // 5–6. One radiance field per component, trained on the even views and evaluated on the
-    // odd ones.
+    // 3–6. The run's separation, datasets, fields and their evaluation; then the paper's
+    // separation of the same renders beside it (fields too with `paper_fields`).
+    let mut arms = vec![Arm { method: options.method, dir: out.clone(), suffix: "", fields: true }];
+    if options.method != Method::PAPER {
+        arms.push(Arm {
+            method: Method::PAPER,
+            dir: out.join("paper"),
+            suffix: "-paper",
+            fields: options.paper_fields,
+        });
+    }
+    let mut separation = Vec::new();
     let mut components = Vec::new();
     let mut logs = Vec::new();
-    for component in COMPONENTS {
-        let dataset_dir = datasets_dir.join(component);
-        let model_path = out.join("models").join(format!("{component}.model"));
-        let key = json!({"datasets": datasets_key, "steps": preset.train_steps, "seed": options.seed});
-        let outcome = stages.run(&format!("train-{component}"), key, || {
-            let data = nerf::dataset::load(&dataset_dir.join("transforms_train.json"), [0.0; 3], None)?;
-            let model_config = nerf::model::ModelConfig::for_dataset(&data, [0.0; 3]);
-            let config = nerf::trainer::TrainConfig {
-                steps: Some(preset.train_steps),
-                seed: options.seed,
-                ..nerf::trainer::TrainConfig::default()
-            };
-            let summary = nerf::trainer::train(&data, &model_path, model_config, config, options.progress)?;
-            Ok(json!({"steps": summary.state.step, "seconds": summary.state.seconds}))
-        })?;
-        timings.push(timing(&outcome));
-        let trained = outcome.record.summary.clone();
-        commands.push(format!(
-            "scene2nerf train {} -o {} --steps {} --seed {}",
-            dataset_dir.join("transforms_train.json").display(),
-            model_path.display(),
-            preset.train_steps,
-            options.seed
+    let context =
+        ArmContext { stages: &stages, options, scene: &scene, bounds: (object_lo, object_hi), cameras: &cameras };
+    for arm in &arms {
+        let row = context.run_arm(arm, &render_dir, &outcome.record.fingerprint, &mut timings, &mut commands)?;
+        separation.extend(row.separation);
+        components.extend(row.components);
+        logs.extend(row.logs);
+    }
+    let mut notes = Vec::new();
+    if arms.len() > 1 && !options.paper_fields {
+        notes.push(format!(
+            "The paper's peak-window separation of the same renders is scored below; its fields are trained only \
+             with --paper-fields, which doubles the training time: within the run's budget the side-by-side would \
+             halve each field's training and lower both methods' numbers, while the separation alone took {:.1} s.",
+            timings.iter().find(|t| t.name == "separate-paper").map_or(0.0, |t| t.seconds)
         ));
-        logs.push((component, nerf::trainer::log_path(&model_path)));
-
-        let eval_dir = out.join("eval").join(component);
-        let key = json!({"model": outcome.record.fingerprint});
-        let outcome = stages.run(&format!("eval-{component}"), key, || {
-            let m =
-                nerf::evaluate::evaluate(&model_path, &dataset_dir.join("transforms_test.json"), &eval_dir, 1, false)?;
-            Ok(json!({"psnr": m.mean_psnr, "ssim": m.mean_ssim, "views": m.views.len()}))
-        })?;
-        timings.push(timing(&outcome));
-        commands.push(format!(
-            "scene2nerf eval {} {} -o {}",
-            model_path.display(),
-            dataset_dir.join("transforms_test.json").display(),
-            eval_dir.display()
-        ));
-        let e = &outcome.record.summary;
-        components.push(ComponentRow {
-            component: component.to_string(),
-            psnr: e["psnr"].as_f64().unwrap_or(f64::NAN),
-            ssim: e["ssim"].as_f64().unwrap_or(f64::NAN),
-            test_views: e["views"].as_u64().unwrap_or(0) as usize,
-            train_seconds: trained["seconds"].as_f64().unwrap_or(f64::NAN),
-            train_steps: trained["steps"].as_u64().unwrap_or(0),
-        });
     }
 
     // 7. A mesh from the direct field's density.
@@ -317,40 +324,42 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let count = cameras.len();
     let window = (render_summary["start_opl"].as_f64(), render_summary["bin_width_opl"].as_f64());
     if let (Some(start), Some(width)) = window {
-        // A test view (odd index), as the report is about held-out views.
+        // A test view (odd index), as the report is about held-out views. The band is the
+        // paper's window, which the figure is there to show.
         let view_dir = render_dir.join(render::view_dir_name(1.min(count - 1), count));
-        let (before, after) = match options.method {
-            Method::PeakWindow { after, before } => (before, after),
-            _ => (0, 5),
-        };
+        let Method::PeakWindow { after, before } = Method::PAPER else { unreachable!("the paper's method") };
         figures.push(figures::histogram_figure(&view_dir, start, width, before, after)?);
     }
     let error_csv = render_dir.join("error_vs_time.csv");
     if error_csv.exists() {
         figures.push(figures::render_error_figure(&error_csv)?);
     }
-    let log_refs: Vec<(&str, &Path)> = logs.iter().map(|(c, p)| (*c, p.as_path())).collect();
+    let labels: Vec<String> =
+        logs.iter()
+            .map(|(component, method, _)| {
+                if arms.len() > 1 && options.paper_fields {
+                    format!("{component} ({method})")
+                } else {
+                    component.clone()
+                }
+            })
+            .collect();
+    let log_refs: Vec<(&str, &Path)> =
+        labels.iter().zip(&logs).map(|(l, (_, _, p))| (l.as_str(), p.as_path())).collect();
     figures.push(figures::psnr_figure(&log_refs)?);
     for component in COMPONENTS {
-        let dataset = datasets_dir.join(component);
+        let dataset = out.join("datasets").join(component);
         let white = read_white_level(&dataset.join("transforms_test.json"))?;
-        let test: Vec<usize> = (1..count).step_by(2).collect();
-        let picks = [0, test.len() / 3, 2 * test.len() / 3];
-        let mut seen = Vec::new();
-        for &p in &picks {
-            let Some(&i) = test.get(p) else { continue };
-            if seen.contains(&i) {
-                continue;
-            }
-            seen.push(i);
+        for i in figure_views(count) {
             let name = nerf_format::frame_name(&cameras[i].name);
-            let truth = io::read_exr(&dataset.join("test").join(format!("{name}.exr")))?;
+            let exact =
+                io::read_exr(&render_dir.join(render::view_dir_name(i, count)).join(format!("{component}_gt.exr")))?;
+            let separated = io::read_exr(&dataset.join("test").join(format!("{name}.exr")))?;
             let nerf_image = io::read_exr(&out.join("eval").join(component).join(format!("{name}.exr")))?;
             figures.push(figures::comparison_figure(
                 component,
                 &name,
-                &truth,
-                &nerf_image,
+                [&exact, &separated, &nerf_image],
                 white,
                 format!("figures/{component}_{name}.png"),
             ));
@@ -370,15 +379,254 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         width: cameras[0].intrinsics.width,
         height: cameras[0].intrinsics.height,
         spp: preset.spp,
+        method: options.method.name().to_string(),
         components,
         separation,
+        notes,
         stages: timings,
         total_seconds: started.elapsed().as_secs_f64(),
+        load_average: load_at_start.zip(load_average()),
         commands,
         figures,
     };
     report.write(out)?;
     Ok(report)
+}
+
+/// The test views (odd indices) the report shows: the first, and those a third and two thirds
+/// of the way round the ring.
+fn figure_views(count: usize) -> Vec<usize> {
+    let test: Vec<usize> = (1..count).step_by(2).collect();
+    let mut views: Vec<usize> =
+        [0, test.len() / 3, 2 * test.len() / 3].iter().filter_map(|&p| test.get(p).copied()).collect();
+    views.dedup();
+    views
+}
+
+/// One separation method's branch of a run: its separation of the shared renders and, when
+/// `fields`, its datasets, fields and their evaluation. Folders are under `dir` and stage names
+/// end in `suffix`, so the run's own method keeps the layout a run without a comparison has.
+struct Arm {
+    method: Method,
+    dir: PathBuf,
+    suffix: &'static str,
+    fields: bool,
+}
+
+/// What an arm measured.
+struct ArmResult {
+    separation: Option<SeparationRow>,
+    components: Vec<ComponentRow>,
+    /// (component, method, training log) of each trained field.
+    logs: Vec<(String, String, PathBuf)>,
+}
+
+/// What every arm shares.
+struct ArmContext<'a> {
+    stages: &'a Stages,
+    options: &'a RunOptions,
+    scene: &'a scene::Scene,
+    bounds: (glam::Vec3, glam::Vec3),
+    cameras: &'a [Camera],
+}
+
+impl ArmContext<'_> {
+    fn run_arm(
+        &self,
+        arm: &Arm,
+        render_dir: &Path,
+        render_key: &str,
+        timings: &mut Vec<StageTiming>,
+        commands: &mut Vec<String>,
+    ) -> Result<ArmResult> {
+        let (stages, options, cameras) = (self.stages, self.options, self.cameras);
+        let stage = |name: &str| format!("{name}{}", arm.suffix);
+        let separate_dir = arm.dir.join("separate");
+        let separate_options = SeparateOptions { method: arm.method, coates: false };
+        let key = json!({"render": render_key, "method": serde_json::to_value(arm.method)?});
+        let outcome = stages.run(&stage("separate"), key, || {
+            let report = separate_render(render_dir, &separate_dir, &separate_options, false, false)?;
+            Ok(serde_json::to_value(&report.mean)?)
+        })?;
+        timings.push(timing(&outcome));
+        let separation = separation_row(&arm.method, &outcome.record.summary);
+        commands.push(format!(
+            "scene2nerf separate {} -o {} --method {}",
+            render_dir.display(),
+            separate_dir.display(),
+            arm.method.name()
+        ));
+        let mut result = ArmResult { separation, components: Vec::new(), logs: Vec::new() };
+        if !arm.fields {
+            return Ok(result);
+        }
+
+        // Datasets: even views train, odd views test (the paper's split).
+        let datasets_dir = arm.dir.join("datasets");
+        let key = json!({"separate": outcome.record.fingerprint});
+        let outcome = stages.run(&stage("datasets"), key, || {
+            let mut summary = serde_json::Map::new();
+            let aabb = reconstruction_box(self.scene, self.bounds, cameras);
+            for component in COMPONENTS {
+                let white =
+                    write_dataset(cameras, &separate_dir, component, Some(aabb), &datasets_dir.join(component))?;
+                summary.insert(component.into(), json!({"white_level": white}));
+            }
+            Ok(Value::Object(summary))
+        })?;
+        timings.push(timing(&outcome));
+        let datasets_key = outcome.record.fingerprint.clone();
+
+        // One radiance field per component, trained on the even views and evaluated on the odd
+        // ones, against the separated images and against the exact split.
+        for component in COMPONENTS {
+            let dataset_dir = datasets_dir.join(component);
+            let model_path = arm.dir.join("models").join(format!("{component}.model"));
+            let (steps, seconds) = options.preset.training.limits(component);
+            let key = json!({"datasets": datasets_key, "steps": steps, "seconds": seconds, "seed": options.seed});
+            let outcome = stages.run(&stage(&format!("train-{component}")), key, || {
+                let data = nerf::dataset::load(&dataset_dir.join("transforms_train.json"), [0.0; 3], None)?;
+                let model_config = nerf::model::ModelConfig::for_dataset(&data, [0.0; 3]);
+                let config = nerf::trainer::TrainConfig {
+                    steps,
+                    time_budget_s: seconds,
+                    seed: options.seed,
+                    ..nerf::trainer::TrainConfig::default()
+                };
+                let summary = nerf::trainer::train(&data, &model_path, model_config, config, options.progress)?;
+                Ok(json!({"steps": summary.state.step, "seconds": summary.state.seconds}))
+            })?;
+            timings.push(timing(&outcome));
+            let trained = outcome.record.summary.clone();
+            let limit = match (steps, seconds) {
+                (Some(steps), _) => format!("--steps {steps}"),
+                (None, Some(seconds)) => format!("--time-budget {seconds}"),
+                (None, None) => unreachable!("a training has a step count or a time budget"),
+            };
+            commands.push(format!(
+                "scene2nerf train {} -o {} {limit} --seed {}",
+                dataset_dir.join("transforms_train.json").display(),
+                model_path.display(),
+                options.seed
+            ));
+            result.logs.push((
+                component.to_string(),
+                arm.method.name().to_string(),
+                nerf::trainer::log_path(&model_path),
+            ));
+
+            let eval_dir = arm.dir.join("eval").join(component);
+            let key = json!({"model": outcome.record.fingerprint});
+            let outcome = stages.run(&stage(&format!("eval-{component}")), key, || {
+                let transforms = dataset_dir.join("transforms_test.json");
+                let m = nerf::evaluate::evaluate(&model_path, &transforms, &eval_dir, 1, false)?;
+                let exact = score_against_exact(&eval_dir, render_dir, cameras, component, m.white_level)?;
+                Ok(json!({
+                    "psnr_separated": m.mean_psnr,
+                    "ssim_separated": m.mean_ssim,
+                    "psnr_exact": exact.mean_psnr,
+                    "ssim_exact": exact.mean_ssim,
+                    "views": m.views.len(),
+                }))
+            })?;
+            timings.push(timing(&outcome));
+            commands.push(format!(
+                "scene2nerf eval {} {} -o {}",
+                model_path.display(),
+                dataset_dir.join("transforms_test.json").display(),
+                eval_dir.display()
+            ));
+            let e = &outcome.record.summary;
+            let number = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
+            result.components.push(ComponentRow {
+                component: component.to_string(),
+                method: arm.method.name().to_string(),
+                psnr_exact: number("psnr_exact"),
+                ssim_exact: number("ssim_exact"),
+                psnr_separated: number("psnr_separated"),
+                ssim_separated: number("ssim_separated"),
+                test_views: e["views"].as_u64().unwrap_or(0) as usize,
+                train_seconds: trained["seconds"].as_f64().unwrap_or(f64::NAN),
+                train_steps: trained["steps"].as_u64().unwrap_or(0),
+            });
+        }
+        Ok(result)
+    }
+}
+
+/// A field's test-view renders scored against the renderer's exact split of the same views.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ExactScores {
+    pub component: String,
+    pub white_level: f32,
+    pub definitions: String,
+    pub mean_psnr: f64,
+    pub mean_ssim: f64,
+    /// (view name, PSNR, SSIM) in test-view order.
+    pub views: Vec<(String, f64, f64)>,
+}
+
+/// Scores the field renders `eval_dir/<view>.exr` of the test views (odd indices of `cameras`)
+/// against `render_dir/view_NNNN/<component>_gt.exr`, both divided by `white_level` (the
+/// dataset's, as for the scores against the separated images) and clipped to [0, 1]; writes
+/// `eval_dir/exact.json` and returns the scores.
+pub fn score_against_exact(
+    eval_dir: &Path,
+    render_dir: &Path,
+    cameras: &[Camera],
+    component: &str,
+    white_level: f32,
+) -> Result<ExactScores> {
+    ensure!(
+        white_level > 0.0 && white_level.is_finite(),
+        "{}: white level {white_level} is not positive",
+        eval_dir.display()
+    );
+    let count = cameras.len();
+    let scale = |image: Image| {
+        let mut image = image.to_rgb();
+        image.data.iter_mut().for_each(|v| *v /= white_level);
+        image
+    };
+    let mut views = Vec::new();
+    for i in (1..count).step_by(2) {
+        let name = nerf_format::frame_name(&cameras[i].name);
+        let exact_path = render_dir.join(render::view_dir_name(i, count)).join(format!("{component}_gt.exr"));
+        let exact = scale(io::read_exr(&exact_path).with_context(|| format!("the exact split of test view {name}"))?);
+        let field_path = eval_dir.join(format!("{name}.exr"));
+        let field =
+            scale(io::read_exr(&field_path).with_context(|| format!("the field's render of test view {name}"))?);
+        ensure!(
+            (exact.width, exact.height) == (field.width, field.height),
+            "{} is {}×{} but {} is {}×{}",
+            exact_path.display(),
+            exact.width,
+            exact.height,
+            field_path.display(),
+            field.width,
+            field.height
+        );
+        views.push((name, metrics::psnr(&field, &exact), metrics::ssim(&field, &exact)));
+    }
+    ensure!(!views.is_empty(), "{}: no test views to score (a run needs two views or more)", render_dir.display());
+    let n = views.len() as f64;
+    let scores = ExactScores {
+        component: component.to_string(),
+        white_level,
+        definitions: "PSNR and SSIM as in metrics.json, against the renderer's exact per-bounce split of each \
+                      test view (direct_gt.exr: one bounce, indirect_gt.exr: two or more)"
+            .into(),
+        mean_psnr: views.iter().map(|v| v.1).sum::<f64>() / n,
+        mean_ssim: views.iter().map(|v| v.2).sum::<f64>() / n,
+        views,
+    };
+    io::write_json_atomic(&eval_dir.join("exact.json"), &scores)?;
+    Ok(scores)
+}
+
+/// The 1-minute load average (Linux's /proc/loadavg); None elsewhere.
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
 }
 
 fn read_white_level(transforms: &Path) -> Result<f32> {

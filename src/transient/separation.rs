@@ -84,9 +84,15 @@ pub struct Detector {
     pub smooth_bins: usize,
 }
 
+impl Detector {
+    /// The settings `Default` gives, as a constant so that a default `Method` can be one.
+    pub const DEFAULT: Detector =
+        Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.05, smooth_bins: 0 };
+}
+
 impl Default for Detector {
     fn default() -> Detector {
-        Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.05, smooth_bins: 0 }
+        Detector::DEFAULT
     }
 }
 
@@ -102,6 +108,10 @@ pub enum Method {
 impl Method {
     /// The paper's heuristic as published: the peak bin and the 5 after it.
     pub const PAPER: Method = Method::PeakWindow { after: 5, before: 0 };
+
+    /// The method the pipeline uses unless told otherwise: the one that measures best against
+    /// the exact split on the bundled scenes and the Mitsuba fixtures (`separate --compare`).
+    pub const DEFAULT: Method = Method::FirstReturn(Detector::DEFAULT);
 
     /// The command-line name.
     pub fn name(&self) -> &'static str {

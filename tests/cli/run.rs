@@ -24,14 +24,20 @@ fn small_run(dir: &Path, out: &str) -> Command {
     cmd
 }
 
-fn component(metrics: &Value, name: &str) -> (f64, f64) {
-    let row = metrics["components"]
+/// The Fig. 5 row of the run's own method for a component.
+fn row<'a>(metrics: &'a Value, name: &str) -> &'a Value {
+    metrics["components"]
         .as_array()
         .unwrap()
         .iter()
-        .find(|r| r["component"] == name)
-        .unwrap_or_else(|| panic!("no {name} row"));
-    (row["psnr"].as_f64().unwrap(), row["ssim"].as_f64().unwrap())
+        .find(|r| r["component"] == name && r["method"] == metrics["method"])
+        .unwrap_or_else(|| panic!("no {name} row"))
+}
+
+/// (PSNR, SSIM) against the renderer's exact split.
+fn component(metrics: &Value, name: &str) -> (f64, f64) {
+    let row = row(metrics, name);
+    (row["psnr_exact"].as_f64().unwrap(), row["ssim_exact"].as_f64().unwrap())
 }
 
 #[test]
@@ -51,25 +57,30 @@ fn run_quick_end_to_end_on_the_bundled_scene() {
     assert!(direct_psnr > indirect_psnr, "direct {direct_psnr} dB vs indirect {indirect_psnr} dB");
     // Thresholds: a field that learned nothing renders black, which scores the "black
     // baseline" PSNR of each test set; the quick preset's short training must beat it clearly
-    // (by 3 dB, a factor of two in MSE) on both components.
-    for (name, psnr) in [("direct", direct_psnr), ("indirect", indirect_psnr)] {
+    // (by 3 dB, a factor of two in MSE) on both components, against its training images.
+    for name in ["direct", "indirect"] {
+        let psnr = row(&metrics, name)["psnr_separated"].as_f64().unwrap();
         let baseline = black_baseline_psnr(&run.join("datasets").join(name));
         assert!(psnr >= baseline + 3.0, "{name}: {psnr:.2} dB vs black baseline {baseline:.2} dB");
     }
-    let sep = &metrics["separation"];
-    assert!(sep["direct_psnr"].as_f64().unwrap().is_finite());
+    // The run's method and the paper's, both separations scored against the exact split.
+    let sep = metrics["separation"].as_array().unwrap();
+    assert_eq!(sep[0]["method"], metrics["method"]);
+    assert_eq!(sep[1]["method"], "peak-window");
+    assert!(sep.iter().all(|s| s["direct_psnr"].as_f64().unwrap().is_finite()));
     for file in [
         "report.md",
         "report.html",
         "mesh_direct.ply",
-        "figures/histogram.png",
-        "figures/nerf_psnr_vs_time.png",
-        "figures/render_error_vs_time.png",
+        "figures/histogram.svg",
+        "figures/nerf_psnr_vs_time.svg",
+        "figures/render_error_vs_time.svg",
     ] {
         assert!(run.join(file).exists(), "{file} missing");
     }
     let html = std::fs::read_to_string(run.join("report.html")).unwrap();
     assert!(html.contains("data:image/png;base64,"), "figures embedded");
+    assert!(html.contains("<svg xmlns="), "charts inline");
     assert!(!html.contains("src=\"figures/"), "report.html is self-contained");
 
     // A second run changes nothing and is quick: every stage is skipped.
@@ -179,12 +190,53 @@ fn a_killed_run_resumes_and_finishes_with_the_same_numbers() {
             .as_array()
             .unwrap()
             .iter()
-            .map(|r| (r["psnr"].as_f64().unwrap(), r["ssim"].as_f64().unwrap(), r["train_steps"].as_u64().unwrap()))
+            .map(|r| {
+                (
+                    r["psnr_exact"].as_f64().unwrap(),
+                    r["ssim_exact"].as_f64().unwrap(),
+                    r["train_steps"].as_u64().unwrap(),
+                )
+            })
             .collect()
     };
     assert_eq!(numbers(&resumed), numbers(&whole), "resumed numbers differ");
     for key in ["direct_psnr", "indirect_psnr", "direct_ssim", "indirect_ssim"] {
-        assert_eq!(resumed["separation"][key], whole["separation"][key], "separation {key}");
+        assert_eq!(resumed["separation"][0][key], whole["separation"][0][key], "separation {key}");
+    }
+
+    // Fig. 5 against the exact split is the fields' test renders scored against the renders'
+    // direct_gt.exr / indirect_gt.exr, recomputed here from the files.
+    let run = dir.path().join("whole");
+    let cameras = read_json(&run.join("cameras.json"));
+    let count = cameras["frames"].as_array().unwrap().len();
+    for name in ["direct", "indirect"] {
+        let test = read_json(&run.join("datasets").join(name).join("transforms_test.json"));
+        let white = test["white_level"].as_f64().unwrap() as f32;
+        let load = |path: &Path| {
+            let mut image = scene2nerf::io::read_exr(path).unwrap().to_rgb();
+            image.data.iter_mut().for_each(|v| *v /= white);
+            image
+        };
+        let mut sum = 0.0;
+        let frames = test["frames"].as_array().unwrap();
+        for (k, frame) in frames.iter().enumerate() {
+            // The test split is the odd views, in order.
+            let view = 2 * k + 1;
+            let file = frame["file_path"].as_str().unwrap();
+            let stem = Path::new(file).file_stem().unwrap().to_str().unwrap();
+            let field = load(&run.join("eval").join(name).join(format!("{stem}.exr")));
+            let view_dir = run.join("render").join(scene2nerf::render::view_dir_name(view, count));
+            let exact = load(&view_dir.join(format!("{name}_gt.exr")));
+            sum += scene2nerf::metrics::psnr(&field, &exact);
+        }
+        let recomputed = sum / frames.len() as f64;
+        let row = row(&whole, name);
+        let reported = row["psnr_exact"].as_f64().unwrap();
+        // The same arithmetic on the same files: equal to rounding of the sum's order.
+        assert!((reported - recomputed).abs() < 1e-9, "{name}: reported {reported} vs recomputed {recomputed}");
+        // The separation is not exact at 16 spp, so scoring against the separated images would
+        // give another number.
+        assert_ne!(reported, row["psnr_separated"].as_f64().unwrap(), "{name}: scored against the separated images");
     }
 }
 
