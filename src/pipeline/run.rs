@@ -119,11 +119,12 @@ impl Preset {
 }
 
 /// The default preset's training time for both fields together, wall-clock seconds. Measured in
-/// CPU seconds on the toy loader (the 2-core machine was shared, load 16): the stages before
-/// training cost about 155 CPU s (render 128 spp ≈ 92, one separation ≈ 61, datasets ≈ 3) and a
-/// training step 0.176 CPU s; two separations, 220 s of training on two cores and the
-/// evaluations and mesh come to about six minutes on an idle machine, where the fixed
-/// 2 × 2500 steps alone took about nine.
+/// CPU seconds on the toy loader (the 2-core machine was shared, load 6–25): the stages before
+/// training cost about 155 CPU s (the 128-spp render most of it; a separation 14 CPU s, but
+/// minutes of wall time on a busy disk, as it reads the 6.4 GB of cubes), a training step
+/// 0.18 CPU s, each component's evaluation of the 100 test views 60–90 CPU s. With the paper's
+/// separation, 220 s of training and both evaluations, the run comes to about 740 CPU s, six
+/// to seven minutes on two idle cores, where the fixed 2 × 2500 steps alone cost about 880.
 pub const DEFAULT_TRAIN_SECONDS: f64 = 220.0;
 
 /// The share of a run's training time the indirect field gets. Measured on the toy loader's
