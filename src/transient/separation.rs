@@ -96,9 +96,15 @@ pub struct Detector {
     pub smooth_bins: usize,
 }
 
+impl Detector {
+    /// The settings `Default` gives, as a constant so that a default `Method` can be one.
+    pub const DEFAULT: Detector =
+        Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.05, smooth_bins: 0 };
+}
+
 impl Default for Detector {
     fn default() -> Detector {
-        Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.05, smooth_bins: 0 }
+        Detector::DEFAULT
     }
 }
 
@@ -134,10 +140,7 @@ impl Method {
 
     /// The method `separate` and `run` use unless told otherwise: the one that measures best
     /// (`cargo bench --bench separate`; README, "Separation"), for clean renders.
-    pub const DEFAULT: Method = Method::Footprint(Footprint {
-        detector: Detector { threshold_sigmas: 3.0, relative_threshold: 1e-3, prominence: 0.05, smooth_bins: 0 },
-        jitter_bins: 0.0,
-    });
+    pub const DEFAULT: Method = Method::Footprint(Footprint { detector: Detector::DEFAULT, jitter_bins: 0.0 });
 
     /// How many neighbour rows and columns around a pixel the method reads: a tile of a cube
     /// split on its own must carry this many rows and columns of its neighbours (a halo).
