@@ -224,7 +224,10 @@ mod tests {
     }
 
     fn message(bytes: &[u8]) -> String {
-        format!("{:#}", parse(bytes).err().expect("the file must be rejected"))
+        match parse(bytes) {
+            Ok(_) => panic!("the file must be rejected"),
+            Err(e) => format!("{e:#}"),
+        }
     }
 
     #[test]

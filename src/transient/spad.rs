@@ -125,7 +125,7 @@ pub fn sensor_record(
 /// normalised by the mass of the whole −⌈5σ⌉..=⌈5σ⌉ kernel, erf((⌈5σ⌉ + ½)/(σ√2)), so the
 /// photons it drops are lost from the window exactly as the untruncated kernel loses them.
 pub fn jitter_kernel(sigma_bins: f64, bins: usize) -> Vec<f64> {
-    if !(sigma_bins > 0.0) {
+    if sigma_bins.is_nan() || sigma_bins <= 0.0 {
         return vec![1.0];
     }
     let full = (5.0 * sigma_bins).ceil();
