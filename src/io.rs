@@ -1,5 +1,6 @@
-//! File formats shared by every stage: NumPy `.npy` arrays (float32, C order), OpenEXR and PNG
-//! images, and atomic writes.
+//! File formats shared by every stage: NumPy `.npy` arrays (float32, C order; [`NpyHeader`] is
+//! the crate's one header parser), OpenEXR and PNG images, and atomic writes. Transient cubes
+//! (compact or `.npy`) are read and written through `crate::cubes`.
 //!
 //! Every writer here goes through [`atomic_write`]: the bytes land in a hidden temporary file in
 //! the destination's folder, which is renamed over the destination only once complete, so a
@@ -107,54 +108,131 @@ pub fn read_npy(path: &Path) -> Result<Array> {
     parse_npy(&bytes).with_context(|| format!("reading {} as .npy", path.display()))
 }
 
+/// The element types a `.npy` may hold here.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NpyDtype {
+    /// `'<f4'`, little-endian float32.
+    F4,
+    /// `'<f8'`, little-endian float64.
+    F8,
+}
+
+impl NpyDtype {
+    pub fn size(self) -> usize {
+        match self {
+            NpyDtype::F4 => 4,
+            NpyDtype::F8 => 8,
+        }
+    }
+}
+
+/// A checked `.npy` header: the crate's one parser of it (every reader of `.npy` goes through
+/// [`NpyHeader::parse`]). Versions 1.0, 2.0 and 3.0; C order only; the data's length is checked
+/// against the shape and the file size before anything of that size is allocated.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NpyHeader {
+    pub dtype: NpyDtype,
+    pub shape: Vec<usize>,
+    /// Byte offset of the first value.
+    pub data_start: u64,
+}
+
+impl NpyHeader {
+    /// The number of values (the product of the shape, checked for overflow).
+    pub fn count(&self) -> Result<usize> {
+        self.shape
+            .iter()
+            .try_fold(1usize, |n, &d| n.checked_mul(d))
+            .with_context(|| format!("shape {:?} has more values than this machine can address", self.shape))
+    }
+
+    /// Parses the header at the start of `head` (the file's first bytes, at least the whole
+    /// header) of a file of `file_size` bytes.
+    pub fn parse(head: &[u8], file_size: u64) -> Result<NpyHeader> {
+        ensure!(head.len() >= 10 && &head[..6] == b"\x93NUMPY", "not a .npy file (bad magic)");
+        let (len, start) = match head[6] {
+            1 => (u16::from_le_bytes([head[8], head[9]]) as u64, 10u64),
+            2 | 3 => {
+                ensure!(head.len() >= 12, "truncated .npy header");
+                (u32::from_le_bytes([head[8], head[9], head[10], head[11]]) as u64, 12)
+            }
+            v => bail!("unsupported .npy version {v}"),
+        };
+        ensure!(
+            start + len <= file_size,
+            "the .npy header claims {len} bytes but the file has only {} after its preamble",
+            file_size.saturating_sub(start)
+        );
+        ensure!(head.len() as u64 >= start + len, "truncated .npy header");
+        let text = &head[start as usize..(start + len) as usize];
+        ensure!(text.is_ascii(), "the .npy header is not ASCII text");
+        let header = std::str::from_utf8(text).context("the .npy header is not text")?;
+        let field = |key: &str| -> Result<&str> {
+            let at = header.find(&format!("'{key}'")).with_context(|| format!("header has no '{key}'"))?;
+            Ok(header[at + key.len() + 2..].trim_start().trim_start_matches(':').trim_start())
+        };
+        let descr = field("descr")?;
+        let dtype = if descr.starts_with("'<f4'") {
+            NpyDtype::F4
+        } else if descr.starts_with("'<f8'") {
+            NpyDtype::F8
+        } else {
+            bail!("unsupported dtype {}: expected '<f4' or '<f8'", &descr[..descr.find(',').unwrap_or(descr.len())]);
+        };
+        ensure!(field("fortran_order")?.starts_with("False"), "Fortran-order arrays are not supported");
+        let shape_text = field("shape")?;
+        ensure!(shape_text.starts_with('('), "malformed shape {shape_text:?}");
+        let close = shape_text.find(')').context("malformed shape")?;
+        let shape: Vec<usize> = shape_text[1..close]
+            .split(',')
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .map(|s| s.parse::<usize>().with_context(|| format!("malformed shape entry {s:?}")))
+            .collect::<Result<_>>()?;
+        let parsed = NpyHeader { dtype, shape, data_start: start + len };
+        let bytes = (parsed.count()? as u64).checked_mul(dtype.size() as u64);
+        let body = file_size - parsed.data_start;
+        ensure!(
+            bytes == Some(body),
+            "shape {:?} needs {} bytes of data but the file has {body}",
+            parsed.shape,
+            bytes.map_or("more than 2^64".to_string(), |b| b.to_string())
+        );
+        Ok(parsed)
+    }
+
+    /// Reads and parses the header of `file` (of `file_size` bytes) from its start, reading no
+    /// more than the header.
+    pub fn read(file: &mut fs::File, file_size: u64) -> Result<NpyHeader> {
+        use std::io::{Seek, SeekFrom};
+        file.seek(SeekFrom::Start(0)).context("reading the .npy header")?;
+        let mut pre = [0u8; 12];
+        let got = Read::by_ref(file).take(12).read(&mut pre).context("reading the .npy header")?;
+        let len = match pre[6] {
+            1 if got >= 10 => u16::from_le_bytes([pre[8], pre[9]]) as u64 + 10,
+            2 | 3 if got >= 12 => u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]) as u64 + 12,
+            _ => return NpyHeader::parse(&pre[..got], file_size),
+        };
+        // The header's stated length is checked against the file before it is read.
+        ensure!(len <= file_size, "the .npy header claims {len} bytes but the file has {file_size}");
+        let mut head = Vec::with_capacity(len as usize);
+        file.seek(SeekFrom::Start(0)).context("reading the .npy header")?;
+        Read::by_ref(file).take(len).read_to_end(&mut head).context("reading the .npy header")?;
+        NpyHeader::parse(&head, file_size)
+    }
+}
+
 /// Parses the bytes of a `.npy` file (see [`read_npy`]).
 pub fn parse_npy(bytes: &[u8]) -> Result<Array> {
-    ensure!(bytes.len() >= 10 && &bytes[..6] == b"\x93NUMPY", "not a .npy file (bad magic)");
-    let (header_len, start) = match bytes[6] {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 => {
-            ensure!(bytes.len() >= 12, "truncated .npy header");
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+    let header = NpyHeader::parse(bytes, bytes.len() as u64)?;
+    let body = &bytes[header.data_start as usize..];
+    let data = match header.dtype {
+        NpyDtype::F4 => body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+        NpyDtype::F8 => {
+            body.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32).collect()
         }
-        v => bail!("unsupported .npy version {v}"),
     };
-    ensure!(bytes.len() >= start + header_len, "truncated .npy header");
-    let header = std::str::from_utf8(&bytes[start..start + header_len]).context(".npy header is not text")?;
-    let field = |key: &str| -> Result<&str> {
-        let at = header.find(&format!("'{key}'")).with_context(|| format!("header has no '{key}'"))?;
-        Ok(header[at + key.len() + 2..].trim_start().trim_start_matches(':').trim_start())
-    };
-    let descr = field("descr")?;
-    let width = if descr.starts_with("'<f4'") {
-        4
-    } else if descr.starts_with("'<f8'") {
-        8
-    } else {
-        bail!("unsupported dtype {}: expected '<f4' or '<f8'", &descr[..descr.find(',').unwrap_or(descr.len())]);
-    };
-    ensure!(field("fortran_order")?.starts_with("False"), "Fortran-order arrays are not supported");
-    let shape_text = field("shape")?;
-    let close = shape_text.find(')').context("malformed shape")?;
-    let shape: Vec<usize> = shape_text[1..close]
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().with_context(|| format!("malformed shape entry {s:?}")))
-        .collect::<Result<_>>()?;
-    let count: usize = shape.iter().product();
-    let body = &bytes[start + header_len..];
-    ensure!(
-        body.len() == count * width,
-        "shape {shape:?} needs {} bytes of data but the file has {}",
-        count * width,
-        body.len()
-    );
-    let data = if width == 4 {
-        body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
-    } else {
-        body.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32).collect()
-    };
-    Ok(Array { shape, data })
+    Ok(Array { shape: header.shape, data })
 }
 
 /// An image: `height` rows of `width` pixels, row 0 at the top, `channels` interleaved values
@@ -344,6 +422,28 @@ mod tests {
         let err = parse_npy(&bytes).unwrap_err().to_string();
         assert!(err.contains("needs 16 bytes"), "{err}");
         assert!(parse_npy(b"PK\x03\x04 not numpy").is_err());
+    }
+
+    #[test]
+    fn npy_headers_that_lie_are_errors_not_panics() {
+        // A version-2 header claiming 4 GB in a 20-byte file is refused before allocating.
+        let mut v2 = b"\x93NUMPY\x02\x00".to_vec();
+        v2.extend_from_slice(&u32::MAX.to_le_bytes());
+        v2.extend_from_slice(b"{'descr'");
+        let err = parse_npy(&v2).unwrap_err().to_string();
+        assert!(err.contains("claims"), "{err}");
+        // Non-ASCII text where the dtype is named.
+        let mut bad = npy_header(&[2]);
+        let at = bad.iter().position(|&b| b == b'<').unwrap();
+        bad[at] = 0xc3;
+        bad.extend_from_slice(&[0u8; 8]);
+        let err = parse_npy(&bad).unwrap_err().to_string();
+        assert!(err.contains("ASCII"), "{err}");
+        // A shape whose product overflows.
+        let mut huge = npy_header(&[usize::MAX / 2, 3]);
+        huge.extend_from_slice(&[0u8; 4]);
+        let err = parse_npy(&huge).unwrap_err().to_string();
+        assert!(err.contains("more values"), "{err}");
     }
 
     #[test]

@@ -9,10 +9,12 @@
 //!   → transient (separation, SPAD model) → nerf (hash-grid radiance field) → pipeline (run, report, export)
 //! ```
 //!
-//! `io` (npy/EXR/PNG, atomic writes) and `metrics` (PSNR/SSIM) are shared by every stage.
+//! `io` (npy/EXR/PNG, atomic writes), `cubes` (transient cubes on disk: the compact format, `.npy`,
+//! the one reader) and `metrics` (PSNR/SSIM) are shared by every stage.
 //! This crate is the application's library: its functions return `anyhow::Result` with context
 //! naming the file and element at fault; the standalone converters crate has a typed error.
 
+pub mod cubes;
 pub mod io;
 pub mod metrics;
 pub mod nerf;

@@ -2,7 +2,7 @@
 //!
 //! Stage: a scene (Mitsuba XML, OBJ, PLY, glTF/GLB) and cameras (the scene's own sensors, or a
 //! pose file in any format `convert` reads) in; the render layout of `scene2nerf::render` out
-//! (`DIR/render.json`, `DIR/view_NNNN/{transient.npy, steady.exr, direct_gt.exr,
+//! (`DIR/render.json`, `DIR/view_NNNN/{transient.cube (or .npy), steady.exr, direct_gt.exr,
 //! indirect_gt.exr, *.png, view.json}`). Arguments are validated here into
 //! `render::RenderOptions`; the work is in the library.
 //!
@@ -27,6 +27,7 @@ use std::path::PathBuf;
 use anyhow::{bail, ensure, Context, Result};
 use scene2nerf::converters::formats::{self, Format, ReadOptions};
 use scene2nerf::converters::Camera;
+use scene2nerf::cubes::CubeFormat;
 use scene2nerf::render::{self, Depth, Illumination, Reference, RenderOptions, WindowSpec};
 
 const SLURM_EXAMPLE: &str = "\
@@ -38,6 +39,13 @@ Clusters: views are independent; render slices as array jobs and re-run a job to
   #SBATCH --array=0-19 --cpus-per-task=16 --time=02:00:00
   A=$((SLURM_ARRAY_TASK_ID * 10))
   scene2nerf render scene.xml --poses poses.json -o renders --spp 4096 --views $A..$((A + 10)) --no-error-vs-time";
+
+/// `--cube-format`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CubeFormatArg {
+    Compact,
+    Npy,
+}
 
 #[derive(clap::Args)]
 #[command(after_long_help = SLURM_EXAMPLE)]
@@ -99,6 +107,10 @@ pub struct Args {
     /// Tile edge in pixels (the unit of parallel work and of memory).
     #[arg(long, default_value_t = 16)]
     pub tile_size: u32,
+    /// How each view's cube is stored: `compact` (transient.cube: per-pixel spans in zstd
+    /// tiles, lossless) or `npy` (transient.npy: dense float32 H×W×T, what np.load reads).
+    #[arg(long, value_enum, default_value_t = CubeFormatArg::Compact)]
+    pub cube_format: CubeFormatArg,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -230,6 +242,10 @@ pub fn run(args: Args) -> Result<()> {
         tile_size: args.tile_size,
         progress: !args.no_progress,
         convergence,
+        cube_format: match args.cube_format {
+            CubeFormatArg::Compact => CubeFormat::Compact,
+            CubeFormatArg::Npy => CubeFormat::Npy,
+        },
     };
     let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(n) = args.threads {

@@ -4,10 +4,11 @@
 
 use std::path::Path;
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{Context, Result};
 
 use super::plot::{Band, LineChart, Series, PALETTE};
 use super::report::{side_by_side, Figure};
+use crate::cubes::{self, CubeReader};
 use crate::io::{self, Image};
 
 /// Reads a CSV with a header into (header, rows of numbers); unparsable cells are NaN.
@@ -39,9 +40,9 @@ pub fn histogram_figure(
     before: usize,
     after: usize,
 ) -> Result<Figure> {
-    let cube = io::read_npy(&view_dir.join("transient.npy"))?;
-    ensure!(cube.shape.len() >= 3, "{}: expected an H×W×T cube", view_dir.display());
-    let (h, w, t) = (cube.shape[0], cube.shape[1], cube.shape[2]);
+    let name = view_dir.file_name().map_or_else(|| view_dir.display().to_string(), |n| n.to_string_lossy().into());
+    let cube = CubeReader::open(&cubes::view_cube(view_dir, &name)?, &name)?;
+    let (h, w, t) = cube.dims();
     let direct = io::read_exr(&view_dir.join("direct_gt.exr"))?;
     // The pixel with the most direct light: a surface facing the camera.
     let (mut best, mut best_value) = ((h / 2, w / 2), f32::MIN);
@@ -54,8 +55,8 @@ pub fn histogram_figure(
             }
         }
     }
-    let at = (best.0 * w + best.1) * t;
-    let hist = &cube.data[at..at + t];
+    // One pixel is read, not the view's cube.
+    let hist = &cube.pixel(best.0, best.1)?;
     let peak = hist.iter().enumerate().fold((0, f32::MIN), |acc, (k, &v)| if v > acc.1 { (k, v) } else { acc }).0;
     let opl = |k: f64| start_opl + k * bin_width_opl;
     // Only the bins that hold light, with a little room either side.

@@ -45,6 +45,28 @@ pub struct StageTiming {
     pub skipped: bool,
 }
 
+/// The bytes a stage's folder holds on disk after the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DiskUse {
+    pub stage: String,
+    /// The folder or file, relative to the run's folder.
+    pub path: String,
+    pub bytes: u64,
+    /// For the render stage: what its cubes take, and what they would take as dense `.npy`.
+    pub cube_bytes: Option<u64>,
+    pub dense_cube_bytes: Option<u64>,
+}
+
+/// "cubes X MB (dense would be Y MB)" for the render stage, else nothing.
+fn disk_note(d: &DiskUse) -> String {
+    match (d.cube_bytes, d.dense_cube_bytes) {
+        (Some(c), Some(dense)) => {
+            format!("cubes {:.1} MB (dense .npy would be {:.1} MB)", c as f64 / 1e6, dense as f64 / 1e6)
+        }
+        _ => String::new(),
+    }
+}
+
 /// A figure: a PNG image with a caption.
 #[derive(Clone, Debug)]
 pub struct Figure {
@@ -67,6 +89,9 @@ pub struct Report {
     pub separation: Option<SeparationRow>,
     pub stages: Vec<StageTiming>,
     pub total_seconds: f64,
+    /// Disk use per stage (and `total`).
+    #[serde(default)]
+    pub disk: Vec<DiskUse>,
     /// The commands that reproduce each stage by hand.
     pub commands: Vec<String>,
     #[serde(skip)]
@@ -148,6 +173,12 @@ impl Report {
             let _ = writeln!(md, "| {} | {:.1} | {note} |", stage.name, stage.seconds);
         }
         let _ = writeln!(md, "| total | {:.1} | |", self.total_seconds);
+        if !self.disk.is_empty() {
+            md.push_str("\n## Disk use\n\n| stage | folder | MB | |\n|---|---|---|---|\n");
+            for d in &self.disk {
+                let _ = writeln!(md, "| {} | {} | {:.1} | {} |", d.stage, d.path, d.bytes as f64 / 1e6, disk_note(d));
+            }
+        }
         if !self.figures.is_empty() {
             md.push_str("\n## Figures\n\n");
             for figure in &self.figures {
@@ -215,6 +246,20 @@ impl Report {
                 write!(body, "<tr><td>{}</td><td>{:.1}</td><td>{note}</td></tr>", escape(&stage.name), stage.seconds);
         }
         let _ = write!(body, "<tr><th>total</th><th>{:.1}</th><th></th></tr></table>", self.total_seconds);
+        if !self.disk.is_empty() {
+            body.push_str("<h2>Disk use</h2><table><tr><th>stage</th><th>folder</th><th>MB</th><th></th></tr>");
+            for d in &self.disk {
+                let _ = write!(
+                    body,
+                    "<tr><td>{}</td><td>{}</td><td>{:.1}</td><td>{}</td></tr>",
+                    escape(&d.stage),
+                    escape(&d.path),
+                    d.bytes as f64 / 1e6,
+                    escape(&disk_note(d))
+                );
+            }
+            body.push_str("</table>");
+        }
         for figure in &self.figures {
             let _ = write!(
                 body,
@@ -297,6 +342,13 @@ mod tests {
             separation: None,
             stages: vec![StageTiming { name: "render".into(), seconds: 3.0, skipped: true }],
             total_seconds: 30.0,
+            disk: vec![DiskUse {
+                stage: "render".into(),
+                path: "render".into(),
+                bytes: 2_500_000,
+                cube_bytes: Some(2_000_000),
+                dense_cube_bytes: Some(20_000_000),
+            }],
             commands: vec!["scene2nerf render a.xml -o out".into()],
             figures: vec![Figure { caption: "a figure".into(), image: tiny, file: "figures/a.png".into() }],
         }
@@ -314,6 +366,7 @@ mod tests {
         let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
         assert!(md.contains("| toy <loader> | direct | 31.23 | 0.950 | 12 |"));
         assert!(md.contains("| Lego | direct | 33.64 | 0.98 |"));
+        assert!(md.contains("| render | render | 2.5 | cubes 2.0 MB (dense .npy would be 20.0 MB) |"), "{md}");
         assert!(dir.path().join("figures/a.png").exists());
         let metrics: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.path().join("metrics.json")).unwrap()).unwrap();

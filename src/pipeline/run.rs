@@ -29,7 +29,7 @@ use serde_json::{json, Value};
 
 use super::figures;
 use super::input::{self, Input};
-use super::report::{ComponentRow, Report, SeparationRow, StageTiming};
+use super::report::{ComponentRow, DiskUse, Report, SeparationRow, StageTiming};
 use super::stage::{fingerprint_files, Stages};
 use crate::converters::nerf::{self as nerf_format, Flavor};
 use crate::converters::sweep::{self, Pattern};
@@ -374,11 +374,68 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         separation,
         stages: timings,
         total_seconds: started.elapsed().as_secs_f64(),
+        disk: disk_use(out, &render_dir)?,
         commands,
         figures,
     };
     report.write(out)?;
     Ok(report)
+}
+
+/// Bytes of every regular file under `path` (0 when it does not exist).
+fn tree_bytes(path: &Path) -> Result<u64> {
+    let Ok(meta) = std::fs::symlink_metadata(path) else { return Ok(0) };
+    if !meta.is_dir() {
+        return Ok(if meta.is_file() { meta.len() } else { 0 });
+    }
+    let mut total = 0;
+    for entry in std::fs::read_dir(path).with_context(|| format!("listing {}", path.display()))? {
+        total += tree_bytes(&entry.with_context(|| format!("listing {}", path.display()))?.path())?;
+    }
+    Ok(total)
+}
+
+/// Disk use per stage, the render's cubes against their dense size, and the run's total.
+fn disk_use(out: &Path, render_dir: &Path) -> Result<Vec<DiskUse>> {
+    let render = crate::transient::layout::RenderDir::open(render_dir)?;
+    let (mut cubes, mut dense) = (0u64, 0u64);
+    for view in &render.views {
+        let dir = render.view_dir(view);
+        let path = crate::cubes::view_cube(&dir, &view.name)?;
+        cubes += std::fs::metadata(&path).with_context(|| format!("reading {}", path.display()))?.len();
+        let (h, w, t) = render.dims();
+        dense += io::npy_header(&[h, w, t]).len() as u64 + (h * w * t * 4) as u64;
+    }
+    let stage = |stage: &str, path: &str| -> Result<DiskUse> {
+        Ok(DiskUse {
+            stage: stage.into(),
+            path: path.into(),
+            bytes: tree_bytes(&out.join(path))?,
+            cube_bytes: None,
+            dense_cube_bytes: None,
+        })
+    };
+    let mut rows = vec![
+        DiskUse { cube_bytes: Some(cubes), dense_cube_bytes: Some(dense), ..stage("render", "render")? },
+        stage("separate", "separate")?,
+        stage("datasets", "datasets")?,
+        stage("train", "models")?,
+        stage("eval", "eval")?,
+        stage("mesh", "mesh_direct.ply")?,
+        stage("report", "figures")?,
+    ];
+    let total = tree_bytes(out)?;
+    rows.push(DiskUse {
+        stage: "total".into(),
+        path: ".".into(),
+        bytes: total,
+        cube_bytes: None,
+        dense_cube_bytes: None,
+    });
+    for r in &rows {
+        log(format!("disk: {} ({}) {:.1} MB", r.stage, r.path, r.bytes as f64 / 1e6));
+    }
+    Ok(rows)
 }
 
 fn read_white_level(transforms: &Path) -> Result<f32> {
@@ -403,7 +460,12 @@ fn timing(outcome: &super::stage::StageOutcome) -> StageTiming {
 
 /// The views of the run: the input's own cameras if it brought some, else a ring fitted to the
 /// object's bounding box (`sweep --fit`).
-fn place_cameras(input: &Input, (lo, hi): (glam::Vec3, glam::Vec3), preset: &Preset, seed: u64) -> Result<Vec<Camera>> {
+pub fn place_cameras(
+    input: &Input,
+    (lo, hi): (glam::Vec3, glam::Vec3),
+    preset: &Preset,
+    seed: u64,
+) -> Result<Vec<Camera>> {
     if input.cameras.len() >= 2 {
         return Ok(input.cameras.clone());
     }
@@ -430,7 +492,7 @@ fn place_cameras(input: &Input, (lo, hi): (glam::Vec3, glam::Vec3), preset: &Pre
     Ok(cameras)
 }
 
-fn object_bounds(input: &Input, scene: &scene::Scene) -> Result<(glam::Vec3, glam::Vec3)> {
+pub fn object_bounds(input: &Input, scene: &scene::Scene) -> Result<(glam::Vec3, glam::Vec3)> {
     if input.object.is_empty() {
         return Ok(scene.bounds());
     }

@@ -4,8 +4,9 @@
 //!
 //! The reference is a render of the same view at 4× spp under another seed (the default; its
 //! own noise is then half the noise of the last row, so that row's error is overstated by
-//! √(1 + 1/4) ≈ 1.12), or a given cube: a render folder's `view_NNNN/transient.npy`, or any
-//! float32 `.npy` of shape (H, W, T) or Mitsuba's (H, W, T, 1) — e.g. a high-spp Mitsuba render.
+//! √(1 + 1/4) ≈ 1.12), or a given cube: a render folder's view cube (`transient.cube` or
+//! `transient.npy`), a compact cube, or any float32 `.npy` of shape (H, W, T) or Mitsuba's
+//! (H, W, T, 1) — e.g. a high-spp Mitsuba render.
 //!
 //! Columns: `spp`; `seconds`, the wall time of rendering that level on all threads (reading
 //! the reference tiles included; it is small next to rendering); over every (pixel, bin) of the
@@ -21,9 +22,10 @@ use std::time::Instant;
 use anyhow::{ensure, Result};
 
 use super::integrator::{Integrator, ViewCamera};
-use super::output::{render_tiles, CubeReader, CubeWriter};
+use super::output::render_tiles;
 use super::sampling::mix64;
 use super::{Reference, RenderOptions};
+use crate::cubes::{self, CubeFormat, CubeReader, CubeWriter};
 use crate::io;
 
 /// One row of `error_vs_time.csv`.
@@ -69,11 +71,13 @@ pub fn error_vs_time(
     let bins = integrator.window().temporal_bins as usize;
     let mut temporary = None;
     let cube_path = match reference {
-        Reference::Path(p) if p.is_dir() => p.join(view_name).join("transient.npy"),
+        Reference::Path(p) if p.is_dir() => cubes::view_cube(&p.join(view_name), view_name)?,
         Reference::Path(p) => p.clone(),
         Reference::FourTimesSpp => {
-            let path = scratch.join(format!(".error_reference_view_{}.npy", camera.view_index));
-            let cube = CubeWriter::create(&path, camera.width, camera.height, bins)?;
+            let path = scratch.join(format!(".error_reference_view_{}.cube", camera.view_index));
+            let dims = (camera.height as usize, camera.width as usize, bins);
+            let tile = (options.tile_size as usize, options.tile_size as usize);
+            let cube = CubeWriter::create(&path, CubeFormat::Compact, dims, tile)?;
             let seed = mix64(options.seed ^ 0x5eed_4e4e_0000_0004);
             render_tiles(
                 integrator,
@@ -114,14 +118,12 @@ fn study(
     cube: &Path,
     bins: usize,
 ) -> Result<Vec<ErrorRow>> {
-    let reader = CubeReader::open(cube)?;
+    let reader = CubeReader::open(cube, "reference")?;
+    let (height, width, ref_bins) = reader.dims();
     ensure!(
-        (reader.height, reader.width, reader.bins) == (camera.height as usize, camera.width as usize, bins),
-        "{}: the reference has shape ({}, {}, {}) but this render is ({}, {}, {bins})",
+        (height, width, ref_bins) == (camera.height as usize, camera.width as usize, bins),
+        "{}: the reference has shape ({height}, {width}, {ref_bins}) but this render is ({}, {}, {bins})",
         cube.display(),
-        reader.height,
-        reader.width,
-        reader.bins,
         camera.height,
         camera.width
     );
@@ -130,7 +132,8 @@ fn study(
         let sums = Mutex::new(Sums::default());
         let started = Instant::now();
         render_tiles(integrator, camera, spp, options.seed, options.tile_size, None, None, |tile| {
-            let r = reader.read_tile(tile.tile)?;
+            let t = tile.tile;
+            let r = reader.read_rect(t.row0 as usize..t.row1 as usize, t.col0 as usize..t.col1 as usize)?;
             let mut s = sums.lock().map_err(|_| anyhow::anyhow!("poisoned"))?;
             for (p, (x, y)) in tile.transient.chunks_exact(bins).zip(r.chunks_exact(bins)).enumerate() {
                 let mut steady_ref = 0.0f64;

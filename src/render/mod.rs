@@ -8,8 +8,9 @@
 //! DIR/render.json                  every parameter, the time window, timings, paths/s, and the
 //!                                  views: {index, name, dir, transform_matrix (4×4 camera-to-world,
 //!                                  NeRF convention), fl_x, fl_y, cx, cy, w, h, seconds, ...}
-//! DIR/view_NNNN/transient.npy      float32, shape H×W×T (C order, row 0 = top of the image):
-//!                                  radiance arriving in time bin k, all bounces
+//! DIR/view_NNNN/transient.cube     the H×W×T cube (row 0 = top of the image): radiance arriving
+//!                                  in time bin k, all bounces; compact (`crate::cubes`), or
+//! DIR/view_NNNN/transient.npy      dense float32 with `--cube-format npy` (C order)
 //! DIR/view_NNNN/steady.exr         Σ_k transient (the image without time)
 //! DIR/view_NNNN/direct_gt.exr      the exact one-bounce image (same window)
 //! DIR/view_NNNN/indirect_gt.exr    the exact two-or-more-bounce image; direct + indirect = steady
@@ -72,6 +73,7 @@ pub mod bsdf;
 pub mod convergence;
 pub mod integrator;
 pub mod output;
+pub mod preflight;
 pub mod sampling;
 pub mod window;
 
@@ -89,6 +91,7 @@ pub use integrator::{Illumination, Integrator, TraceStats, TransportSettings, Vi
 pub use window::{TimeWindow, WindowSpec};
 
 use crate::converters::Camera;
+use crate::cubes::CubeFormat;
 use crate::scene::{Emitter, Scene};
 
 /// How deep paths go.
@@ -160,6 +163,8 @@ pub struct RenderOptions {
     pub progress: bool,
     /// Write `error_vs_time.csv` for the first view of the slice against this reference.
     pub convergence: Option<Reference>,
+    /// How each view's cube is stored (`crate::cubes`): compact by default.
+    pub cube_format: CubeFormat,
 }
 
 impl Default for RenderOptions {
@@ -176,6 +181,7 @@ impl Default for RenderOptions {
             tile_size: 16,
             progress: true,
             convergence: None,
+            cube_format: CubeFormat::Compact,
         }
     }
 }
@@ -373,20 +379,30 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
         prepared.window_source[2]
     ));
 
-    std::fs::create_dir_all(out_dir).with_context(|| format!("creating folder {}", out_dir.display()))?;
     let integrator = prepared.integrator();
     let settings: Vec<Value> =
         cameras.iter().enumerate().map(|(i, c)| view_settings(&prepared, options, c, i)).collect();
-    write_render_json(scene, cameras, options, &prepared, &settings, out_dir, 0.0)?;
-
     let pending: Vec<usize> = slice
         .clone()
-        .filter(|&i| output::complete_view(&out_dir.join(view_dir_name(i, cameras.len())), &settings[i]).is_none())
+        .filter(|&i| {
+            let dir = out_dir.join(view_dir_name(i, cameras.len()));
+            output::complete_view(&dir, &settings[i], options.cube_format).is_none()
+        })
         .collect();
     let skipped = slice.len() - pending.len();
     if skipped > 0 {
         log(format!("{skipped} of {} views are already complete and are skipped", slice.len()));
     }
+    // Before anything is written: the cubes must fit on the output's disk.
+    if let Some(&first) = pending.first() {
+        let probe = ViewCamera::new(&cameras[first], first as u64);
+        let need = preflight::estimate(&integrator, &probe, options, cameras, &pending)?;
+        let free = preflight::free_bytes(out_dir)?;
+        log(need.describe(free, options.cube_format, out_dir));
+        need.check(free, options.cube_format, out_dir)?;
+    }
+    std::fs::create_dir_all(out_dir).with_context(|| format!("creating folder {}", out_dir.display()))?;
+    write_render_json(scene, cameras, options, &prepared, &settings, out_dir, 0.0)?;
     let total_paths: u64 = pending
         .iter()
         .map(|&i| cameras[i].intrinsics.width as u64 * cameras[i].intrinsics.height as u64 * options.spp as u64)
@@ -409,6 +425,7 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
             options.seed,
             options.tile_size,
             &dir,
+            options.cube_format,
             body,
             Some(&bar),
         )
@@ -552,11 +569,13 @@ fn write_render_json(
     for (i, camera) in cameras.iter().enumerate() {
         let dir = view_dir_name(i, cameras.len());
         let mut v = camera_json(camera, i, &dir);
-        let report = output::complete_view(&out_dir.join(&dir), &settings[i]);
+        let report = output::complete_view(&out_dir.join(&dir), &settings[i], options.cube_format);
         v["complete"] = json!(report.is_some());
         if let Some(r) = report {
             v["seconds"] = json!(r.seconds);
             v["paths_per_second"] = json!(r.paths_per_second);
+            v["cube_file"] = json!(r.cube_file);
+            v["cube_bytes"] = json!(r.cube_bytes);
             total.add(&r.stats);
             view_seconds += r.seconds;
             complete += 1;
@@ -588,6 +607,7 @@ fn write_render_json(
         "illumination": prepared.settings.illumination,
         "intensity": prepared.settings.intensity,
         "tile_size": options.tile_size,
+        "cube_format": options.cube_format,
         "threads": rayon::current_num_threads(),
         "triangles": prepared.accel.stats.triangles,
         "degenerate_triangles_skipped": prepared.accel.stats.degenerate_skipped,

@@ -13,6 +13,10 @@
 //! OUT/<view dir>/view.json         written last: {options, result}; marks the view complete
 //! ```
 //!
+//! Cubes are streamed through `cubes::CubeReader` in bands of tile rows (plus the separation
+//! method's support radius of halo rows), so memory is bounded by a few bands, not a view;
+//! `spad` writes its counts in the compact format, band by band.
+//!
 //! Every input is checked before anything is written (render.json, every view's completeness and
 //! cube shape, the exact images), so bad input leaves no output behind.
 
@@ -25,10 +29,11 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use super::cube::Cube;
+use super::cube::{self, Cube, CubeReader};
 use super::layout::{read_done, Done, RenderDir, View, RENDER_JSON};
 use super::separation::{self, Method, Noise, Score};
 use super::spad::{self, SensorRecord, SpadOptions};
+use crate::cubes::{CompactWriter, Layout, COMPACT_NAME, NPY_NAME};
 use crate::io::{self, Image};
 
 /// What `separate` does.
@@ -156,6 +161,69 @@ fn to_radiance(cube: &mut Cube, sensor: Option<&SensorRecord>, coates: bool) {
     });
 }
 
+/// The checked cube reader of a view.
+fn open_cube(render: &RenderDir, view: &View) -> Result<CubeReader> {
+    let reader = CubeReader::open(&cube::view_cube(&render.view_dir(view), &view.name)?, &view.name)?;
+    reader.expect_dims(render.dims())?;
+    Ok(reader)
+}
+
+/// Bands of whole tile rows that a view is streamed in: at least `halo` rows each, so that a
+/// band's halo lies within its two neighbours.
+fn bands(reader: &CubeReader, halo: usize) -> Vec<std::ops::Range<usize>> {
+    let tile = reader.band_rows().max(1);
+    let band = tile * halo.div_ceil(tile).max(1);
+    let height = reader.dims().0;
+    (0..height).step_by(band).map(|r0| r0..(r0 + band).min(height)).collect()
+}
+
+/// Separates one view streamed band by band: each band of tile rows is split with `halo` rows
+/// of its neighbours on either side (the method's support radius), so memory holds three bands,
+/// not the view, and the images equal those of the whole cube bit for bit.
+fn split_view(
+    reader: &CubeReader,
+    method: &Method,
+    sensor: Option<&SensorRecord>,
+    coates: bool,
+    noise: &Noise,
+) -> Result<(Image, Image)> {
+    let (height, width, bins) = reader.dims();
+    let halo = method.support_radius();
+    let list = bands(reader, halo);
+    let (mut direct, mut indirect) = (Image::new(width, height, 1), Image::new(width, height, 1));
+    let read = |rows: &std::ops::Range<usize>| -> Result<Cube> {
+        let mut band = reader.read_rows(rows.clone())?;
+        to_radiance(&mut band, sensor, coates);
+        Ok(band)
+    };
+    let (mut previous, mut current): (Option<Cube>, Cube) = (None, read(&list[0])?);
+    for (b, rows) in list.iter().enumerate() {
+        let next = list.get(b + 1).map(&read).transpose()?;
+        // The band with `halo` rows of each neighbour (fewer at the image's edges).
+        let above = previous.as_ref().map_or(0, |p| halo.min(p.height));
+        let below = next.as_ref().map_or(0, |n| halo.min(n.height));
+        let mut data = Vec::with_capacity((above + current.height + below) * width * bins);
+        if let Some(p) = &previous {
+            data.extend_from_slice(&p.data[(p.height - above) * width * bins..]);
+        }
+        data.extend_from_slice(&current.data);
+        if let Some(n) = &next {
+            data.extend_from_slice(&n.data[..below * width * bins]);
+        }
+        let window = Cube::from_data(above + current.height + below, width, bins, data)?;
+        let (d, i) = separation::split_cube(method, &window, noise);
+        let core = above * width..(above + current.height) * width;
+        direct.data[rows.start * width..rows.end * width].copy_from_slice(&d.data[core.clone()]);
+        indirect.data[rows.start * width..rows.end * width].copy_from_slice(&i.data[core]);
+        previous = Some(current);
+        match next {
+            Some(n) => current = n,
+            None => break,
+        }
+    }
+    Ok((direct, indirect))
+}
+
 fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
     let v: Vec<f64> = values.flatten().collect();
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
@@ -197,9 +265,8 @@ pub fn separate_render(
             continue;
         }
         let clock = Instant::now();
-        let mut cube = Cube::read(&render.view_dir(view).join("transient.npy"), &view.name, render.dims())?;
-        to_radiance(&mut cube, sensor.as_ref(), options.coates);
-        let (direct, indirect) = separation::split_cube(&options.method, &cube, &noise);
+        let reader = open_cube(&render, view)?;
+        let (direct, indirect) = split_view(&reader, &options.method, sensor.as_ref(), options.coates, &noise)?;
         let seconds = clock.elapsed().as_secs_f64();
         let (direct_score, indirect_score) = match (exact, white) {
             (Some(e), Some(w)) => {
@@ -345,12 +412,16 @@ pub fn spad_render(input: &Path, out: &Path, options: &SpadOptions, verbose: boo
         input.display()
     );
     render.check_views()?;
-    // Every cube is read (and checked) before anything is written; its total sets the gain.
+    // Every cube is read (and checked) before anything is written, band by band; its total sets
+    // the gain.
     let mut total = 0.0f64;
     for view in &render.views {
-        let cube = Cube::read(&render.view_dir(view).join("transient.npy"), &view.name, render.dims())?;
-        spad::check_non_negative(&cube).with_context(|| format!("view {}", view.name))?;
-        total += cube.data.par_iter().map(|&v| v as f64).sum::<f64>();
+        let reader = open_cube(&render, view)?;
+        for rows in bands(&reader, 0) {
+            let band = reader.read_rows(rows.clone())?;
+            spad::check_non_negative_from(&band, rows.start).with_context(|| format!("view {}", view.name))?;
+            total += band.data.par_iter().map(|&v| v as f64).sum::<f64>();
+        }
     }
     let mean_pixel_total = total / (render.views.len() * render.width * render.height) as f64;
     let record = spad::sensor_record(options, render.temporal_bins, render.bin_width_opl, mean_pixel_total)?;
@@ -371,11 +442,8 @@ pub fn spad_render(input: &Path, out: &Path, options: &SpadOptions, verbose: boo
             skipped += 1;
             continue;
         }
-        let cube = Cube::read(&src.join("transient.npy"), &view.name, render.dims())?;
-        let noisy = spad::simulate(&cube, &record, render.bin_width_opl, view.index as u64)
-            .with_context(|| format!("view {}", view.name))?;
         copy_view_files(&src, &dst)?;
-        noisy.write(&dst.join("transient.npy"))?;
+        simulate_view(&open_cube(&render, view)?, &record, render.bin_width_opl, view, &dst)?;
         let view_json_path = src.join("view.json");
         let mut view_json: Value = serde_json::from_str(
             &fs::read_to_string(&view_json_path).with_context(|| format!("reading {}", view_json_path.display()))?,
@@ -399,6 +467,35 @@ pub fn spad_render(input: &Path, out: &Path, options: &SpadOptions, verbose: boo
     Ok(report)
 }
 
+/// Simulates the sensor on one view band by band into `dst/transient.cube` (counts compress
+/// well: they are small integers), atomically; a stale dense cube there is removed.
+fn simulate_view(
+    reader: &CubeReader,
+    record: &SensorRecord,
+    bin_width_opl: f64,
+    view: &View,
+    dst: &Path,
+) -> Result<()> {
+    let (height, width, bins) = reader.dims();
+    let list = bands(reader, 0);
+    let band_rows = list[0].len();
+    io::atomic_write(&dst.join(COMPACT_NAME), |tmp| {
+        let writer = CompactWriter::create(tmp, height, width, bins, (band_rows, width), Layout::DEFAULT)?;
+        for rows in &list {
+            let clean = reader.read_rows(rows.clone())?;
+            let noisy = spad::simulate_rows(&clean, rows.start, record, bin_width_opl, view.index as u64)
+                .with_context(|| format!("view {}", view.name))?;
+            writer.write_tile(rows.clone(), 0..width, &noisy.data)?;
+        }
+        writer.finish().map(|_| ())
+    })?;
+    let stale = dst.join(NPY_NAME);
+    if stale.exists() {
+        fs::remove_file(&stale).with_context(|| format!("removing stale {}", stale.display()))?;
+    }
+    Ok(())
+}
+
 /// Copies a view's files other than the cube and view.json (exact images, previews) atomically.
 fn copy_view_files(src: &Path, dst: &Path) -> Result<()> {
     for entry in fs::read_dir(src).with_context(|| format!("listing {}", src.display()))? {
@@ -406,7 +503,8 @@ fn copy_view_files(src: &Path, dst: &Path) -> Result<()> {
         let name = entry.file_name();
         let name_str = name.to_string_lossy();
         if !entry.file_type()?.is_file()
-            || name_str == "transient.npy"
+            || name_str == COMPACT_NAME
+            || name_str == NPY_NAME
             || name_str == "view.json"
             || name_str.starts_with('.')
         {

@@ -139,7 +139,8 @@ impl RenderDir {
     }
 
     /// Checks, before any output is written, that every view is complete and that its
-    /// transient.npy has the promised shape (from the header alone).
+    /// cube (`transient.cube` or `transient.npy`) has the promised shape, from its header and
+    /// index alone.
     pub fn check_views(&self) -> Result<()> {
         for view in &self.views {
             let dir = self.view_dir(view);
@@ -149,18 +150,8 @@ impl RenderDir {
                 view.name,
                 dir.display()
             );
-            let npy = dir.join("transient.npy");
-            let shape = cube::npy_shape(&npy).with_context(|| format!("view {}", view.name))?;
-            let dims = cube::cube_dims(&shape).with_context(|| format!("view {}: {}", view.name, npy.display()))?;
-            ensure!(
-                dims == self.dims(),
-                "view {}: {} has shape {shape:?} but render.json says height × width × temporal_bins = {} × {} × {}",
-                view.name,
-                npy.display(),
-                self.height,
-                self.width,
-                self.temporal_bins
-            );
+            let path = cube::view_cube(&dir, &view.name)?;
+            cube::CubeReader::open(&path, &view.name)?.expect_dims(self.dims())?;
         }
         Ok(())
     }

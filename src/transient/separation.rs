@@ -117,6 +117,16 @@ impl Method {
 
     /// The spatial window with its default 5×5 neighbourhood.
     pub const SPATIAL_RADIUS: usize = 2;
+
+    /// How many rows (and columns) around a pixel its split looks at: 0 for per-pixel methods.
+    /// A reader that streams a cube in bands gives each band this many rows of halo on either
+    /// side, so a band's splits equal the whole cube's bit for bit.
+    pub fn support_radius(&self) -> usize {
+        match self {
+            Method::PeakWindow { .. } | Method::FirstReturn(_) => 0,
+            Method::SpatialWindow { radius, .. } => *radius,
+        }
+    }
 }
 
 /// The per-pixel result: how much of the histogram is direct and how much indirect.

@@ -177,12 +177,20 @@ pub fn draw_counts(expected: &[f64], options: &SpadOptions, stream: &mut Stream)
 /// Simulates the sensor on a whole view: pixel p draws from stream (seed, view, p), so the result
 /// does not depend on threads. Fails on a negative value (a rate cannot be negative).
 pub fn simulate(clean: &Cube, record: &SensorRecord, bin_width_opl: f64, view: u64) -> Result<Cube> {
-    check_non_negative(clean)?;
+    simulate_rows(clean, 0, record, bin_width_opl, view)
+}
+
+/// [`simulate`] on a band of full-width rows whose first row is image row `row0`: pixel p of the
+/// band is pixel `row0 · width + p` of the view and draws from that pixel's stream, so a view
+/// simulated band by band equals the view simulated whole.
+pub fn simulate_rows(clean: &Cube, row0: usize, record: &SensorRecord, bin_width_opl: f64, view: u64) -> Result<Cube> {
+    check_non_negative_from(clean, row0)?;
+    let first_pixel = row0 * clean.width;
     let data: Vec<f32> = (0..clean.pixels())
         .into_par_iter()
         .flat_map_iter(|p| {
             let expected = expected_counts(clean.histogram(p), record, bin_width_opl);
-            let mut stream = Stream::new(record.options.seed, view, p as u64);
+            let mut stream = Stream::new(record.options.seed, view, (first_pixel + p) as u64);
             draw_counts(&expected, &record.options, &mut stream)
         })
         .collect();
@@ -191,11 +199,16 @@ pub fn simulate(clean: &Cube, record: &SensorRecord, bin_width_opl: f64, view: u
 
 /// Fails on the first negative value, naming its pixel and bin: a rate cannot be negative.
 pub fn check_non_negative(clean: &Cube) -> Result<()> {
+    check_non_negative_from(clean, 0)
+}
+
+/// [`check_non_negative`] on a band whose first row is image row `row0` (named in the error).
+pub fn check_non_negative_from(clean: &Cube, row0: usize) -> Result<()> {
     if let Some(at) = clean.data.iter().position(|&v| v < 0.0) {
         let (p, k) = (at / clean.bins, at % clean.bins);
         anyhow::bail!(
             "pixel (row {}, col {}) bin {k} is negative ({}): a SPAD needs non-negative radiance",
-            p / clean.width,
+            row0 + p / clean.width,
             p % clean.width,
             clean.data[at]
         );

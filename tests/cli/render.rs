@@ -4,6 +4,7 @@
 use std::fs;
 use std::path::Path;
 
+use scene2nerf::cubes::CubeReader;
 use scene2nerf::io::{read_exr, read_npy};
 use serde_json::Value;
 
@@ -60,7 +61,7 @@ fn render_writes_the_layout_and_the_keys_separation_reads() {
 
     let dir = out.join("view_0000");
     for f in [
-        "transient.npy",
+        "transient.cube",
         "steady.exr",
         "direct_gt.exr",
         "indirect_gt.exr",
@@ -71,8 +72,9 @@ fn render_writes_the_layout_and_the_keys_separation_reads() {
     ] {
         assert!(dir.join(f).is_file(), "missing {f}");
     }
-    let cube = read_npy(&dir.join("transient.npy")).unwrap();
-    assert_eq!(cube.shape, vec![8, 8, 300]);
+    let reader = CubeReader::open(&dir.join("transient.cube"), "view_0000").unwrap();
+    assert_eq!(reader.dims(), (8, 8, 300));
+    let cube = reader.read_all().unwrap();
     let steady = read_exr(&dir.join("steady.exr")).unwrap();
     let direct = read_exr(&dir.join("direct_gt.exr")).unwrap();
     let indirect = read_exr(&dir.join("indirect_gt.exr")).unwrap();
@@ -147,7 +149,7 @@ fn obj_scene_with_a_pose_file_and_a_view_slice() {
     assert_eq!(json["max_bounces"], 2);
     assert_eq!(json["mitsuba_max_depth"], 3);
     assert_eq!(json["window_source"]["start_opl"], "derived");
-    assert_eq!(read_npy(&out.join("view_0001/transient.npy")).unwrap().shape, vec![4, 6, 32]);
+    assert_eq!(CubeReader::open(&out.join("view_0001/transient.cube"), "1").unwrap().dims(), (4, 6, 32));
 }
 
 #[test]
@@ -273,4 +275,68 @@ fn bad_input_fails_clearly_and_leaves_no_view_marked_done() {
         assert!(err.contains(needle), "{flag} {value}: {err}");
     }
     assert!(!tmp.path().join("out/view_0000/view.json").exists(), "no view is marked done by a failed run");
+}
+
+/// The compact cube (the default) and `--cube-format npy` hold the same values bit for bit, and
+/// `separate` streams either to byte-identical images (spatial-window reads neighbour rows across
+/// its bands, so a wrong halo would change them).
+#[test]
+fn compact_and_npy_cubes_agree_bit_for_bit_through_separation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = fixture("mitsuba/corner/corner.xml");
+    let common = ["-D", "res=40", "--spp", "8", "--tile-size", "8", "--no-progress", "--no-error-vs-time"];
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "c"]).args(common));
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "n", "--cube-format", "npy"]).args(common));
+    let (c, n) = (tmp.path().join("c/view_0000"), tmp.path().join("n/view_0000"));
+    assert!(!c.join("transient.npy").exists() && !n.join("transient.cube").exists());
+    let compact = CubeReader::open(&c.join("transient.cube"), "c").unwrap().read_all().unwrap();
+    let dense = read_npy(&n.join("transient.npy")).unwrap();
+    assert_eq!(dense.shape, vec![40, 40, 300]);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&compact.data), bits(&dense.data));
+    let (c_size, n_size) =
+        (fs::metadata(c.join("transient.cube")).unwrap().len(), fs::metadata(n.join("transient.npy")).unwrap().len());
+    assert!(c_size * 5 < n_size, "compact {c_size} bytes against dense {n_size}");
+    for (render, out) in [("c", "cs"), ("n", "ns")] {
+        run_ok(scene2nerf(tmp.path()).args(["separate", "-q", "--method", "spatial-window", render, "-o", out]));
+    }
+    for f in ["direct.exr", "indirect.exr"] {
+        let a = fs::read(tmp.path().join("cs/view_0000").join(f)).unwrap();
+        assert_eq!(a, fs::read(tmp.path().join("ns/view_0000").join(f)).unwrap(), "{f}");
+    }
+    // Re-rendering in the other format replaces the cube instead of leaving two.
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "c", "--cube-format", "npy"]).args(common));
+    assert!(c.join("transient.npy").is_file() && !c.join("transient.cube").exists());
+}
+
+/// A render that cannot fit on its disk is refused before anything is written: a 1 MB tmpfs
+/// against 64 views of 300 bins (dense 64 × 16 × 16 × 300 × 4 = 19.7 MB; compact far more than
+/// 1 MB with the images). Needs root to mount; skips with the reason otherwise.
+#[test]
+fn a_render_that_will_not_fit_is_refused_before_it_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let disk = tmp.path().join("disk");
+    fs::create_dir_all(&disk).unwrap();
+    let mounted = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=1m", "tmpfs"])
+        .arg(&disk)
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !mounted {
+        eprintln!("SKIPPED: cannot mount a 1 MB tmpfs here (needs root and mount rights)");
+        return;
+    }
+    let poses = tmp.path().join("poses.txt");
+    let line = "2 1 2  0 0 0  0 1 0  40 0.01 100 16 16 0\n";
+    fs::write(&poses, line.repeat(64)).unwrap();
+    let scene = fixture("mitsuba/corner/corner.xml");
+    let out = disk.join("out");
+    let args = ["--spp", "4", "--bins", "300", "--no-progress", "--no-error-vs-time"];
+    let err = run_err(
+        scene2nerf(tmp.path()).arg("render").arg(&scene).arg("--poses").arg(&poses).arg("-o").arg(&out).args(args),
+    );
+    let listing: Vec<_> = fs::read_dir(&disk).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let _ = std::process::Command::new("umount").arg(&disk).status();
+    assert!(err.contains("not enough disk space") && err.contains("64 views") && err.contains("MB are free"), "{err}");
+    assert!(listing.is_empty(), "nothing may be written: {listing:?}");
 }

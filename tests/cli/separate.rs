@@ -192,7 +192,7 @@ fn bad_input_fails_clearly_and_writes_nothing() {
     let render = mitsuba_render(tmp.path(), "plane", 2, true);
     io::write_npy(&render.join("view_0001/transient.npy"), &[32, 32, 299], &vec![0.0; 32 * 32 * 299]).unwrap();
     let err = run_err(scene2nerf(tmp.path()).args(["separate"]).arg(&render).arg("-o").arg(&out));
-    assert!(err.contains("view view_0001") && err.contains("[32, 32, 299]") && err.contains("300"), "{err}");
+    assert!(err.contains("view view_0001") && err.contains("32×32×299") && err.contains("300"), "{err}");
     assert!(!out.exists(), "partial output after a shape error");
 
     // NaN in a histogram: the view and the pixel are named.

@@ -5,6 +5,7 @@ use std::fs;
 
 use serde_json::Value;
 
+use scene2nerf::cubes::CubeReader;
 use scene2nerf::io;
 
 use crate::separate::mitsuba_render;
@@ -25,11 +26,11 @@ fn spad_output_has_the_render_layout_and_separates_unchanged() {
     let json: Value = serde_json::from_str(&fs::read_to_string(noisy.join("render.json")).unwrap()).unwrap();
     assert_eq!(json["spad"]["options"]["photons"], 20000.0);
     assert_eq!(json["source"], "fixtures/mitsuba/corner", "other render.json keys are kept");
-    for f in ["transient.npy", "direct_gt.exr", "indirect_gt.exr", "view.json"] {
+    for f in ["transient.cube", "direct_gt.exr", "indirect_gt.exr", "view.json"] {
         assert!(noisy.join("view_0001").join(f).is_file(), "{f}");
     }
-    let counts = io::read_npy(&noisy.join("view_0000/transient.npy")).unwrap();
-    assert_eq!(counts.shape, vec![32, 32, 300]);
+    let counts = CubeReader::open(&noisy.join("view_0000/transient.cube"), "0").unwrap().read_all().unwrap();
+    assert_eq!((counts.height, counts.width, counts.bins), (32, 32, 300));
     assert!(counts.data.iter().all(|v| v.fract() == 0.0 && *v >= 0.0), "counts are whole numbers");
     // The photon budget: signal + dark counts. 1 kHz over 300 bins of 0.1 ns and 1e5 cycles is
     // 1e3 · 300 · 1.0007e-10 · 1e5 = 3.0 dark counts a pixel. The mean over 1024 pixels of a
@@ -71,7 +72,7 @@ fn the_same_seed_gives_the_same_counts_whatever_the_thread_count() {
                 .arg("-o")
                 .arg(&out),
         );
-        fs::read(out.join("view_0000/transient.npy")).unwrap()
+        fs::read(out.join("view_0000/transient.cube")).unwrap()
     };
     let a = run("a", "7", "1");
     assert_eq!(a, run("b", "7", "2"));
@@ -91,7 +92,7 @@ fn pile_up_with_coates_separates_and_bad_options_are_refused() {
             .arg("-o")
             .arg(&noisy),
     );
-    let counts = io::read_npy(&noisy.join("view_0000/transient.npy")).unwrap();
+    let counts = CubeReader::open(&noisy.join("view_0000/transient.cube"), "0").unwrap().read_all().unwrap();
     let max_total = counts.data.chunks(300).map(|c| c.iter().sum::<f32>()).fold(0.0, f32::max);
     assert!(max_total <= 2000.0, "at most one detection a cycle: {max_total}");
     let psnr = |coates: bool, name: &str| {
