@@ -8,6 +8,7 @@ mod render;
 mod run;
 mod scene;
 mod separate;
+mod slurm;
 mod spad;
 mod sweep;
 mod util;
