@@ -392,8 +392,8 @@ impl CompactWriter {
     pub fn write_tile(&self, rows: Range<usize>, cols: Range<usize>, transient: &[f32]) -> Result<()> {
         let g = self.grid;
         ensure!(
-            rows.start % g.tile_rows == 0
-                && cols.start % g.tile_cols == 0
+            rows.start.is_multiple_of(g.tile_rows)
+                && cols.start.is_multiple_of(g.tile_cols)
                 && rows.start < g.height
                 && cols.start < g.width,
             "{}: rows {rows:?} cols {cols:?} do not start a tile of the {}×{} grid",

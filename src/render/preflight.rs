@@ -78,8 +78,8 @@ impl DiskNeed {
             }
             .replace("{compact}", &format!("{:.1}", (self.compact_cubes + self.images) as f64 / 1e6));
             bail!(
-                "not enough disk space for the render: {} views need about {:.1} MB but only {:.1} MB are free at {}{hint}; \
-                 free space, write elsewhere with -o, or render fewer views with --views",
+                "not enough disk space for the render: {} views need about {:.1} MB but only {:.1} MB are free \
+                 at {}{hint}; free space, write elsewhere with -o, or render fewer views with --views",
                 self.views,
                 need as f64 / 1e6,
                 free as f64 / 1e6,

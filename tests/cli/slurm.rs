@@ -109,7 +109,8 @@ fn start(dir: &Path) -> Result<Cluster, String> {
          SlurmdPidFile={d}/slurmd.pid\nSlurmctldLogFile={d}/log/slurmctld.log\nSlurmdLogFile={d}/log/slurmd.log\n\
          ProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\nSwitchType=switch/none\nMpiDefault=none\n\
          SelectType=select/cons_tres\nSelectTypeParameters=CR_CPU\nSchedulerType=sched/backfill\nReturnToService=2\n\
-         AccountingStorageType=accounting_storage/none\nJobCompType=jobcomp/none\nJobAcctGatherType=jobacct_gather/none\n\
+         AccountingStorageType=accounting_storage/none\nJobCompType=jobcomp/none\n\
+         JobAcctGatherType=jobacct_gather/none\n\
          {node} NodeAddr=127.0.0.1 State=UNKNOWN\nPartitionName=main Nodes=ALL Default=YES MaxTime=INFINITE State=UP\n"
     );
     let conf = dir.join("slurm.conf");
@@ -217,7 +218,8 @@ fn an_array_job_on_a_real_slurm_cluster_matches_one_process_bit_for_bit() {
         "cams.json",
     ]));
     // The README's array job, word for word but for the sample count and progress bar.
-    let render = "scene2nerf render scene.xml --poses cams.json -o out --spp 8 --no-progress --no-error-vs-time \
+    let render =
+        "scene2nerf render scene.xml --poses cams.json -o out --spp 8 --no-progress --no-error-vs-time \\\n    \
                   --views $((SLURM_ARRAY_TASK_ID*10))..$((SLURM_ARRAY_TASK_ID*10+10))";
     fs::write(work.join("render.sh"), format!("#!/bin/bash\n#SBATCH --array=0-19\n{render}\n")).unwrap();
     let bin_dir = Path::new(env!("CARGO_BIN_EXE_scene2nerf")).parent().unwrap().to_path_buf();
