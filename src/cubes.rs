@@ -30,13 +30,17 @@
 //! as four byte planes (every value's byte 0, then every byte 1, ...), which groups the sign and
 //! exponent bytes that neighbouring bins share and the mantissa bytes that they do not.
 //!
-//! Why this layout (measured by `cargo bench --bench cubes` on the bundled scenes; see the
-//! README's Benchmarks section for the table): spans alone drop most of a dense cube (the bins
-//! before a pixel's first return and after its last light are zero), zstd then removes what
-//! sparse storage cannot, the zeros inside spans and the shared exponents, and byte planes make
-//! the exponent bytes compress to almost nothing. A tile of the render's tile grid is the unit
-//! because the renderer finishes tiles in parallel and out of order: each is encoded on its
-//! worker thread and appended under a lock, and a reader decodes only the tiles its rows touch.
+//! Why this layout: spans drop the bins before a pixel's first return and after its last light,
+//! which are zero; zstd removes the zeros inside spans and the exponents neighbouring bins
+//! share, and byte planes group those exponent bytes so that they compress to almost nothing.
+//! `cargo bench --bench cubes` measures the four combinations of byte planes and zstd level 1/3
+//! on the bundled scenes (bytes, write and read MB/s) to choose between them; the default here
+//! (byte planes, level 3) was chosen before that table was taken. Measured so far: a 40×40,
+//! 300-bin, 8-spp render of the corner fixture is under a fifth of its dense size (asserted in
+//! `tests/cli/render.rs`); the 262,144-spp Mitsuba references, light in nearly every bin, are
+//! about half. A tile of the render's tile grid is the unit because the renderer finishes
+//! tiles in parallel and out of order: each is encoded on its worker thread and appended under
+//! a lock, and a reader decodes only the tiles its rows touch.
 //!
 //! Every size the reader allocates is either what the caller asked for (rows × width × bins)
 //! or bytes that actually came out of the file: chunk lengths and the index are checked against
