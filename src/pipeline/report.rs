@@ -59,6 +59,28 @@ pub struct StageTiming {
     pub skipped: bool,
 }
 
+/// The bytes a stage's folder holds on disk after the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DiskUse {
+    pub stage: String,
+    /// The folder or file, relative to the run's folder.
+    pub path: String,
+    pub bytes: u64,
+    /// For the render stage: what its cubes take, and what they would take as dense `.npy`.
+    pub cube_bytes: Option<u64>,
+    pub dense_cube_bytes: Option<u64>,
+}
+
+/// "cubes X MB (dense would be Y MB)" for the render stage, else nothing.
+fn disk_note(d: &DiskUse) -> String {
+    match (d.cube_bytes, d.dense_cube_bytes) {
+        (Some(c), Some(dense)) => {
+            format!("cubes {:.1} MB (dense .npy would be {:.1} MB)", c as f64 / 1e6, dense as f64 / 1e6)
+        }
+        _ => String::new(),
+    }
+}
+
 /// What a figure shows.
 #[derive(Clone, Debug)]
 pub enum Graphic {
@@ -100,6 +122,9 @@ pub struct Report {
     /// The 1-minute load average when the run started and ended (Linux's /proc/loadavg), so a
     /// reader can tell a run timed on a busy machine.
     pub load_average: Option<(f64, f64)>,
+    /// Disk use per stage (and `total`).
+    #[serde(default)]
+    pub disk: Vec<DiskUse>,
     /// The commands that reproduce each stage by hand.
     pub commands: Vec<String>,
     #[serde(skip)]
@@ -240,6 +265,12 @@ impl Report {
         if let Some(note) = self.load_note() {
             let _ = writeln!(md, "\n{note}");
         }
+        if !self.disk.is_empty() {
+            md.push_str("\n## Disk use\n\n| stage | folder | MB | |\n|---|---|---|---|\n");
+            for d in &self.disk {
+                let _ = writeln!(md, "| {} | {} | {:.1} | {} |", d.stage, d.path, d.bytes as f64 / 1e6, disk_note(d));
+            }
+        }
         if !self.figures.is_empty() {
             md.push_str("\n## Figures\n\n");
             for figure in &self.figures {
@@ -284,6 +315,20 @@ impl Report {
         body.push_str(&html_table(&["stage", "seconds", ""], rows.chain(total)));
         if let Some(note) = self.load_note() {
             let _ = write!(body, "<p>{}</p>", escape(&note));
+        }
+        if !self.disk.is_empty() {
+            body.push_str("<h2>Disk use</h2><table><tr><th>stage</th><th>folder</th><th>MB</th><th></th></tr>");
+            for d in &self.disk {
+                let _ = write!(
+                    body,
+                    "<tr><td>{}</td><td>{}</td><td>{:.1}</td><td>{}</td></tr>",
+                    escape(&d.stage),
+                    escape(&d.path),
+                    d.bytes as f64 / 1e6,
+                    escape(&disk_note(d))
+                );
+            }
+            body.push_str("</table>");
         }
         if !self.figures.is_empty() {
             body.push_str("<h2>Figures</h2>");
@@ -431,6 +476,13 @@ mod tests {
             stages: vec![StageTiming { name: "render".into(), seconds: 3.0, skipped: true }],
             total_seconds: 30.0,
             load_average: Some((1.5, 2.25)),
+            disk: vec![DiskUse {
+                stage: "render".into(),
+                path: "render".into(),
+                bytes: 2_500_000,
+                cube_bytes: Some(2_000_000),
+                dense_cube_bytes: Some(20_000_000),
+            }],
             commands: vec!["scene2nerf render a.xml -o out".into()],
             figures: vec![
                 Figure {
@@ -457,6 +509,8 @@ mod tests {
         assert!(html.contains("width=\"4\" height=\"3\"") && html.contains("image-rendering:pixelated"));
         assert!(html.contains("Load average (1 min) 1.5 at the start and 2.2 at the end"), "{html}");
         assert!(dir.path().join("figures/a.svg").exists() && dir.path().join("figures/b.png").exists());
+        let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+        assert!(md.contains("| render | render | 2.5 | cubes 2.0 MB (dense .npy would be 20.0 MB) |"), "{md}");
         let metrics: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.path().join("metrics.json")).unwrap()).unwrap();
         assert_eq!(metrics["components"][0]["psnr_exact"], 31.234);

@@ -318,7 +318,7 @@ fn printed_render_command_reproduces_the_render_stage() {
     }
     assert_eq!((a["max_depth"].as_i64(), a["bounces"].as_i64()), (Some(3), Some(2)));
     for view in ["view_0000", "view_0001"] {
-        for file in ["transient.npy", "steady.exr"] {
+        for file in ["transient.cube", "steady.exr"] {
             let (x, y) = (
                 std::fs::read(stage.join(view).join(file)).unwrap(),
                 std::fs::read(again.join(view).join(file)).unwrap(),

@@ -56,6 +56,9 @@ fn plane_render(dir: &Path) {
         "0.02",
         "--start",
         "3.2",
+        // Dense cubes, so the test can read and corrupt them with the plain .npy helpers.
+        "--cube-format",
+        "npy",
         "--no-error-vs-time",
         "--no-progress",
     ]));

@@ -61,7 +61,8 @@ pub struct RenderData {
 /// Reads view `view`'s cube: the one place the cube reader is called (so that a change of
 /// the cube format is one edit).
 pub fn read_cube(render: &RenderDir, view: &View) -> Result<Cube> {
-    Cube::read(&render.view_dir(view).join("transient.npy"), &view.name, render.dims())
+    let path = crate::cubes::view_cube(&render.view_dir(view), &view.name)?;
+    Cube::read(&path, &view.name, render.dims())
 }
 
 impl RenderData {
