@@ -12,7 +12,7 @@ use std::time::Instant;
 use scene2nerf::cubes::{CompactWriter, Cube, CubeFormat, CubeReader, Layout};
 use scene2nerf::pipeline::run::{object_bounds, place_cameras, Preset};
 use scene2nerf::pipeline::{bundled, input};
-use scene2nerf::render::{self, Depth, RenderOptions, WindowSpec};
+use scene2nerf::render::{self, RenderOptions, WindowSpec};
 
 /// Writes `cube` compact in 16×16 tiles (the renderer's default tile) with `layout`.
 fn write_compact(path: &Path, cube: &Cube, layout: Layout) -> u64 {
@@ -54,7 +54,7 @@ fn render_scene(name: &str, dir: &Path, views: usize, size: Option<(u32, u32, us
     };
     let options = RenderOptions {
         spp: if size.is_some() { 32 } else { preset.spp },
-        depth: Some(Depth::Bounces(preset.max_bounces)),
+        depth: Some(preset.depth),
         window,
         progress: false,
         cube_format: CubeFormat::Npy,

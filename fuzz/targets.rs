@@ -123,9 +123,27 @@ fn png(bytes: &[u8], scratch: &Path) -> Result<(), String> {
     scene2nerf::io::read_png(&path).map(drop).map_err(chain)
 }
 
-/// `.npy` as it stands (the cube readers are being replaced on another branch).
+/// `.npy` arrays in memory.
 fn npy(bytes: &[u8], _: &Path) -> Result<(), String> {
     scene2nerf::io::parse_npy(bytes).map(drop).map_err(chain)
+}
+
+/// A view's cube on disk, compact or `.npy`, through the one cube reader: opened and read whole.
+fn cube(bytes: &[u8], scratch: &Path) -> Result<(), String> {
+    let path = write(scratch, "transient.cube", bytes);
+    let reader = scene2nerf::cubes::CubeReader::open(&path, "0").map_err(chain)?;
+    reader.read_all().map(drop).map_err(chain)
+}
+
+fn cube_seeds(scratch: &Path) -> Vec<Vec<u8>> {
+    let (height, width, bins) = (5, 7, 12);
+    let data: Vec<f32> = (0..height * width * bins)
+        .map(|i| if (i % bins) >= (i / bins) % 5 && (i % bins) < 4 + (i / bins) % 7 { i as f32 * 0.25 } else { 0.0 })
+        .collect();
+    let cube = scene2nerf::cubes::Cube::from_data(height, width, bins, data).expect("a seed cube");
+    let path = scratch.join("seed.cube");
+    scene2nerf::cubes::write_cube(&path, scene2nerf::cubes::CubeFormat::Compact, &cube, 2).expect("writing the seed");
+    vec![std::fs::read(&path).expect("reading the cube seed")]
 }
 
 fn checkpoint(bytes: &[u8], scratch: &Path) -> Result<(), String> {
@@ -249,6 +267,7 @@ pub const TARGETS: &[Target] = &[
     Target { name: "exr", run: exr, seed_files: &[], make_seeds: exr_seeds },
     Target { name: "png", run: png, seed_files: &["fixtures/nerf/suzanne/test/r_1.png"], make_seeds: no_seeds },
     Target { name: "npy", run: npy, seed_files: &["fixtures/mitsuba/plane/steady_all.npy"], make_seeds: no_seeds },
+    Target { name: "cube", run: cube, seed_files: &[], make_seeds: cube_seeds },
     Target { name: "checkpoint", run: checkpoint, seed_files: &[], make_seeds: checkpoint_seeds },
     Target { name: "manifest", run: manifest, seed_files: &[], make_seeds: manifest_seeds },
     Target { name: "render_json", run: render_json, seed_files: &[], make_seeds: render_json_seeds },

@@ -763,6 +763,13 @@ impl CubeReader {
         let bins = self.bins;
         let count = rows.len().checked_mul(cols.len()).and_then(|n| n.checked_mul(bins));
         let count = count.with_context(|| format!("view {}: rows {rows:?} cols {cols:?} overflow", self.view))?;
+        // The sizes come from the file's header: checked against the memory limit before the
+        // buffer exists, so a header that claims a huge cube is an error, not an abort.
+        crate::limits::check_memory(
+            format_args!("view {}: {}: rows {rows:?} of the cube", self.view, self.path.display()),
+            &[rows.len() as u64, cols.len() as u64, bins as u64],
+            4,
+        )?;
         let mut out = vec![0.0f32; count];
         match &self.source {
             Source::Npy { data_start } => {

@@ -13,10 +13,8 @@ mod targets;
 use proptest::prelude::*;
 use targets::{mutate, seeds, Rng, Target, TARGETS};
 
-/// `io::parse_npy` has known defects that the cubes branch fixes (the cube readers are being
-/// replaced there); its property cases are ignored until that merge, and its regression files
-/// are replayed only then.
-const KNOWN_DEFECTS: &[&str] = &["npy"];
+/// Targets with a known defect whose property cases are not run yet (none today).
+const KNOWN_DEFECTS: &[&str] = &[];
 
 fn target(name: &str) -> &'static Target {
     TARGETS.iter().find(|t| t.name == name).unwrap_or_else(|| panic!("no target {name}"))
@@ -147,22 +145,21 @@ parser_properties! {
     checkpoint: 64;
     manifest: 48;
     render_json: 96;
+    cube: 96;
 }
 
 mod npy {
     #[test]
-    #[ignore = "io::parse_npy is being replaced on the cubes branch; enable after that merge"]
     fn truncated_fixtures_are_clean_errors_or_valid() {
         super::truncations("npy");
     }
 
     #[test]
-    #[ignore = "io::parse_npy is being replaced on the cubes branch; enable after that merge"]
     fn arbitrary_and_mutated_bytes_never_panic() {
         super::mutations("npy", 128);
     }
 
-    /// What must hold today: arrays that NumPy writes parse back.
+    /// Arrays that NumPy writes parse back.
     #[test]
     fn valid_arrays_parse_back() {
         for shape in [vec![3usize], vec![2, 3], vec![4, 4, 5, 1]] {
@@ -195,6 +192,8 @@ fn every_target_has_properties_and_seeds() {
         "checkpoint",
         "manifest",
         "render_json",
+        "cube",
+        "npy",
     ];
     let dir = tempfile::tempdir().unwrap();
     for t in TARGETS {

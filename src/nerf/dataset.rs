@@ -59,8 +59,12 @@ pub struct Dataset {
     pub aabb: Option<([f64; 3], [f64; 3])>,
 }
 
-/// Poses and intrinsics of a transforms json, without images (for `render-nerf`).
-pub fn read_cameras(json_path: &Path) -> Result<(Vec<(String, PathBuf, Camera)>, Value)> {
+/// A frame of a transforms json: its name, its image's path and its camera.
+pub type FrameCamera = (String, PathBuf, Camera);
+
+/// Poses and intrinsics of a transforms json, without images (for `render-nerf`), and the
+/// json itself.
+pub fn read_cameras(json_path: &Path) -> Result<(Vec<FrameCamera>, Value)> {
     let text = std::fs::read_to_string(json_path).with_context(|| format!("reading {}", json_path.display()))?;
     let root: Value =
         serde_json::from_str(&text).with_context(|| format!("parsing {} as JSON", json_path.display()))?;

@@ -426,7 +426,7 @@ mod tests {
 
     #[test]
     fn empty_and_full_fields_give_no_triangles() {
-        assert!(extract(&vec![0.0; 27], 2, 1.0, |p| p).triangles.is_empty());
-        assert!(extract(&vec![5.0; 27], 2, 1.0, |p| p).triangles.is_empty());
+        assert!(extract(&[0.0; 27], 2, 1.0, |p| p).triangles.is_empty());
+        assert!(extract(&[5.0; 27], 2, 1.0, |p| p).triangles.is_empty());
     }
 }

@@ -341,7 +341,9 @@ pub fn make_batch(
     const GROUP: usize = 128;
     let rc = &model.config.render;
     // Marched in parallel groups; every ray's pixel and jitter come from its own stream.
-    let groups: Vec<(Vec<(u32, [f32; SH_DIM], [f32; 3])>, Samples)> = (0..n_rays.div_ceil(GROUP))
+    // Per ray: its pixel index, view encoding and target colour; then the group's samples.
+    type RayTarget = (u32, [f32; SH_DIM], [f32; 3]);
+    let groups: Vec<(Vec<RayTarget>, Samples)> = (0..n_rays.div_ceil(GROUP))
         .into_par_iter()
         .map(|g| {
             let mut samples = Samples::default();

@@ -325,7 +325,8 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     // 7. A mesh from the direct field's density.
     let mesh_path = out.join("mesh_direct.ply");
     let direct_model = out.join("models").join("direct.model");
-    let key = json!({"model": fingerprint_files(&[direct_model.clone()])?, "resolution": preset.mesh_resolution});
+    let key =
+        json!({"model": fingerprint_files(std::slice::from_ref(&direct_model))?, "resolution": preset.mesh_resolution});
     let outcome = stages.run("mesh", key, || {
         let (model, _) = nerf::checkpoint::load(&direct_model)?;
         let resolution = preset.mesh_resolution as usize;

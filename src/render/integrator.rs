@@ -471,7 +471,7 @@ impl<'a> Integrator<'a> {
     /// Adds contribution `c` of a path with `bounces` surface vertices and length `opl`.
     #[inline]
     fn splat(&self, acc: &mut PixelAccumulator, stats: &mut TraceStats, bounces: u32, opl: f64, c: f32) {
-        if !(c.is_finite() && c >= 0.0) || !opl.is_finite() {
+        if !(c.is_finite() && c >= 0.0 && opl.is_finite()) {
             stats.non_finite_dropped += 1;
             return;
         }

@@ -48,6 +48,7 @@
 //!   Mitsuba's `independent` sampler draws them independently: at equal spp our error is
 //!   lower, the expected values are the same.
 //! - `plastic`/`conductor` use Schlick's Fresnel and GGX (see [`bsdf`]); Mitsuba is exact.
+//!
 //! Measured at 4096 spp against the 262,144-spp references (all depths): plane steady L1
 //! 0.00002, total-transient correlation 0.99997; corner steady L1 0.003, correlation 0.999996,
 //! median per-pixel correlation 0.9998.

@@ -83,7 +83,9 @@ pub fn render_tiles(
 ) -> Result<(ViewImages, TraceStats)> {
     let list = tiles(camera.width, camera.height, tile_size);
     let keep = Mutex::new(&mut keep);
-    let parts: Vec<(Tile, Vec<f32>, Vec<f32>, Vec<f32>, TraceStats)> = list
+    // A tile with its steady, direct and indirect pixels and what tracing it counted.
+    type TileImages = (Tile, Vec<f32>, Vec<f32>, Vec<f32>, TraceStats);
+    let parts: Vec<TileImages> = list
         .par_iter()
         .map(|&tile| -> Result<_> {
             let result = integrator.render_tile(camera, tile, spp, seed);

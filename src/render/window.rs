@@ -12,9 +12,9 @@
 //! - min = 2 · (the exact distance from the camera centre to the nearest triangle), minimised
 //!   over views: no path can be shorter than going there and back, and this one exists when
 //!   that point is in view.
-//! - max = 2 · (the distance to the farthest vertex) + (D − 1)·diam for coaxial, or
-//!   + D·diam for confocal (its indirect paths close a loop back to the spot), maximised over
-//!   views, where diam is the diagonal of the scene's bounding box and D the bounce limit. The
+//! - max = 2 · (the distance to the farthest vertex) + (D − 1)·diam for coaxial, or with
+//!   D·diam in place of (D − 1)·diam for confocal (its indirect paths close a loop back to the
+//!   spot), maximised over views, where diam is the diagonal of the scene's bounding box and D the bounce limit. The
 //!   farthest point of a triangle is one of its vertices, so for D = 1 this is exact.
 //! - With unbounded depth no finite window holds every path. D is then the bounce count after
 //!   which the brightest material's albedo ρ has attenuated light a hundredfold,

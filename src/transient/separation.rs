@@ -615,7 +615,7 @@ mod tests {
             return None;
         }
         let peak = hist.iter().position(|&v| v == max).unwrap();
-        let first = if peak >= before { peak - before } else { 0 };
+        let first = peak.saturating_sub(before);
         let last = std::cmp::min(peak + after, hist.len() - 1);
         Some(first..last + 1)
     }
