@@ -254,7 +254,8 @@ impl HashGrid {
             let mut base = [0u32; 3];
             let mut frac = [0f32; 3];
             for a in 0..3 {
-                let p = xs[a][j].clamp(0.0, 1.0) * lv.scale;
+                #[allow(clippy::manual_clamp)] // clamp keeps NaN, which the unchecked conversion must not see
+                let p = xs[a][j].max(0.0).min(1.0) * lv.scale;
                 let f = p.floor();
                 // SAFETY: f is finite, in [0, scale] ⊂ [0, 65536] (FieldConfig::validate).
                 base[a] = unsafe { f.to_int_unchecked::<i32>() } as u32;
