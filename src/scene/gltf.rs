@@ -19,7 +19,7 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, ensure, Context, Result};
 use glam::{DMat4, Vec2, Vec3};
 
 use super::{obj::DEFAULT_ALBEDO, shapes, texture, Material, Mesh, Texture};
@@ -32,12 +32,38 @@ pub struct Loaded {
     pub unsupported: Vec<String>,
 }
 
+/// A binary glTF's 12-byte header (magic, version, total length) checked against the file
+/// before the gltf crate reads it: that crate subtracts the header from a length below 12.
+fn check_glb_header(path: &Path) -> Result<()> {
+    use std::io::Read;
+    let mut head = [0u8; 12];
+    let mut file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let size = file.metadata().with_context(|| format!("reading {}", path.display()))?.len();
+    let got = file.read(&mut head).with_context(|| format!("reading {}", path.display()))?;
+    if got < 4 || &head[..4] != b"glTF" {
+        return Ok(());
+    }
+    ensure!(
+        got == 12,
+        "{}: invalid glTF (a binary glTF needs a 12-byte header, the file has {got} bytes)",
+        path.display()
+    );
+    let length = u32::from_le_bytes([head[8], head[9], head[10], head[11]]) as u64;
+    ensure!(
+        (12..=size).contains(&length),
+        "{}: invalid glTF (its binary header says {length} bytes, but the file has {size}; at least 12)",
+        path.display()
+    );
+    Ok(())
+}
+
 /// Loads a `.gltf` or `.glb` file as a scene (see the module documentation).
 pub fn load(path: &Path) -> Result<Loaded> {
     let here = || path.display().to_string();
     if !path.is_file() {
         bail!("{}: no such glTF file", here());
     }
+    check_glb_header(path)?;
     let gltf::Gltf { document, blob } =
         gltf::Gltf::open(path).map_err(|e| anyhow!("{}: invalid glTF ({e})", here()))?;
     let base = path.parent().unwrap_or(Path::new("."));

@@ -52,10 +52,53 @@ fn read(path: &Path) -> Result<Parsed> {
     if !path.is_file() {
         bail!("{}: no such OBJ file", path.display());
     }
+    let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    if let Some(place) = check_face_indices(&String::from_utf8_lossy(&text)) {
+        bail!("{}:{place} (invalid OBJ)", path.display());
+    }
     tobj::load_obj(path, &options()).map_err(|e| match locate_error(path) {
         Some(place) => anyhow!("{}:{place} (invalid OBJ: {e})", path.display()),
         None => anyhow!("{}: invalid OBJ ({e})", path.display()),
     })
+}
+
+/// The first face corner whose position, texture or normal index points outside what was
+/// declared before it, as `"LINE: what"`. Checked before tobj reads the file: tobj resolves a
+/// relative (negative) index past the start with wrapping arithmetic and then overflows.
+fn check_face_indices(text: &str) -> Option<String> {
+    let mut declared = [0i64; 3];
+    for (index, line) in text.lines().enumerate() {
+        let mut words = line.split_whitespace();
+        match words.next() {
+            Some("v") => declared[0] += 1,
+            Some("vt") => declared[1] += 1,
+            Some("vn") => declared[2] += 1,
+            Some("f") => {
+                for corner in words {
+                    for (kind, part) in corner.split('/').enumerate().take(3) {
+                        if part.is_empty() && kind > 0 {
+                            continue;
+                        }
+                        let what = ["vertex", "texture coordinate", "normal"][kind];
+                        let count = declared[kind];
+                        let Ok(i) = part.parse::<i64>() else {
+                            return Some(format!("{}: face corner {corner:?} has no {what} index", index + 1));
+                        };
+                        // OBJ indices are 1-based; negative ones count back from the last declared.
+                        let resolved = if i < 0 { count.saturating_add(i).saturating_add(1) } else { i };
+                        if resolved < 1 || resolved > count {
+                            return Some(format!(
+                                "{}: face corner {corner:?} refers to a missing {what} ({count} so far)",
+                                index + 1
+                            ));
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 /// tobj's errors carry no line: find the first line of `v`/`vt`/`vn`/`f` data that does not
