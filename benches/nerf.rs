@@ -143,7 +143,10 @@ fn suzanne(budget: f64) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("suzanne.nerf");
     let model_config = ModelConfig::for_dataset(&data, [0.0; 3]);
-    println!("## suzanne: 100 views 100×100, default settings, one run of {budget} s (its learning-rate schedule spans the budget), held-out PSNR/SSIM on 20 test views every 20 s of training");
+    println!(
+        "## suzanne: 100 views 100×100, default settings, one run of {budget} s (its learning-rate schedule \
+        spans the budget), held-out PSNR/SSIM on 20 test views every 20 s of training"
+    );
     println!("| seconds | steps | steps/s | train-subset PSNR | held-out PSNR | held-out SSIM |");
     println!("|---|---|---|---|---|---|");
     let views: Vec<&View> = test.views.iter().step_by(5).collect();

@@ -99,8 +99,10 @@ pub fn to_json(flavor: Flavor, cameras: &[Camera], folder: &str) -> Result<Value
                     let ck = &c.intrinsics;
                     let fail = |what: &str| {
                         Err(unsupported(format!(
-                        "NeRF-synthetic stores one camera_angle_x for all frames (square pixels, centred principal point); {what} — write instant-ngp or nerfstudio, which keep per-frame intrinsics"
-                    )).for_camera(i, c.name.clone()))
+                        "NeRF-synthetic stores one camera_angle_x for all frames (square pixels, centred principal \
+                            point); {what} — write instant-ngp or nerfstudio, which keep per-frame intrinsics"
+                    ))
+                        .for_camera(i, c.name.clone()))
                     };
                     if !same(ck.fl_x, ck.fl_y) {
                         return fail("this camera has fl_x ≠ fl_y");

@@ -54,7 +54,8 @@ pub fn parse(text: &str) -> Result<Vec<Camera>> {
 fn parse_line(fields: &[&str]) -> Result<Camera> {
     if fields.len() != 15 {
         return Err(invalid(format!(
-            "expected 15 numbers (origin xyz, target xyz, up xyz, fov_degrees, near_clip, far_clip, width, height, fov_axis), found {}",
+            "expected 15 numbers (origin xyz, target xyz, up xyz, fov_degrees, near_clip, far_clip, width, height, \
+                fov_axis), found {}",
             fields.len()
         )));
     }
@@ -112,7 +113,8 @@ pub fn to_numbers(c: &Camera) -> Result<[f64; 15]> {
         || (k.cy - 0.5 * k.height as f64).abs() > 1e-9 * k.height as f64
     {
         return Err(unsupported(format!(
-            "the 15-number vector has no principal point; this camera's is ({}, {}), not the image centre — write mitsuba-xml instead",
+            "the 15-number vector has no principal point; this camera's is ({}, {}), not the image centre — write \
+                mitsuba-xml instead",
             k.cx, k.cy
         )));
     }
@@ -169,7 +171,11 @@ mod tests {
 
     #[test]
     fn design_example_and_errors() {
-        let c = parse("# comment\n\n0,0,2, 0,0,0, 0,1,0, 40, 0.01, 100, 32, 16, 0\n0 0 2 0 0 0 0 1 0 40 0.01 100 32 16 0 # front\n").unwrap();
+        let c = parse(
+            "# comment\n\n0,0,2, 0,0,0, 0,1,0, 40, 0.01, 100, 32, 16, 0\n0 0 2 0 0 0 0 1 0 40 0.01 100 32 \
+            16 0 # front\n",
+        )
+        .unwrap();
         assert_eq!(c.len(), 2);
         assert_eq!((c[0].name.as_str(), c[1].name.as_str()), ("view_000", "front"));
         assert!((c[0].forward() - DVec3::NEG_Z).length() < 1e-15);

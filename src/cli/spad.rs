@@ -54,7 +54,8 @@ pub fn run(args: Args) -> Result<()> {
     };
     let report = batch::spad_render(&args.render_dir, &args.output, &options, !args.quiet)?;
     println!(
-        "spad: {} views simulated, {} already done; gain {:.4e} counts per unit, {:.3e} dark counts a bin; {:.3} s; wrote {}",
+        "spad: {} views simulated, {} already done; gain {:.4e} counts per unit, {:.3e} dark counts a bin; {:.3} s; \
+            wrote {}",
         report.views_simulated,
         report.views_skipped,
         report.sensor.gain,

@@ -77,7 +77,10 @@ pub fn evaluate(
         trained_steps: train.as_ref().map(|t| t.0.step),
         trained_seconds: train.as_ref().map(|t| t.0.seconds),
         white_level: model.white_level,
-        definitions: "PSNR = 10 log10(1/MSE) and SSIM (Wang et al. 2004, 11x11 Gaussian window, sigma 1.5, K1 0.01, K2 0.03, per channel, averaged) on images divided by white_level and clipped to [0, 1]; means are over views".into(),
+        definitions: "PSNR = 10 log10(1/MSE) and SSIM (Wang et al. 2004, 11x11 Gaussian window, sigma 1.5, K1 0.01, \
+            K2 0.03, per channel, averaged) on images divided by white_level and clipped to [0, 1]; means are over \
+            views"
+            .into(),
         mean_psnr: views.iter().map(|v| v.psnr).sum::<f64>() / n,
         mean_ssim: views.iter().map(|v| v.ssim).sum::<f64>() / n,
         views,

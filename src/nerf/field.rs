@@ -561,7 +561,15 @@ fn train_block_generic<G: Gemm>(
 per_isa! {
     /// Forward and backward of one training block: writes the encoding gradient of the block's
     /// samples to `d_enc` (chunk-major, `enc_rows` rows) and adds the MLP gradient to `d_mlp`.
-    pub fn train_block(field: &Field, params: &[f32], mlp_t: &[f32], input: &BlockInput, d_enc: &mut [f32], d_mlp: &mut [f32], scratch: &mut BlockScratch) -> BlockStats = train_block_generic
+    pub fn train_block(
+        field: &Field,
+        params: &[f32],
+        mlp_t: &[f32],
+        input: &BlockInput,
+        d_enc: &mut [f32],
+        d_mlp: &mut [f32],
+        scratch: &mut BlockScratch
+    ) -> BlockStats = train_block_generic
 }
 
 #[inline(always)]
@@ -589,7 +597,15 @@ fn query_block_generic<G: Gemm>(
 
 per_isa! {
     /// [`query_block`] on the given scratch buffers.
-    pub fn query_block_isa(field: &Field, params: &[f32], positions: &[[f32; 3]], sh: &[[f32; SH_DIM]], sigma: &mut [f32], rgb: &mut [[f32; 3]], scratch: &mut BlockScratch) -> () = query_block_generic
+    pub fn query_block_isa(
+        field: &Field,
+        params: &[f32],
+        positions: &[[f32; 3]],
+        sh: &[[f32; SH_DIM]],
+        sigma: &mut [f32],
+        rgb: &mut [[f32; 3]],
+        scratch: &mut BlockScratch
+    ) -> () = query_block_generic
 }
 
 /// Evaluates the field at `positions` (a multiple of CHUNK long): density into `sigma` and,

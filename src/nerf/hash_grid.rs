@@ -180,7 +180,15 @@ fn encode_level_generic<G: Gemm>(
 per_isa! {
     /// [`encode_level_generic`] compiled for the detected instruction set (the rayon closure
     /// that calls it is not itself compiled with the wider features).
-    fn encode_level_isa(grid: &HashGrid, params: &[f32], level: usize, groups: &[Group], n: usize, out: &mut [f32], rows: usize) -> () = encode_level_generic
+    fn encode_level_isa(
+        grid: &HashGrid,
+        params: &[f32],
+        level: usize,
+        groups: &[Group],
+        n: usize,
+        out: &mut [f32],
+        rows: usize
+    ) -> () = encode_level_generic
 }
 
 /// One level of the backward pass; `G` as for [`encode_level_generic`].
@@ -200,7 +208,15 @@ fn backward_level_g<G: Gemm>(
 
 per_isa! {
     /// `grid.backward_level_generic` compiled for the detected instruction set.
-    fn backward_level(grid: &HashGrid, level: usize, groups: &[Group], n: usize, d_enc: &[f32], rows: usize, d_table: &mut [f32]) -> () = backward_level_g
+    fn backward_level(
+        grid: &HashGrid,
+        level: usize,
+        groups: &[Group],
+        n: usize,
+        d_enc: &[f32],
+        rows: usize,
+        d_table: &mut [f32]
+    ) -> () = backward_level_g
 }
 
 impl HashGrid {

@@ -217,7 +217,9 @@ pub fn write(path: &Path, mesh: &Mesh) -> Result<()> {
         "ply" => {
             write!(
                 bytes,
-                "ply\nformat binary_little_endian 1.0\ncomment scene2nerf mesh\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+                "ply\nformat binary_little_endian 1.0\ncomment scene2nerf mesh\nelement vertex {}\nproperty float x\n\
+                    property float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\n\
+                    end_header\n",
                 mesh.vertices.len(),
                 mesh.triangles.len()
             )?;

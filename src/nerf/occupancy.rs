@@ -3,8 +3,8 @@
 //!
 //! A `resolution³` grid over the unit cube (the normalised scene box). Each cell keeps a running
 //! estimate of the largest opacity σ·Δt of the field in it (Δt = Instant-NGP's step, see
-//! `trainer::occupancy_dt`, so values are comparable to α); a cell is occupied when its value exceeds min(mean of all cells,
-//! `threshold`). Updated every `update_every` steps during training: during the first
+//! `trainer::occupancy_dt`, so values are comparable to α); a cell is occupied when its value
+//! exceeds min(mean of all cells, `threshold`). Updated every `update_every` steps during training: during the first
 //! `warmup_steps` every cell is probed, later a quarter of the cells at random plus a quarter of
 //! the occupied ones; each probe evaluates the density at a random point of its cell and the
 //! cell keeps max(value · decay, probe).

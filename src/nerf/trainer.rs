@@ -205,7 +205,8 @@ pub fn train_observed(
         if !loss.is_finite() || grads.iter().skip(model.field.density_offset).any(|g| !g.is_finite()) {
             bar.abandon();
             bail!(
-                "training diverged at step {step}: the loss is {loss} (NaN or infinite); {} keeps the last good checkpoint{}",
+                "training diverged at step {step}: the loss is {loss} (NaN or infinite); {} keeps the last good \
+                    checkpoint{}",
                 model_path.display(),
                 state.log.last().map(|r| format!(" (step {}, PSNR {:.2} dB)", r.step, r.psnr)).unwrap_or_default()
             );

@@ -82,7 +82,8 @@ pub fn histogram_figure(
     };
     Ok(Figure {
         caption: format!(
-            "The transient histogram of the brightest direct pixel of {}; shaded, the bins the paper's peak-window heuristic calls direct (the peak and the {after} after it).",
+            "The transient histogram of the brightest direct pixel of {}; shaded, the bins the paper's peak-window \
+                heuristic calls direct (the peak and the {after} after it).",
             view_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
         ),
         graphic: Graphic::Svg(chart.svg(CHART_WIDTH, CHART_HEIGHT)),
@@ -117,7 +118,9 @@ pub fn render_error_figure(csv: &Path) -> Result<Figure> {
         x_include: None,
     };
     Ok(Figure {
-        caption: "Transient render error against run time (log–log): the cube's relative RMSE and L1 against a render at four times the samples; Monte Carlo error falls as 1/√time.".into(),
+        caption: "Transient render error against run time (log–log): the cube's relative RMSE and L1 against a \
+            render at four times the samples; Monte Carlo error falls as 1/√time."
+            .into(),
         graphic: Graphic::Svg(chart.svg(CHART_WIDTH, CHART_HEIGHT)),
         file: "figures/render_error_vs_time.svg".into(),
     })

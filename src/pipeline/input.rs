@@ -69,7 +69,8 @@ pub fn resolve(scene: Option<&str>, run_dir: &Path, object: Option<&str>) -> Res
                 let ext = crate::io::extension(path);
                 ensure!(
                     matches!(ext.as_str(), "xml" | "obj" | "ply" | "gltf" | "glb"),
-                    "{}: expected a Mitsuba .xml, .obj, .ply, .gltf/.glb scene, or a folder exported by the Blender add-on",
+                    "{}: expected a Mitsuba .xml, .obj, .ply, .gltf/.glb scene, or a folder exported by the Blender \
+                        add-on",
                     path.display()
                 );
                 Input {

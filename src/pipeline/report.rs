@@ -361,7 +361,8 @@ impl Report {
         Ok(format!(
             "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>scene2nerf: {}</title><style>\
              body{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222;line-height:1.4}}\
-             table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}\
+             table{{border-collapse:collapse;margin:1em 0}}\
+             td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}\
              td:first-child,th:first-child{{text-align:left}}th{{background:#f3f3f3}}figure{{margin:1.5em 0}}\
              img{{max-width:100%;height:auto;image-rendering:pixelated}}svg{{max-width:100%;height:auto}}\
              figcaption{{color:#555;font-size:90%;max-width:760px}}\

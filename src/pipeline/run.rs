@@ -241,8 +241,16 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     let cameras =
         nerf_format::read(&cameras_path, None).with_context(|| format!("reading {}", cameras_path.display()))?;
     commands.push(format!(
-        "scene2nerf sweep --fit {} --count {} --pattern ring --elevation {} --fov {} --width {} --height {} --margin {} --to instant-ngp -o {}",
-        input.scene_path.display(), preset.views, preset.elevation_deg, preset.fov_deg, preset.width, preset.height, preset.margin, cameras_path.display()
+        "scene2nerf sweep --fit {} --count {} --pattern ring --elevation {} --fov {} --width {} --height {} --margin \
+            {} --to instant-ngp -o {}",
+        input.scene_path.display(),
+        preset.views,
+        preset.elevation_deg,
+        preset.fov_deg,
+        preset.width,
+        preset.height,
+        preset.margin,
+        cameras_path.display()
     ));
 
     // 2. Transient renders.
@@ -335,7 +343,12 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         let scene_box = model.config.scene;
         let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(u));
         nerf::mesh::write(&mesh_path, &mesh)?;
-        Ok(json!({"vertices": mesh.vertices.len(), "triangles": mesh.triangles.len(), "threshold": threshold, "threshold_rule": rule}))
+        Ok(json!({
+            "vertices": mesh.vertices.len(),
+            "triangles": mesh.triangles.len(),
+            "threshold": threshold,
+            "threshold_rule": rule,
+        }))
     })?;
     timings.push(timing(&outcome));
     commands.push(format!(
@@ -878,8 +891,9 @@ fn white_level(images: &[Image]) -> f32 {
     }
 }
 
-/// Writes one component's dataset (`aabb`: the region to reconstruct, when known): EXR images and instant-ngp transforms (which keep
-/// per-frame intrinsics) with a top-level `white_level`. Returns the white level.
+/// Writes one component's dataset (`aabb`: the region to reconstruct, when known): EXR images and
+/// instant-ngp transforms (which keep per-frame intrinsics) with a top-level `white_level`. Returns
+/// the white level.
 pub fn write_dataset(
     cameras: &[Camera],
     separate_dir: &Path,

@@ -362,14 +362,22 @@ impl<'d> Loader<'d> {
     fn material_inner(&mut self, e: &'d Element) -> Result<Material> {
         let kind = e.kind().unwrap_or("");
         Ok(match kind {
-            "diffuse" => Material::Diffuse { reflectance: self.reflectance(e, "reflectance", DEFAULT_REFLECTANCE)?, twosided: false },
+            "diffuse" => Material::Diffuse {
+                reflectance: self.reflectance(e, "reflectance", DEFAULT_REFLECTANCE)?,
+                twosided: false,
+            },
             "twosided" => {
                 let inner = self.nested_bsdfs(e)?;
                 let Some(&front) = inner.first() else {
                     bail!("{}: twosided needs a nested BSDF", at(e));
                 };
                 if inner.len() > 1 {
-                    self.report("bsdf twosided with a separate back BSDF (the front one is used on both sides)".into(), e);
+                    self.report(
+                        "bsdf twosided with a separate back BSDF (the front one is used on both \
+                        sides)"
+                            .into(),
+                        e,
+                    );
                 }
                 let mut material = self.material(front)?;
                 match &mut material {
@@ -393,7 +401,10 @@ impl<'d> Loader<'d> {
                 }
             }
             "conductor" | "roughconductor" => {
-                let f0 = match (e.property("eta").map_err(|x| in_element(x, e))?, e.property("k").map_err(|x| in_element(x, e))?) {
+                let f0 = match (
+                    e.property("eta").map_err(|x| in_element(x, e))?,
+                    e.property("k").map_err(|x| in_element(x, e))?,
+                ) {
                     (Some(_), _) | (_, Some(_)) => {
                         let eta = self.constant_color(e, "eta", [0.0; 3])?;
                         let k = self.constant_color(e, "k", [1.0; 3])?;
@@ -406,7 +417,8 @@ impl<'d> Loader<'d> {
                         let name = e.string("material").map_err(|x| in_element(x, e))?.unwrap_or("none");
                         conductor_f0(name).with_context(|| {
                             format!(
-                                "{}: conductor material \"{name}\" is not in the table (none, Au, Ag, Al, Cu, Cr, Ni_palik, Ti, W); give eta and k",
+                                "{}: conductor material \"{name}\" is not in the table (none, Au, Ag, Al, Cu, Cr, \
+                                    Ni_palik, Ti, W); give eta and k",
                                 at(e)
                             )
                         })?
@@ -428,7 +440,8 @@ impl<'d> Loader<'d> {
                 self.material(wrapped)?
             }
             other => bail!(
-                "{}: unknown BSDF type \"{other}\" (supported: diffuse, twosided, plastic, roughplastic, conductor, roughconductor)",
+                "{}: unknown BSDF type \"{other}\" (supported: diffuse, twosided, plastic, roughplastic, conductor, \
+                    roughconductor)",
                 at(e)
             ),
         })

@@ -466,21 +466,40 @@ fn mitsuba_bad_inputs_name_file_line_and_element() {
     };
     let m = message("<scene version=\"3.0.0\">\n  <shape type=\"rectangle\">\n</scene>");
     assert!(m.contains("bad.xml"), "malformed: {m}");
-    let m = message("<scene version=\"3.0.0\">\n\n  <shape type=\"obj\" id=\"wall\"><string name=\"filename\" value=\"nothere.obj\"/></shape>\n</scene>");
+    let m = message(
+        "<scene version=\"3.0.0\">\n\n  <shape type=\"obj\" id=\"wall\"><string name=\"filename\" \
+        value=\"nothere.obj\"/></shape>\n</scene>",
+    );
     assert!(m.contains("bad.xml:3") && m.contains("id=\"wall\"") && m.contains("nothere.obj"), "missing mesh: {m}");
-    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"sphere\">\n    <float name=\"radius\" value=\"abc\"/>\n  </shape>\n</scene>");
+    let m = message(
+        "<scene version=\"3.0.0\">\n  <shape type=\"sphere\">\n    <float name=\"radius\" \
+        value=\"abc\"/>\n  </shape>\n</scene>",
+    );
     assert!(m.contains("bad.xml:3") && m.contains("abc") && m.contains("<shape type=\"sphere\">"), "bad number: {m}");
-    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"obj\"><string name=\"filename\" value=\"quad.obj\"/>\n    <bsdf type=\"dielectric\"/>\n  </shape>\n</scene>");
+    let m = message(
+        "<scene version=\"3.0.0\">\n  <shape type=\"obj\"><string name=\"filename\" \
+        value=\"quad.obj\"/>\n    <bsdf type=\"dielectric\"/>\n  </shape>\n</scene>",
+    );
     assert!(m.contains("bad.xml:3") && m.contains("unknown BSDF type \"dielectric\""), "unknown bsdf: {m}");
     let m = message("<scene version=\"3.0.0\">\n  <shape type=\"cube\"><ref id=\"nope\"/></shape>\n</scene>");
     assert!(m.contains("bad.xml:2") && m.contains("\"nope\""), "unknown ref: {m}");
-    let m = message("<scene version=\"3.0.0\">\n  <bsdf type=\"twosided\" id=\"a\"><ref id=\"a\"/></bsdf>\n  <shape type=\"cube\"><ref id=\"a\"/></shape>\n</scene>");
+    let m = message(
+        "<scene version=\"3.0.0\">\n  <bsdf type=\"twosided\" id=\"a\"><ref id=\"a\"/></bsdf>\n  <shape \
+        type=\"cube\"><ref id=\"a\"/></shape>\n</scene>",
+    );
     assert!(m.contains("contains itself"), "cycle: {m}");
-    let m = message("<scene version=\"3.0.0\">\n  <shape type=\"rectangle\"><transform name=\"to_world\"><scale x=\"0\"/></transform></shape>\n</scene>");
+    let m = message(
+        "<scene version=\"3.0.0\">\n  <shape type=\"rectangle\"><transform name=\"to_world\"><scale \
+        x=\"0\"/></transform></shape>\n</scene>",
+    );
     assert!(m.contains("bad.xml:2") && m.contains("singular"), "singular: {m}");
     let m = message("<scene>\n</scene>");
     assert!(m.contains("bad.xml") && m.contains("version"), "no version: {m}");
-    let m = message("<scene version=\"3.0.0\">\n  <sensor type=\"perspective\">\n    <film type=\"transient_hdr_film\">\n      <float name=\"bin_width_opl\" value=\"-1\"/>\n    </film>\n  </sensor>\n</scene>");
+    let m = message(
+        "<scene version=\"3.0.0\">\n  <sensor type=\"perspective\">\n    <film \
+        type=\"transient_hdr_film\">\n      <float name=\"bin_width_opl\" value=\"-1\"/>\n    </film>\n  </sensor>\n\
+        </scene>",
+    );
     assert!(m.contains("bad.xml:4") && m.contains("bin_width_opl"), "bad film: {m}");
 }
 

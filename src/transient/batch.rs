@@ -136,13 +136,13 @@ fn read_exact(render: &RenderDir) -> Result<Vec<Option<Exact>>> {
 fn input_transform(render: &RenderDir, coates: bool) -> Result<(Noise, Option<SensorRecord>)> {
     match (render.sensor, coates) {
         (None, true) => bail!(
-            "--coates needs SPAD output with pile-up, but {} has no `spad` section (run `scene2nerf spad --pile-up` first)",
+            "--coates needs SPAD output with pile-up, but {} has no `spad` section (run `scene2nerf spad --pile-up` \
+                first)",
             render.root.join(RENDER_JSON).display()
         ),
-        (Some(s), true) if !s.options.pile_up => bail!(
-            "--coates corrects pile-up, but {} was simulated without --pile-up",
-            render.root.display()
-        ),
+        (Some(s), true) if !s.options.pile_up => {
+            bail!("--coates corrects pile-up, but {} was simulated without --pile-up", render.root.display())
+        }
         (None, false) => Ok((Noise::CLEAN, None)),
         (Some(s), _) => Ok((Noise { counts_per_unit: s.gain, background_counts: s.dark_counts_per_bin }, Some(s))),
     }
@@ -319,7 +319,8 @@ pub fn separate_render(
         input: input.to_path_buf(),
         white_level: white,
         white_level_definition: format!(
-            "the {} quantile of direct_gt + indirect_gt over all views' pixels; PSNR/SSIM on images divided by it and clipped to [0, 1]",
+            "the {} quantile of direct_gt + indirect_gt over all views' pixels; PSNR/SSIM on images divided by it and \
+                clipped to [0, 1]",
             separation::WHITE_QUANTILE
         ),
         views: results,

@@ -542,7 +542,8 @@ mod tests {
                 let (d, i) = (d.data[0] as f64, i.data[0] as f64);
                 assert!(d.is_finite() && i.is_finite(), "{name}/{}: {d} {i}", m.name());
                 if total > 0.0 {
-                    assert!(((d + i) - total).abs() <= 1e-6 * total.abs(), "{name}/{}: {d} + {i} ≠ {total}", m.name());
+                    let (err, tol) = (((d + i) - total).abs(), 1e-6 * total.abs());
+                    assert!(err <= tol, "{name}/{}: {d} + {i} ≠ {total}", m.name());
                 }
             }
         }
@@ -623,7 +624,14 @@ mod tests {
     proptest::proptest! {
         #[test]
         fn peak_window_matches_its_reference(
-            hist in proptest::collection::vec(proptest::prop_oneof![proptest::strategy::Just(0.0f32), 0.0f32..4.0, proptest::strategy::Just(2.0f32)], 1..60),
+            hist in proptest::collection::vec(
+                proptest::prop_oneof![
+                    proptest::strategy::Just(0.0f32),
+                    0.0f32..4.0,
+                    proptest::strategy::Just(2.0f32)
+                ],
+                1..60,
+            ),
             after in 0usize..80,
             before in 0usize..10,
         ) {

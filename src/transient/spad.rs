@@ -98,7 +98,8 @@ pub fn sensor_record(
     let window_s = bins as f64 * bin_s;
     ensure!(
         window_s * o.rep_rate_hz <= 1.0,
-        "the time window ({} bins × {bin_width_opl} OPL = {:.4} ns) is longer than one laser period at --rep-rate {} Hz ({:.4} ns)",
+        "the time window ({} bins × {bin_width_opl} OPL = {:.4} ns) is longer than one laser period at --rep-rate {} \
+            Hz ({:.4} ns)",
         bins,
         window_s * 1e9,
         o.rep_rate_hz,

@@ -145,13 +145,17 @@ fn real_mitsuba_sees_what_the_conventions_predict() {
     // principal points and a resolution percentage (written here) for principal_point_offset.
     std::fs::write(
         dir.path().join("shifted.json"),
-        r#"{"cameras": [
+        concat!(
+            r#"{"cameras": [
           {"name": "shift_a", "matrix_world": [[0.8,-0.6,0,1],[0.6,0.8,0,2],[0,0,1,3],[0,0,0,1]],
-           "data": {"type": "PERSP", "lens": 35, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "shift_x": 0.1, "shift_y": -0.05},
+           "data": {"type": "PERSP", "lens": 35, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "#,
+            r#""shift_x": 0.1, "shift_y": -0.05},
            "render": {"resolution_x": 128, "resolution_y": 96, "resolution_percentage": 50}},
           {"name": "shift_b", "matrix_world": [[1,0,0,0],[0,0,-1,-4],[0,1,0,1],[0,0,0,1]],
-           "data": {"type": "PERSP", "lens": 80, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "VERTICAL", "shift_x": -0.2, "shift_y": 0.3},
-           "render": {"resolution_x": 40, "resolution_y": 60}}]}"#,
+           "data": {"type": "PERSP", "lens": 80, "sensor_width": 36, "sensor_height": 24, "#,
+            r#""sensor_fit": "VERTICAL", "shift_x": -0.2, "shift_y": 0.3},
+           "render": {"resolution_x": 40, "resolution_y": 60}}]}"#
+        ),
     )
     .unwrap();
     run_ok(scene2nerf(dir.path()).arg("convert").arg(fixture("bpy/extreme_public.json")).args([
@@ -178,7 +182,9 @@ for s in scene.sensors():
     for (i, j) in [(0, 0), (size[1] // 3, size[0] // 2), (size[1] - 1, size[0] - 1)]:
         ray, _ = s.sample_ray(0.0, 0.5, mi.Point2f((j + 0.5) / size[0], (i + 0.5) / size[1]), mi.Point2f(0.5, 0.5))
         rays.append([i, j, [ray.d[0], ray.d[1], ray.d[2]]])
-    out.append({"to_world": [[m[r][c] for c in range(4)] for r in range(4)], "x_fov": float(p['x_fov'][0]) if hasattr(p['x_fov'], '__len__') else float(p['x_fov']), "size": [size[0], size[1]], "rays": rays})
+    out.append({"to_world": [[m[r][c] for c in range(4)] for r in range(4)],
+                "x_fov": float(p['x_fov'][0]) if hasattr(p['x_fov'], '__len__') else float(p['x_fov']),
+                "size": [size[0], size[1]], "rays": rays})
 print(json.dumps(out))
 "#;
         let out = std::process::Command::new(&python).args(["-c", script]).arg(dir.path().join(file)).output().unwrap();
@@ -328,13 +334,60 @@ fn bad_inputs_name_file_and_line_and_leave_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let cases: [(&str, &str, &str, &[&str]); 7] = [
-        ("in_bad.json", "{\"cameras\": [\n  {\"name\": \"a\",\n  ]}", "mitsuba-vec", &["in_bad.json:3", "malformed JSON"]),
-        ("in_missing.json", r#"{"cameras": [{"name": "cam", "matrix_world": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], "data": {"type": "PERSP"}, "render": {}}]}"#, "nerfstudio", &["in_missing.json", "camera 0 \"cam\"", "missing field \"data."]),
-        ("in_bad.xml", "<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n</scene>", "blender", &["in_bad.xml:3", "malformed XML"]),
-        ("in_axis.xml", "<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n  <float name=\"fov\" value=\"40\"/>\n  <string name=\"fov_axis\" value=\"sideways\"/>\n</sensor>\n</scene>", "blender", &["in_axis.xml:4", "unknown fov_axis \"sideways\""]),
-        ("in_inf.xml", "<scene version=\"3.0.0\">\n<sensor type=\"perspective\" id=\"cam\">\n  <float name=\"fov\" value=\"inf\"/>\n</sensor>\n</scene>", "nerfstudio", &["in_inf.xml:3", "camera 0 \"cam\"", "not finite"]),
-        ("in_short.txt", "0 0 2 0 0 0 0 1 0 40 0.01 100 32 32 0\n0 0 2 0 0 0 0 1 0 40 0.01 100 32 32\n", "blender", &["in_short.txt:2", "camera 1", "expected 15 numbers", "found 14"]),
-        ("in_nan.json", r#"{"frames": [{"file_path": "a", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,"NaN"],[0,0,0,1]]}], "fl_x": 10, "w": 10, "h": 10}"#, "blender", &["in_nan.json", "camera 0 \"a\"", "must be a number"]),
+        (
+            "in_bad.json",
+            "{\"cameras\": [\n  {\"name\": \"a\",\n  \
+            ]}",
+            "mitsuba-vec",
+            &["in_bad.json:3", "malformed JSON"],
+        ),
+        (
+            "in_missing.json",
+            concat!(
+                r#"{"cameras": [{"name": "cam", "matrix_world": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], "#,
+                r#""data": {"type": "PERSP"}, "render": {}}]}"#
+            ),
+            "nerfstudio",
+            &["in_missing.json", "camera 0 \"cam\"", "missing field \"data."],
+        ),
+        (
+            "in_bad.xml",
+            "<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n\
+            </scene>",
+            "blender",
+            &["in_bad.xml:3", "malformed XML"],
+        ),
+        (
+            "in_axis.xml",
+            "<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n  <float name=\"fov\" \
+            value=\"40\"/>\n  <string name=\"fov_axis\" value=\"sideways\"/>\n</sensor>\n\
+            </scene>",
+            "blender",
+            &["in_axis.xml:4", "unknown fov_axis \"sideways\""],
+        ),
+        (
+            "in_inf.xml",
+            "<scene version=\"3.0.0\">\n<sensor type=\"perspective\" id=\"cam\">\n  <float name=\"fov\" \
+            value=\"inf\"/>\n</sensor>\n</scene>",
+            "nerfstudio",
+            &["in_inf.xml:3", "camera 0 \"cam\"", "not finite"],
+        ),
+        (
+            "in_short.txt",
+            "0 0 2 0 0 0 0 1 0 40 0.01 100 32 32 0\n0 0 2 0 0 0 0 1 0 40 0.01 100 32 32\n",
+            "blender",
+            &["in_short.txt:2", "camera 1", "expected 15 numbers", "found 14"],
+        ),
+        (
+            "in_nan.json",
+            concat!(
+                r#"{"frames": [{"file_path": "a", "#,
+                r#""transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,"NaN"],[0,0,0,1]]}], "fl_x": 10, "w": 10, "#,
+                r#""h": 10}"#
+            ),
+            "blender",
+            &["in_nan.json", "camera 0 \"a\"", "must be a number"],
+        ),
     ];
     for (name, text, to, expect) in cases {
         std::fs::write(d.join(name), text).unwrap();
@@ -347,9 +400,12 @@ fn bad_inputs_name_file_and_line_and_leave_nothing() {
     // A pose the target cannot hold: a shifted principal point into the 15-number vector.
     std::fs::write(
         d.join("in_shift.json"),
-        r#"{"cameras": [{"name": "shifted", "matrix_world": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]],
-           "data": {"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "shift_x": 0.1},
-           "render": {"resolution_x": 64, "resolution_y": 48}}]}"#,
+        concat!(
+            r#"{"cameras": [{"name": "shifted", "matrix_world": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]],
+           "data": {"type": "PERSP", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "#,
+            r#""shift_x": 0.1},
+           "render": {"resolution_x": 64, "resolution_y": 48}}]}"#
+        ),
     )
     .unwrap();
     let err = run_err(scene2nerf(d).args(["convert", "in_shift.json", "--to", "mitsuba-vec", "-o", "out.txt"]));
@@ -404,7 +460,8 @@ for i in range(150):
     if w == 0 or h == 0:
         continue  # Blender cannot render under one pixel; the reader rejects it (unit test)
     bpy.context.view_layer.update()
-    p = ob.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=w, y=h, scale_x=r.pixel_aspect_x, scale_y=r.pixel_aspect_y)
+    p = ob.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=w, y=h,
+                              scale_x=r.pixel_aspect_x, scale_y=r.pixel_aspect_y)
     cams.append({"name": ob.name, "matrix_world": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], "data": req, "render": ren,
                  "blender": {"w": w, "h": h, "p": [[p[a][b] for b in range(4)] for a in range(4)]}})
 json.dump({"cameras": cams}, open(sys.argv[1], "w"))
@@ -469,7 +526,11 @@ fn width_height_rescale_and_mitsuba_parameters_apply() {
     // A version 0.6.0 scene with camelCase names and a $parameter, overridden with -D.
     std::fs::write(
         dir.path().join("in_old.xml"),
-        "<scene version=\"0.6.0\">\n<default name=\"fov\" value=\"30\"/>\n<sensor type=\"perspective\">\n  <float name=\"fov\" value=\"$fov\"/>\n  <string name=\"fovAxis\" value=\"y\"/>\n  <float name=\"nearClip\" value=\"0.5\"/>\n  <transform name=\"toWorld\"><lookAt origin=\"0,0,5\" target=\"0,0,0\" up=\"0,1,0\"/></transform>\n  <film type=\"hdrfilm\"><integer name=\"width\" value=\"20\"/><integer name=\"height\" value=\"10\"/></film>\n</sensor>\n</scene>\n",
+        "<scene version=\"0.6.0\">\n<default name=\"fov\" value=\"30\"/>\n<sensor type=\"perspective\">\n  <float \
+            name=\"fov\" value=\"$fov\"/>\n  <string name=\"fovAxis\" value=\"y\"/>\n  <float name=\"nearClip\" \
+            value=\"0.5\"/>\n  <transform name=\"toWorld\"><lookAt origin=\"0,0,5\" target=\"0,0,0\" \
+            up=\"0,1,0\"/></transform>\n  <film type=\"hdrfilm\"><integer name=\"width\" value=\"20\"/><integer \
+            name=\"height\" value=\"10\"/></film>\n</sensor>\n</scene>\n",
     )
     .unwrap();
     run_ok(scene2nerf(dir.path()).args([

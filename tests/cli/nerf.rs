@@ -335,10 +335,24 @@ fn rays_that_miss_and_a_scene_filling_the_box() {
 fn bad_inputs_fail_with_clear_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
-    std::fs::write(dir.join("t.json"), r#"{"camera_angle_x": 0.8, "frames": [{"file_path": "missing", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,3],[0,0,0,1]]}]}"#).unwrap();
+    std::fs::write(
+        dir.join("t.json"),
+        concat!(
+            r#"{"camera_angle_x": 0.8, "frames": [{"file_path": "missing", "#,
+            r#""transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,3],[0,0,0,1]]}]}"#
+        ),
+    )
+    .unwrap();
     let err = run_err(scene2nerf(dir).args(["train", "t.json", "-o", "m.nerf", "--steps", "5"]));
     assert!(err.contains("frame 0") && err.contains("missing.png") && err.contains("not found"), "{err}");
-    std::fs::write(dir.join("u.json"), r#"{"camera_angle_x": 0.8, "frames": [{"file_path": "a", "transform_matrix": [[1,0,0],[0,1,0,0],[0,0,1,3],[0,0,0,1]]}]}"#).unwrap();
+    std::fs::write(
+        dir.join("u.json"),
+        concat!(
+            r#"{"camera_angle_x": 0.8, "frames": [{"file_path": "a", "#,
+            r#""transform_matrix": [[1,0,0],[0,1,0,0],[0,0,1,3],[0,0,0,1]]}]}"#
+        ),
+    )
+    .unwrap();
     let err = run_err(scene2nerf(dir).args(["train", "u.json", "-o", "m.nerf", "--steps", "5"]));
     assert!(err.contains("frame 0") && err.contains("row 0"), "{err}");
     std::fs::write(dir.join("junk.nerf"), b"not a model").unwrap();

@@ -19,7 +19,8 @@ out = {}
 for path in sys.argv[1:]:
     text = open(path).read()
     text = text.replace('transient_hdr_film', 'hdrfilm').replace('transient_path', 'path')
-    text = re.sub(r'\s*<(integer|float|boolean) name="(temporal_bins|start_opl|bin_width_opl|camera_unwarp)"[^>]*/>', '', text)
+    text = re.sub(r'\s*<(integer|float|boolean) name="'
+                  r'(temporal_bins|start_opl|bin_width_opl|camera_unwarp)"[^>]*/>', '', text)
     tmp = os.path.join(os.path.dirname(os.path.abspath(path)), '.mitsuba_check_%d.xml' % os.getpid())
     open(tmp, 'w').write(text)
     try:
@@ -96,27 +97,34 @@ fn scenes_load_as_in_real_mitsuba() {
 /// flipped OBJ: rays cast by the real Mitsuba (`scene.ray_intersect`) and by brute force on our
 /// tessellation hit the same surfaces at the same distances with the same normal orientation —
 /// which is what decides a one-sided BSDF's front.
-const SHAPES_XML: &str = r#"<scene version="3.0.0">
+const SHAPES_XML: &str = concat!(
+    r#"<scene version="3.0.0">
   <shape type="rectangle" id="rect">
-    <transform name="to_world"><scale x="0.8" y="0.5"/><rotate x="1" angle="-60"/><translate x="-2" y="0" z="0"/></transform>
+    <transform name="to_world"><scale x="0.8" y="0.5"/><rotate x="1" angle="-60"/>"#,
+    r#"<translate x="-2" y="0" z="0"/></transform>
   </shape>
   <shape type="rectangle" id="rect_flipped">
     <boolean name="flip_normals" value="true"/>
-    <transform name="to_world"><scale value="0.6"/><rotate y="1" angle="30"/><translate x="2" y="0" z="0"/></transform>
+    <transform name="to_world"><scale value="0.6"/><rotate y="1" angle="30"/><translate x="2" y="0" z="0"/>"#,
+    r#"</transform>
   </shape>
   <shape type="cube" id="cube">
-    <transform name="to_world"><scale x="0.3" y="0.6" z="0.2"/><rotate z="1" angle="25"/><rotate x="1" angle="15"/><translate x="0" y="1.5" z="0"/></transform>
+    <transform name="to_world"><scale x="0.3" y="0.6" z="0.2"/><rotate z="1" angle="25"/>"#,
+    r#"<rotate x="1" angle="15"/><translate x="0" y="1.5" z="0"/></transform>
   </shape>
-  <shape type="sphere" id="sphere"><point name="center" x="0" y="-1.5" z="0"/><float name="radius" value="0.7"/></shape>
+  <shape type="sphere" id="sphere"><point name="center" x="0" y="-1.5" z="0"/><float name="radius" value="0.7"/>"#,
+    r#"</shape>
   <shape type="disk" id="disk_mirrored">
-    <transform name="to_world"><scale x="-0.5" y="0.5" z="0.5"/><rotate x="1" angle="20"/><translate x="-2" y="-1.8" z="0"/></transform>
+    <transform name="to_world"><scale x="-0.5" y="0.5" z="0.5"/><rotate x="1" angle="20"/>"#,
+    r#"<translate x="-2" y="-1.8" z="0"/></transform>
   </shape>
   <shape type="obj" id="quad_flipped">
     <string name="filename" value="quad.obj"/>
     <boolean name="flip_normals" value="true"/>
     <transform name="to_world"><translate x="1.2" y="-2.2" z="-0.2"/></transform>
   </shape>
-</scene>"#;
+</scene>"#
+);
 
 const RAYS_SCRIPT: &str = r#"
 import json, sys

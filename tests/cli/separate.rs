@@ -40,7 +40,8 @@ pub fn mitsuba_render(root: &Path, scene: &str, views: usize, gt: bool) -> PathB
                 .unwrap();
         }
         fs::write(vd.join("view.json"), json!({"index": v, "seconds": 1.0}).to_string()).unwrap();
-        list.push(json!({"index": v, "name": name, "dir": name, "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}));
+        let identity = json!([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]);
+        list.push(json!({"index": v, "name": name, "dir": name, "transform_matrix": identity}));
     }
     let render = json!({
         "width": w, "height": h, "temporal_bins": t,

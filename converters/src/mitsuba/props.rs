@@ -387,9 +387,12 @@ mod tests {
     #[test]
     fn getters_and_their_errors() {
         let s = sensor(
-            "<float name=\"fov\" value=\"45\"/>\n<integer name=\"n\" value=\"3 \"/>\n<boolean name=\"b\" value=\"TRUE\"/>\n\
-             <rgb name=\"c\" value=\"0.5\"/>\n<spectrum name=\"k\" value=\"400:1, 700:2\"/>\n<point name=\"p\" x=\"1\" z=\"3\"/>\n\
-             <string name=\"fov_axis\" value=\"x\"/>\n<float name=\"bad\" value=\"abc\"/>\n<float name=\"nan\" value=\"nan\"/>",
+            "<float name=\"fov\" value=\"45\"/>\n<integer name=\"n\" value=\"3 \"/>\n\
+             <boolean name=\"b\" value=\"TRUE\"/>\n\
+             <rgb name=\"c\" value=\"0.5\"/>\n<spectrum name=\"k\" value=\"400:1, 700:2\"/>\n\
+             <point name=\"p\" x=\"1\" z=\"3\"/>\n\
+             <string name=\"fov_axis\" value=\"x\"/>\n<float name=\"bad\" value=\"abc\"/>\n\
+             <float name=\"nan\" value=\"nan\"/>",
         );
         assert_eq!(s.float("fov").unwrap(), Some(45.0));
         assert_eq!(s.float("n").unwrap(), Some(3.0));

@@ -439,7 +439,8 @@ mod tests {
 
     #[test]
     fn fov_axes_follow_parse_fov() {
-        let film = "<film type=\"hdrfilm\"><integer name=\"width\" value=\"200\"/><integer name=\"height\" value=\"100\"/></film>";
+        let film = "<film type=\"hdrfilm\"><integer name=\"width\" value=\"200\"/><integer name=\"height\" \
+            value=\"100\"/></film>";
         let fl = |axis: &str, fov: f64| {
             one(&format!("<float name=\"fov\" value=\"{fov}\"/><string name=\"fov_axis\" value=\"{axis}\"/>{film}"))
                 .unwrap()
@@ -463,11 +464,15 @@ mod tests {
     #[test]
     fn focal_length_is_35mm_equivalent_on_the_diagonal() {
         // 50 mm on a 36×24 film: half-diagonal 21.63 mm; the film diagonal in pixels maps to it.
-        let s = one("<string name=\"focal_length\" value=\"50mm\"/><film type=\"hdrfilm\"><integer name=\"width\" value=\"300\"/><integer name=\"height\" value=\"200\"/></film>").unwrap();
+        let s = one("<string name=\"focal_length\" value=\"50mm\"/><film type=\"hdrfilm\"><integer name=\"width\" \
+            value=\"300\"/><integer name=\"height\" value=\"200\"/></film>")
+        .unwrap();
         let want = (150f64.hypot(100.0)) / (full_frame_diagonal_mm() / 2.0 / 50.0);
         assert!((s.camera.intrinsics.fl_x - want).abs() < 1e-9 * want);
         // The default (no fov, no focal_length) is 50mm too.
-        let d = one("<film type=\"hdrfilm\"><integer name=\"width\" value=\"300\"/><integer name=\"height\" value=\"200\"/></film>").unwrap();
+        let d = one("<film type=\"hdrfilm\"><integer name=\"width\" value=\"300\"/><integer name=\"height\" \
+            value=\"200\"/></film>")
+        .unwrap();
         assert!((d.camera.intrinsics.fl_x - want).abs() < 1e-9 * want);
     }
 

@@ -156,7 +156,8 @@ pub fn scene_from_template(doc: &Document, camera: &Camera) -> Result<String> {
                     Some("width" | "height") => {}
                     Some(n) if n.starts_with("crop_") => {
                         return Err(fc.error(invalid(format!(
-                            "the template's film has a crop window ({n}); remove it so that the written image is the camera's"
+                            "the template's film has a crop window ({n}); remove it so that the written image is the \
+                                camera's"
                         ))))
                     }
                     _ => {

@@ -471,7 +471,8 @@ fn upgrade_tree(root: &mut Element, version: Version) -> Result<()> {
         } else {
             if e.tag == "lookAt" {
                 return Err(e.error(invalid(
-                    "unexpected tag <lookAt>: version ≥ 2.0.0 files spell it <lookat> (declare version=\"0.6.0\" to have old files upgraded)",
+                    "unexpected tag <lookAt>: version ≥ 2.0.0 files spell it <lookat> (declare version=\"0.6.0\" to \
+                        have old files upgraded)",
                 )));
             }
             if PROPERTY_TAGS.contains(&e.tag.as_str()) {
@@ -663,7 +664,8 @@ mod tests {
 
     #[test]
     fn lines_spans_and_attributes() {
-        let text = "<scene version=\"3.0.0\">\n  <!-- c -->\n  <float name=\"a\" value=\"1&amp;\"/>\n  <shape type=\"obj\">\n  </shape>\n</scene>\n";
+        let text = "<scene version=\"3.0.0\">\n  <!-- c -->\n  <float name=\"a\" value=\"1&amp;\"/>\n  <shape \
+            type=\"obj\">\n  </shape>\n</scene>\n";
         let doc = parse(text).unwrap();
         let f = &doc.root.children[0];
         assert_eq!((f.tag.as_str(), f.line), ("float", 3));
@@ -760,11 +762,19 @@ mod tests {
         assert!(err.to_string().contains("missing version"), "{err}");
         let err = parse("<scene version=\"3.0\"/>").unwrap_err();
         assert!(err.to_string().contains("version number"), "{err}");
-        let old = parse("<scene version=\"0.6.0\"><sensor type=\"perspective\"><transform name=\"toWorld\"><lookAt origin=\"0,0,0\" target=\"0,0,1\" up=\"0,1,0\"/></transform></sensor></scene>").unwrap();
+        let old = parse(
+            "<scene version=\"0.6.0\"><sensor type=\"perspective\"><transform name=\"toWorld\"><lookAt \
+            origin=\"0,0,0\" target=\"0,0,1\" up=\"0,1,0\"/></transform></sensor></scene>",
+        )
+        .unwrap();
         let t = &old.root.children[0].children[0];
         assert_eq!(t.name(), Some("to_world"));
         assert_eq!(t.children[0].tag, "lookat");
-        let err = parse("<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n<float name=\"nearClip\" value=\"1\"/></sensor></scene>").unwrap_err();
+        let err = parse(
+            "<scene version=\"3.0.0\">\n<sensor type=\"perspective\">\n<float name=\"nearClip\" \
+            value=\"1\"/></sensor></scene>",
+        )
+        .unwrap_err();
         assert_eq!(err.line(), Some(3));
         assert!(err.to_string().contains("near_clip"), "{err}");
     }
