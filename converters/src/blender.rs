@@ -474,8 +474,21 @@ pub fn to_string(cameras: &[Camera]) -> String {
         crate::json::push_matrix(&mut s, &c.world_from_camera);
         let _ = write!(
             s,
-            ",\n     \"data\": {{\"type\": \"PERSP\", \"lens\": {}, \"sensor_width\": {}, \"sensor_height\": {}, \"sensor_fit\": \"{}\", \"shift_x\": {}, \"shift_y\": {}, \"clip_start\": {}, \"clip_end\": {}}},\n     \"render\": {{\"resolution_x\": {}, \"resolution_y\": {}, \"resolution_percentage\": {}, \"pixel_aspect_x\": {}, \"pixel_aspect_y\": {}}}}}",
-            p.lens_mm, p.sensor_width_mm, p.sensor_height_mm, p.sensor_fit.as_str(), p.shift_x, p.shift_y, p.clip_start, p.clip_end,
+            ",\n     \"data\": {{\"type\": \"PERSP\", \"lens\": {}, \"sensor_width\": {}, \"sensor_height\": {}, \
+             \"sensor_fit\": \"{}\", \"shift_x\": {}, \"shift_y\": {}, \"clip_start\": {}, \"clip_end\": {}}},",
+            p.lens_mm,
+            p.sensor_width_mm,
+            p.sensor_height_mm,
+            p.sensor_fit.as_str(),
+            p.shift_x,
+            p.shift_y,
+            p.clip_start,
+            p.clip_end,
+        );
+        let _ = write!(
+            s,
+            "\n     \"render\": {{\"resolution_x\": {}, \"resolution_y\": {}, \"resolution_percentage\": {}, \
+             \"pixel_aspect_x\": {}, \"pixel_aspect_y\": {}}}}}",
             p.resolution_x, p.resolution_y, p.resolution_percentage, p.pixel_aspect_x, p.pixel_aspect_y
         );
     }
@@ -604,8 +617,14 @@ mod tests {
     #[test]
     fn values_are_clamped_as_blenders_rna_clamps_them() {
         let r = record(
-            r#"{"type": "PERSP", "lens": 0.5, "sensor_width": 0.2, "sensor_height": 24, "sensor_fit": "HORIZONTAL", "clip_start": 0}"#,
-            r#"{"resolution_x": 2, "resolution_y": 100000, "resolution_percentage": 100, "pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#,
+            concat!(
+                r#"{"type": "PERSP", "lens": 0.5, "sensor_width": 0.2, "sensor_height": 24, "#,
+                r#""sensor_fit": "HORIZONTAL", "clip_start": 0}"#
+            ),
+            concat!(
+                r#"{"resolution_x": 2, "resolution_y": 100000, "resolution_percentage": 100, "#,
+                r#""pixel_aspect_x": 0.5, "pixel_aspect_y": 300}"#
+            ),
             IDENTITY,
         )
         .unwrap();
@@ -641,7 +660,10 @@ mod tests {
     fn lens_extremes_and_scaled_matrices() {
         for lens in [1.0, 5000.0] {
             let r = record(
-                &format!(r#"{{"type": "PERSP", "lens": {lens}, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO"}}"#),
+                &format!(
+                    r#"{{"type": "PERSP", "lens": {lens}, "sensor_width": 36, "sensor_height": 24, {fit}}}"#,
+                    fit = r#""sensor_fit": "AUTO""#
+                ),
                 r#"{"resolution_x": 1000, "resolution_y": 500}"#,
                 "[[2,0,0,1],[0,0,-3,2],[0,0.5,0,3],[0,0,0,1]]",
             )
@@ -660,9 +682,18 @@ mod tests {
 
     #[test]
     fn ortho_and_bad_values_are_errors_naming_the_camera() {
-        let ortho = record(r#"{"type": "ORTHO", "lens": 50, "sensor_width": 36, "sensor_height": 24, "sensor_fit": "AUTO", "ortho_scale": 4}"#, r#"{"resolution_x": 400, "resolution_y": 200}"#, IDENTITY).unwrap();
+        let ortho = record(
+            concat!(
+                r#"{"type": "ORTHO", "lens": 50, "sensor_width": 36, "sensor_height": 24, "#,
+                r#""sensor_fit": "AUTO", "ortho_scale": 4}"#
+            ),
+            r#"{"resolution_x": 400, "resolution_y": 200}"#,
+            IDENTITY,
+        )
+        .unwrap();
+        let projection = ortho.params.projection();
         assert!(
-            matches!(ortho.params.projection(), Projection::Orthographic { half_x, half_y, .. } if half_x == 2.0 && half_y == 1.0)
+            matches!(projection, Projection::Orthographic { half_x, half_y, .. } if half_x == 2.0 && half_y == 1.0)
         );
         assert_eq!(ortho.camera().unwrap_err().kind(), ErrorKind::Unsupported);
         let e = record(
