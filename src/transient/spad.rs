@@ -13,7 +13,9 @@
 //!    m/s, scene units metres), integrated over each bin. Displacing every photon of a Poisson
 //!    process independently gives a Poisson process of the convolved rate, so convolving the rate
 //!    and then drawing counts is exact. Photons pushed outside the time window are lost, as in a
-//!    real TDC window; inside it, jitter preserves the count.
+//!    real TDC window; inside it, jitter preserves the count. A histogram costs the smaller of
+//!    the direct sum and one real FFT pair ([`Jitter`]), so even a jitter as wide as the window
+//!    costs O(bins log bins), not O(bins²).
 //! 3. Dark counts: `dark = dark_rate · (bin_width_opl / c) · cycles` a bin, uniform in time.
 //! 4. Counts: Poisson(λ_k) independently per bin — or, with pile-up, the first-photon histogram of
 //!    a detector that registers at most one photon per laser cycle (dead time longer than the
@@ -139,6 +141,7 @@ pub fn jitter_kernel(sigma_bins: f64, bins: usize) -> Vec<f64> {
 }
 
 /// `values` convolved with `kernel` (centred), keeping the window: mass beyond either end is lost.
+/// Costs (non-zero values) × (kernel length); [`Jitter`] picks this or the spectral product.
 pub fn convolve(values: &[f32], kernel: &[f64]) -> Vec<f64> {
     let r = (kernel.len() / 2) as i64;
     let n = values.len() as i64;
@@ -157,10 +160,103 @@ pub fn convolve(values: &[f32], kernel: &[f64]) -> Vec<f64> {
     out
 }
 
+/// One sensor's jitter on histograms of one length, prepared once per view: the kernel and, when
+/// the kernel is long enough for it to pay, the kernel's spectrum.
+///
+/// Direct convolution costs (non-zero bins) × (2r + 1) a histogram; a jitter as wide as the window
+/// (r is capped at `bins`) makes that bins² (10^12 multiply-adds a view at 1000 bins and 256²
+/// pixels). The product of spectra costs about N log N with N ≥ bins + 2r a power of two, whatever
+/// the kernel. Each histogram takes whichever costs less, so the short kernels of real detectors
+/// (a few bins) keep the exact direct sum, and nothing is slower than the smaller of the two.
+pub struct Jitter {
+    kernel: Vec<f64>,
+    bins: usize,
+    spectral: Option<Spectral>,
+}
+
+/// The kernel's spectrum at the padded length `n`, with the plans that use it.
+struct Spectral {
+    n: usize,
+    forward: std::sync::Arc<dyn realfft::RealToComplex<f64>>,
+    inverse: std::sync::Arc<dyn realfft::ComplexToReal<f64>>,
+    spectrum: Vec<realfft::num_complex::Complex<f64>>,
+}
+
+/// Multiply-adds a transform of length n is counted as, against the direct sum's one a tap: two
+/// real transforms and a spectral product with allocation, measured at about 4 n log2 n.
+fn spectral_cost(n: usize) -> usize {
+    4 * n * (n.trailing_zeros() as usize).max(1)
+}
+
+impl Jitter {
+    /// The jitter of σ = `sigma_bins` bins on histograms of `bins` bins (see [`jitter_kernel`]).
+    pub fn new(sigma_bins: f64, bins: usize) -> Jitter {
+        let kernel = jitter_kernel(sigma_bins, bins);
+        let n = (bins + kernel.len()).next_power_of_two();
+        // Build the spectrum only if a full histogram would take it: otherwise no pixel ever will.
+        let spectral = (bins * kernel.len() > spectral_cost(n)).then(|| {
+            let mut planner = realfft::RealFftPlanner::<f64>::new();
+            let (forward, inverse) = (planner.plan_fft_forward(n), planner.plan_fft_inverse(n));
+            let mut padded = vec![0.0f64; n];
+            padded[..kernel.len()].copy_from_slice(&kernel);
+            let mut spectrum = forward.make_output_vec();
+            forward.process(&mut padded, &mut spectrum).expect("buffer lengths come from the plan");
+            Spectral { n, forward, inverse, spectrum }
+        });
+        Jitter { kernel, bins, spectral }
+    }
+
+    /// Whether a histogram with every bin non-zero goes through the spectrum.
+    pub fn is_spectral(&self) -> bool {
+        self.spectral.is_some()
+    }
+
+    /// `hist` (of the `bins` this jitter was made for) convolved with the kernel, as [`convolve`].
+    pub fn apply(&self, hist: &[f32]) -> Vec<f64> {
+        debug_assert_eq!(hist.len(), self.bins);
+        let nonzero = hist.iter().filter(|&&v| v != 0.0).count();
+        match &self.spectral {
+            Some(s) if nonzero * self.kernel.len() > spectral_cost(s.n) => s.apply(hist, self.kernel.len() / 2),
+            _ => convolve(hist, &self.kernel),
+        }
+    }
+}
+
+impl Spectral {
+    fn apply(&self, hist: &[f32], r: usize) -> Vec<f64> {
+        let mut padded = vec![0.0f64; self.n];
+        for (p, &v) in padded.iter_mut().zip(hist) {
+            *p = v as f64;
+        }
+        let mut spectrum = self.forward.make_output_vec();
+        self.forward.process(&mut padded, &mut spectrum).expect("buffer lengths come from the plan");
+        for (a, b) in spectrum.iter_mut().zip(&self.spectrum) {
+            *a *= *b;
+        }
+        // The inverse of a real signal's spectrum: the imaginary parts of the ends are zero up to
+        // rounding, which realfft would reject, so they are zeroed as they are in exact arithmetic.
+        spectrum[0].im = 0.0;
+        if let Some(last) = spectrum.last_mut() {
+            last.im = 0.0;
+        }
+        self.inverse.process(&mut spectrum, &mut padded).expect("buffer lengths come from the plan");
+        // Linear convolution sits in the first bins + 2r of the circular one (n is at least that);
+        // the window keeps bins r.. r + bins. Rounding leaves about 1e-16 of the total where the
+        // exact result is zero: those are zeroed, so empty bins stay empty as in the direct sum.
+        let scale = 1.0 / self.n as f64;
+        let floor = 1e-13 * hist.iter().map(|&v| v.abs() as f64).sum::<f64>();
+        padded[r..r + hist.len()].iter().map(|&x| if x * scale > floor { x * scale } else { 0.0 }).collect()
+    }
+}
+
 /// The expected counts a bin of one clean histogram (steps 1–3 of the model).
 pub fn expected_counts(hist: &[f32], record: &SensorRecord, bin_width_opl: f64) -> Vec<f64> {
-    let kernel = jitter_kernel(record.jitter_opl / bin_width_opl, hist.len());
-    convolve(hist, &kernel).into_iter().map(|x| record.gain * x + record.dark_counts_per_bin).collect()
+    expected_counts_with(hist, record, &Jitter::new(record.jitter_opl / bin_width_opl, hist.len()))
+}
+
+/// [`expected_counts`] with the jitter prepared once for many histograms.
+pub fn expected_counts_with(hist: &[f32], record: &SensorRecord, jitter: &Jitter) -> Vec<f64> {
+    jitter.apply(hist).into_iter().map(|x| record.gain * x + record.dark_counts_per_bin).collect()
 }
 
 /// Draws one pixel's recorded histogram from its expected counts.
@@ -194,10 +290,11 @@ pub fn simulate(clean: &Cube, record: &SensorRecord, bin_width_opl: f64, view: u
 pub fn simulate_rows(clean: &Cube, row0: usize, record: &SensorRecord, bin_width_opl: f64, view: u64) -> Result<Cube> {
     check_non_negative_from(clean, row0)?;
     let first_pixel = row0 * clean.width;
+    let jitter = Jitter::new(record.jitter_opl / bin_width_opl, clean.bins);
     let data: Vec<f32> = (0..clean.pixels())
         .into_par_iter()
         .flat_map_iter(|p| {
-            let expected = expected_counts(clean.histogram(p), record, bin_width_opl);
+            let expected = expected_counts_with(clean.histogram(p), record, &jitter);
             let mut stream = Stream::new(record.options.seed, view, (first_pixel + p) as u64);
             draw_counts(&expected, &record.options, &mut stream)
         })
@@ -297,6 +394,42 @@ mod tests {
         assert!((kept - want).abs() < 1e-3 * want, "kept {kept}, want {want}");
         // A kernel that fits is the untruncated one, bit for bit.
         assert_eq!(jitter_kernel(4.0, 300), jitter_kernel(4.0, 1 << 20));
+    }
+
+    #[test]
+    fn a_wide_jitter_goes_through_the_spectrum_and_equals_the_direct_sum() {
+        // Histograms with a peak, a tail, isolated spikes and exact zeros, for kernels from a
+        // few bins to wider than the window (σ = 10^4 bins is capped at the window's 1000 bins).
+        let mut rng = Stream::new(7, 0, 0);
+        let bins = 1000;
+        let hist: Vec<f32> = (0..bins)
+            .map(|k| match k {
+                0..=99 => 0.0,
+                100..=399 => (1e3 * (-((k as f64 - 120.0) / 6.0).powi(2)).exp() + 2.0 * rng.uniform()) as f32,
+                _ if k % 97 == 0 => 50.0,
+                _ => 0.0,
+            })
+            .collect();
+        for sigma in [0.5, 3.0, 40.0, 300.0, 1e4] {
+            let jitter = Jitter::new(sigma, bins);
+            let direct = convolve(&hist, &jitter_kernel(sigma, bins));
+            let fast = jitter.apply(&hist);
+            // Short kernels stay on the direct sum, bit for bit.
+            if sigma <= 3.0 {
+                assert_eq!(fast, direct, "σ={sigma}");
+                continue;
+            }
+            assert!(jitter.is_spectral(), "σ={sigma}: a {}-tap kernel should use the spectrum", 2 * bins + 1);
+            // Double-precision FFTs of length 4096 round to about 1e-15 of the total; 1e-11 of the
+            // largest bin leaves margin and is far below one photon of any budget.
+            let peak = direct.iter().fold(0.0f64, |m, &x| m.max(x));
+            for (k, (a, b)) in fast.iter().zip(&direct).enumerate() {
+                assert!((a - b).abs() <= 1e-11 * peak, "σ={sigma} bin {k}: {a} vs {b}");
+                assert!(*a >= 0.0, "σ={sigma} bin {k}: a rate cannot be negative");
+            }
+        }
+        // An empty histogram stays empty on either path.
+        assert!(Jitter::new(1e4, bins).apply(&vec![0.0; bins]).iter().all(|&x| x == 0.0));
     }
 
     #[test]
