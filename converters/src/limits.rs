@@ -120,10 +120,15 @@ impl Limit {
         if !(n >= 0.0) || n.fract() != 0.0 {
             return Err(LimitError::new(format!("{context}: {n} is not a whole number of {}", self.what)));
         }
-        if n > u64::MAX as f64 {
-            return self.check(u64::MAX, context);
+        let limit = self.value()?;
+        if n > limit as f64 {
+            // Shown as written: beyond 2^64 an integer conversion would print u64::MAX instead.
+            return Err(LimitError::new(format!(
+                "{context}: {n} {} is above the limit of {limit} (set the environment variable {} to change it)",
+                self.what, self.env
+            )));
         }
-        self.check(n as u64, context)
+        self.check_with(n as u64, limit, context)
     }
 }
 
@@ -223,6 +228,10 @@ mod tests {
         // A 4096 × 4096 film, 10^4 bins, 10^6 poses, a 16-pixel tile of 10^4 bins on 64 threads.
         assert!(IMAGE_SIDE.check(4096, "film").is_ok());
         assert!(TEMPORAL_BINS.check(10_000, "film").is_ok());
+        // A float beyond 2^64 is shown as written, not as the u64 it would saturate to.
+        let e = TEMPORAL_BINS.check_f64(1e20, "\"w\"").unwrap_err().to_string();
+        assert!(e.contains("100000000000000000000 temporal bins") && !e.contains("18446744073709551615"), "{e}");
+        assert_eq!(TEMPORAL_BINS.check_f64(1024.0, "x").unwrap(), 1024);
         assert!(CAMERAS.check(1_000_000, "poses").is_ok());
         assert!(check_memory("tiles", &[16, 16, 10_000, 64], 4).is_ok());
         assert!(check_memory("image", &[4096, 4096, 4], 4).is_ok());
