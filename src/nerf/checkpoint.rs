@@ -43,27 +43,54 @@ pub struct Header {
 
 /// Writes `model` (and `train`/`adam` when given) to `path` atomically.
 pub fn save(path: &Path, model: &Model, train: Option<(&TrainState, &Adam)>) -> Result<()> {
-    let mut arrays: Vec<(&str, &[f32])> = vec![("params", &model.params), ("occupancy", &model.occupancy.values)];
-    if let Some((_, adam)) = train {
-        arrays.push(("adam_m", &adam.m));
-        arrays.push(("adam_v", &adam.v));
-    }
+    let arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| adam));
     let header = Header {
         model: model.config.clone(),
         white_level: model.white_level,
         hdr: model.hdr,
         occupancy_threshold: occupancy_threshold(&model.occupancy, model.config.occupancy.threshold),
         train: train.map(|(t, _)| t.clone()),
-        arrays: arrays.iter().map(|(n, a)| (n.to_string(), a.len())).collect(),
+        arrays: array_list(&arrays),
     };
-    let json = serde_json::to_vec(&header).context("serialising the model header")?;
+    write_file(path, MAGIC, &header, &arrays)
+}
+
+/// The arrays of a model file in order: parameters, occupancy values and, while training,
+/// Adam's moments.
+pub(crate) fn model_arrays<'a>(
+    params: &'a [f32],
+    occupancy: &'a OccupancyGrid,
+    adam: Option<&'a Adam>,
+) -> Vec<(&'static str, &'a [f32])> {
+    let mut arrays: Vec<(&str, &[f32])> = vec![("params", params), ("occupancy", &occupancy.values)];
+    if let Some(adam) = adam {
+        arrays.push(("adam_m", &adam.m));
+        arrays.push(("adam_v", &adam.v));
+    }
+    arrays
+}
+
+/// The header's (name, length) list of `arrays`.
+pub(crate) fn array_list(arrays: &[(&str, &[f32])]) -> Vec<(String, usize)> {
+    arrays.iter().map(|(n, a)| (n.to_string(), a.len())).collect()
+}
+
+/// Writes a model file atomically: `magic`, the header's JSON length (u64) and JSON, then the
+/// f32 arrays in order, little endian.
+pub(crate) fn write_file<H: Serialize>(
+    path: &Path,
+    magic: &[u8; 8],
+    header: &H,
+    arrays: &[(&str, &[f32])],
+) -> Result<()> {
+    let json = serde_json::to_vec(header).context("serialising the model header")?;
     crate::io::atomic_write(path, |tmp| {
         let file = fs::File::create(tmp).with_context(|| format!("creating {}", tmp.display()))?;
         let mut out = BufWriter::with_capacity(1 << 20, file);
-        out.write_all(MAGIC)?;
+        out.write_all(magic)?;
         out.write_all(&(json.len() as u64).to_le_bytes())?;
         out.write_all(&json)?;
-        for (_, a) in &arrays {
+        for (_, a) in arrays {
             let mut bytes = Vec::with_capacity(a.len() * 4);
             for v in a.iter() {
                 bytes.extend_from_slice(&v.to_le_bytes());
@@ -74,13 +101,20 @@ pub fn save(path: &Path, model: &Model, train: Option<(&TrainState, &Adam)>) -> 
     })
 }
 
-fn occupancy_threshold(grid: &OccupancyGrid, cap: f32) -> f32 {
+/// The threshold the occupied flags are computed with (`OccupancyGrid::apply`): the mean
+/// value, capped at the configured threshold.
+pub(crate) fn occupancy_threshold(grid: &OccupancyGrid, cap: f32) -> f32 {
     let mean = grid.values.iter().map(|&v| v as f64).sum::<f64>() / grid.values.len().max(1) as f64;
     (mean as f32).min(cap)
 }
 
 /// Reads a model file; returns the model and, if present, its training state.
 pub fn load(path: &Path) -> Result<(Model, Option<(TrainState, Adam)>)> {
+    read_file(path, parse)
+}
+
+/// Reads the file at `path` whole and parses it with `parse`; errors name the file.
+pub(crate) fn read_file<T>(path: &Path, parse: impl FnOnce(&[u8]) -> Result<T>) -> Result<T> {
     let mut bytes = Vec::new();
     fs::File::open(path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
@@ -92,9 +126,9 @@ pub fn load(path: &Path) -> Result<(Model, Option<(TrainState, Adam)>)> {
 /// 4096): the cap bounds the work a ray can take when the step is tiny.
 const MAX_MARCH_SAMPLES: usize = 1 << 16;
 
-/// Checks the header's numbers that loops and allocations depend on.
-fn check_header(header: &Header) -> Result<()> {
-    let m = &header.model;
+/// Checks the numbers of a model's configuration that loops and allocations depend on, with
+/// the header's white level and occupancy threshold.
+pub(crate) fn check_model_config(m: &ModelConfig, white_level: f32, occupancy_threshold: f32) -> Result<()> {
     m.field.validate().context("invalid field configuration")?;
     let march = &m.render.march;
     ensure!(march.step.is_finite() && march.step > 0.0, "the march step must be positive, got {}", march.step);
@@ -114,12 +148,8 @@ fn check_header(header: &Header) -> Result<()> {
         m.render.background.iter().all(|v| v.is_finite()) && m.render.stop_transmittance.is_finite(),
         "the background and stop transmittance must be finite"
     );
-    ensure!(
-        header.white_level.is_finite() && header.white_level > 0.0,
-        "the white level must be positive, got {}",
-        header.white_level
-    );
-    ensure!(header.occupancy_threshold.is_finite(), "the occupancy threshold is {}", header.occupancy_threshold);
+    ensure!(white_level.is_finite() && white_level > 0.0, "the white level must be positive, got {}", white_level);
+    ensure!(occupancy_threshold.is_finite(), "the occupancy threshold is {}", occupancy_threshold);
     let r = m.occupancy.resolution as u64;
     ensure!(r >= 1, "the occupancy resolution must be at least 1");
     crate::limits::OCCUPANCY_RESOLUTION.check(r, "the occupancy grid")?;
@@ -127,49 +157,91 @@ fn check_header(header: &Header) -> Result<()> {
     Ok(())
 }
 
-fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
-    ensure!(bytes.len() >= 16 && &bytes[..8] == MAGIC, "not a scene2nerf model file (bad magic)");
+/// Splits a model file into its header's JSON and the offset of the arrays after it, checking
+/// the magic (`what` names the kind of file) and the header length against the bytes present.
+pub(crate) fn split_header<'a>(bytes: &'a [u8], magic: &[u8; 8], what: &str) -> Result<(&'a [u8], usize)> {
+    ensure!(bytes.len() >= 16 && &bytes[..8] == magic, "not a {what} (bad magic)");
     let claimed = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
     let after = (bytes.len() - 16) as u64;
     ensure!(claimed <= after, "the header length is {claimed} bytes but only {after} bytes follow it (truncated?)");
     let len = claimed as usize;
-    let header: Header = serde_json::from_slice(&bytes[16..16 + len]).context("malformed header")?;
-    check_header(&header)?;
-    let mut at = 16 + len;
-    let mut arrays = std::collections::HashMap::new();
-    for (name, n) in &header.arrays {
-        let left = (bytes.len() - at) as u64;
-        crate::limits::check_claim(format!("array {name:?}"), *n as u64, 4, left)?;
-        let end = at + n * 4;
-        let a: Vec<f32> =
-            bytes[at..end].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
-        arrays.insert(name.clone(), a);
-        at = end;
+    Ok((&bytes[16..16 + len], 16 + len))
+}
+
+/// The named f32 arrays of a model file.
+pub(crate) struct Arrays(std::collections::HashMap<String, Vec<f32>>);
+
+impl Arrays {
+    /// Reads the arrays `list` names from `bytes[at..]`, each length checked against the bytes
+    /// left before anything is allocated; the arrays must end the file.
+    pub(crate) fn read(bytes: &[u8], mut at: usize, list: &[(String, usize)]) -> Result<Arrays> {
+        let mut arrays = std::collections::HashMap::new();
+        for (name, n) in list {
+            let left = (bytes.len() - at) as u64;
+            crate::limits::check_claim(format!("array {name:?}"), *n as u64, 4, left)?;
+            let end = at + n * 4;
+            let a: Vec<f32> =
+                bytes[at..end].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+            arrays.insert(name.clone(), a);
+            at = end;
+        }
+        ensure!(at == bytes.len(), "{} trailing bytes", bytes.len() - at);
+        Ok(Arrays(arrays))
     }
-    ensure!(at == bytes.len(), "{} trailing bytes", bytes.len() - at);
-    let field = Field::new(&header.model.field);
-    let mut take = |name: &str, want: usize| -> Result<Vec<f32>> {
-        let a = arrays.remove(name).with_context(|| format!("missing array {name:?}"))?;
+
+    /// Takes array `name`, which must hold `want` values.
+    pub(crate) fn take(&mut self, name: &str, want: usize) -> Result<Vec<f32>> {
+        let a = self.0.remove(name).with_context(|| format!("missing array {name:?}"))?;
         ensure!(a.len() == want, "array {name:?} has {} values, the configuration needs {want}", a.len());
         Ok(a)
-    };
-    let params = take("params", field.n_params)?;
-    let r = header.model.occupancy.resolution;
-    let values = take("occupancy", r * r * r)?;
-    let occupied = values.iter().map(|&v| v > header.occupancy_threshold).collect();
-    let occupancy = OccupancyGrid { resolution: r, values, occupied };
-    let train = match header.train {
-        None => None,
-        Some(state) => {
-            let m = take("adam_m", field.n_params)?;
-            let v = take("adam_v", field.n_params)?;
-            let t = state.step;
-            Some((state, Adam { m, v, t }))
-        }
-    };
-    if params.iter().any(|p| !p.is_finite()) {
-        bail!("the parameters contain NaN or infinity");
     }
+
+    /// A model's arrays (see [`model_arrays`]): its `n_params` parameters (all finite), its
+    /// occupancy grid of `resolution`³ cells with the flags recomputed at `threshold` exactly as
+    /// training thresholds them, and, when `train` is given, Adam's moments at its step.
+    pub(crate) fn model_parts<R>(
+        &mut self,
+        n_params: usize,
+        resolution: usize,
+        threshold: f32,
+        train: Option<TrainState<R>>,
+    ) -> Result<ModelParts<R>> {
+        let params = self.take("params", n_params)?;
+        let r = resolution;
+        let values = self.take("occupancy", r * r * r)?;
+        let occupied = values.iter().map(|&v| v > threshold).collect();
+        let occupancy = OccupancyGrid { resolution: r, values, occupied };
+        let train = match train {
+            None => None,
+            Some(state) => {
+                let m = self.take("adam_m", n_params)?;
+                let v = self.take("adam_v", n_params)?;
+                let t = state.step;
+                Some((state, Adam { m, v, t }))
+            }
+        };
+        if params.iter().any(|p| !p.is_finite()) {
+            bail!("the parameters contain NaN or infinity");
+        }
+        Ok((params, occupancy, train))
+    }
+}
+
+/// Parameters, occupancy grid and training state of a model file.
+pub(crate) type ModelParts<R> = (Vec<f32>, OccupancyGrid, Option<(TrainState<R>, Adam)>);
+
+fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
+    let (json, at) = split_header(bytes, MAGIC, "scene2nerf model file")?;
+    let header: Header = serde_json::from_slice(json).context("malformed header")?;
+    check_model_config(&header.model, header.white_level, header.occupancy_threshold)?;
+    let mut arrays = Arrays::read(bytes, at, &header.arrays)?;
+    let field = Field::new(&header.model.field);
+    let (params, occupancy, train) = arrays.model_parts(
+        field.n_params,
+        header.model.occupancy.resolution,
+        header.occupancy_threshold,
+        header.train,
+    )?;
     let model =
         Model { config: header.model, field, params, occupancy, white_level: header.white_level, hdr: header.hdr };
     Ok((model, train))

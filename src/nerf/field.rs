@@ -135,8 +135,10 @@ pub struct Field {
     pub n_params: usize,
 }
 
-/// One block of a training batch (see the module documentation).
-pub struct BlockInput<'a> {
+/// The samples of one block of a training batch (see the module documentation), as the steady
+/// and the transient field's block passes read them.
+#[derive(Clone, Copy)]
+pub struct BlockSamples<'a> {
     /// Unit-cube positions, a multiple of CHUNK long (padding samples sit anywhere).
     pub positions: &'a [[f32; 3]],
     /// Their hash encoding (`HashGrid::encode` with `enc_rows` rows, padding rows zero).
@@ -147,6 +149,11 @@ pub struct BlockInput<'a> {
     pub rays: &'a [(u32, u32)],
     /// Per ray: SH encoding of its direction.
     pub sh: &'a [[f32; SH_DIM]],
+}
+
+/// One block of a training batch: its samples and per ray the target colour.
+pub struct BlockInput<'a> {
+    pub samples: BlockSamples<'a>,
     /// Per ray: target colour.
     pub target: &'a [[f32; 3]],
     pub background: [f32; 3],
@@ -339,6 +346,12 @@ pub struct BlockScratch {
     d_rgb: Vec<[f32; 3]>,
     sig: Vec<f32>,
     rgb: Vec<[f32; 3]>,
+    back: BackwardScratch,
+}
+
+/// The buffers of [`backward_block`], kept in a thread's scratch.
+#[derive(Default)]
+pub(crate) struct BackwardScratch {
     xt: Vec<f32>,
     scratch: Vec<f32>,
     d_out: Vec<f32>,
@@ -437,94 +450,67 @@ fn rgb_at(acts: &Activations, i: usize) -> [f32; 3] {
     std::array::from_fn(|k| sigmoid(out[c * 3 * CHUNK + k * CHUNK + j]))
 }
 
+/// The forward pass of a training block: marks each sample with its ray in `ray_of`
+/// (`u32::MAX` for padding) and runs [`forward_block`] on the given encoding, each sample's
+/// direction encoding its ray's (zero for padding).
 #[inline(always)]
-fn train_block_generic<G: Gemm>(
+pub(crate) fn forward_training_block<G: Gemm>(
     field: &Field,
     params: &[f32],
-    mlp_t: &[f32],
-    input: &BlockInput,
-    d_enc: &mut [f32],
-    d_mlp: &mut [f32],
-    s: &mut BlockScratch,
-) -> BlockStats {
-    let n = input.positions.len();
-    let nch = n / CHUNK;
-    let BlockScratch { acts, ray_of, d_sigma, d_rgb, sig, rgb, xt, scratch, d_out, d_cin, d_dens, .. } = s;
-    reset(ray_of, n, u32::MAX);
-    for (r, &(s, len)) in input.rays.iter().enumerate() {
+    b: &BlockSamples,
+    ray_of: &mut Vec<u32>,
+    acts: &mut Activations,
+) {
+    reset(ray_of, b.positions.len(), u32::MAX);
+    for (r, &(s, len)) in b.rays.iter().enumerate() {
         ray_of[s as usize..(s + len) as usize].fill(r as u32);
     }
-    let sh_of = |i: usize| (ray_of[i] != u32::MAX).then(|| input.sh[ray_of[i] as usize]);
-    forward_block::<G>(field, params, input.positions, Some(input.enc), &sh_of, true, acts);
+    let sh_of = |i: usize| (ray_of[i] != u32::MAX).then(|| b.sh[ray_of[i] as usize]);
+    forward_block::<G>(field, params, b.positions, Some(b.enc), &sh_of, true, acts);
+}
 
-    // Composite each ray and differentiate the squared error back to σ and colour.
-    reset(d_sigma, n, 0.0);
-    reset(d_rgb, n, [0.0; 3]);
-    let mut stats = BlockStats::default();
-    for (r, &(s, len)) in input.rays.iter().enumerate() {
-        let range = s as usize..(s + len) as usize;
-        sig.clear();
-        rgb.clear();
-        sig.extend(range.clone().map(|i| sigma_at(acts, i)));
-        rgb.extend(range.clone().map(|i| rgb_at(acts, i)));
-        let out = composite::forward(
-            sig,
-            rgb,
-            &input.delta[range.clone()],
-            &input.t[range.clone()],
-            input.background,
-            input.stop_transmittance,
-        );
-        let mut g = [0.0f32; 3];
-        for k in 0..3 {
-            let e = out.colour[k] - input.target[r][k];
-            stats.squared_error += (e * e) as f64;
-            g[k] = 2.0 * e * input.loss_scale;
-        }
-        stats.used_samples += out.used;
-        composite::backward(
-            sig,
-            rgb,
-            &input.delta[range.clone()],
-            &out,
-            g,
-            &mut d_sigma[range.clone()],
-            &mut d_rgb[range.clone()],
-        );
-        for (k, i) in range.enumerate() {
-            // dσ/dx = σ (the truncated exponential's straight-through gradient).
-            d_sigma[i] *= sig[k];
-        }
-    }
-
-    // Backward through both MLPs chunk by chunk.
+/// The backward of a training block through both MLPs, chunk by chunk, after the caller has
+/// differentiated its loss to σ (`d_sigma`, ∂L/∂x of the log-density output) and to the
+/// head's outputs: `head_live(i)` says whether sample i has a head gradient, and
+/// `head_gradient(c, d_out)` writes chunk c's gradient at the head's pre-activation outputs
+/// (outputs × CHUNK, row-major). Writes the block's encoding gradient to `d_enc` and adds the
+/// MLP gradient to `d_mlp`. A chunk whose samples all lie past their rays' early stop (or are
+/// padding) has no gradient: its encoding gradient is zero and its backward is skipped.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn backward_block<G: Gemm>(
+    field: &Field,
+    mlp_t: &[f32],
+    acts: &Activations,
+    enc: &[f32],
+    d_sigma: &[f32],
+    head_live: impl Fn(usize) -> bool,
+    head_gradient: impl Fn(usize, &mut [f32]),
+    d_enc: &mut [f32],
+    d_mlp: &mut [f32],
+    b: &mut BackwardScratch,
+) {
+    let nch = d_sigma.len() / CHUNK;
     let (dm, cm) = (&field.density_mlp, &field.colour_mlp);
     let (dt, ct) = mlp_t.split_at(dm.n_params());
     let (d_dw, d_cw) = d_mlp.split_at_mut(dm.n_params());
     let er = field.enc_rows;
     let cin = cm.dims[0];
+    let outputs = *cm.dims.last().unwrap();
     let max_dim = dm.dims.iter().chain(&cm.dims).copied().max().unwrap();
+    let BackwardScratch { xt, scratch, d_out, d_cin, d_dens } = b;
     fit(xt, max_dim * CHUNK);
     fit(scratch, 2 * max_dim * CHUNK);
-    fit(d_out, 3 * CHUNK);
+    fit(d_out, outputs * CHUNK);
     fit(d_cin, cin * CHUNK);
     fit(d_dens, DENSITY_OUT * CHUNK);
-    let out_rgb = acts.colour.last().unwrap();
     for c in 0..nch {
-        // A chunk whose samples all lie past their rays' early stop (or are padding) has no
-        // gradient: its encoding gradient stays zero and its backward is skipped.
-        let live = (c * CHUNK..(c + 1) * CHUNK).any(|i| d_sigma[i] != 0.0 || d_rgb[i] != [0.0; 3]);
+        let live = (c * CHUNK..(c + 1) * CHUNK).any(|i| d_sigma[i] != 0.0 || head_live(i));
         if !live {
             d_enc[c * er * CHUNK..][..er * CHUNK].fill(0.0);
             continue;
         }
-        for j in 0..CHUNK {
-            let i = c * CHUNK + j;
-            for k in 0..3 {
-                let y = sigmoid(out_rgb[c * 3 * CHUNK + k * CHUNK + j]);
-                d_out[k * CHUNK + j] = d_rgb[i][k] * y * (1.0 - y);
-            }
-        }
+        head_gradient(c, d_out);
         mlp_backward_chunk::<G>(
             cm,
             ct,
@@ -545,7 +531,7 @@ fn train_block_generic<G: Gemm>(
         mlp_backward_chunk::<G>(
             dm,
             dt,
-            &input.enc[c * er * CHUNK..][..er * CHUNK],
+            &enc[c * er * CHUNK..][..er * CHUNK],
             &acts.dens,
             c,
             d_dens,
@@ -555,6 +541,75 @@ fn train_block_generic<G: Gemm>(
             scratch,
         );
     }
+}
+
+#[inline(always)]
+fn train_block_generic<G: Gemm>(
+    field: &Field,
+    params: &[f32],
+    mlp_t: &[f32],
+    input: &BlockInput,
+    d_enc: &mut [f32],
+    d_mlp: &mut [f32],
+    s: &mut BlockScratch,
+) -> BlockStats {
+    let n = input.samples.positions.len();
+    let BlockScratch { acts, ray_of, d_sigma, d_rgb, sig, rgb, back } = s;
+    forward_training_block::<G>(field, params, &input.samples, ray_of, acts);
+
+    // Composite each ray and differentiate the squared error back to σ and colour.
+    reset(d_sigma, n, 0.0);
+    reset(d_rgb, n, [0.0; 3]);
+    let mut stats = BlockStats::default();
+    for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
+        let range = s as usize..(s + len) as usize;
+        sig.clear();
+        rgb.clear();
+        sig.extend(range.clone().map(|i| sigma_at(acts, i)));
+        rgb.extend(range.clone().map(|i| rgb_at(acts, i)));
+        let out = composite::forward(
+            sig,
+            rgb,
+            &input.samples.delta[range.clone()],
+            &input.samples.t[range.clone()],
+            input.background,
+            input.stop_transmittance,
+        );
+        let mut g = [0.0f32; 3];
+        for k in 0..3 {
+            let e = out.colour[k] - input.target[r][k];
+            stats.squared_error += (e * e) as f64;
+            g[k] = 2.0 * e * input.loss_scale;
+        }
+        stats.used_samples += out.used;
+        composite::backward(
+            sig,
+            rgb,
+            &input.samples.delta[range.clone()],
+            &out,
+            g,
+            &mut d_sigma[range.clone()],
+            &mut d_rgb[range.clone()],
+        );
+        for (k, i) in range.enumerate() {
+            // dσ/dx = σ (the truncated exponential's straight-through gradient).
+            d_sigma[i] *= sig[k];
+        }
+    }
+
+    let out_rgb = acts.colour.last().unwrap();
+    let d_rgb = &*d_rgb;
+    let head_gradient = |c: usize, d_out: &mut [f32]| {
+        for j in 0..CHUNK {
+            let i = c * CHUNK + j;
+            for k in 0..3 {
+                let y = sigmoid(out_rgb[c * 3 * CHUNK + k * CHUNK + j]);
+                d_out[k * CHUNK + j] = d_rgb[i][k] * y * (1.0 - y);
+            }
+        }
+    };
+    let head_live = |i: usize| d_rgb[i] != [0.0; 3];
+    backward_block::<G>(field, mlp_t, acts, input.samples.enc, d_sigma, head_live, head_gradient, d_enc, d_mlp, back);
     stats
 }
 
@@ -671,22 +726,22 @@ mod tests {
     /// The loss of `train_block` recomputed from `query_block` (no gradients): the two paths
     /// must agree, and finite differences of it check the whole backward chain.
     fn loss(field: &Field, params: &[f32], input: &BlockInput) -> f64 {
-        let n = input.positions.len();
+        let n = input.samples.positions.len();
         let mut sh = vec![[0.0; SH_DIM]; n];
-        for (r, &(s, len)) in input.rays.iter().enumerate() {
-            sh[s as usize..(s + len) as usize].fill(input.sh[r]);
+        for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
+            sh[s as usize..(s + len) as usize].fill(input.samples.sh[r]);
         }
         let mut sigma = vec![0.0; n];
         let mut rgb = vec![[0.0; 3]; n];
-        query_block(field, params, input.positions, &sh, &mut sigma, &mut rgb);
+        query_block(field, params, input.samples.positions, &sh, &mut sigma, &mut rgb);
         let mut total = 0.0;
-        for (r, &(s, len)) in input.rays.iter().enumerate() {
+        for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
             let range = s as usize..(s + len) as usize;
             let out = composite::forward(
                 &sigma[range.clone()],
                 &rgb[range.clone()],
-                &input.delta[range.clone()],
-                &input.t[range.clone()],
+                &input.samples.delta[range.clone()],
+                &input.samples.t[range.clone()],
                 input.background,
                 input.stop_transmittance,
             );
@@ -719,13 +774,9 @@ mod tests {
         let target = [[0.9, 0.1, 0.4], [0.2, 0.7, 0.5]];
         let mut enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         field.grid.encode(&params[..field.density_offset], &positions, &mut enc, field.enc_rows);
+        let samples = BlockSamples { positions: &positions, enc: &enc, t: &t, delta: &delta, rays: &rays, sh: &sh };
         let input = BlockInput {
-            positions: &positions,
-            enc: &enc,
-            t: &t,
-            delta: &delta,
-            rays: &rays,
-            sh: &sh,
+            samples,
             target: &target,
             background: [0.1, 0.2, 0.3],
             stop_transmittance: 0.0,

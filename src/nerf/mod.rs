@@ -7,7 +7,9 @@
 //! Modules, primitive to whole: `rng`, `hash_grid`, `mlp`, `sh`, `composite`, `adam`,
 //! `occupancy`, `march` (the primitives, each with its own tests), `field` (the network),
 //! `dataset` (loading and HDR normalisation), `model` (a trained field with its scene box and
-//! grid, rendering), `checkpoint` (the model file), `trainer`, `mesh` (marching cubes).
+//! grid, rendering), `checkpoint` (the model file), `train_loop` (the loop, batch layout and
+//! log both fields train with), `trainer`, `mesh` (marching cubes), `transient` (the
+//! time-resolved field built on these).
 //! Units: world positions in scene units, the scene box mapped to the unit cube for the
 //! encoding and the grid; colours linear in the dataset's normalised [0, 1] scale.
 
@@ -57,5 +59,6 @@ pub mod model;
 pub mod occupancy;
 pub mod rng;
 pub mod sh;
+pub mod train_loop;
 pub mod trainer;
 pub mod transient;

@@ -113,63 +113,36 @@ impl Model {
     /// Renders rays (world origin, unit direction); returns per ray the composited result and
     /// the number of samples evaluated. Parallel over groups of rays; deterministic.
     pub fn render_rays(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<Composited>, usize) {
-        const GROUP: usize = 256;
-        let results: Vec<(Vec<Composited>, usize)> =
-            rays.par_chunks(GROUP).map(|group| self.render_group(group)).collect();
-        let total = results.iter().map(|r| r.1).sum();
-        (results.into_iter().flat_map(|r| r.0).collect(), total)
+        render_in_groups(rays, 256, |group| self.render_group(group))
     }
 
     fn render_group(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<Composited>, usize) {
         let rc = &self.config.render;
-        let mut samples = Samples::default();
-        let mut spans = Vec::with_capacity(rays.len());
-        let mut sh: Vec<[f32; SH_DIM]> = Vec::new();
-        for &(o, d) in rays {
-            let start = samples.len();
-            let n = march(o, d, &self.config.scene, &self.occupancy, &rc.march, 0.0, &mut samples);
-            spans.push((start, n));
-            sh.extend(std::iter::repeat_n(sh4(d), n));
-        }
-        let n = samples.len();
-        let mut sigma = vec![0.0f32; n];
-        let mut rgb = vec![[0.0f32; 3]; n];
-        // Evaluate in pieces of at most 2048 samples so that activations stay in cache.
-        const PIECE: usize = 32 * CHUNK;
-        for start in (0..n).step_by(PIECE) {
-            let end = (start + PIECE).min(n);
-            let padded = (end - start).div_ceil(CHUNK) * CHUNK;
-            let mut pos = samples.positions[start..end].to_vec();
-            pos.resize(padded, [0.5; 3]);
-            let mut s = sh[start..end].to_vec();
-            s.resize(padded, [0.0; SH_DIM]);
-            let (mut sg, mut c) = (vec![0.0; padded], vec![[0.0; 3]; padded]);
-            query_block(&self.field, &self.params, &pos, &s, &mut sg, &mut c);
-            sigma[start..end].copy_from_slice(&sg[..end - start]);
-            rgb[start..end].copy_from_slice(&c[..end - start]);
-        }
-        let out = spans
+        let q = march_and_query(&self.config, &self.occupancy, rays, 1, |pos, sh, sigma, rgb: &mut [[f32; 3]]| {
+            query_block(&self.field, &self.params, pos, sh, sigma, rgb)
+        });
+        let out = q
+            .spans
             .iter()
             .map(|&(s, len)| {
                 let r = s..s + len;
                 composite::forward(
-                    &sigma[r.clone()],
-                    &rgb[r.clone()],
-                    &samples.delta[r.clone()],
-                    &samples.t[r],
+                    &q.sigma[r.clone()],
+                    &q.outputs[r.clone()],
+                    &q.samples.delta[r.clone()],
+                    &q.samples.t[r],
                     rc.background,
                     rc.stop_transmittance,
                 )
             })
             .collect();
-        (out, n)
+        (out, q.samples.len())
     }
 
     /// Renders the view of `camera` at its intrinsics' resolution.
     pub fn render_view(&self, camera: &Camera) -> Rendered {
         let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
-        let rays: Vec<_> = (0..h * w).map(|i| dataset::pixel_ray(camera, (i / w) as u32, (i % w) as u32)).collect();
-        let (out, samples) = self.render_rays(&rays);
+        let (out, samples) = self.render_rays(&view_rays(camera));
         let mut colour = Image::new(w, h, 3);
         let mut opacity = Image::new(w, h, 1);
         let mut depth = Image::new(w, h, 1);
@@ -180,4 +153,72 @@ impl Model {
         }
         Rendered { colour, opacity, depth, samples }
     }
+}
+
+/// The pixel-centre rays of `camera`'s view, row by row (`dataset::pixel_ray`).
+pub fn view_rays(camera: &Camera) -> Vec<([f32; 3], [f32; 3])> {
+    let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
+    (0..h * w).map(|i| dataset::pixel_ray(camera, (i / w) as u32, (i % w) as u32)).collect()
+}
+
+/// Renders `rays` in parallel groups of `group` rays with `render` (which returns a group's
+/// results and its sample count); the results in ray order and the total sample count.
+pub(crate) fn render_in_groups<T: Send>(
+    rays: &[([f32; 3], [f32; 3])],
+    group: usize,
+    render: impl Fn(&[([f32; 3], [f32; 3])]) -> (Vec<T>, usize) + Sync,
+) -> (Vec<T>, usize) {
+    let results: Vec<(Vec<T>, usize)> = rays.par_chunks(group).map(&render).collect();
+    let total = results.iter().map(|r| r.1).sum();
+    (results.into_iter().flat_map(|r| r.0).collect(), total)
+}
+
+/// A group of rays marched without jitter, and the field's outputs at their samples.
+pub(crate) struct QueriedGroup<T> {
+    pub samples: Samples,
+    /// Per ray: (first sample, count).
+    pub spans: Vec<(usize, usize)>,
+    pub sigma: Vec<f32>,
+    /// `per_sample` outputs a sample, in sample order.
+    pub outputs: Vec<T>,
+}
+
+/// Marches `rays` through `config`'s box and `occupancy` and evaluates the field at their
+/// samples with `query` (positions, one direction encoding a sample, σ out, outputs out; a
+/// multiple of CHUNK samples, padding samples at the cube's centre) in pieces of at most 2048
+/// samples, so that the activations stay in cache.
+pub(crate) fn march_and_query<T: Copy + Default>(
+    config: &ModelConfig,
+    occupancy: &OccupancyGrid,
+    rays: &[([f32; 3], [f32; 3])],
+    per_sample: usize,
+    query: impl Fn(&[[f32; 3]], &[[f32; SH_DIM]], &mut [f32], &mut [T]),
+) -> QueriedGroup<T> {
+    let mut samples = Samples::default();
+    let mut spans = Vec::with_capacity(rays.len());
+    let mut sh: Vec<[f32; SH_DIM]> = Vec::new();
+    for &(o, d) in rays {
+        let start = samples.len();
+        let n = march(o, d, &config.scene, occupancy, &config.render.march, 0.0, &mut samples);
+        spans.push((start, n));
+        sh.extend(std::iter::repeat_n(sh4(d), n));
+    }
+    let n = samples.len();
+    let m = per_sample;
+    let mut sigma = vec![0.0f32; n];
+    let mut outputs = vec![T::default(); n * m];
+    const PIECE: usize = 32 * CHUNK;
+    for start in (0..n).step_by(PIECE) {
+        let end = (start + PIECE).min(n);
+        let padded = (end - start).div_ceil(CHUNK) * CHUNK;
+        let mut pos = samples.positions[start..end].to_vec();
+        pos.resize(padded, [0.5; 3]);
+        let mut s = sh[start..end].to_vec();
+        s.resize(padded, [0.0; SH_DIM]);
+        let (mut sg, mut out) = (vec![0.0; padded], vec![T::default(); padded * m]);
+        query(&pos, &s, &mut sg, &mut out);
+        sigma[start..end].copy_from_slice(&sg[..end - start]);
+        outputs[start * m..end * m].copy_from_slice(&out[..(end - start) * m]);
+    }
+    QueriedGroup { samples, spans, sigma, outputs }
 }

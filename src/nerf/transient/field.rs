@@ -29,7 +29,10 @@
 use serde::{Deserialize, Serialize};
 
 use super::time::{Basis, HistogramLoss, Irf, TimeAxis};
-use crate::nerf::field::{fit, forward_block, mlp_backward_chunk, reset, sigma_at, Activations, Field, DENSITY_OUT};
+use crate::nerf::field::{
+    backward_block, fit, forward_block, forward_training_block, reset, sigma_at, Activations, BackwardScratch,
+    BlockSamples, Field,
+};
 use crate::nerf::mlp::{Gemm, CHUNK};
 use crate::nerf::sh::SH_DIM;
 
@@ -255,12 +258,7 @@ pub fn ray_loss(
 
 /// One block of a training batch (as `field::BlockInput`, with histograms as targets).
 pub struct BlockInput<'a> {
-    pub positions: &'a [[f32; 3]],
-    pub enc: &'a [f32],
-    pub t: &'a [f32],
-    pub delta: &'a [f32],
-    pub rays: &'a [(u32, u32)],
-    pub sh: &'a [[f32; SH_DIM]],
+    pub samples: BlockSamples<'a>,
     /// Per ray its target histogram, `bins` values, normalised by the white level.
     pub target: &'a [f32],
     pub time: &'a TimeModel,
@@ -291,11 +289,7 @@ pub struct BlockScratch {
     d_sigma: Vec<f32>,
     d_measured: Vec<f32>,
     ray: RayScratch,
-    xt: Vec<f32>,
-    scratch: Vec<f32>,
-    d_out: Vec<f32>,
-    d_cin: Vec<f32>,
-    d_dens: Vec<f32>,
+    back: BackwardScratch,
 }
 
 thread_local! {
@@ -327,19 +321,13 @@ fn train_block_generic<G: Gemm>(
     d_mlp: &mut [f32],
     s: &mut BlockScratch,
 ) -> BlockStats {
-    let n = input.positions.len();
-    let nch = n / CHUNK;
+    let n = input.samples.positions.len();
     let tm = input.time;
     let m = tm.outputs();
     let bins = tm.axis.bins;
     debug_assert_eq!(field.colour_mlp.dims.last(), Some(&m));
-    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, ray, xt, scratch, d_out, d_cin, d_dens } = s;
-    reset(ray_of, n, u32::MAX);
-    for (r, &(s, len)) in input.rays.iter().enumerate() {
-        ray_of[s as usize..(s + len) as usize].fill(r as u32);
-    }
-    let sh_of = |i: usize| (ray_of[i] != u32::MAX).then(|| input.sh[ray_of[i] as usize]);
-    forward_block::<G>(field, params, input.positions, Some(input.enc), &sh_of, true, acts);
+    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, ray, back } = s;
+    forward_training_block::<G>(field, params, &input.samples, ray_of, acts);
 
     reset(heads, n * m, 0.0);
     for i in 0..n {
@@ -350,7 +338,7 @@ fn train_block_generic<G: Gemm>(
     fit(d_measured, bins);
     let mut stats = BlockStats::default();
     let mut sig = Vec::new();
-    for (r, &(s0, len)) in input.rays.iter().enumerate() {
+    for (r, &(s0, len)) in input.samples.rays.iter().enumerate() {
         let range = s0 as usize..(s0 + len) as usize;
         sig.clear();
         sig.extend(range.clone().map(|i| sigma_at(acts, i)));
@@ -359,8 +347,8 @@ fn train_block_generic<G: Gemm>(
             tm,
             &sig,
             &heads[hr.clone()],
-            &input.t[range.clone()],
-            &input.delta[range.clone()],
+            &input.samples.t[range.clone()],
+            &input.samples.delta[range.clone()],
             input.stop_transmittance,
             ray,
         );
@@ -379,8 +367,8 @@ fn train_block_generic<G: Gemm>(
         ray_backward(
             tm,
             &heads[hr.clone()],
-            &input.t[range.clone()],
-            &input.delta[range.clone()],
+            &input.samples.t[range.clone()],
+            &input.samples.delta[range.clone()],
             d_measured,
             ray,
             &mut d_sigma[range.clone()],
@@ -392,25 +380,9 @@ fn train_block_generic<G: Gemm>(
         }
     }
 
-    let (dm, cm) = (&field.density_mlp, &field.colour_mlp);
-    let (dt, ct) = mlp_t.split_at(dm.n_params());
-    let (d_dw, d_cw) = d_mlp.split_at_mut(dm.n_params());
-    let er = field.enc_rows;
-    let cin = cm.dims[0];
-    let max_dim = dm.dims.iter().chain(&cm.dims).copied().max().unwrap();
-    fit(xt, max_dim * CHUNK);
-    fit(scratch, 2 * max_dim * CHUNK);
-    fit(d_out, m * CHUNK);
-    fit(d_cin, cin * CHUNK);
-    fit(d_dens, DENSITY_OUT * CHUNK);
     let raw = acts.colour.last().unwrap();
-    for c in 0..nch {
-        let live = (c * CHUNK..(c + 1) * CHUNK)
-            .any(|i| d_sigma[i] != 0.0 || d_heads[i * m..(i + 1) * m].iter().any(|&v| v != 0.0));
-        if !live {
-            d_enc[c * er * CHUNK..][..er * CHUNK].fill(0.0);
-            continue;
-        }
+    let d_heads = &*d_heads;
+    let head_gradient = |c: usize, d_out: &mut [f32]| {
         for j in 0..CHUNK {
             let i = c * CHUNK + j;
             for r in 0..m {
@@ -418,36 +390,9 @@ fn train_block_generic<G: Gemm>(
                 d_out[r * CHUNK + j] = d_heads[i * m + r] * sigmoid(raw[c * m * CHUNK + r * CHUNK + j] - shift(r));
             }
         }
-        mlp_backward_chunk::<G>(
-            cm,
-            ct,
-            &acts.colour_in[c * cin * CHUNK..][..cin * CHUNK],
-            &acts.colour,
-            c,
-            d_out,
-            d_cin,
-            d_cw,
-            xt,
-            scratch,
-        );
-        d_dens.copy_from_slice(&d_cin[SH_DIM * CHUNK..]);
-        for j in 0..CHUNK {
-            d_dens[j] += d_sigma[c * CHUNK + j];
-        }
-        let dx = &mut d_enc[c * er * CHUNK..][..er * CHUNK];
-        mlp_backward_chunk::<G>(
-            dm,
-            dt,
-            &input.enc[c * er * CHUNK..][..er * CHUNK],
-            &acts.dens,
-            c,
-            d_dens,
-            dx,
-            d_dw,
-            xt,
-            scratch,
-        );
-    }
+    };
+    let head_live = |i: usize| d_heads[i * m..(i + 1) * m].iter().any(|&v| v != 0.0);
+    backward_block::<G>(field, mlp_t, acts, input.samples.enc, d_sigma, head_live, head_gradient, d_enc, d_mlp, back);
     stats
 }
 
@@ -543,27 +488,27 @@ mod tests {
 
     /// The loss recomputed from `query_block` and `ray_forward` (no gradients).
     fn loss(field: &Field, params: &[f32], input: &BlockInput) -> f64 {
-        let n = input.positions.len();
+        let n = input.samples.positions.len();
         let tm = input.time;
         let m = tm.outputs();
         let mut sh = vec![[0.0; SH_DIM]; n];
-        for (r, &(s, len)) in input.rays.iter().enumerate() {
-            sh[s as usize..(s + len) as usize].fill(input.sh[r]);
+        for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
+            sh[s as usize..(s + len) as usize].fill(input.samples.sh[r]);
         }
         let mut sigma = vec![0.0; n];
         let mut heads = vec![0.0; n * m];
-        query_block(field, params, input.positions, &sh, &mut sigma, &mut heads);
+        query_block(field, params, input.samples.positions, &sh, &mut sigma, &mut heads);
         let mut ray = RayScratch::default();
         let mut d = vec![0.0; tm.axis.bins];
         let mut total = 0.0;
-        for (r, &(s, len)) in input.rays.iter().enumerate() {
+        for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
             let range = s as usize..(s + len) as usize;
             ray_forward(
                 tm,
                 &sigma[range.clone()],
                 &heads[range.start * m..range.end * m],
-                &input.t[range.clone()],
-                &input.delta[range.clone()],
+                &input.samples.t[range.clone()],
+                &input.samples.delta[range.clone()],
                 input.stop_transmittance,
                 &mut ray,
             );
@@ -609,13 +554,9 @@ mod tests {
         target[bins + 10..bins + 18].fill(0.1);
         let mut enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         field.grid.encode(&params[..field.density_offset], &positions, &mut enc, field.enc_rows);
+        let samples = BlockSamples { positions: &positions, enc: &enc, t: &t, delta: &delta, rays: &rays, sh: &sh };
         let input = BlockInput {
-            positions: &positions,
-            enc: &enc,
-            t: &t,
-            delta: &delta,
-            rays: &rays,
-            sh: &sh,
+            samples,
             target: &target,
             time: &tm,
             loss: loss_kind,

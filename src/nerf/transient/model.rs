@@ -8,19 +8,14 @@
 //! render would record); `measured` adds the instrument response (what the training sensor
 //! recorded, equal to their sum for clean renders).
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::field::{query_block, ray_forward, RayScratch, TimeModel};
 use super::time::HistogramLoss;
 use crate::converters::Camera;
-use crate::nerf::dataset;
 use crate::nerf::field::Field;
-use crate::nerf::march::{march, Samples};
-use crate::nerf::mlp::CHUNK;
-use crate::nerf::model::ModelConfig;
+use crate::nerf::model::{march_and_query, render_in_groups, view_rays, ModelConfig};
 use crate::nerf::occupancy::OccupancyGrid;
-use crate::nerf::sh::{sh4, SH_DIM};
 use crate::render::Illumination;
 
 /// Hyperparameters of a transient model.
@@ -82,54 +77,28 @@ impl TransientModel {
     /// Renders rays (world origin, unit direction); returns them and the samples evaluated.
     /// Parallel over groups of rays; deterministic.
     pub fn render_rays(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<RenderedRay>, usize) {
-        const GROUP: usize = 128;
-        let results: Vec<(Vec<RenderedRay>, usize)> =
-            rays.par_chunks(GROUP).map(|group| self.render_group(group)).collect();
-        let total = results.iter().map(|r| r.1).sum();
-        (results.into_iter().flat_map(|r| r.0).collect(), total)
+        render_in_groups(rays, 128, |group| self.render_group(group))
     }
 
     fn render_group(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<RenderedRay>, usize) {
         let base = &self.config.base;
         let tm = &self.config.time;
         let m = tm.outputs();
-        let mut samples = Samples::default();
-        let mut spans = Vec::with_capacity(rays.len());
-        let mut sh: Vec<[f32; SH_DIM]> = Vec::new();
-        for &(o, d) in rays {
-            let start = samples.len();
-            let n = march(o, d, &base.scene, &self.occupancy, &base.render.march, 0.0, &mut samples);
-            spans.push((start, n));
-            sh.extend(std::iter::repeat_n(sh4(d), n));
-        }
-        let n = samples.len();
-        let mut sigma = vec![0.0f32; n];
-        let mut heads = vec![0.0f32; n * m];
-        // Pieces of at most 2048 samples keep the activations in cache (as `nerf::model`).
-        const PIECE: usize = 32 * CHUNK;
-        for start in (0..n).step_by(PIECE) {
-            let end = (start + PIECE).min(n);
-            let padded = (end - start).div_ceil(CHUNK) * CHUNK;
-            let mut pos = samples.positions[start..end].to_vec();
-            pos.resize(padded, [0.5; 3]);
-            let mut s = sh[start..end].to_vec();
-            s.resize(padded, [0.0; SH_DIM]);
-            let (mut sg, mut hd) = (vec![0.0; padded], vec![0.0; padded * m]);
-            query_block(&self.field, &self.params, &pos, &s, &mut sg, &mut hd);
-            sigma[start..end].copy_from_slice(&sg[..end - start]);
-            heads[start * m..end * m].copy_from_slice(&hd[..(end - start) * m]);
-        }
+        let q = march_and_query(base, &self.occupancy, rays, m, |pos, sh, sigma, heads: &mut [f32]| {
+            query_block(&self.field, &self.params, pos, sh, sigma, heads)
+        });
         let mut scratch = RayScratch::default();
-        let out = spans
+        let out = q
+            .spans
             .iter()
             .map(|&(s, len)| {
                 let r = s..s + len;
                 let totals = ray_forward(
                     tm,
-                    &sigma[r.clone()],
-                    &heads[s * m..(s + len) * m],
-                    &samples.t[r.clone()],
-                    &samples.delta[r],
+                    &q.sigma[r.clone()],
+                    &q.outputs[s * m..(s + len) * m],
+                    &q.samples.t[r.clone()],
+                    &q.samples.delta[r],
                     base.render.stop_transmittance,
                     &mut scratch,
                 );
@@ -143,15 +112,14 @@ impl TransientModel {
                 }
             })
             .collect();
-        (out, n)
+        (out, q.samples.len())
     }
 
     /// Renders the view of `camera` at its intrinsics' resolution (pixel-centre rays).
     pub fn render_view(&self, camera: &Camera) -> RenderedView {
         let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
         let bins = self.config.time.axis.bins;
-        let rays: Vec<_> = (0..h * w).map(|i| dataset::pixel_ray(camera, (i / w) as u32, (i % w) as u32)).collect();
-        let (out, samples) = self.render_rays(&rays);
+        let (out, samples) = self.render_rays(&view_rays(camera));
         let mut v = RenderedView {
             width: w,
             height: h,

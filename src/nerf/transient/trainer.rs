@@ -1,7 +1,8 @@
-//! Training the transient field (the steady loop of `nerf::trainer` with histograms as
+//! Training the transient field (the steady loop, `nerf::train_loop`, with histograms as
 //! targets): random pixels of the training cubes, rays marched through the occupancy grid,
 //! blocks forward and backward in parallel, Adam, the grid updated every few steps, the ray
-//! count adapted to `target_samples`.
+//! count adapted to `target_samples`. This module supplies the pixels and their histograms,
+//! the block pass of `transient::field` and what the log measures.
 //!
 //! Outputs next to the model: the model file (`transient::checkpoint`), rewritten atomically
 //! every `checkpoint_every_s` seconds and at the end, and `MODEL.log.csv` with
@@ -13,11 +14,9 @@
 //! bit (the batches depend only on seed and step); one that meets a NaN stops with an error
 //! before writing, so the last good checkpoint survives.
 
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::Path;
 
-use anyhow::{bail, ensure, Context, Result};
-use rayon::prelude::*;
+use anyhow::{ensure, Result};
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint;
@@ -25,14 +24,12 @@ use super::data::{read_cube, RenderData};
 use super::field::{train_block, with_scratch, BlockInput, BlockStats, TimeModel};
 use super::model::{TransientConfig, TransientModel};
 use super::time::{Basis, HistogramLoss, Irf};
-use crate::nerf::adam::{lr_factor, Adam};
+use crate::nerf::adam::Adam;
 use crate::nerf::dataset::pixel_ray;
-use crate::nerf::field::query_density;
-use crate::nerf::march::{march, Samples};
-use crate::nerf::mlp::CHUNK;
 use crate::nerf::model::ModelConfig;
 use crate::nerf::rng::Rng;
-use crate::nerf::sh::{sh4, SH_DIM};
+use crate::nerf::train_loop::{self, LogCsv, ModelMut, RayBlocks, StepResult, Trainee};
+pub use crate::nerf::train_loop::{log_path, StepScratch};
 use crate::nerf::trainer::TrainConfig;
 use crate::transient::cube::Cube;
 
@@ -79,17 +76,37 @@ pub struct LogRow {
     pub occupied: f64,
 }
 
-/// What a checkpoint remembers of training.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainState {
-    pub step: u64,
-    pub seconds: f64,
-    pub rays: usize,
-    pub config: TrainConfig,
-    /// The render folder and split it trains on: a resumed run must use the same.
-    pub dataset: String,
-    pub log: Vec<LogRow>,
+impl LogCsv for LogRow {
+    const HEADER: &'static str = "step,seconds,loss,heldout_relative_l1,heldout_image_psnr,rays,occupied";
+
+    fn csv(&self) -> String {
+        let r = self;
+        format!(
+            "{},{:.3},{:.6e},{:.5},{:.4},{},{:.4}",
+            r.step, r.seconds, r.loss, r.heldout_relative_l1, r.heldout_image_psnr, r.rays, r.occupied
+        )
+    }
+
+    fn from_fields(f: &[f64]) -> LogRow {
+        LogRow {
+            step: f[0] as u64,
+            seconds: f[1],
+            loss: f[2],
+            heldout_relative_l1: f[3],
+            heldout_image_psnr: f[4],
+            rays: f[5] as usize,
+            occupied: f[6],
+        }
+    }
+
+    fn describe(&self) -> String {
+        format!(" (step {})", self.step)
+    }
 }
+
+/// What a checkpoint remembers of training (the steady field's state with this log); its
+/// `dataset` names the render folder and split, which a resumed run must share.
+pub type TrainState = crate::nerf::trainer::TrainState<LogRow>;
 
 /// How a run ended.
 #[derive(Clone, Debug)]
@@ -98,21 +115,6 @@ pub struct Summary {
     pub resumed_from: Option<u64>,
     pub already_done: bool,
     pub white_level: f32,
-}
-
-pub fn log_path(model: &Path) -> PathBuf {
-    PathBuf::from(format!("{}.log.csv", model.display()))
-}
-
-fn finished(state: &TrainState) -> bool {
-    state.config.steps.is_some_and(|s| state.step >= s)
-        || state.config.time_budget_s.is_some_and(|b| state.seconds >= b)
-}
-
-fn progress_of(state: &TrainState) -> f64 {
-    let by_steps = state.config.steps.map_or(0.0, |s| state.step as f64 / s.max(1) as f64);
-    let by_time = state.config.time_budget_s.map_or(0.0, |b| state.seconds / b.max(1e-9));
-    by_steps.max(by_time)
 }
 
 /// Trains (or resumes) a transient model on `data`'s training views, writing `model_path`.
@@ -129,175 +131,85 @@ pub fn train(
     let (cubes, white) = data.training_cubes()?;
     let root = data.render.root.canonicalize().unwrap_or_else(|_| data.render.root.clone());
     let id = format!("{} (train views {:?})", root.display(), data.train);
-    let (mut model, mut adam, mut state, resumed_from) = if model_path.exists() {
-        let (model, train) = checkpoint::load(model_path)?;
-        let Some((mut state, adam)) = train else {
-            bail!("{} is a finished model without training state; remove it to train again", model_path.display());
-        };
-        ensure!(
-            state.dataset == id,
-            "{} was trained on {}, not {}; remove it or choose another output",
-            model_path.display(),
-            state.dataset,
-            id
-        );
-        state.config.steps = config.steps;
-        state.config.time_budget_s = config.time_budget_s;
-        let from = state.step;
-        (model, adam, state, Some(from))
-    } else {
-        let model = TransientModel::new(model_config, config.seed, white);
-        let adam = Adam::new(model.field.n_params);
-        let state = TrainState {
-            step: 0,
-            seconds: 0.0,
-            rays: config.initial_rays,
-            config: config.clone(),
-            dataset: id,
-            log: vec![],
-        };
-        (model, adam, state, None)
-    };
+    let (mut model, mut adam, mut state, resumed_from) =
+        train_loop::resume_or_start(model_path, &config, id, checkpoint::load, || {
+            let model = TransientModel::new(model_config, config.seed, white);
+            let n = model.field.n_params;
+            (model, n)
+        })?;
     let white = model.white_level;
-    if finished(&state) {
+    if state.finished() {
         write_log(model_path, &state.log)?;
         return Ok(Summary { state, resumed_from, already_done: true, white_level: white });
     }
     let cfg = state.config.clone();
     let check = check_subset(data, &cubes, white, cfg.psnr_pixels, cfg.seed)?;
-    let pixels: Vec<usize> = cubes.iter().map(Cube::pixels).collect();
-    let mut view_start = Vec::with_capacity(pixels.len());
-    let mut total_pixels = 0;
-    for &n in &pixels {
-        view_start.push(total_pixels);
-        total_pixels += n;
-    }
+    let (view_start, total_pixels) = train_loop::view_starts(cubes.iter().map(Cube::pixels));
     let train_cameras: Vec<_> = data.train.iter().map(|&i| data.cameras[i].clone()).collect();
-
-    let bar = make_bar(&cfg, show_progress);
-    let mut grads = vec![0.0f32; model.field.n_params];
-    let mut scratch = StepScratch::default();
-    let mut last_checkpoint = Instant::now();
-    let mut window = (0.0f64, 0u64);
-    while !finished(&state) {
-        let tick = Instant::now();
-        let step = state.step;
-        if step % model.config.base.occupancy.update_every == 0 {
-            update_occupancy(&mut model, step, cfg.seed);
-        }
-        let sources = Sources { cameras: &train_cameras, cubes: &cubes, view_start: &view_start, total_pixels };
-        let batch = make_batch(&model, &sources, state.rays, step, cfg.seed);
-        let (stats, n_samples) = forward_backward(&model, &batch, &mut grads, &mut scratch);
-        let loss = stats.loss;
-        if !loss.is_finite() || grads.iter().any(|g| !g.is_finite()) {
-            bar.abandon();
-            bail!(
-                "training diverged at step {step}: the loss is {loss} or a gradient is NaN/infinite; \
-                 {} keeps the last good checkpoint{}",
-                model_path.display(),
-                state.log.last().map(|r| format!(" (step {})", r.step)).unwrap_or_default()
-            );
-        }
-        let lr = cfg.adam.lr * lr_factor(step, progress_of(&state));
-        adam.step(&cfg.adam, lr, &mut model.params, &mut grads, model.field.density_offset);
-        if n_samples > 0 {
-            let want = (state.rays as f64 * cfg.target_samples as f64 / n_samples as f64) as usize;
-            state.rays = want.clamp(64, cfg.target_samples);
-        } else {
-            state.rays = (state.rays * 2).min(cfg.target_samples);
-        }
-        state.step += 1;
-        state.seconds += tick.elapsed().as_secs_f64();
-        window.0 += loss;
-        window.1 += 1;
-        let last = finished(&state);
-        if state.step % cfg.log_every == 0 || last {
-            let (rel_l1, psnr) = check.measure(&model);
-            state.log.push(LogRow {
-                step: state.step,
-                seconds: state.seconds,
-                loss: window.0 / window.1 as f64,
-                heldout_relative_l1: rel_l1,
-                heldout_image_psnr: psnr,
-                rays: batch.n_rays(),
-                occupied: model.occupancy.occupied_fraction(),
-            });
-            window = (0.0, 0);
-            bar.set_message(format!("loss {loss:.3e}  held-out rel. L1 {rel_l1:.3}  image {psnr:.2} dB"));
-        }
-        if last || last_checkpoint.elapsed().as_secs_f64() >= cfg.checkpoint_every_s {
-            checkpoint::save(model_path, &model, Some((&state, &adam)))?;
-            write_log(model_path, &state.log)?;
-            last_checkpoint = Instant::now();
-        }
-        bar.set_position(if cfg.steps.is_some() { state.step } else { state.seconds as u64 });
-    }
-    bar.finish();
+    let bar = train_loop::progress_bar("train --transient", &cfg, show_progress, state.step, state.seconds);
+    let sources = Sources { cameras: &train_cameras, cubes: &cubes, view_start: &view_start, total_pixels };
+    let mut trainee = Transient { model: &mut model, sources, check, scratch: StepScratch::default() };
+    train_loop::run(&mut trainee, model_path, &mut state, &mut adam, &bar, &mut |_, _| {})?;
     Ok(Summary { state, resumed_from, already_done: false, white_level: white })
 }
 
-fn make_bar(cfg: &TrainConfig, show: bool) -> indicatif::ProgressBar {
-    if !show {
-        return indicatif::ProgressBar::hidden();
+/// The transient field as the shared loop trains it.
+struct Transient<'a> {
+    model: &'a mut TransientModel,
+    sources: Sources<'a>,
+    check: CheckSet,
+    scratch: StepScratch,
+}
+
+impl Trainee for Transient<'_> {
+    type Row = LogRow;
+
+    fn model_mut(&mut self) -> ModelMut<'_> {
+        let m = &mut *self.model;
+        ModelMut { field: &m.field, params: &mut m.params, occupancy: &mut m.occupancy, config: &m.config.base }
     }
-    let (len, unit) = match cfg.steps {
-        Some(s) => (s, "steps"),
-        None => (cfg.time_budget_s.unwrap_or(0.0).ceil() as u64, "s"),
-    };
-    let bar = indicatif::ProgressBar::new(len);
-    let style = indicatif::ProgressStyle::with_template(&format!(
-        "train --transient [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {unit}  {{msg}}"
-    ))
-    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
-    bar.set_style(style);
-    bar
+
+    fn gradient(&mut self, step: u64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult {
+        let model = &*self.model;
+        let batch = make_batch(model, &self.sources, rays, step, seed);
+        let (stats, n_samples) = forward_backward(model, &batch, grads, &mut self.scratch);
+        let finite = stats.loss.is_finite() && grads.iter().all(|g| g.is_finite());
+        StepResult { loss: stats.loss, finite, n_samples, n_rays: batch.n_rays() }
+    }
+
+    fn log_row(&mut self, step: u64, seconds: f64, loss: f64, rays: usize) -> LogRow {
+        let (rel_l1, psnr) = self.check.measure(self.model);
+        LogRow {
+            step,
+            seconds,
+            loss,
+            heldout_relative_l1: rel_l1,
+            heldout_image_psnr: psnr,
+            rays,
+            occupied: self.model.occupancy.occupied_fraction(),
+        }
+    }
+
+    fn progress_message(&self, row: &LogRow, loss: f64, _next_rays: usize) -> String {
+        format!(
+            "loss {loss:.3e}  held-out rel. L1 {:.3}  image {:.2} dB",
+            row.heldout_relative_l1, row.heldout_image_psnr
+        )
+    }
+
+    fn save(&self, path: &Path, state: &TrainState, adam: &Adam) -> Result<()> {
+        checkpoint::save(path, self.model, Some((state, adam)))
+    }
 }
 
 /// Writes `MODEL.log.csv` atomically.
 pub fn write_log(model_path: &Path, log: &[LogRow]) -> Result<()> {
-    let mut text = String::from("step,seconds,loss,heldout_relative_l1,heldout_image_psnr,rays,occupied\n");
-    for r in log {
-        text.push_str(&format!(
-            "{},{:.3},{:.6e},{:.5},{:.4},{},{:.4}\n",
-            r.step, r.seconds, r.loss, r.heldout_relative_l1, r.heldout_image_psnr, r.rays, r.occupied
-        ));
-    }
-    crate::io::write_bytes_atomic(&log_path(model_path), text.as_bytes())
+    train_loop::write_log(model_path, log)
 }
 
 /// Reads the CSV log back (for tests and benchmarks).
 pub fn read_log(model_path: &Path) -> Result<Vec<LogRow>> {
-    let path = log_path(model_path);
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .skip(1)
-        .map(|(i, line)| {
-            let f: Vec<&str> = line.split(',').collect();
-            ensure!(f.len() == 7, "{}: line {}: expected 7 fields", path.display(), i + 1);
-            let num = |s: &str| {
-                s.parse::<f64>().with_context(|| format!("{}: line {}: bad number {s:?}", path.display(), i + 1))
-            };
-            Ok(LogRow {
-                step: num(f[0])? as u64,
-                seconds: num(f[1])?,
-                loss: num(f[2])?,
-                heldout_relative_l1: num(f[3])?,
-                heldout_image_psnr: num(f[4])?,
-                rays: num(f[5])? as usize,
-                occupied: num(f[6])?,
-            })
-        })
-        .collect()
-}
-
-fn update_occupancy(model: &mut TransientModel, step: u64, seed: u64) {
-    let (cells, points) = model.occupancy.probes(&model.config.base.occupancy, step, seed);
-    let sigma = query_density(&model.field, &model.params, &points);
-    // The steady model's probe step on the same box and its reasoning (`nerf::trainer::occupancy_dt`).
-    let dt = 3f32.sqrt() * model.config.base.scene.size / 1024.0;
-    let opacity: Vec<f32> = sigma.iter().map(|s| s * dt).collect();
-    model.occupancy.apply(&model.config.base.occupancy, &cells, &opacity);
+    train_loop::read_log(model_path)
 }
 
 /// The training pixels a batch draws from.
@@ -309,106 +221,41 @@ pub struct Sources<'a> {
     pub total_pixels: usize,
 }
 
-/// A training batch: blocks of whole rays padded to whole chunks (as the steady batch).
+/// A training batch: the marched samples in blocks (as the steady batch) and per ray its
+/// target histogram.
 pub struct Batch {
-    positions: Vec<[f32; 3]>,
-    t: Vec<f32>,
-    delta: Vec<f32>,
-    rays: Vec<(u32, u32)>,
-    sh: Vec<[f32; SH_DIM]>,
-    /// Per ray its target histogram.
+    rays: RayBlocks,
     target: Vec<f32>,
-    /// Per block: (first ray, ray count, first sample, padded sample count).
-    blocks: Vec<(usize, usize, usize, usize)>,
 }
 
 impl Batch {
     pub fn n_rays(&self) -> usize {
-        self.rays.len()
+        self.rays.n_rays()
     }
 
     pub fn n_samples(&self) -> usize {
-        self.rays.iter().map(|r| r.1 as usize).sum()
+        self.rays.n_samples()
     }
 }
-
-/// Samples a block aims at (as the steady trainer's).
-const BLOCK_SAMPLES: usize = 1024;
 
 /// Draws `n_rays` random training pixels for `step` and marches their rays.
 pub fn make_batch(model: &TransientModel, src: &Sources, n_rays: usize, step: u64, seed: u64) -> Batch {
-    const GROUP: usize = 128;
-    let base = &model.config.base;
     let bins = model.config.time.axis.bins;
-    type Marched = (Vec<(u32, [f32; SH_DIM], usize, usize)>, Samples);
-    let groups: Vec<Marched> = (0..n_rays.div_ceil(GROUP))
-        .into_par_iter()
-        .map(|g| {
-            let mut samples = Samples::default();
-            let mut rays = Vec::with_capacity(GROUP);
-            for r in g * GROUP..((g + 1) * GROUP).min(n_rays) {
-                let mut rng = Rng::stream(seed, step.wrapping_add(0x7A3B << 32), r as u64);
-                let pixel = rng.below(src.total_pixels as u64) as usize;
-                let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
-                let local = pixel - src.view_start[view];
-                let camera = &src.cameras[view];
-                let w = camera.intrinsics.width as usize;
-                let (o, d) = pixel_ray(camera, (local / w) as u32, (local % w) as u32);
-                let n = march(o, d, &base.scene, &model.occupancy, &base.render.march, rng.uniform(), &mut samples);
-                rays.push((n as u32, sh4(d), view, local));
-            }
-            (rays, samples)
-        })
-        .collect();
-    let mut b = Batch {
-        positions: Vec::new(),
-        t: Vec::new(),
-        delta: Vec::new(),
-        rays: Vec::new(),
-        sh: Vec::new(),
-        target: Vec::with_capacity(n_rays * bins),
-        blocks: Vec::new(),
-    };
-    let (mut block_ray, mut block_sample, mut in_block) = (0usize, 0usize, 0usize);
-    let close = |b: &mut Batch, block_ray: usize, block_sample: usize| {
-        let n = b.positions.len() - block_sample;
-        let padded = n.div_ceil(CHUNK).max(1) * CHUNK;
-        b.positions.resize(block_sample + padded, [0.5; 3]);
-        b.t.resize(block_sample + padded, 0.0);
-        b.delta.resize(block_sample + padded, 0.0);
-        b.blocks.push((block_ray, b.rays.len() - block_ray, block_sample, padded));
-    };
-    for (rays, samples) in groups {
-        let mut at = 0;
-        for (n, sh, view, local) in rays {
-            let n = n as usize;
-            b.rays.push((in_block as u32, n as u32));
-            b.sh.push(sh);
-            b.target.extend_from_slice(src.cubes[view].histogram(local));
-            b.positions.extend_from_slice(&samples.positions[at..at + n]);
-            b.t.extend_from_slice(&samples.t[at..at + n]);
-            b.delta.extend_from_slice(&samples.delta[at..at + n]);
-            at += n;
-            in_block += n;
-            if in_block >= BLOCK_SAMPLES {
-                close(&mut b, block_ray, block_sample);
-                block_ray = b.rays.len();
-                block_sample = b.positions.len();
-                in_block = 0;
-            }
-        }
+    let stream = step.wrapping_add(0x7A3B << 32);
+    let (rays, pixels) = train_loop::march_batch(&model.config.base, &model.occupancy, n_rays, seed, stream, |rng| {
+        let pixel = rng.below(src.total_pixels as u64) as usize;
+        let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
+        let local = pixel - src.view_start[view];
+        let camera = &src.cameras[view];
+        let w = camera.intrinsics.width as usize;
+        let (o, d) = pixel_ray(camera, (local / w) as u32, (local % w) as u32);
+        (o, d, (view, local))
+    });
+    let mut target = Vec::with_capacity(n_rays * bins);
+    for (view, local) in pixels {
+        target.extend_from_slice(src.cubes[view].histogram(local));
     }
-    if b.rays.len() > block_ray {
-        close(&mut b, block_ray, block_sample);
-    }
-    b
-}
-
-/// Buffers of a step kept between steps (see `nerf::trainer::StepScratch`).
-#[derive(Default)]
-pub struct StepScratch {
-    enc: Vec<f32>,
-    d_enc: Vec<f32>,
+    Batch { rays, target }
 }
 
 /// Forward and backward of a whole batch into `grads` (overwritten); returns the summed
@@ -420,65 +267,35 @@ pub fn forward_backward(
     scratch: &mut StepScratch,
 ) -> (BlockStats, usize) {
     let field = &model.field;
-    let mlp_t = field.transposed_mlp(&model.params);
-    let er = field.enc_rows;
-    let need = batch.positions.len() * er;
-    if scratch.d_enc.len() < need {
-        scratch.d_enc = vec![0.0; need + need / 4];
-    }
-    if scratch.enc.len() < need {
-        scratch.enc = vec![0.0; need + need / 4];
-    }
-    let enc = &mut scratch.enc[..need];
-    field.grid.encode_batch(&model.params[..field.density_offset], &batch.positions, enc, er);
-    let enc = &*enc;
-    let d_enc = &mut scratch.d_enc[..need];
-    let mut slices = Vec::with_capacity(batch.blocks.len());
-    let mut rest: &mut [f32] = d_enc;
-    for &(_, _, _, padded) in &batch.blocks {
-        let (head, tail) = rest.split_at_mut(padded * er);
-        slices.push(head);
-        rest = tail;
-    }
     let cfg = &model.config;
     let bins = cfg.time.axis.bins;
-    let loss_scale = 1.0 / batch.rays.len().max(1) as f32;
-    let results: Vec<(BlockStats, Vec<f32>)> = batch
-        .blocks
-        .par_iter()
-        .zip(slices)
-        .map(|(&(r0, nr, s0, padded), d_enc)| {
+    let loss_scale = 1.0 / batch.n_rays().max(1) as f32;
+    grads.fill(0.0);
+    let per_block = train_loop::blocks_forward_backward(
+        field,
+        &model.params,
+        &batch.rays,
+        grads,
+        scratch,
+        |samples, rays, mlp_t, d_enc, d_mlp| {
             let input = BlockInput {
-                positions: &batch.positions[s0..s0 + padded],
-                enc: &enc[s0 * er..(s0 + padded) * er],
-                t: &batch.t[s0..s0 + padded],
-                delta: &batch.delta[s0..s0 + padded],
-                rays: &batch.rays[r0..r0 + nr],
-                sh: &batch.sh[r0..r0 + nr],
-                target: &batch.target[r0 * bins..(r0 + nr) * bins],
+                samples,
+                target: &batch.target[rays.start * bins..rays.end * bins],
                 time: &cfg.time,
                 loss: cfg.loss,
                 image_weight: cfg.image_weight,
                 stop_transmittance: cfg.base.render.stop_transmittance,
                 loss_scale,
             };
-            let mut d_mlp = vec![0.0f32; field.n_mlp_params()];
-            let stats = with_scratch(|s| train_block(field, &model.params, &mlp_t, &input, d_enc, &mut d_mlp, s));
-            (stats, d_mlp)
-        })
-        .collect();
+            with_scratch(|s| train_block(field, &model.params, mlp_t, &input, d_enc, d_mlp, s))
+        },
+    );
     let mut stats = BlockStats::default();
-    grads.fill(0.0);
-    let d_mlp_total = &mut grads[field.density_offset..];
-    for (s, d) in &results {
+    for s in &per_block {
         stats.loss += s.loss;
         stats.image_squared_error += s.image_squared_error;
         stats.used_samples += s.used_samples;
-        for (g, v) in d_mlp_total.iter_mut().zip(d) {
-            *g += v;
-        }
     }
-    field.grid.backward(&batch.positions, d_enc, er, &mut grads[..field.density_offset]);
     (stats, batch.n_samples())
 }
 
