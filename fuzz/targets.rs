@@ -151,9 +151,10 @@ fn checkpoint(bytes: &[u8], scratch: &Path) -> Result<(), String> {
     scene2nerf::nerf::checkpoint::load(&path).map(drop).map_err(chain)
 }
 
-fn checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
+/// A steady model small enough to mutate quickly: 2 levels of 16 entries, 4³ occupancy cells.
+fn small_model_config() -> scene2nerf::nerf::model::ModelConfig {
     use scene2nerf::nerf::{field, hash_grid, march, model, occupancy};
-    let config = model::ModelConfig {
+    model::ModelConfig {
         field: field::FieldConfig {
             grid: hash_grid::HashGridConfig {
                 levels: 2,
@@ -173,11 +174,40 @@ fn checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
         },
         occupancy: occupancy::OccupancyConfig { resolution: 4, ..Default::default() },
         scene: march::SceneBox { min: [-1.0; 3], size: 2.0 },
-    };
+    }
+}
+
+fn checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
     let path = scratch.join("seed.model");
-    let m = model::Model::new(config, 1, 1.0, false);
+    let m = scene2nerf::nerf::model::Model::new(small_model_config(), 1, 1.0, false);
     scene2nerf::nerf::checkpoint::save(&path, &m, None).expect("writing the model seed");
     vec![std::fs::read(&path).expect("reading the model seed")]
+}
+
+/// A time-resolved model file (`train --transient`), as `render-nerf` and `eval` open it.
+fn transient_checkpoint(bytes: &[u8], scratch: &Path) -> Result<(), String> {
+    let path = write(scratch, "t.model", bytes);
+    scene2nerf::nerf::transient::checkpoint::load(&path).map(drop).map_err(chain)
+}
+
+fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
+    use scene2nerf::nerf::transient::{field::TimeModel, model, time};
+    let config = model::TransientConfig {
+        base: small_model_config(),
+        time: TimeModel {
+            axis: time::TimeAxis { bins: 40, start_opl: 1.0, bin_width_opl: 0.05 },
+            basis: time::Basis::with_means(&[2.0, 6.0]),
+            irf: time::Irf::gaussian(1.5),
+            reference_distance: 2.0,
+        },
+        illumination: scene2nerf::render::Illumination::Coaxial,
+        loss: time::HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 },
+        image_weight: 0.1,
+    };
+    let path = scratch.join("seed.tmodel");
+    let m = model::TransientModel::new(config, 1, 1.0);
+    scene2nerf::nerf::transient::checkpoint::save(&path, &m, None).expect("writing the transient model seed");
+    vec![std::fs::read(&path).expect("reading the transient model seed")]
 }
 
 /// The Blender add-on's export folder: the manifest is the input; the mesh and poses it names
@@ -269,6 +299,12 @@ pub const TARGETS: &[Target] = &[
     Target { name: "npy", run: npy, seed_files: &["fixtures/mitsuba/plane/steady_all.npy"], make_seeds: no_seeds },
     Target { name: "cube", run: cube, seed_files: &[], make_seeds: cube_seeds },
     Target { name: "checkpoint", run: checkpoint, seed_files: &[], make_seeds: checkpoint_seeds },
+    Target {
+        name: "transient_checkpoint",
+        run: transient_checkpoint,
+        seed_files: &[],
+        make_seeds: transient_checkpoint_seeds,
+    },
     Target { name: "manifest", run: manifest, seed_files: &[], make_seeds: manifest_seeds },
     Target { name: "render_json", run: render_json, seed_files: &[], make_seeds: render_json_seeds },
 ];

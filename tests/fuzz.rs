@@ -143,6 +143,7 @@ parser_properties! {
     exr: 64;
     png: 48;
     checkpoint: 64;
+    transient_checkpoint: 48;
     manifest: 48;
     render_json: 96;
     cube: 96;
@@ -190,6 +191,7 @@ fn every_target_has_properties_and_seeds() {
         "exr",
         "png",
         "checkpoint",
+        "transient_checkpoint",
         "manifest",
         "render_json",
         "cube",
