@@ -9,12 +9,13 @@
 //!   → transient (separation, SPAD model) → nerf (hash-grid radiance field) → pipeline (run, report, export)
 //! ```
 //!
-//! `io` (npy/EXR/PNG, atomic writes), `cubes` (transient cubes on disk: the compact format, `.npy`,
-//! the one reader), `metrics` (PSNR/SSIM) and `limits` (the size policy every parser and flag is
-//! checked against, from the converters crate) are shared by every stage.
+//! `io` (npy/EXR/PNG, atomic writes), `clock` (process CPU time), `cubes` (transient cubes on disk: the compact format,
+//! `.npy`, the one reader), `metrics` (PSNR/SSIM) and `limits` (the size policy every parser and flag is checked
+//! against, from the converters crate) are shared by every stage.
 //! This crate is the application's library: its functions return `anyhow::Result` with context
 //! naming the file and element at fault; the standalone converters crate has a typed error.
 
+pub mod clock;
 pub mod cubes;
 pub mod io;
 pub use scene2nerf_converters::limits;

@@ -46,8 +46,9 @@ pub struct Args {
     /// Training steps of each radiance field (deterministic; replaces the preset's time budget).
     #[arg(long, conflicts_with = "train_seconds")]
     pub steps: Option<u64>,
-    /// Training time of the direct and indirect fields together, seconds (shared between them
-    /// as the preset does; replaces the preset's step count).
+    /// Training time of the direct and indirect fields together, seconds: CPU seconds per thread,
+    /// one wall-clock second each on idle cores (shared between them as the preset does; replaces
+    /// the preset's step count).
     #[arg(long)]
     pub train_seconds: Option<f64>,
     /// Camera elevation above the object's centre, degrees.

@@ -37,7 +37,9 @@ pub struct Args {
     /// Training steps (default 3000 when no time budget is given).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Stop after this many seconds of training (counted across resumed runs).
+    /// Stop after this many seconds of training: CPU seconds per thread, one wall-clock second
+    /// each on idle cores, so a busy machine trains as much, only later (counted across resumed
+    /// runs).
     #[arg(long)]
     pub time_budget: Option<f64>,
     #[arg(long, default_value_t = 0)]

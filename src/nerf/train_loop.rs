@@ -7,6 +7,10 @@
 //! (the targets, the block pass, what a log row measures, the model file) comes in through
 //! [`Trainee`], [`LogCsv`] and closures.
 //!
+//! Training time (the log's `seconds`, what a time budget counts) is CPU seconds of the process
+//! per worker thread during the steps (`crate::clock`), so a budget buys the same training on a
+//! busy machine as on an idle one; logging and checkpoints are not counted.
+//!
 //! Stage before: a dataset (`dataset`, `transient::data`); after: the model file and its log.
 //! Determinism: a batch depends only on (seed, step) and block gradients are summed in block
 //! order, so a run is the same for any thread count and a resumed run continues bit for bit.
@@ -26,6 +30,7 @@ use super::occupancy::OccupancyGrid;
 use super::rng::Rng;
 use super::sh::{sh4, SH_DIM};
 use super::trainer::{TrainConfig, TrainState};
+use crate::clock::TrainClock;
 
 /// A row of a training log, as its CSV file writes and reads it.
 pub trait LogCsv: Sized {
@@ -185,8 +190,9 @@ pub fn run<T: Trainee>(
     let mut grads = vec![0.0f32; trainee.model_mut().params.len()];
     let mut last_checkpoint = Instant::now();
     let mut window = (0.0f64, 0u64);
+    let clock = TrainClock::new();
     while !state.finished() {
-        let tick = Instant::now();
+        let tick = clock.now();
         let step = state.step;
         let m = trainee.model_mut();
         if step % m.config.occupancy.update_every == 0 {
@@ -215,7 +221,7 @@ pub fn run<T: Trainee>(
             state.rays = (state.rays * 2).min(cfg.target_samples);
         }
         state.step += 1;
-        state.seconds += tick.elapsed().as_secs_f64();
+        state.seconds += clock.now() - tick;
         window.0 += loss;
         window.1 += 1;
         let last = state.finished();

@@ -5,13 +5,12 @@
 //! and the log file are `train_loop`'s, shared with the transient field; this module supplies
 //! the pixels, the colour loss and the PSNR the log measures.
 //!
-//! Outputs next to the model: the model file itself (a checkpoint, `checkpoint`), rewritten
-//! atomically every `checkpoint_every_s` seconds and at the end, and `MODEL.log.csv` with
-//! `step, seconds, loss, psnr, rays, occupied`: seconds of training (excluding logging and
-//! checkpoints), the mean squared error of the batches since the last row, the PSNR on a fixed
-//! subset of training pixels rendered as at test time, the rays of the last step and the
-//! occupied fraction of the grid. A run that finds its model file resumes from it; one that finds a NaN stops
-//! with an error before writing anything, so the last good checkpoint survives.
+//! Outputs next to the model: the model file itself (a checkpoint, `checkpoint`), rewritten atomically every
+//! `checkpoint_every_s` seconds and at the end, and `MODEL.log.csv` with `step, seconds, loss, psnr, rays, occupied`:
+//! seconds of training (CPU seconds per worker thread, `crate::clock`, excluding logging and checkpoints), the mean
+//! squared error of the batches since the last row, the PSNR on a fixed subset of training pixels rendered as at test
+//! time, the rays of the last step and the occupied fraction of the grid. A run that finds its model file resumes from
+//! it; one that finds a NaN stops with an error before writing anything, so the last good checkpoint survives.
 
 use std::path::Path;
 
@@ -31,7 +30,8 @@ pub use super::train_loop::{log_path, StepScratch};
 pub struct TrainConfig {
     /// Stop after this many steps (None: only the time budget stops the run).
     pub steps: Option<u64>,
-    /// Stop after this many seconds of training, counted across resumed runs.
+    /// Stop after this many seconds of training (`crate::clock`: CPU seconds per worker thread),
+    /// counted across resumed runs.
     pub time_budget_s: Option<f64>,
     pub seed: u64,
     /// Samples a step aims at (the ray count adapts to it).

@@ -55,6 +55,9 @@ pub struct StageTiming {
     pub name: String,
     /// Wall-clock seconds (of the run that did the work, for a skipped stage).
     pub seconds: f64,
+    /// CPU seconds of all the process's threads (`crate::clock`), when recorded.
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
     /// True when the stage was skipped because it had finished before with the same inputs.
     pub skipped: bool,
 }
@@ -119,6 +122,9 @@ pub struct Report {
     pub notes: Vec<String>,
     pub stages: Vec<StageTiming>,
     pub total_seconds: f64,
+    /// CPU seconds of the whole run (all threads; `crate::clock`).
+    #[serde(default)]
+    pub total_cpu_seconds: Option<f64>,
     /// The 1-minute load average when the run started and ended (Linux's /proc/loadavg), so a
     /// reader can tell a run timed on a busy machine.
     pub load_average: Option<(f64, f64)>,
@@ -151,6 +157,10 @@ const FIG5_HEADER: [&str; 9] = [
     "test views",
     "training",
 ];
+
+/// The stage table: wall-clock and CPU seconds (on a shared machine the CPU seconds say what a
+/// stage costs; on idle cores its wall time is about its CPU seconds over the cores it keeps busy).
+const STAGE_HEADER: [&str; 4] = ["stage", "seconds", "CPU seconds", ""];
 
 const SEPARATION_HEADER: [&str; 6] =
     ["method", "direct PSNR (dB)", "indirect PSNR (dB)", "direct SSIM", "indirect SSIM", "seconds a view"];
@@ -192,6 +202,9 @@ impl Report {
             );
         }
         let _ = write!(text, "total {:.1} s", self.total_seconds);
+        if let Some(cpu) = self.total_cpu_seconds {
+            let _ = write!(text, " ({cpu:.1} CPU s)");
+        }
         text
     }
 
@@ -228,6 +241,21 @@ impl Report {
         )
     }
 
+    /// The stage table's rows (see [`STAGE_HEADER`]), the run's total last.
+    fn stage_rows(&self) -> Vec<[String; 4]> {
+        let cpu = |c: Option<f64>| c.map_or_else(|| "-".to_string(), |c| format!("{c:.1}"));
+        let mut rows: Vec<[String; 4]> = self
+            .stages
+            .iter()
+            .map(|s| {
+                let note = if s.skipped { "skipped (unchanged)" } else { "" };
+                [s.name.clone(), format!("{:.1}", s.seconds), cpu(s.cpu_seconds), note.to_string()]
+            })
+            .collect();
+        rows.push(["total".into(), format!("{:.1}", self.total_seconds), cpu(self.total_cpu_seconds), String::new()]);
+        rows
+    }
+
     fn load_note(&self) -> Option<String> {
         self.load_average.map(|(start, end)| {
             format!("Load average (1 min) {start:.1} at the start and {end:.1} at the end of the run.")
@@ -256,12 +284,7 @@ impl Report {
             md.push_str(&md_table(&SEPARATION_HEADER, self.separation.iter().map(Self::separation_cells)));
         }
         md.push_str("\n## Stages\n\n");
-        let rows = self.stages.iter().map(|s| {
-            let note = if s.skipped { "skipped (unchanged)" } else { "" };
-            [s.name.clone(), format!("{:.1}", s.seconds), note.to_string()]
-        });
-        let total = [["total".to_string(), format!("{:.1}", self.total_seconds), String::new()]];
-        md.push_str(&md_table(&["stage", "seconds", ""], rows.chain(total)));
+        md.push_str(&md_table(&STAGE_HEADER, self.stage_rows().into_iter()));
         if let Some(note) = self.load_note() {
             let _ = writeln!(md, "\n{note}");
         }
@@ -307,12 +330,7 @@ impl Report {
             body.push_str(&html_table(&SEPARATION_HEADER, self.separation.iter().map(Self::separation_cells)));
         }
         body.push_str("<h2>Stages</h2>");
-        let rows = self.stages.iter().map(|s| {
-            let note = if s.skipped { "skipped (unchanged)" } else { "" };
-            [s.name.clone(), format!("{:.1}", s.seconds), note.to_string()]
-        });
-        let total = [["total".to_string(), format!("{:.1}", self.total_seconds), String::new()]];
-        body.push_str(&html_table(&["stage", "seconds", ""], rows.chain(total)));
+        body.push_str(&html_table(&STAGE_HEADER, self.stage_rows().into_iter()));
         if let Some(note) = self.load_note() {
             let _ = write!(body, "<p>{}</p>", escape(&note));
         }
@@ -474,8 +492,9 @@ mod tests {
                 seconds: 1.5,
             }],
             notes: vec!["The paper's fields were trained too.".into()],
-            stages: vec![StageTiming { name: "render".into(), seconds: 3.0, skipped: true }],
+            stages: vec![StageTiming { name: "render".into(), seconds: 3.0, cpu_seconds: Some(5.5), skipped: true }],
             total_seconds: 30.0,
+            total_cpu_seconds: Some(50.3),
             load_average: Some((1.5, 2.25)),
             disk: vec![DiskUse {
                 stage: "render".into(),
@@ -534,10 +553,27 @@ mod tests {
         assert!(at("| peak-window | direct") < at("The paper's fields were trained too."));
         assert!(at("The paper's fields were trained too.") < at("| Lego | direct | 33.64 | 0.98 |"));
         assert!(at("| first-return | 35.00 | 30.00 | 0.990 | 0.900 | 1.500 |") < at("## Stages"));
-        assert!(md.contains("| render | 3.0 | skipped (unchanged) |") && md.contains("| total | 30.0 |  |"));
+        assert!(
+            md.contains("| render | 3.0 | 5.5 | skipped (unchanged) |") && md.contains("| total | 30.0 | 50.3 |  |")
+        );
         assert!(md.contains("![a chart](figures/a.svg)"));
         let text = sample().summary_table();
         assert!(text.contains("first-return") && text.contains("31.23 dB") && text.contains("32.50 dB"), "{text}");
+    }
+
+    #[test]
+    fn stages_show_wall_and_cpu_seconds() {
+        // The sample's render stage: 3.0 s wall, 5.5 CPU s, skipped; the run: 30 s, 50.3 CPU s.
+        let mut report = sample();
+        let md = report.markdown();
+        assert!(md.contains("| stage | seconds | CPU seconds |  |"), "{md}");
+        assert!(md.contains("| render | 3.0 | 5.5 | skipped (unchanged) |"), "{md}");
+        assert!(md.contains("| total | 30.0 | 50.3 |  |"), "{md}");
+        let html = report.html().unwrap();
+        assert!(html.contains("<td>render</td><td>3.0</td><td>5.5</td>"), "{html}");
+        // A stage record from before CPU seconds were kept shows a dash, not a made-up number.
+        report.stages[0].cpu_seconds = None;
+        assert!(report.markdown().contains("| render | 3.0 | - | skipped (unchanged) |"));
     }
 
     #[test]

@@ -190,6 +190,7 @@ pub const COMPONENTS: [&str; 2] = ["direct", "indirect"];
 /// Runs the pipeline and writes the report; returns it.
 pub fn run(options: &RunOptions) -> Result<Report> {
     let started = Instant::now();
+    let cpu_at_start = crate::clock::process_cpu_seconds();
     let load_at_start = load_average();
     let out = &options.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -360,6 +361,7 @@ pub fn run(options: &RunOptions) -> Result<Report> {
 
     // 8. The report.
     let report_started = Instant::now();
+    let report_cpu = crate::clock::process_cpu_seconds();
     let mut figures = Vec::new();
     let count = cameras.len();
     let window = (render_summary["start_opl"].as_f64(), render_summary["bin_width_opl"].as_f64());
@@ -408,6 +410,7 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     timings.push(StageTiming {
         name: "report".into(),
         seconds: report_started.elapsed().as_secs_f64(),
+        cpu_seconds: Some(crate::clock::process_cpu_seconds() - report_cpu),
         skipped: false,
     });
 
@@ -425,6 +428,7 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         notes,
         stages: timings,
         total_seconds: started.elapsed().as_secs_f64(),
+        total_cpu_seconds: Some(crate::clock::process_cpu_seconds() - cpu_at_start),
         load_average: load_at_start.zip(load_average()),
         disk: disk_use(out, &render_dir)?,
         commands,
@@ -791,9 +795,9 @@ fn timing(outcome: &super::stage::StageOutcome) -> StageTiming {
     if outcome.skipped {
         log(format!("{}: unchanged, skipped", r.name));
     } else {
-        log(format!("{}: done in {:.1} s", r.name, r.seconds));
+        log(format!("{}: done in {:.1} s ({:.1} CPU s)", r.name, r.seconds, r.cpu_seconds.unwrap_or(f64::NAN)));
     }
-    StageTiming { name: r.name.clone(), seconds: r.seconds, skipped: outcome.skipped }
+    StageTiming { name: r.name.clone(), seconds: r.seconds, cpu_seconds: r.cpu_seconds, skipped: outcome.skipped }
 }
 
 /// The views of the run: the input's own cameras if it brought some, else a ring fitted to the

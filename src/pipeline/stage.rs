@@ -27,6 +27,10 @@ pub struct StageRecord {
     pub fingerprint: String,
     pub key: Value,
     pub seconds: f64,
+    /// CPU seconds of the process while the stage worked (all threads; `crate::clock`): on a
+    /// shared machine, what the stage costs whatever the load. Absent in older records.
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
     /// Whatever the stage reported (numbers for the report).
     pub summary: Value,
 }
@@ -72,12 +76,14 @@ impl Stages {
             fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
         }
         let start = Instant::now();
+        let cpu_start = crate::clock::process_cpu_seconds();
         let summary = work().with_context(|| format!("stage `{name}`"))?;
         let record = StageRecord {
             name: name.to_string(),
             fingerprint: fingerprint_value(&key),
             key,
             seconds: start.elapsed().as_secs_f64(),
+            cpu_seconds: Some(crate::clock::process_cpu_seconds() - cpu_start),
             summary,
         };
         io::write_json_atomic(&path, &record)?;
