@@ -4,16 +4,20 @@
 //!    table, 64-wide MLPs) on ≈ 2^18 samples: marching, forward + backward, Adam, separately
 //!    and together (target: < 250 ms on 2 cores), and samples/s.
 //! 2. Rendering samples/s (inference) of the same model.
-//! 3. Training on fixtures/nerf/suzanne (100 train views, 100×100) with the default settings
-//!    for `S2N_BENCH_BUDGET` seconds (default 180) in one run, as `scene2nerf train
-//!    --time-budget` does (the learning-rate schedule spans the budget), with the held-out
-//!    PSNR/SSIM on 20 of the 100 test views every 20 s of training: the time to reach 25 and
-//!    30 dB. (`S2N_LOG2=k` sets the full-size step's table to 2^k, to separate memory from
-//!    compute.)
+//! 3. Convergence: training on fixtures/nerf/suzanne (100 train views, 100×100; `S2N_BENCH_SET=DIR`
+//!    trains on another folder with transforms_train.json and transforms_test.json, such as a
+//!    run's `datasets/direct`) with the default settings for `S2N_BENCH_BUDGET` seconds (default
+//!    180) in one run, as `scene2nerf train --time-budget` does (the learning-rate schedule spans
+//!    the budget; seconds are the trainer's CPU seconds per thread, `scene2nerf::clock`, so a busy
+//!    machine gives the same table, only later), with the held-out PSNR/SSIM on every fifth test
+//!    view at 10, 20, 30, 45, 60, 90, 120 and 180 s: the time to reach 25 and 30 dB.
+//!    (`S2N_LOG2=k` sets the full-size step's table to 2^k, to separate memory from compute.)
+//!
+//! `cargo bench --bench nerf -- convergence` runs one section (kernel, step, convergence).
 //!
 //! The instruction set is detected at run time; `SCENE2NERF_SIMD=avx2` or `portable` runs the
-//! same benchmark on the narrower kernels for comparison. Times are wall clock and depend on
-//! what else runs on the machine.
+//! same benchmark on the narrower kernels for comparison. Times of sections 1 and 2 are wall clock
+//! and depend on what else runs on the machine.
 
 use std::path::Path;
 use std::time::Instant;
@@ -136,28 +140,37 @@ fn full_size_step() {
     println!("\nrender 128×128: {:.1} ms, {} samples, {:.2e} samples/s\n", s * 1e3, r.samples, r.samples as f64 / s);
 }
 
-fn suzanne(budget: f64) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/nerf/suzanne");
-    let data = dataset::load(&root.join("transforms_train.json"), [0.0; 3], None).expect("loading suzanne");
-    let test = dataset::load(&root.join("transforms_test.json"), [0.0; 3], Some(1.0)).expect("loading suzanne test");
+/// Held-out PSNR marks of the convergence table, training seconds.
+const MARKS: [f64; 8] = [10.0, 20.0, 30.0, 45.0, 60.0, 90.0, 120.0, 180.0];
+
+/// Section 3: one training run of `budget` seconds on the dataset folder `root`
+/// (transforms_train.json, transforms_test.json), held-out PSNR/SSIM at the [`MARKS`].
+fn convergence(root: &Path, budget: f64) {
+    let data = dataset::load(&root.join("transforms_train.json"), [0.0; 3], None).expect("loading the train split");
+    let test = dataset::load(&root.join("transforms_test.json"), [0.0; 3], Some(data.white_level))
+        .expect("loading the test split");
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("suzanne.nerf");
+    let path = dir.path().join("bench.model");
     let model_config = ModelConfig::for_dataset(&data, [0.0; 3]);
-    println!(
-        "## suzanne: 100 views 100×100, default settings, one run of {budget} s (its learning-rate schedule \
-        spans the budget), held-out PSNR/SSIM on 20 test views every 20 s of training"
-    );
-    println!("| seconds | steps | steps/s | train-subset PSNR | held-out PSNR | held-out SSIM |");
-    println!("|---|---|---|---|---|---|");
     let views: Vec<&View> = test.views.iter().step_by(5).collect();
+    println!(
+        "## {}: {} train views, default settings, one run of {budget} s of training (CPU seconds per thread, \
+        scene2nerf::clock; its learning-rate schedule spans the budget), held-out PSNR/SSIM on {} of the {} test views",
+        root.display(),
+        data.views.len(),
+        views.len(),
+        test.views.len()
+    );
+    println!("| seconds | steps | steps/s | rays (last step) | train-subset PSNR | held-out PSNR | held-out SSIM |");
+    println!("|---|---|---|---|---|---|---|");
     let (mut t25, mut t30) = (None, None);
-    let mut next_mark = 20.0;
+    let mut marks = MARKS.iter().copied().filter(|&m| m < budget).peekable();
     let mut observe = |model: &Model, state: &trainer::TrainState| {
         let last = state.seconds >= budget;
-        if state.seconds < next_mark && !last {
+        if !last && marks.peek().is_none_or(|&m| state.seconds < m) {
             return;
         }
-        next_mark += 20.0;
+        while marks.next_if(|&m| state.seconds >= m).is_some() {}
         let (mut p, mut q) = (0.0, 0.0);
         for v in &views {
             let out = model.render_view(&v.camera).colour;
@@ -177,8 +190,10 @@ fn suzanne(budget: f64) {
         if p >= 30.0 && t30.is_none() {
             t30 = Some(s);
         }
-        let sub = state.log.last().map_or(f64::NAN, |r| r.psnr);
-        println!("| {s:.1} | {} | {:.1} | {sub:.2} | {p:.2} | {q:.4} |", state.step, state.step as f64 / s.max(1e-9));
+        let row = state.log.last();
+        let (sub, rays) = row.map_or((f64::NAN, 0), |r| (r.psnr, r.rays));
+        let rate = state.step as f64 / s.max(1e-9);
+        println!("| {s:.1} | {} | {rate:.1} | {rays} | {sub:.2} | {p:.2} | {q:.4} |", state.step);
     };
     let config = TrainConfig {
         steps: None,
@@ -187,9 +202,15 @@ fn suzanne(budget: f64) {
         log_every: 20,
         ..TrainConfig::default()
     };
+    let wall = Instant::now();
     trainer::train_observed(&data, &path, model_config, config, false, &mut observe).expect("training");
     let show = |t: Option<f64>| t.map_or("not reached".to_string(), |t| format!("{t:.1} s"));
-    println!("\ntime to 25 dB held-out: {}; to 30 dB: {} (target: 30 dB in < 180 s)", show(t25), show(t30));
+    println!(
+        "\ntime to 25 dB held-out: {}; to 30 dB: {} (target: 30 dB in 20 s); {:.0} s wall clock in all",
+        show(t25),
+        show(t30),
+        wall.elapsed().as_secs_f64()
+    );
 }
 
 /// GFLOP/s of the matrix kernel on the layer shapes of a step (one chunk of 64 samples).
@@ -234,9 +255,22 @@ fn kernel() {
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; any other argument is ignored.
-    kernel();
-    full_size_step();
-    let budget = std::env::var("S2N_BENCH_BUDGET").ok().and_then(|s| s.parse().ok()).unwrap_or(180.0);
-    suzanne(budget);
+    // `cargo bench` passes `--bench`; a section's name (kernel, step, convergence) runs that
+    // section alone.
+    let only: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let run = |name: &str| only.is_empty() || only.iter().any(|o| o == name);
+    if run("kernel") {
+        kernel();
+    }
+    if run("step") {
+        full_size_step();
+    }
+    if run("convergence") {
+        let budget = std::env::var("S2N_BENCH_BUDGET").ok().and_then(|s| s.parse().ok()).unwrap_or(180.0);
+        let root = std::env::var_os("S2N_BENCH_SET").map_or_else(
+            || Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/nerf/suzanne"),
+            std::path::PathBuf::from,
+        );
+        convergence(&root, budget);
+    }
 }

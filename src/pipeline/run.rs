@@ -93,7 +93,7 @@ impl Preset {
             fov_deg: 40.0,
             elevation_deg: 30.0,
             margin: 1.1,
-            training: Training::Steps(300),
+            training: Training::Steps(1200),
             mesh_resolution: 96,
         }
     }
@@ -118,22 +118,27 @@ impl Preset {
     }
 }
 
-/// The default preset's training time for both fields together, wall-clock seconds. Measured in
-/// CPU seconds on the toy loader (the 2-core machine was shared, load 6–25): the stages before
-/// training cost about 155 CPU s (the 128-spp render most of it; a separation 14 CPU s, but
-/// minutes of wall time on a busy disk, as it reads the 6.4 GB of cubes), a training step
-/// 0.18 CPU s, each component's evaluation of the 100 test views 60–90 CPU s. With the paper's
-/// separation, 220 s of training and both evaluations, the run comes to about 740 CPU s, six
-/// to seven minutes on two idle cores, where the fixed 2 × 2500 steps alone cost about 880.
-pub const DEFAULT_TRAIN_SECONDS: f64 = 220.0;
+/// The default preset's training time for both fields together, in training seconds: CPU
+/// seconds per worker thread (`crate::clock`), one wall-clock second each on idle cores, so a
+/// busy machine trains as much as an idle one, only later (a wall-clock budget at load 25 gave
+/// the direct field 45 steps). Chosen for a run of at most six minutes on two idle cores: the
+/// other stages cost about 155 CPU s before training (the 128-spp render most of it) and 60–90
+/// CPU s for each component's evaluation of the 100 test views, about three minutes on two
+/// cores; the fields get the rest. That is a third of the old fixed 2 × 2500 steps (about 450
+/// training seconds), and enough: with 2^14 samples a step (`nerf::trainer::TrainConfig`) the toy
+/// loader's direct field scores 25.8, 28.5 and 31.1 dB on held-out views (every fifth test view,
+/// against the separated images) after 10, 20 and 40 s of a 40-s run, where the 2500-step field
+/// scored 22.3 dB on the 100 test views (against the separated images and the exact split alike),
+/// having fitted its training views at 38 dB.
+pub const DEFAULT_TRAIN_SECONDS: f64 = 120.0;
 
 /// The share of a run's training time the indirect field gets. Measured on the toy loader's
-/// 200-view datasets (PSNR on the training subset, `MODEL.log.csv`): the direct field gains
-/// 2.0, 1.4, 0.7 dB in its first three hundred-step intervals and 0.3–0.5 dB an interval from
-/// step 400 to 1900; the indirect field, whose targets are noisier, gains 0.4 and 0.35 dB from
-/// step 100 to 300. Past the first few hundred steps, where both fields are at the default budget,
-/// a second spent on either buys about the same, so the budget is split evenly.
-pub const INDIRECT_SHARE: f64 = 0.5;
+/// 200-view datasets (PSNR on the training subset, `MODEL.log.csv`, at 2^16 samples a step): at
+/// step 300 the direct field gains 0.7 dB a hundred steps and the indirect field, whose targets
+/// are noisier, 0.09, so a second buys the direct field more; on held-out views after 10 s of
+/// training both are within about a dB (direct 25.8, indirect 24.8 dB against the separated
+/// images, `cargo bench --bench nerf -- convergence` on the run's datasets).
+pub const INDIRECT_SHARE: f64 = 0.35;
 
 /// How long the fields of a run train.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
