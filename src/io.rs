@@ -278,14 +278,22 @@ impl Image {
 
 /// Writes a linear HDR image to OpenEXR (32-bit float RGB; grey images are written with R = G = B
 /// so that every EXR viewer and NeRF tool reads them), atomically.
+///
+/// ZIP compression in blocks of 16 scan lines (lossless, read by every OpenEXR reader): it
+/// finds the repeated G and B of a grey image, which the exr crate's default run-length coding
+/// cannot, so a 100×100 grey image takes about a third of its 120 kB.
 pub fn write_exr(path: &Path, image: &Image) -> Result<()> {
+    use exr::prelude::{Encoding, SpecificChannels, WritableImage};
     let rgb = image.to_rgb();
     atomic_write(path, |tmp| {
-        exr::prelude::write_rgb_file(tmp, rgb.width, rgb.height, |x, y| {
+        let channels = SpecificChannels::rgb(|exr::math::Vec2(x, y)| {
             let p = rgb.pixel(y, x);
             (p[0], p[1], p[2])
-        })
-        .with_context(|| format!("writing EXR {}", tmp.display()))
+        });
+        exr::prelude::Image::from_encoded_channels((rgb.width, rgb.height), Encoding::SMALL_LOSSLESS, channels)
+            .write()
+            .to_file(tmp)
+            .with_context(|| format!("writing EXR {}", tmp.display()))
     })
 }
 
