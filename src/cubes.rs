@@ -11,8 +11,8 @@
 //!
 //! ```text
 //! header   64 bytes: magic "S2NCUBE1", height, width, bins, tile_rows, tile_cols (u32 each),
-//!          encoding (u32: 1 = spans + zstd, 2 = spans + byte planes + zstd), the FNV-1a hash
-//!          (u64) of the 32 bytes before it, zeros to 64 bytes
+//!          encoding (u32: 1 = spans + zstd, 2 = spans + byte planes + zstd, 3 = lossy float16
+//!          spans + zstd), the FNV-1a hash (u64) of the 32 bytes before it, zeros to 64 bytes
 //! chunks   one zstd frame (with its content checksum) a tile of the tile_rows × tile_cols grid
 //!          (smaller at the right and bottom edges), in the order the tiles were finished
 //! index    one entry a tile, row-major over the grid: offset, compressed length, raw length (u64)
@@ -27,20 +27,38 @@
 //! first + count` (f32), concatenated. The span runs from a pixel's first to its last bin whose
 //! bit pattern is not zero, so `-0.0`, NaN and every other value survive bit for bit and the
 //! zeros outside the span are implied; an empty pixel has count 0. Encoding 2 stores the values
-//! as four byte planes (every value's byte 0, then every byte 1, ...), which groups the sign and
-//! exponent bytes that neighbouring bins share and the mantissa bytes that they do not.
+//! as four byte planes (every value's byte 0, then every byte 1, ...).
 //!
-//! Why this layout: spans drop the bins before a pixel's first return and after its last light,
-//! which are zero; zstd removes the zeros inside spans and the exponents neighbouring bins
-//! share, and byte planes group those exponent bytes so that they compress to almost nothing.
-//! `cargo bench --bench cubes` measures the four combinations of byte planes and zstd level 1/3
-//! on the bundled scenes (bytes, write and read MB/s) to choose between them; the default here
-//! (byte planes, level 3) was chosen before that table was taken. Measured so far: a 40×40,
-//! 300-bin, 8-spp render of the corner fixture is under a fifth of its dense size (asserted in
-//! `tests/cli/render.rs`); the 262,144-spp Mitsuba references, light in nearly every bin, are
-//! about half. A tile of the render's tile grid is the unit because the renderer finishes
-//! tiles in parallel and out of order: each is encoded on its worker thread and appended under
-//! a lock, and a reader decodes only the tiles its rows touch.
+//! Encoding 3 is lossy and only written on request (`render --cube-precision float16`): after
+//! the counts, a power-of-two exponent s a pixel (i16), then every span value v as the IEEE
+//! half float nearest v · 2^−s (u16), s chosen so that the pixel's largest value lands in
+//! [2^14, 2^15). Every bin down to 2^−28 of its pixel's largest is then a normal half float,
+//! within 2^−11 (4.9e-4) of its float32 value; the reader returns float32 and
+//! [`CubeReader::precision`] says the values were rounded.
+//!
+//! # Why this layout (`cargo bench --bench cubes`, the README's Benchmarks section)
+//!
+//! Spans drop the bins before a pixel's first return and after its last light, which are zero,
+//! and zstd the zeros inside spans and the values that repeat: at the spp the pipeline renders
+//! with, most bins of a span hold a few samples, so the same float recurs. Measured (README,
+//! with the load): on the bundled scenes at the quick preset (48×48, 170–546 bins, 256 spp)
+//! whole floats take 2.5–4.9 % of the dense size where byte planes take 2.9–5.4 %; on
+//! toy_loader at 256×256 with 1000 bins and 32 spp, 0.52 % against 0.69 %; on ten views of
+//! the default `run` preset (100×100, 839 bins, 128 spp), 1.55 % against 1.86 % (the same
+//! layouts in NumPy over the run's dense cubes). Byte planes split a repeated float into four
+//! unrelated byte streams; they win only on converged cubes, where no value repeats but the
+//! exponents of neighbouring bins agree: the 262,144-spp Mitsuba references take 50 % as planes
+//! and 58 % as floats. zstd level 3 is within 1 % of level 1 in size and level 9 saves 2–4 %,
+//! at a half to a third of level 1's write speed per CPU-second; tiles of 32 pixels save up to
+//! 2 % over 16 and tiles of 8 cost 2–8 %, so the tile stays the renderer's 16-pixel tile, which
+//! also keeps a reader's band (tile rows × width × bins) small. Float16 takes 57–61 % of the
+//! float32 cube's bytes (0.32 % of dense at 256×256×1000); as whole halves it is 5–13 % smaller
+//! than as two byte planes on the bundled scenes (9 % on the default run's cubes; the planes
+//! win on the converged references, 24 % against 30 %).
+//!
+//! A tile of the render's tile grid is the unit because the renderer finishes tiles in parallel
+//! and out of order: each is encoded on its worker thread and appended under a lock, and a
+//! reader decodes only the tiles its rows touch.
 //!
 //! Every size the reader allocates is either what the caller asked for (rows × width × bins)
 //! or bytes that actually came out of the file: chunk lengths and the index are checked against
@@ -113,24 +131,68 @@ pub fn view_cube(dir: &Path, view: &str) -> Result<PathBuf> {
         .ok_or_else(|| anyhow!("view {view}: {} has neither {COMPACT_NAME} nor {NPY_NAME}", dir.display()))
 }
 
+/// How a compact chunk stores its span values (the header's `encoding` field).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Encoding {
+    /// Encoding 1: whole little-endian f32 values, lossless.
+    Floats,
+    /// Encoding 2: the f32 values as four byte planes, lossless.
+    BytePlanes,
+    /// Encoding 3, lossy: a power-of-two scale a pixel and its values as whole little-endian
+    /// IEEE half floats (see the module docs for the error).
+    Float16,
+}
+
+impl Encoding {
+    fn code(self) -> u32 {
+        match self {
+            Encoding::Floats => 1,
+            Encoding::BytePlanes => 2,
+            Encoding::Float16 => 3,
+        }
+    }
+
+    fn from_code(code: u32) -> Option<Encoding> {
+        [Encoding::Floats, Encoding::BytePlanes, Encoding::Float16].into_iter().find(|e| e.code() == code)
+    }
+
+    /// The precision the reader gets back: float32 exactly, or float16-rounded values.
+    pub fn precision(self) -> Precision {
+        match self {
+            Encoding::Floats | Encoding::BytePlanes => Precision::Float32,
+            Encoding::Float16 => Precision::Float16,
+        }
+    }
+}
+
+/// The precision of a compact cube's values, named as NumPy's dtypes and Mitsuba's film
+/// `component_format` name them: `float32` (lossless, the default) or `float16` (lossy, opt-in).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    Float32,
+    Float16,
+}
+
 /// The compact layout's choices; [`Layout::DEFAULT`] is what the writers use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Layout {
-    /// Store values as byte planes (encoding 2) rather than as whole floats (encoding 1).
-    pub byte_planes: bool,
+    pub encoding: Encoding,
     /// The zstd level.
     pub level: i32,
 }
 
 impl Layout {
-    /// Byte planes and zstd level 3: see the module docs and `cargo bench --bench cubes`.
-    pub const DEFAULT: Layout = Layout { byte_planes: true, level: 3 };
+    /// Whole floats and zstd level 1, the smallest and fastest to write of the measured
+    /// layouts: see the module docs and `cargo bench --bench cubes`.
+    pub const DEFAULT: Layout = Layout { encoding: Encoding::Floats, level: 1 };
 
-    fn encoding(self) -> u32 {
-        if self.byte_planes {
-            2
-        } else {
-            1
+    /// The default layout at `precision`: float16 values in place of the float32 ones.
+    pub fn with_precision(precision: Precision) -> Layout {
+        match precision {
+            Precision::Float32 => Layout::DEFAULT,
+            Precision::Float16 => Layout { encoding: Encoding::Float16, ..Layout::DEFAULT },
         }
     }
 }
@@ -215,39 +277,101 @@ fn span(hist: &[f32]) -> (usize, usize) {
     }
 }
 
-/// The raw (uncompressed) bytes that `transient` (pixels × `bins`) takes in a compact chunk:
-/// 8 a pixel for its span, 4 a stored value. The compressed chunk is smaller.
-pub fn span_bytes(transient: &[f32], bins: usize) -> u64 {
-    transient.chunks_exact(bins.max(1)).map(|h| 8 + 4 * span(h).1 as u64).sum()
+/// The raw (uncompressed) bytes that `transient` (pixels × `bins`) takes in a compact chunk
+/// at `precision`: 8 a pixel for its span (10 with a float16 pixel's scale), 4 a stored value
+/// (2 in float16). The compressed chunk is smaller.
+pub fn span_bytes(transient: &[f32], bins: usize, precision: Precision) -> u64 {
+    transient.chunks_exact(bins.max(1)).map(|h| pixel_bytes(span(h).1, precision)).sum()
 }
 
-/// The raw (uncompressed) bytes of a chunk: firsts, counts, then the span values.
-fn encode_raw(transient: &[f32], bins: usize, byte_planes: bool) -> Vec<u8> {
-    let pixels = transient.len() / bins.max(1);
-    let spans: Vec<(usize, usize)> = transient.chunks_exact(bins.max(1)).map(span).collect();
+/// The raw bytes of one pixel whose span stores `count` values at `precision`.
+pub fn pixel_bytes(count: usize, precision: Precision) -> u64 {
+    let (pixel, value) = match precision {
+        Precision::Float32 => (8, 4),
+        Precision::Float16 => (10, 2),
+    };
+    pixel + value * count as u64
+}
+
+/// The exponent s a float16 pixel's values are stored under, as v · 2^−s: its largest finite
+/// magnitude times 2^−s lies in [2^14, 2^15), an octave below float16's largest value (65504),
+/// so that rounding cannot overflow and every value down to 2^−28 of the largest is a normal
+/// float16 (relative error at most 2^−11). 0 for a pixel with no finite non-zero value.
+fn half_exponent(values: &[f32]) -> i16 {
+    let max = values.iter().filter(|v| v.is_finite()).fold(0.0f32, |m, v| m.max(v.abs()));
+    if max == 0.0 {
+        return 0;
+    }
+    // max = m · 2^e with m in [0.5, 1); e − 15 lies in −163..=113 for every finite f32.
+    let (_, e) = libm::frexpf(max);
+    (e - 15) as i16
+}
+
+/// The largest error the float16 encoding leaves on `value` in a pixel whose largest finite
+/// magnitude is `pixel_max` (see [`half_exponent`]): none on a zero, at most 2^−11 of the value
+/// down to 2^−28 of `pixel_max` (a normal half float's rounding), and below that at most
+/// 2^−39 of `pixel_max` (half the spacing of the subnormal half floats under a largest value of
+/// at least 2^14).
+pub fn float16_tolerance(value: f32, pixel_max: f32) -> f64 {
+    let (x, max) = (value.abs() as f64, pixel_max.abs() as f64);
+    if x == 0.0 {
+        0.0
+    } else if x >= max * 2f64.powi(-28) {
+        x * 2f64.powi(-11)
+    } else {
+        max * 2f64.powi(-39)
+    }
+}
+
+/// Appends `values` N-byte values as N planes: every value's byte 0, then every byte 1, ...
+fn push_planes<const N: usize>(raw: &mut Vec<u8>, values: usize, stored: impl Iterator<Item = [u8; N]>) {
+    let start = raw.len();
+    raw.resize(start + N * values, 0);
+    let planes = &mut raw[start..];
+    for (i, bytes) in stored.enumerate() {
+        for (j, byte) in bytes.iter().enumerate() {
+            planes[j * values + i] = *byte;
+        }
+    }
+}
+
+/// The raw (uncompressed) bytes of a chunk: firsts, counts (and the float16 scales), then the
+/// span values.
+fn encode_raw(transient: &[f32], bins: usize, encoding: Encoding) -> Vec<u8> {
+    let bins = bins.max(1);
+    let spans: Vec<(usize, usize)> = transient.chunks_exact(bins).map(span).collect();
     let values: usize = spans.iter().map(|s| s.1).sum();
-    let mut raw = Vec::with_capacity(8 * pixels + 4 * values);
+    let stored = |p: usize| {
+        let (first, count) = spans[p];
+        &transient[p * bins + first..p * bins + first + count]
+    };
+    let mut raw = Vec::with_capacity(10 * spans.len() + 4 * values);
     for s in &spans {
         raw.extend_from_slice(&(s.0 as u32).to_le_bytes());
     }
     for s in &spans {
         raw.extend_from_slice(&(s.1 as u32).to_le_bytes());
     }
-    let stored = spans.iter().enumerate().flat_map(|(p, &(first, count))| {
-        transient[p * bins + first..p * bins + first + count].iter().map(|v| v.to_le_bytes())
-    });
-    if byte_planes {
-        let start = raw.len();
-        raw.resize(start + 4 * values, 0);
-        let (planes, _) = raw[start..].split_at_mut(4 * values);
-        for (i, b) in stored.enumerate() {
-            for (j, byte) in b.iter().enumerate() {
-                planes[j * values + i] = *byte;
+    let pixels = 0..spans.len();
+    match encoding {
+        Encoding::Floats => {
+            for v in pixels.flat_map(stored) {
+                raw.extend_from_slice(&v.to_le_bytes());
             }
         }
-    } else {
-        for b in stored {
-            raw.extend_from_slice(&b);
+        Encoding::BytePlanes => push_planes(&mut raw, values, pixels.flat_map(stored).map(|v| v.to_le_bytes())),
+        Encoding::Float16 => {
+            let exponents: Vec<i16> = pixels.clone().map(|p| half_exponent(stored(p))).collect();
+            for e in &exponents {
+                raw.extend_from_slice(&e.to_le_bytes());
+            }
+            // Scaling by a power of two is exact in f64, so the float16 rounding is the only error.
+            for p in pixels {
+                let scale = 2f64.powi(-i32::from(exponents[p]));
+                for &v in stored(p) {
+                    raw.extend_from_slice(&half::f16::from_f64(v as f64 * scale).to_bits().to_le_bytes());
+                }
+            }
         }
     }
     raw
@@ -255,8 +379,12 @@ fn encode_raw(transient: &[f32], bins: usize, byte_planes: bool) -> Vec<u8> {
 
 /// Fills `out` (the tile's pixels × bins, pixel-major, zeros outside spans) from raw chunk bytes;
 /// errors say what is inconsistent, the caller adds where.
-fn decode_raw(raw: &[u8], pixels: usize, bins: usize, byte_planes: bool, out: &mut [f32]) -> Result<()> {
-    ensure!(raw.len() >= 8 * pixels, "{} bytes cannot hold the spans of {pixels} pixels", raw.len());
+fn decode_raw(raw: &[u8], pixels: usize, bins: usize, encoding: Encoding, out: &mut [f32]) -> Result<()> {
+    let (head, value_bytes) = match encoding {
+        Encoding::Float16 => (10, 2),
+        Encoding::Floats | Encoding::BytePlanes => (8, 4),
+    };
+    ensure!(raw.len() >= head * pixels, "{} bytes cannot hold the spans of {pixels} pixels", raw.len());
     let word = |i: usize| u32::from_le_bytes([raw[4 * i], raw[4 * i + 1], raw[4 * i + 2], raw[4 * i + 3]]) as usize;
     let mut values = 0usize;
     for p in 0..pixels {
@@ -268,21 +396,39 @@ fn decode_raw(raw: &[u8], pixels: usize, bins: usize, byte_planes: bool, out: &m
         );
         values += count;
     }
-    let body = &raw[8 * pixels..];
-    ensure!(body.len() == 4 * values, "the spans hold {values} values but the chunk has {} bytes of them", body.len());
+    let body = &raw[head * pixels..];
+    ensure!(
+        body.len() == value_bytes * values,
+        "the spans hold {values} values but the chunk has {} bytes of them",
+        body.len()
+    );
     out.fill(0.0);
     let mut i = 0;
     for p in 0..pixels {
         let (first, count) = (word(p), word(pixels + p));
-        for slot in &mut out[p * bins + first..p * bins + first + count] {
-            let bytes = if byte_planes {
-                [body[i], body[values + i], body[2 * values + i], body[3 * values + i]]
-            } else {
-                [body[4 * i], body[4 * i + 1], body[4 * i + 2], body[4 * i + 3]]
-            };
-            *slot = f32::from_le_bytes(bytes);
-            i += 1;
+        let dst = &mut out[p * bins + first..p * bins + first + count];
+        match encoding {
+            Encoding::Floats => {
+                for (slot, b) in dst.iter_mut().zip(body[4 * i..].chunks_exact(4)) {
+                    *slot = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                }
+            }
+            Encoding::BytePlanes => {
+                for (k, slot) in dst.iter_mut().enumerate() {
+                    let at = i + k;
+                    *slot =
+                        f32::from_le_bytes([body[at], body[values + at], body[2 * values + at], body[3 * values + at]]);
+                }
+            }
+            Encoding::Float16 => {
+                let e = i16::from_le_bytes([raw[8 * pixels + 2 * p], raw[8 * pixels + 2 * p + 1]]);
+                let scale = 2f64.powi(i32::from(e));
+                for (slot, b) in dst.iter_mut().zip(body[2 * i..].chunks_exact(2)) {
+                    *slot = (half::f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f64() * scale) as f32;
+                }
+            }
         }
+        i += count;
     }
     Ok(())
 }
@@ -374,7 +520,7 @@ impl CompactWriter {
         let grid = Grid { height, width, tile_rows, tile_cols };
         let mut header = Vec::with_capacity(HEADER_LEN as usize);
         header.extend_from_slice(MAGIC);
-        for v in [height, width, bins, tile_rows, tile_cols, layout.encoding() as usize] {
+        for v in [height, width, bins, tile_rows, tile_cols, layout.encoding.code() as usize] {
             header.extend_from_slice(&(v as u32).to_le_bytes());
         }
         let hash = fnv1a(&header);
@@ -416,7 +562,7 @@ impl CompactWriter {
             want_rows.len() * want_cols.len() * self.bins,
             transient.len()
         );
-        let raw = encode_raw(transient, self.bins, self.layout.byte_planes);
+        let raw = encode_raw(transient, self.bins, self.layout.encoding);
         let packed = zstd::bulk::Compressor::new(self.layout.level)
             .and_then(|mut c| {
                 c.include_checksum(true)?;
@@ -511,18 +657,28 @@ pub enum CubeWriter {
 }
 
 impl CubeWriter {
-    /// Creates `path` in `format`; the compact format's tiles are `tile_rows × tile_cols`.
+    /// Creates `path` in `format` at `precision`; the compact format's tiles are
+    /// `tile_rows × tile_cols`. The dense `.npy` is float32 only.
     pub fn create(
         path: &Path,
         format: CubeFormat,
+        precision: Precision,
         (height, width, bins): (usize, usize, usize),
         tile: (usize, usize),
     ) -> Result<CubeWriter> {
         Ok(match format {
             CubeFormat::Compact => {
-                CubeWriter::Compact(CompactWriter::create(path, height, width, bins, tile, Layout::DEFAULT)?)
+                let layout = Layout::with_precision(precision);
+                CubeWriter::Compact(CompactWriter::create(path, height, width, bins, tile, layout)?)
             }
-            CubeFormat::Npy => CubeWriter::Npy(NpyWriter::create(path, height, width, bins)?),
+            CubeFormat::Npy => {
+                ensure!(
+                    precision == Precision::Float32,
+                    "{}: a dense .npy cube is float32; float16 values need the compact format",
+                    path.display()
+                );
+                CubeWriter::Npy(NpyWriter::create(path, height, width, bins)?)
+            }
         })
     }
 
@@ -548,7 +704,8 @@ pub fn write_cube(path: &Path, format: CubeFormat, cube: &Cube, band_rows: usize
     let mut size = 0;
     io::atomic_write(path, |tmp| {
         let band_rows = band_rows.clamp(1, cube.height.max(1));
-        let writer = CubeWriter::create(tmp, format, (cube.height, cube.width, cube.bins), (band_rows, cube.width))?;
+        let dims = (cube.height, cube.width, cube.bins);
+        let writer = CubeWriter::create(tmp, format, Precision::Float32, dims, (band_rows, cube.width))?;
         let per_row = cube.width * cube.bins;
         (0..cube.height).step_by(band_rows).collect::<Vec<_>>().par_iter().try_for_each(|&r0| {
             let r1 = (r0 + band_rows).min(cube.height);
@@ -562,7 +719,7 @@ pub fn write_cube(path: &Path, format: CubeFormat, cube: &Cube, band_rows: usize
 
 enum Source {
     Npy { data_start: u64 },
-    Compact { grid: Grid, byte_planes: bool, entries: Vec<Entry> },
+    Compact { grid: Grid, encoding: Encoding, entries: Vec<Entry> },
 }
 
 /// One view's cube opened for reading rows, tiles or pixels, in either format.
@@ -631,7 +788,8 @@ impl CubeReader {
             [height, width, bins, tile_rows, tile_cols].iter().all(|&v| v > 0),
             "the header (byte offset 8) has a zero size: {height}×{width}×{bins} in {tile_rows}×{tile_cols} tiles"
         );
-        ensure!(encoding == 1 || encoding == 2, "unknown encoding {encoding} at byte offset 28 (expected 1 or 2)");
+        let encoding = Encoding::from_code(encoding as u32)
+            .with_context(|| format!("unknown encoding {encoding} at byte offset 28 (expected 1, 2 or 3)"))?;
         let grid = Grid { height, width, tile_rows, tile_cols };
         let mut trailer = [0u8; TRAILER_LEN as usize];
         let trailer_at = size - TRAILER_LEN;
@@ -682,7 +840,7 @@ impl CubeReader {
             );
             entries.push(e);
         }
-        Ok(reader(file, Source::Compact { grid, byte_planes: encoding == 2, entries }, (height, width, bins)))
+        Ok(reader(file, Source::Compact { grid, encoding, entries }, (height, width, bins)))
     }
 
     /// (height, width, bins).
@@ -694,6 +852,14 @@ impl CubeReader {
         match self.source {
             Source::Npy { .. } => CubeFormat::Npy,
             Source::Compact { .. } => CubeFormat::Compact,
+        }
+    }
+
+    /// What the values are: float32 as written, or float16-rounded (a lossy compact cube).
+    pub fn precision(&self) -> Precision {
+        match self.source {
+            Source::Npy { .. } => Precision::Float32,
+            Source::Compact { encoding, .. } => encoding.precision(),
         }
     }
 
@@ -789,14 +955,14 @@ impl CubeReader {
                     }
                 }
             }
-            Source::Compact { grid, byte_planes, entries } => {
+            Source::Compact { grid, encoding, entries } => {
                 let (ty0, ty1) = (rows.start / grid.tile_rows, rows.end.div_ceil(grid.tile_rows));
                 let (tx0, tx1) = (cols.start / grid.tile_cols, cols.end.div_ceil(grid.tile_cols));
                 let wanted: Vec<usize> =
                     (ty0..ty1).flat_map(|ty| (tx0..tx1).map(move |tx| ty * grid.tiles_x() + tx)).collect();
                 let decoded: Vec<(usize, Vec<f32>)> = wanted
                     .par_iter()
-                    .map(|&i| Ok((i, self.decode_tile(grid, *byte_planes, &entries[i], i)?)))
+                    .map(|&i| Ok((i, self.decode_tile(grid, *encoding, &entries[i], i)?)))
                     .collect::<Result<_>>()?;
                 let width_out = cols.len();
                 for (i, tile) in decoded {
@@ -815,7 +981,7 @@ impl CubeReader {
     }
 
     /// Tile `i`, dense (pixels × bins).
-    fn decode_tile(&self, grid: &Grid, byte_planes: bool, e: &Entry, i: usize) -> Result<Vec<f32>> {
+    fn decode_tile(&self, grid: &Grid, encoding: Encoding, e: &Entry, i: usize) -> Result<Vec<f32>> {
         let (rows, cols) = grid.rect(i);
         let pixels = rows.len() * cols.len();
         let place = || {
@@ -842,7 +1008,7 @@ impl CubeReader {
             e.raw_len
         );
         let mut out = vec![0.0f32; pixels * self.bins];
-        decode_raw(&raw, pixels, self.bins, byte_planes, &mut out).with_context(place)?;
+        decode_raw(&raw, pixels, self.bins, encoding, &mut out).with_context(place)?;
         Ok(out)
     }
 }
@@ -908,7 +1074,8 @@ mod tests {
         fn compact_round_trips_bit_for_bit((cube, tile) in arb_cube(), planes in any::<bool>()) {
             let dir = tempfile::tempdir().unwrap();
             let path = dir.path().join("c.cube");
-            let size = write_compact(&path, &cube, tile, Layout { byte_planes: planes, level: 1 });
+            let encoding = if planes { Encoding::BytePlanes } else { Encoding::Floats };
+            let size = write_compact(&path, &cube, tile, Layout { encoding, level: 1 });
             prop_assert_eq!(size, std::fs::metadata(&path).unwrap().len());
             let reader = CubeReader::open(&path, "v").unwrap();
             prop_assert_eq!(reader.dims(), (cube.height, cube.width, cube.bins));
@@ -953,6 +1120,63 @@ mod tests {
         }
     }
 
+    proptest! {
+        /// Float16 with a pixel's power-of-two scale, over magnitudes from 2^−120 to 2^120:
+        /// every value within [`float16_tolerance`].
+        #[test]
+        fn float16_cubes_are_within_half_float_rounding(
+            (cube, tile) in arb_cube(),
+            magnitude in -120i32..120,
+        ) {
+            let mut cube = cube;
+            // Finite values only: NaN and ±Inf have no relative error to bound.
+            for v in &mut cube.data {
+                let scaled = *v * 2f32.powi(magnitude);
+                *v = if scaled.is_finite() { scaled } else { 1.5 };
+            }
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("c.cube");
+            write_compact(&path, &cube, tile, Layout::with_precision(Precision::Float16));
+            let reader = CubeReader::open(&path, "v").unwrap();
+            prop_assert_eq!(reader.precision(), Precision::Float16);
+            let back = reader.read_rect(0..cube.height, 0..cube.width).unwrap();
+            for (h, b) in cube.data.chunks_exact(cube.bins).zip(back.chunks_exact(cube.bins)) {
+                let max = h.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                for (&x, &y) in h.iter().zip(b) {
+                    let tolerance = float16_tolerance(x, max);
+                    prop_assert!((y as f64 - x as f64).abs() <= tolerance, "{} read back as {}", x, y);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn lossless_cubes_say_float32_and_npy_refuses_float16() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.cube");
+        let mut cube = Cube::zeros(3, 2, 5);
+        cube.data[7] = 0.25;
+        write_compact(&path, &cube, (2, 2), Layout::DEFAULT);
+        assert_eq!(CubeReader::open(&path, "v").unwrap().precision(), Precision::Float32);
+        let npy = dir.path().join(NPY_NAME);
+        let err = CubeWriter::create(&npy, CubeFormat::Npy, Precision::Float16, (3, 2, 5), (2, 2)).err().unwrap();
+        assert!(err.to_string().contains("float16 values need the compact format"), "{err}");
+    }
+
+    #[test]
+    fn an_unknown_encoding_is_refused_at_its_offset() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.cube");
+        write_compact(&path, &Cube::zeros(2, 2, 4), (2, 2), Layout::DEFAULT);
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[28] = 9;
+        let hash = fnv1a(&bytes[..32]);
+        bytes[32..40].copy_from_slice(&hash.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let err = format!("{:#}", CubeReader::open(&path, "view_0001").err().unwrap());
+        assert!(err.contains("unknown encoding 9 at byte offset 28") && err.contains("view_0001"), "{err}");
+    }
+
     #[test]
     fn a_truncated_cube_names_the_view_and_the_offset() {
         let dir = tempfile::tempdir().unwrap();
@@ -980,7 +1204,7 @@ mod tests {
                 let back = CubeReader::open(&path, name).unwrap().read_all().unwrap();
                 assert_eq!(bits(&back.data), bits(&dense.data), "{name} {kind}: compact");
                 // These references are 262,144-spp renders, light in nearly every bin: spans save
-                // little, and compression of the mantissas about a third.
+                // little, and the default layout compresses them to 58 % (the module docs).
                 assert!(size < (dense.data.len() * 4) as u64, "{name} {kind}: {size} bytes");
             }
         }

@@ -29,7 +29,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, ensure, Context, Result};
 use scene2nerf::converters::formats::{self, Format, ReadOptions};
 use scene2nerf::converters::{mitsuba, Camera};
-use scene2nerf::cubes::CubeFormat;
+use scene2nerf::cubes::{CubeFormat, Precision};
 use scene2nerf::render::{self, Depth, Illumination, Reference, RenderOptions, WindowSpec};
 
 const SLURM_EXAMPLE: &str = "\
@@ -41,6 +41,13 @@ Clusters: views are independent; render slices as array jobs and re-run a job to
   #SBATCH --array=0-19 --cpus-per-task=16 --time=02:00:00
   A=$((SLURM_ARRAY_TASK_ID * 10))
   scene2nerf render scene.xml --poses poses.json -o renders --spp 4096 --views $A..$((A + 10)) --no-error-vs-time";
+
+/// `--cube-precision`, named as NumPy's dtypes and Mitsuba's film `component_format`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CubePrecisionArg {
+    Float32,
+    Float16,
+}
 
 /// `--cube-format`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -117,6 +124,11 @@ pub struct Args {
     /// tiles, lossless) or `npy` (transient.npy: dense float32 H×W×T, what np.load reads).
     #[arg(long, value_enum, default_value_t = CubeFormatArg::Compact)]
     pub cube_format: CubeFormatArg,
+    /// The compact cube's values: `float32` (lossless) or `float16` (lossy, about half the bytes:
+    /// a relative error of at most 2^-11 a bin; README, "Transient cubes"). `separate`, `spad`
+    /// and the field read either as float32.
+    #[arg(long, value_enum, default_value_t = CubePrecisionArg::Float32)]
+    pub cube_precision: CubePrecisionArg,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -217,6 +229,10 @@ pub fn run(args: Args) -> Result<()> {
     ensure!(args.spp >= 1, "--spp must be at least 1");
     ensure!(args.tile_size >= 1, "--tile-size must be at least 1");
     ensure!(args.width != Some(0) && args.height != Some(0), "--width and --height must be at least 1");
+    ensure!(
+        !(args.cube_format == CubeFormatArg::Npy && args.cube_precision == CubePrecisionArg::Float16),
+        "--cube-precision float16 needs --cube-format compact: the dense .npy cube is float32"
+    );
     let depth = depth_from_flags(args.max_depth, args.bounces)?;
     let params = mitsuba::parse_defines(&args.define)?;
     let poses_format = match &args.poses {
@@ -285,6 +301,10 @@ pub fn run(args: Args) -> Result<()> {
         cube_format: match args.cube_format {
             CubeFormatArg::Compact => CubeFormat::Compact,
             CubeFormatArg::Npy => CubeFormat::Npy,
+        },
+        cube_precision: match args.cube_precision {
+            CubePrecisionArg::Float32 => Precision::Float32,
+            CubePrecisionArg::Float16 => Precision::Float16,
         },
     };
     let mut pool = rayon::ThreadPoolBuilder::new();

@@ -25,7 +25,7 @@ use super::integrator::{Integrator, ViewCamera};
 use super::output::render_tiles;
 use super::sampling::mix64;
 use super::{Reference, RenderOptions};
-use crate::cubes::{self, CubeFormat, CubeReader, CubeWriter};
+use crate::cubes::{self, CubeFormat, CubeReader, CubeWriter, Precision};
 use crate::io;
 
 /// One row of `error_vs_time.csv`.
@@ -77,7 +77,7 @@ pub fn error_vs_time(
             let path = scratch.join(format!(".error_reference_view_{}.cube", camera.view_index));
             let dims = (camera.height as usize, camera.width as usize, bins);
             let tile = (options.tile_size as usize, options.tile_size as usize);
-            let cube = CubeWriter::create(&path, CubeFormat::Compact, dims, tile)?;
+            let cube = CubeWriter::create(&path, CubeFormat::Compact, Precision::Float32, dims, tile)?;
             let seed = mix64(options.seed ^ 0x5eed_4e4e_0000_0004);
             render_tiles(
                 integrator,

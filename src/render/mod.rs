@@ -92,7 +92,7 @@ pub use integrator::{Illumination, Integrator, TraceStats, TransportSettings, Vi
 pub use window::{TimeWindow, WindowSpec};
 
 use crate::converters::Camera;
-use crate::cubes::CubeFormat;
+use crate::cubes::{CubeFormat, Precision};
 use crate::scene::{Emitter, Scene};
 
 /// How deep paths go.
@@ -198,6 +198,8 @@ pub struct RenderOptions {
     pub defines: Vec<(String, String)>,
     /// How each view's cube is stored (`crate::cubes`): compact by default.
     pub cube_format: CubeFormat,
+    /// The compact cube's values: float32 (lossless, the default) or float16 (lossy).
+    pub cube_precision: Precision,
 }
 
 impl Default for RenderOptions {
@@ -216,6 +218,7 @@ impl Default for RenderOptions {
             convergence: None,
             defines: Vec::new(),
             cube_format: CubeFormat::Compact,
+            cube_precision: Precision::Float32,
         }
     }
 }
@@ -453,7 +456,7 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
         .clone()
         .filter(|&i| {
             let dir = out_dir.join(view_dir_name(i, cameras.len()));
-            output::complete_view(&dir, &settings[i], options.cube_format).is_none()
+            output::complete_view(&dir, &settings[i], (options.cube_format, options.cube_precision)).is_none()
         })
         .collect();
     let skipped = slice.len() - pending.len();
@@ -492,7 +495,7 @@ pub fn render(scene: &Scene, cameras: &[Camera], options: &RenderOptions, out_di
             options.seed,
             options.tile_size,
             &dir,
-            options.cube_format,
+            (options.cube_format, options.cube_precision),
             body,
             Some(&bar),
         )
@@ -636,7 +639,8 @@ fn write_render_json(
     for (i, camera) in cameras.iter().enumerate() {
         let dir = view_dir_name(i, cameras.len());
         let mut v = camera_json(camera, i, &dir);
-        let report = output::complete_view(&out_dir.join(&dir), &settings[i], options.cube_format);
+        let report =
+            output::complete_view(&out_dir.join(&dir), &settings[i], (options.cube_format, options.cube_precision));
         v["complete"] = json!(report.is_some());
         if let Some(r) = report {
             v["seconds"] = json!(r.seconds);
@@ -677,6 +681,7 @@ fn write_render_json(
         "intensity": prepared.settings.intensity,
         "tile_size": options.tile_size,
         "cube_format": options.cube_format,
+        "cube_precision": options.cube_precision,
         "threads": rayon::current_num_threads(),
         "triangles": prepared.accel.stats.triangles,
         "degenerate_triangles_skipped": prepared.accel.stats.degenerate_skipped,

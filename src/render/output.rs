@@ -17,7 +17,7 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 
 use super::integrator::{tiles, Integrator, Tile, TileResult, TraceStats, ViewCamera};
-use crate::cubes::{CubeFormat, CubeWriter};
+use crate::cubes::{CubeFormat, CubeWriter, Precision};
 use crate::io::{self, Image};
 
 /// What a finished view reports (the body of `view.json` besides its settings).
@@ -38,6 +38,10 @@ pub struct ViewReport {
     pub cube_file: String,
     #[serde(default)]
     pub cube_bytes: u64,
+    /// The precision of the cube's values (float16 is lossy; views written before the option
+    /// existed are float32).
+    #[serde(default)]
+    pub cube_precision: Precision,
 }
 
 /// The three images of a view, assembled from tiles.
@@ -119,7 +123,7 @@ pub fn render_view_to_dir(
     seed: u64,
     tile_size: u32,
     dir: &Path,
-    format: CubeFormat,
+    (format, precision): (CubeFormat, Precision),
     mut view_json: serde_json::Map<String, serde_json::Value>,
     progress: Option<&ProgressBar>,
 ) -> Result<ViewReport> {
@@ -136,7 +140,7 @@ pub fn render_view_to_dir(
     let mut cube_bytes = 0;
     io::atomic_write(&dir.join(format.file_name()), |tmp| {
         let dims = (camera.height as usize, camera.width as usize, bins);
-        let cube = CubeWriter::create(tmp, format, dims, (tile_size as usize, tile_size as usize))?;
+        let cube = CubeWriter::create(tmp, format, precision, dims, (tile_size as usize, tile_size as usize))?;
         result = Some(render_tiles(integrator, camera, spp, seed, tile_size, Some(&cube), progress, |_| Ok(()))?);
         cube_bytes = cube.finish()?;
         Ok(())
@@ -171,6 +175,7 @@ pub fn render_view_to_dir(
         preview_white: white,
         cube_file: format.file_name().to_string(),
         cube_bytes,
+        cube_precision: precision,
     };
     if let serde_json::Value::Object(body) = serde_json::to_value(&report)? {
         view_json.extend(body);
@@ -190,8 +195,13 @@ pub const VIEW_FILES: [&str; 6] =
     ["steady.exr", "direct_gt.exr", "indirect_gt.exr", "steady.png", "direct_gt.png", "indirect_gt.png"];
 
 /// The report of a complete view in `dir` rendered with exactly `settings` into a cube of
-/// `format`, else None (no `view.json`, other settings, or a missing file).
-pub fn complete_view(dir: &Path, settings: &serde_json::Value, format: CubeFormat) -> Option<ViewReport> {
+/// `format` at `precision`, else None (no `view.json`, other settings, another precision, or a
+/// missing file).
+pub fn complete_view(
+    dir: &Path,
+    settings: &serde_json::Value,
+    (format, precision): (CubeFormat, Precision),
+) -> Option<ViewReport> {
     let text = fs::read_to_string(dir.join("view.json")).ok()?;
     let json: serde_json::Value = serde_json::from_str(&text).ok()?;
     // Compared by fingerprint: floats need not survive a JSON round trip bit for bit.
@@ -201,5 +211,6 @@ pub fn complete_view(dir: &Path, settings: &serde_json::Value, format: CubeForma
     if !VIEW_FILES.iter().chain([&format.file_name()]).all(|f| dir.join(f).is_file()) {
         return None;
     }
-    serde_json::from_value(json).ok()
+    let report: ViewReport = serde_json::from_value(json).ok()?;
+    (report.cube_precision == precision).then_some(report)
 }

@@ -8,8 +8,12 @@
 //!
 //! The compact size is an estimate: a probe renders the first pending view at a few samples
 //! per pixel and counts the bytes its pixels' spans would take uncompressed (8 a pixel plus 4 a
-//! stored bin, `cubes::span_bytes`). More samples widen spans a little, and compression shrinks
-//! them by more (2–6× on the bundled scenes), so the estimate errs high. The dense size is exact.
+//! stored bin, `cubes::span_bytes`), times [`SPAN_GROWTH`], capped at the most a span can take
+//! (every bin stored). More samples widen spans (rarer, later paths are found) and compression
+//! shrinks them, and the two need not cancel: the default `run` preset's 128-spp cubes came to
+//! 0.87× the raw bytes of the 8-spp probe's spans on toy_loader (105.3 MB against 120.9 MB;
+//! 1.05× in the byte-plane layout measured first), a 32-spp toy_loader render at 256×256 with
+//! 1000 bins to 0.19×. The dense size is exact.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -24,6 +28,11 @@ use crate::cubes::{self, CubeFormat};
 
 /// Samples per pixel of the probe: enough to find where each pixel's light starts and ends.
 const PROBE_SPP: u32 = 8;
+
+/// How much more than the probe's raw span bytes the compact cubes are allowed for: the largest
+/// measured ratio (1.05, the module docs) with room, as an estimate that comes out low lets a
+/// render start that the disk cannot hold.
+pub const SPAN_GROWTH: f64 = 1.5;
 
 /// What the pending views will take, in bytes.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -101,12 +110,14 @@ pub fn estimate(
     let bins = integrator.window().temporal_bins as u64;
     let span = AtomicU64::new(0);
     render_tiles(integrator, probe, options.spp.min(PROBE_SPP), options.seed, options.tile_size, None, None, |t| {
-        span.fetch_add(cubes::span_bytes(&t.transient, bins as usize), Ordering::Relaxed);
+        span.fetch_add(cubes::span_bytes(&t.transient, bins as usize, options.cube_precision), Ordering::Relaxed);
         Ok(())
     })
     .context("probing the render's size")?;
     let probe_pixels = (probe.width as u64 * probe.height as u64).max(1);
-    let per_pixel = span.into_inner() as f64 / probe_pixels as f64;
+    // A pixel's span cannot take more than all its bins.
+    let full = cubes::pixel_bytes(bins as usize, options.cube_precision) as f64;
+    let per_pixel = (SPAN_GROWTH * span.into_inner() as f64 / probe_pixels as f64).min(full);
     let (mut compact, mut dense, mut images) = (0u64, 0u64, 0u64);
     for &i in pending {
         let pixels = cameras[i].intrinsics.width as u64 * cameras[i].intrinsics.height as u64;

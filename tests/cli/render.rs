@@ -4,7 +4,7 @@
 use std::fs;
 use std::path::Path;
 
-use scene2nerf::cubes::CubeReader;
+use scene2nerf::cubes::{self, CubeReader, Precision};
 use scene2nerf::io::{read_exr, read_npy};
 use serde_json::Value;
 
@@ -334,7 +334,12 @@ fn compact_and_npy_cubes_agree_bit_for_bit_through_separation() {
     assert_eq!(bits(&compact.data), bits(&dense.data));
     let (c_size, n_size) =
         (fs::metadata(c.join("transient.cube")).unwrap().len(), fs::metadata(n.join("transient.npy")).unwrap().len());
-    assert!(c_size * 5 < n_size, "compact {c_size} bytes against dense {n_size}");
+    // At 8 spp a pixel's span of ~90 bins holds ~8 non-zero values: those values alone, 4 bytes
+    // each with the 8-byte span header, are 3.3 % of the dense 4 · 300 bytes a pixel, and the
+    // spans uncompressed 31 %. Measured 3.6 % (the default layout, README "Benchmarks"); 6 %
+    // fails when compression stops removing the zeros inside spans or the spans stop dropping
+    // the bins outside them.
+    assert!(c_size * 100 < n_size * 6, "compact {c_size} bytes against dense {n_size}");
     for (render, out) in [("c", "cs"), ("n", "ns")] {
         run_ok(scene2nerf(tmp.path()).args(["separate", "-q", "--method", "spatial-window", render, "-o", out]));
     }
@@ -345,6 +350,44 @@ fn compact_and_npy_cubes_agree_bit_for_bit_through_separation() {
     // Re-rendering in the other format replaces the cube instead of leaving two.
     run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "c", "--cube-format", "npy"]).args(common));
     assert!(c.join("transient.npy").is_file() && !c.join("transient.cube").exists());
+}
+
+/// `--cube-precision float16`: the header says the cube is lossy and the reader returns the
+/// float32 render's values (the same seed draws the same samples) rounded to float16, within
+/// `cubes::float16_tolerance` (2^-11 relative for every bin at least 2^-28 of its pixel's
+/// largest); render.json records it; a dense float16 cube is refused; and a float32 render into
+/// the folder re-renders the view instead of taking it as complete.
+#[test]
+fn float16_cubes_are_the_float32_render_rounded_and_say_so() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = fixture("mitsuba/corner/corner.xml");
+    let common = ["-D", "res=24", "--spp", "8", "--no-progress", "--no-error-vs-time"];
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "single"]).args(common));
+    let half = ["-o", "half", "--cube-precision", "float16"];
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(half).args(common));
+    let (single, half_dir) = (tmp.path().join("single/view_0000"), tmp.path().join("half/view_0000"));
+    let exact = CubeReader::open(&single.join("transient.cube"), "single").unwrap().read_all().unwrap();
+    let reader = CubeReader::open(&half_dir.join("transient.cube"), "half").unwrap();
+    assert_eq!(reader.precision(), Precision::Float16);
+    let rounded = reader.read_all().unwrap();
+    let mut lit = 0;
+    for (h, r) in exact.data.chunks_exact(exact.bins).zip(rounded.data.chunks_exact(exact.bins)) {
+        let max = h.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        for (&x, &y) in h.iter().zip(r) {
+            assert!((y as f64 - x as f64).abs() <= cubes::float16_tolerance(x, max), "{x} read back as {y}");
+            lit += usize::from(x != 0.0);
+        }
+    }
+    assert!(lit > 1000, "the corner lights many bins: {lit}");
+    let size = |d: &Path| fs::metadata(d.join("transient.cube")).unwrap().len();
+    assert!(size(&half_dir) < size(&single), "float16 {} bytes, float32 {}", size(&half_dir), size(&single));
+    assert_eq!(render_json(&tmp.path().join("half"))["cube_precision"], "float16");
+    let dense = ["-o", "dense", "--cube-format", "npy", "--cube-precision", "float16"];
+    let err = run_err(scene2nerf(tmp.path()).arg("render").arg(&scene).args(dense).args(common));
+    assert!(err.contains("--cube-precision float16 needs --cube-format compact"), "{err}");
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "half"]).args(common));
+    let back = CubeReader::open(&half_dir.join("transient.cube"), "half").unwrap();
+    assert_eq!(back.precision(), Precision::Float32, "a float32 render replaces the float16 view");
 }
 
 /// A render that cannot fit on its disk is refused before anything is written: a 1 MB tmpfs
