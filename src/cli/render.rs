@@ -124,9 +124,9 @@ pub struct Args {
     /// tiles, lossless) or `npy` (transient.npy: dense float32 H×W×T, what np.load reads).
     #[arg(long, value_enum, default_value_t = CubeFormatArg::Compact)]
     pub cube_format: CubeFormatArg,
-    /// The compact cube's values: `float32` (lossless) or `float16` (lossy, about half the bytes:
-    /// a relative error of at most 2^-11 a bin; README, "Transient cubes"). `separate`, `spad`
-    /// and the field read either as float32.
+    /// The compact cube's values: `float32` (lossless) or `float16` (lossy, 57–61 % of the bytes
+    /// measured: a relative error of at most 2^-11 a bin; README, "Transient renders").
+    /// `separate`, `spad` and the field read either as float32.
     #[arg(long, value_enum, default_value_t = CubePrecisionArg::Float32)]
     pub cube_precision: CubePrecisionArg,
     /// Worker threads (default: all cores).
