@@ -127,6 +127,7 @@ pub fn resume_or_start<M, R>(
         config: config.clone(),
         dataset,
         log: Vec::new(),
+        loss_window: (0.0, 0),
     };
     Ok((model, Adam::new(n_params), state, None))
 }
@@ -184,7 +185,6 @@ pub fn run<T: Trainee>(
     let cfg = state.config.clone();
     let mut grads = vec![0.0f32; trainee.model_mut().params.len()];
     let mut last_checkpoint = Instant::now();
-    let mut window = (0.0f64, 0u64);
     while !state.finished() {
         let tick = Instant::now();
         let step = state.step;
@@ -216,14 +216,15 @@ pub fn run<T: Trainee>(
         }
         state.step += 1;
         state.seconds += tick.elapsed().as_secs_f64();
-        window.0 += loss;
-        window.1 += 1;
+        state.loss_window.0 += loss;
+        state.loss_window.1 += 1;
         let last = state.finished();
         if state.step % cfg.log_every == 0 || last {
-            let row = trainee.log_row(state.step, state.seconds, window.0 / window.1 as f64, out.n_rays);
+            let (sum, n) = state.loss_window;
+            let row = trainee.log_row(state.step, state.seconds, sum / n as f64, out.n_rays);
             bar.set_message(trainee.progress_message(&row, loss, state.rays));
             state.log.push(row);
-            window = (0.0, 0);
+            state.loss_window = (0.0, 0);
             observe(trainee, state);
         }
         if last || last_checkpoint.elapsed().as_secs_f64() >= cfg.checkpoint_every_s {

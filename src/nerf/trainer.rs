@@ -105,6 +105,11 @@ pub struct TrainState<R = LogRow> {
     /// The dataset it trains on (path, views, pixels) — a resumed run must use the same.
     pub dataset: String,
     pub log: Vec<R>,
+    /// The losses summed since the last log row and their count: a resumed run's first row
+    /// then averages the same steps as an uninterrupted run's. (Absent in files written before
+    /// it was kept: an empty window.)
+    #[serde(default)]
+    pub loss_window: (f64, u64),
 }
 
 impl<R> TrainState<R> {

@@ -68,20 +68,27 @@ fn json(path: &Path) -> Value {
     serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
 }
 
-/// The OPL of the plane z = 0 along the centre ray of pixel (row, col) of a render.json view,
-/// or None when the ray misses the plane's [−1.5, 1.5]² square.
-fn plane_opl(view: &Value, row: usize, col: usize) -> Option<f64> {
-    let m = |r: usize, c: usize| view["transform_matrix"][r][c].as_f64().unwrap();
-    let k = |key: &str| view[key].as_f64().unwrap();
-    let x = (col as f64 + 0.5 - k("cx")) / k("fl_x");
-    let y = -(row as f64 + 0.5 - k("cy")) / k("fl_y");
-    // NeRF camera: looks along −z; world direction = R · (x, y, −1).
-    let d: Vec<f64> = (0..3).map(|r| m(r, 0) * x + m(r, 1) * y - m(r, 2)).collect();
-    let o = [m(0, 3), m(1, 3), m(2, 3)];
+/// The OPL of the plane z = 0 along the ray through point (col + dx, row + dy) of a render.json
+/// view's image (dx = dy = 0.5: the pixel centre), or None when the ray misses the plane's
+/// [−1.5, 1.5]² square.
+fn plane_opl(view: &Value, row: usize, col: usize, (dx, dy): (f64, f64)) -> Option<f64> {
+    let (o, d) = view_ray(view, row as f64 + dy, col as f64 + dx);
     let t = -o[2] / d[2];
     let hit = [o[0] + t * d[0], o[1] + t * d[1]];
+    (t > 0.0 && hit[0].abs() < 1.5 && hit[1].abs() < 1.5).then_some(2.0 * t)
+}
+
+/// The world ray (origin, unit direction) of a render.json view through image point (y, x),
+/// in pixels from the top-left corner.
+fn view_ray(view: &Value, y: f64, x: f64) -> ([f64; 3], [f64; 3]) {
+    let m = |r: usize, c: usize| view["transform_matrix"][r][c].as_f64().unwrap();
+    let k = |key: &str| view[key].as_f64().unwrap();
+    let u = (x - k("cx")) / k("fl_x");
+    let v = -(y - k("cy")) / k("fl_y");
+    // NeRF camera: looks along −z; world direction = R · (u, v, −1).
+    let d: Vec<f64> = (0..3).map(|r| m(r, 0) * u + m(r, 1) * v - m(r, 2)).collect();
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-    (t > 0.0 && hit[0].abs() < 1.5 && hit[1].abs() < 1.5).then_some(2.0 * t * len)
+    ([m(0, 3), m(1, 3), m(2, 3)], [d[0] / len, d[1] / len, d[2] / len])
 }
 
 /// Train, render the held-out poses, check the direct arrival against geometry, score with
@@ -115,7 +122,7 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     let rj = json(&dir.join("nv/render.json"));
     assert_eq!((rj["temporal_bins"].as_u64(), rj["start_opl"].as_f64()), (Some(100), Some(3.2)));
     let (start, width) = (3.2, 0.02);
-    let (mut lit, mut within, mut worst) = (0, 0, 0.0f64);
+    let (mut lit, mut within, mut in_footprint, mut worst) = (0, 0, 0, 0.0f64);
     for v in (1..12).step_by(2) {
         let view = &rj["views"][v];
         let vd = dir.join("nv").join(view["dir"].as_str().unwrap());
@@ -129,9 +136,14 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
         let max = totals.iter().copied().fold(0.0, f32::max);
         for (p, &total) in totals.iter().enumerate() {
             let (row, col) = (p / 24, p % 24);
-            // Lit: the truth sees the plane well inside its square (a pixel straddling the edge
-            // is half lit and its return is still where its centre says).
-            let Some(opl) = plane_opl(view, row, col) else { continue };
+            // Lit: the pixel's whole footprint (its four corners) lies on the plane's square,
+            // and the truth sees it brightly.
+            let Some(opl) = plane_opl(view, row, col, (0.5, 0.5)) else { continue };
+            let corners: Option<Vec<f64>> = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
+                .iter()
+                .map(|&c| plane_opl(view, row, col, c))
+                .collect();
+            let Some(corners) = corners else { continue };
             if total < 0.3 * max {
                 continue;
             }
@@ -143,14 +155,22 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
             let off = (peak as f64 - want).abs();
             within += (off <= 1.5) as usize;
             worst = worst.max(off);
+            // The pixel integrates the plane over its footprint, whose OPL spans [lo, hi]
+            // (corner to corner, up to 10 bins at the oblique image corners here: a plateau
+            // whose argmax, in the truth as in the field, can sit anywhere on it). The field's
+            // peak bin centre must lie on it, widened by the one bin a splat reaches.
+            let lo = corners.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = corners.iter().copied().fold(0.0, f64::max);
+            let centre = start + (peak as f64 + 0.5) * width;
+            in_footprint += (centre >= lo - width && centre <= hi + width) as usize;
             lit += 1;
         }
     }
     assert!(lit > 600, "only {lit} lit pixels checked");
-    // After this brief run (300 steps) a few pixels at the image corners, seen at the most
-    // oblique angles, still peak up to two bins early; longer runs bring them in.
+    // Most footprints span one to six bins; the few pixels off by more than a bin are those
+    // whose footprint spans eight or more (image corners seen at the most oblique angles).
     assert!(within as f64 >= 0.97 * lit as f64, "{within} of {lit} lit pixels within one bin (worst {worst:.2})");
-    assert!(worst <= 3.0, "worst arrival {worst:.2} bins off");
+    assert_eq!(in_footprint, lit, "{} lit pixels peak outside their footprint's OPL range", lit - in_footprint);
 
     let out = run_ok(scene2nerf(dir).args(["eval", "m.model", "r", "-o", "ev"]));
     assert!(String::from_utf8_lossy(&out.stdout).contains("median histogram correlation"));
@@ -169,8 +189,248 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     assert!(dir.join("sep/separation.json").is_file());
 }
 
-/// A render folder with a NaN bin, one with a cube of another window, one without cubes: each
-/// is an error naming the view, with exit status 1 and no model written.
+/// Two perpendicular diffuse planes, a floor y = 0 and a wall z = −1 meeting along the line
+/// y = 0, z = −1, lit from the camera: light that bounces off one plane onto the other comes
+/// back later than the direct return, no earlier than a path length geometry gives.
+const CORNER_XML: &str = r#"<scene version="3.0.0">
+  <integrator type="transient_path"><integer name="max_depth" value="-1"/></integrator>
+  <sensor type="perspective">
+    <float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0, 1.2, 2.2" target="0, 0.5, -0.5" up="0, 1, 0"/></transform>
+    <film type="transient_hdr_film"><integer name="width" value="24"/><integer name="height" value="24"/></film>
+  </sensor>
+  <bsdf type="diffuse" id="grey"><rgb name="reflectance" value="0.8, 0.8, 0.8"/></bsdf>
+  <shape type="rectangle">
+    <transform name="to_world"><rotate x="1" angle="-90"/></transform>
+    <ref id="grey"/>
+  </shape>
+  <shape type="rectangle">
+    <transform name="to_world"><translate x="0" y="1" z="-1"/></transform>
+    <ref id="grey"/>
+  </shape>
+  <emitter type="point"><point name="position" x="0" y="1.2" z="2.2"/><rgb name="intensity" value="1, 1, 1"/></emitter>
+</scene>
+"#;
+
+/// The first hit of a ray on the corner's floor (x, z ∈ [−1, 1] at y = 0) or wall
+/// (x ∈ [−1, 1], y ∈ [0, 2] at z = −1): (distance, point, whether it is the floor).
+fn corner_hit(o: [f64; 3], d: [f64; 3]) -> Option<(f64, [f64; 3], bool)> {
+    let at = |t: f64| [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+    let floor = (-o[1] / d[1]).max(0.0);
+    let floor = Some(floor).filter(|&t| t > 0.0 && at(t)[0].abs() <= 1.0 && at(t)[2].abs() <= 1.0);
+    let wall = ((-1.0 - o[2]) / d[2]).max(0.0);
+    let wall = Some(wall).filter(|&t| t > 0.0 && at(t)[0].abs() <= 1.0 && (0.0..=2.0).contains(&at(t)[1]));
+    match (floor, wall) {
+        (Some(f), Some(w)) if w < f => Some((w, at(w), false)),
+        (Some(f), _) => Some((f, at(f), true)),
+        (None, Some(w)) => Some((w, at(w), false)),
+        (None, None) => None,
+    }
+}
+
+/// The shortest two-bounce OPL from a source at `o` to the point `p` on one plane by way of the
+/// other and back to `o`: |o − p| + |p − o'| with o' the mirror image of `o` in the other plane
+/// (the shortest o → q → p over q on a plane), or None when the mirror point q falls outside
+/// that plane's rectangle.
+fn two_bounce_opl(o: [f64; 3], p: [f64; 3], on_floor: bool) -> Option<f64> {
+    let dist =
+        |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let (mirror, axis, plane) =
+        if on_floor { ([o[0], o[1], -2.0 - o[2]], 2, -1.0) } else { ([o[0], -o[1], o[2]], 1, 0.0) };
+    let s = (plane - p[axis]) / (mirror[axis] - p[axis]);
+    let q: Vec<f64> = (0..3).map(|i| p[i] + s * (mirror[i] - p[i])).collect();
+    let inside = if on_floor {
+        q[0].abs() <= 1.0 && (0.0..=2.0).contains(&q[1])
+    } else {
+        q[0].abs() <= 1.0 && q[2].abs() <= 1.0
+    };
+    inside.then(|| dist(o, p) + dist(p, mirror))
+}
+
+/// Train on the corner, render held-out pixels with the model itself (the render folder has no
+/// time-resolved split) and check where its indirect part puts the light against geometry and
+/// against the truth's indirect cube (a render minus a direct-only render of the same views).
+#[test]
+fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    fs::write(dir.join("corner.xml"), CORNER_XML).unwrap();
+    run_ok(scene2nerf(dir).args(["sweep", "--center", "0,0.4,-0.4", "--radius", "2.5", "--count", "12"]).args([
+        "--pattern",
+        "arc",
+        "--start-angle",
+        "-120",
+        "--end-angle",
+        "-60",
+        "--elevation",
+        "25",
+        "--up",
+        "y",
+        "--fov",
+        "45",
+        "--width",
+        "24",
+        "--height",
+        "24",
+        "--to",
+        "mitsuba-vec",
+        "-o",
+        "cams.txt",
+    ]));
+    // 160 bins of 0.04 from OPL 3.2: direct returns at OPL 3.6–6.6, the second bounce up to
+    // about 3 later, and 0.2 % of the energy past the window's end.
+    let render = |out: &str, depth: &str| {
+        run_ok(scene2nerf(dir).args(["render", "corner.xml", "--poses", "cams.txt", "-o", out, "--spp", "64"]).args([
+            "--bins",
+            "160",
+            "--bin-width",
+            "0.04",
+            "--start",
+            "3.2",
+            "--max-depth",
+            depth,
+            "--cube-format",
+            "npy",
+            "--no-error-vs-time",
+            "--no-progress",
+        ]))
+    };
+    render("r", "-1");
+    render("direct", "2");
+    run_ok(scene2nerf(dir).args(["train", "r", "--transient", "-o", "m.model", "--steps", "300"]).args([
+        "--batch-samples",
+        "8192",
+        "--log-every",
+        "100",
+        "--quiet",
+    ]));
+    let (model, _) = scene2nerf::nerf::transient::checkpoint::load(&dir.join("m.model")).unwrap();
+    let rj = json(&dir.join("r/render.json"));
+    let (start, width, bins) = (3.2, 0.04, 160);
+    // Per pixel: on the floor, indirect peak − shortest 2-bounce OPL (bins), that OPL − the
+    // direct OPL (bins), the indirect part's energy over the truth's (all − direct render).
+    type Row = (bool, f64, f64, f64);
+    let mut rows: Vec<Row> = Vec::new();
+    for v in (1..12).step_by(2) {
+        let view = &rj["views"][v];
+        let all = read_npy(&dir.join(format!("r/view_{v:04}/transient.npy"))).unwrap();
+        let direct = read_npy(&dir.join(format!("direct/view_{v:04}/transient.npy"))).unwrap();
+        let mut rays = Vec::new();
+        let mut geometry = Vec::new();
+        for p in 0..576 {
+            let (o, d) = view_ray(view, (p / 24) as f64 + 0.5, (p % 24) as f64 + 0.5);
+            let Some((t, hit, on_floor)) = corner_hit(o, d) else { continue };
+            let Some(l2) = two_bounce_opl(o, hit, on_floor) else { continue };
+            rays.push((o.map(|x| x as f32), d.map(|x| x as f32)));
+            geometry.push((p, 2.0 * t, l2, on_floor));
+        }
+        let (out, _) = model.render_rays(&rays);
+        for (r, &(p, opl, l2, on_floor)) in out.iter().zip(&geometry) {
+            let h = &r.indirect;
+            let truth: Vec<f32> = (0..bins).map(|b| all.data[p * bins + b] - direct.data[p * bins + b]).collect();
+            let peak = |h: &[f32]| (0..h.len()).max_by(|&a, &b| h[a].total_cmp(&h[b])).unwrap() as f64;
+            let to_bin = |x: f64| (x - start) / width - 0.5;
+            let mass = h.iter().sum::<f32>() * model.white_level;
+            let share = (mass / truth.iter().sum::<f32>()) as f64;
+            rows.push((on_floor, peak(h) - to_bin(l2), to_bin(l2) - to_bin(opl), share));
+        }
+    }
+    let median = |floor: bool, f: fn(&Row) -> f64| {
+        let mut v: Vec<f64> = rows.iter().filter(|r| r.0 == floor).map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    for floor in [true, false] {
+        let n = rows.iter().filter(|r| r.0 == floor).count();
+        assert!(n > 500, "only {n} pixels on the {}", if floor { "floor" } else { "wall" });
+        // No two-bounce light arrives before the shortest two-bounce path, and higher orders
+        // arrive later still: the indirect part's peak must not precede it by more than the
+        // one bin a splat reaches. (The field's indirect light starts at its sample's direct
+        // return by construction, the gamma-2 kernels rising from zero delay, so where the
+        // geometric delay is a few bins some pixels may peak early: 90 % must not.)
+        let late = rows.iter().filter(|r| r.0 == floor && r.1 >= -1.0).count();
+        assert!(late as f64 >= 0.9 * n as f64, "{late} of {n} indirect peaks at or after the 2-bounce OPL");
+        // The indirect part carries a share of the truth's late light. After 300 steps it
+        // holds about a tenth of it (median 0.12 on the floor, 0.08 on the wall) and peaks 15
+        // bins past the shortest two-bounce path (the truth 2–4): the first-order falloff
+        // and the four fixed kernels fit a delayed onset poorly (DESIGN.md, the time-resolved
+        // field). Half that share would mean the indirect part is being starved.
+        let share = median(floor, |r| r.3);
+        assert!(share > 0.04, "indirect energy {share:.3} of the truth's");
+        eprintln!(
+            "{}: indirect peak − shortest 2-bounce OPL {:.1} bins (geometric delay {:.1}), energy {share:.3} of the \
+             truth's",
+            if floor { "floor" } else { "wall" },
+            median(floor, |r| r.1),
+            median(floor, |r| r.2)
+        );
+    }
+}
+
+/// A run killed part-way and resumed ends with the model an uninterrupted run writes: the same
+/// parameters, occupancy grid and Adam moments byte for byte, and the same header but for the
+/// wall-clock seconds it records (the one thing in the file that is not a function of seed
+/// and step).
+#[test]
+fn transient_training_killed_and_resumed_is_bit_exact() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    plane_render(dir);
+    let args = |model: &str| {
+        let mut cmd = scene2nerf(dir);
+        cmd.args(["train", "r", "--transient", "-o", model, "--steps", "40", "--batch-samples", "4096"]).args([
+            "--log-every",
+            "10",
+            "--checkpoint-every",
+            "0",
+            "--quiet",
+        ]);
+        cmd
+    };
+    run_ok(&mut args("a.model"));
+    // Killed (SIGKILL, no chance to clean up) as soon as its first checkpoint is on disk:
+    // with a checkpoint every step, the file then holds some step between 1 and 39.
+    let mut child = args("b.model").stdout(std::process::Stdio::null()).spawn().unwrap();
+    let started = std::time::Instant::now();
+    while !dir.join("b.model").exists() {
+        assert!(started.elapsed().as_secs() < 120, "no checkpoint after two minutes");
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().ok();
+    child.wait().unwrap();
+    let out = run_ok(&mut args("b.model"));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("resumed from step"), "the killed run had finished: {stdout}");
+    let (a, b) = (split_model(&dir.join("a.model")), split_model(&dir.join("b.model")));
+    assert!(a.1 == b.1, "the arrays differ after resuming");
+    assert_eq!(a.0, b.0, "the headers differ (seconds aside)");
+}
+
+/// A model file's header (as JSON, every "seconds" field removed) and its array bytes.
+fn split_model(path: &Path) -> (Value, Vec<u8>) {
+    let bytes = fs::read(path).unwrap();
+    let len = u64::from_le_bytes(bytes[8..16].try_into().unwrap()) as usize;
+    let mut header: Value = serde_json::from_slice(&bytes[16..16 + len]).unwrap();
+    fn strip(v: &mut Value) {
+        match v {
+            Value::Object(m) => {
+                m.remove("seconds");
+                m.values_mut().for_each(strip);
+            }
+            Value::Array(a) => a.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    strip(&mut header);
+    (header, bytes[16 + len..].to_vec())
+}
+
+/// A render folder with a NaN bin, one with a view rendered with another window, one with a cube
+/// of another bin count, one without a cube: each is an error naming the view, with exit status 1
+/// and no model written.
 #[test]
 fn transient_training_rejects_broken_render_folders() {
     let tmp = tempfile::tempdir().unwrap();
@@ -205,6 +465,15 @@ fn transient_training_rejects_broken_render_folders() {
     fs::write(&vj, serde_json::to_string(&v).unwrap()).unwrap();
     let err = train("window");
     assert!(err.contains("view_004") && err.contains("time window"), "{err}");
+
+    // A cube with fewer bins than render.json's window (its view.json left as it was).
+    let short = copy("short");
+    let cube_path = short.join("view_0006/transient.npy");
+    let cube = read_npy(&cube_path).unwrap();
+    let cut: Vec<f32> = cube.data.chunks_exact(100).flat_map(|h| h[..90].to_vec()).collect();
+    write_npy(&cube_path, &[24, 24, 90], &cut).unwrap();
+    let err = train("short");
+    assert!(err.contains("view_006") && err.contains("90") && err.contains("100"), "{err}");
 
     let empty = copy("empty");
     fs::remove_file(empty.join("view_0005/transient.npy")).unwrap();

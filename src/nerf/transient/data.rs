@@ -82,12 +82,11 @@ impl RenderData {
         let irf_sigma_bins = render.sensor.as_ref().map_or(0.0, |s| s.jitter_opl / render.bin_width_opl);
         let list = render.json["views"].as_array().context("render.json has no views")?;
         let mut cameras = Vec::with_capacity(render.views.len());
-        for (i, view) in render.views.iter().enumerate() {
+        for view in &render.views {
             let at = || format!("{}: view {} ({})", json_path.display(), view.name, view.dir);
             let entry = list.iter().find(|v| v["dir"].as_str() == Some(view.dir.as_str())).with_context(at)?;
             let camera = camera_of(entry, &view.name, render.width as u32, render.height as u32).with_context(at)?;
             check_window(&render, view, &axis)?;
-            let _ = i;
             cameras.push(camera);
         }
         let (test, train): (Vec<usize>, Vec<usize>) =
