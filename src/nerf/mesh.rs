@@ -19,7 +19,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 
-use super::field::query_density;
+use super::field::{query_density, Field};
 use super::model::Model;
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -145,7 +145,13 @@ pub fn case_table() -> &'static [Vec<[u8; 3]>; 256] {
 /// mesh outlines the densest 0.5 % of the box instead of being empty. The second value says
 /// which rule was taken.
 pub fn default_threshold(model: &Model, density: &[f32]) -> (f32, &'static str) {
-    let opaque = std::f32::consts::LN_2 / model.config.render.march.step;
+    default_threshold_for_step(model.config.render.march.step, density)
+}
+
+/// [`default_threshold`] for a field marched with steps of `step` scene units (the transient
+/// field's shared density is meshed the same way).
+pub fn default_threshold_for_step(step: f32, density: &[f32]) -> (f32, &'static str) {
+    let opaque = std::f32::consts::LN_2 / step;
     let finite: Vec<f32> = density.iter().copied().filter(|v| v.is_finite()).collect();
     let max = finite.iter().copied().fold(0.0f32, f32::max);
     if max > opaque || finite.is_empty() {
@@ -161,10 +167,15 @@ pub fn default_threshold(model: &Model, density: &[f32]) -> (f32, &'static str) 
 
 /// Samples the model's density on a (resolution+1)³ lattice over its scene box.
 pub fn sample_density(model: &Model, resolution: usize) -> Vec<f32> {
+    sample_field_density(&model.field, &model.params, resolution)
+}
+
+/// [`sample_density`] of any field built on the steady one's density (`Field::with_outputs`).
+pub fn sample_field_density(field: &Field, params: &[f32], resolution: usize) -> Vec<f32> {
     let n = resolution + 1;
     let points: Vec<[f32; 3]> =
         (0..n * n * n).map(|i| [i % n, (i / n) % n, i / (n * n)].map(|v| v as f32 / resolution as f32)).collect();
-    query_density(&model.field, &model.params, &points)
+    query_density(field, params, &points)
 }
 
 /// Extracts the surface σ = threshold from lattice values `density` ((r+1)³, x fastest) of the

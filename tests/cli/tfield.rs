@@ -187,6 +187,27 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     // The field's folder is a render folder: `separate` reads it unchanged.
     run_ok(scene2nerf(dir).args(["separate", "nv", "-o", "sep"]));
     assert!(dir.join("sep/separation.json").is_file());
+
+    // `mesh` meshes the shared density. Precision at 1 % of the scene box's diagonal (the
+    // box is 2.4 a side here: 0.042): the vertices' share within that distance of the plane's
+    // square. (After 300 steps the surface is still soft, so the mesh is the densest 0.5 %
+    // of the lattice, `mesh::default_threshold`; measured: all 1464 vertices within 0.042,
+    // median distance 0.01.)
+    run_ok(scene2nerf(dir).args(["mesh", "m.model", "-o", "m.obj", "--resolution", "48"]));
+    let obj = fs::read_to_string(dir.join("m.obj")).unwrap();
+    let vertices: Vec<Vec<f64>> = obj
+        .lines()
+        .filter_map(|l| l.strip_prefix("v "))
+        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert!(vertices.len() > 100, "only {} vertices", vertices.len());
+    let tau = 0.01 * 2.4 * 3f64.sqrt();
+    let near = |v: &Vec<f64>| {
+        let outside = |x: f64| (x.abs() - 1.5).max(0.0);
+        (outside(v[0]).powi(2) + outside(v[1]).powi(2) + v[2].powi(2)).sqrt() <= tau
+    };
+    let precise = vertices.iter().filter(|v| near(v)).count();
+    assert!(precise as f64 >= 0.95 * vertices.len() as f64, "{precise} of {} vertices near the plane", vertices.len());
 }
 
 /// Two perpendicular diffuse planes, a floor y = 0 and a wall z = −1 meeting along the line
