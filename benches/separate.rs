@@ -123,6 +123,7 @@ fn methods(render: &Path) -> Vec<Method> {
         Method::FirstReturn(detector),
         Method::SpatialWindow { detector, radius: Method::SPATIAL_RADIUS },
         Method::Footprint(Footprint { detector, jitter_bins }),
+        Method::FootprintNeighbours(Footprint { detector, jitter_bins }),
         Method::GaussianMixture(Mixture { jitter_bins, ..Mixture::default() }),
     ]
 }

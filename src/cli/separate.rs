@@ -23,9 +23,11 @@ pub enum MethodName {
     /// under its falling half.
     SpatialWindow,
     /// From the first arrival to the end of the footprint's depth range (the neighbours' latest
-    /// first arrival, or the pulse's own mirrored end), minus the indirect ramp (the best; the
-    /// default).
+    /// first arrival, or the pulse's own mirrored end), minus the indirect ramp under it.
     Footprint,
+    /// The footprint window, minus the indirect light under it taken bin by bin from the 8
+    /// neighbours at the same time (the best; the default).
+    FootprintNeighbours,
     /// Flying with Photons' Gaussian mixture: components at or before the direct return.
     GaussianMixture,
 }
@@ -46,16 +48,16 @@ pub struct Args {
     /// peak-window: bins before the peak counted as direct.
     #[arg(long, default_value_t = 0)]
     pub before: usize,
-    /// first-return/spatial-window/footprint: a bin is signal above this many noise σ (SPAD input).
+    /// first-return/spatial-window/footprint(-neighbours): a bin is signal above this many noise σ (SPAD input).
     #[arg(long, default_value_t = Detector::default().threshold_sigmas)]
     pub threshold_sigmas: f64,
-    /// first-return/spatial-window/footprint: ... and above this fraction of the pixel's highest bin.
+    /// first-return/spatial-window/footprint(-neighbours): ... and above this fraction of the pixel's highest bin.
     #[arg(long, default_value_t = Detector::default().relative_threshold)]
     pub relative_threshold: f64,
-    /// first-return/spatial-window/footprint: a dip of this fraction below the top ends the climb.
+    /// first-return/spatial-window/footprint(-neighbours): a dip of this fraction below the top ends the climb.
     #[arg(long, default_value_t = Detector::default().prominence)]
     pub prominence: f64,
-    /// first-return/spatial-window/footprint: half-width in bins of the box filter used for detection
+    /// first-return/spatial-window/footprint(-neighbours): half-width in bins of the box filter used for detection
     /// [default: 0 for clean renders; for SPAD output the jitter's σ in bins, at least 1].
     #[arg(long)]
     pub smooth_bins: Option<usize>,
@@ -109,6 +111,7 @@ pub fn run(args: Args) -> Result<()> {
         Method::FirstReturn(detector),
         Method::SpatialWindow { detector, radius: args.radius },
         Method::Footprint(Footprint { detector, jitter_bins }),
+        Method::FootprintNeighbours(Footprint { detector, jitter_bins }),
         Method::GaussianMixture(Mixture { components: args.components, jitter_bins, ..Mixture::default() }),
     ];
     if args.compare {
@@ -121,7 +124,8 @@ pub fn run(args: Args) -> Result<()> {
         MethodName::FirstReturn => all[1],
         MethodName::SpatialWindow => all[2],
         MethodName::Footprint => all[3],
-        MethodName::GaussianMixture => all[4],
+        MethodName::FootprintNeighbours => all[4],
+        MethodName::GaussianMixture => all[5],
     };
     let options = SeparateOptions { method, coates: args.coates };
     let report = batch::separate_render(&args.render_dir, &args.output, &options, args.complete_only, !args.quiet)?;

@@ -20,23 +20,46 @@
 //!
 //! So the window runs from the first arrival to `max(latest neighbour start + 1, own end)`,
 //! widened by 3 σ of the SPAD's timing jitter at both ends (the Gaussian mass outside is
-//! 0.13 %; before the first arrival there is no indirect light to take in). Indirect light
-//! inside the window is removed as a ramp from zero at the first arrival to the level measured
-//! just behind the window, which is exact for indirect light that grows linearly. Outside the
+//! 0.13 %; before the first arrival there is no indirect light to take in). Outside the
 //! image, a neighbour's start is extrapolated linearly from the pixel and its opposite
 //! neighbour; neighbours without a return (sky) bound nothing.
 //!
-//! Measured on the bundled scenes and the Mitsuba references (README, "Separation"): the error
-//! left is indirect light that arrives inside the direct bins (the second surface at a concave
-//! edge is lit within the same bin), which no window can take apart.
+//! The indirect light inside the window is removed in one of two ways:
+//!
+//! - [`split_cube`] (`footprint`): as a ramp from zero at the first arrival to the level measured
+//!   just behind the window ([`Ramp`]), exact for indirect light that grows linearly.
+//! - [`split_cube_neighbours`] (`footprint-neighbours`, the default): bin by bin, from the 8
+//!   neighbours at the same time. Indirect light is smooth across the image at a given path
+//!   length, while direct light moves with the depth: at a concave crease the interreflected
+//!   light of every pixel near it arrives at the crease's own path length, which is the end of
+//!   the crease pixel's pulse and behind its neighbours' windows. So a neighbour whose window
+//!   ended before bin k shows, at k, the pixel's indirect light there (it holds nothing else), and
+//!   a neighbour whose window starts after k shows that there is none yet (the triangle
+//!   inequality again). The estimate at bin k is the median of those neighbours, which ignores a
+//!   single neighbour's Monte Carlo spike; a bin inside every neighbour's window (a smooth
+//!   surface's pulses overlap their neighbours') falls back to the ramp. A neighbour's window
+//!   reads its own neighbours, so this reads two rows and columns around a pixel. The ramp is
+//!   wrong in both directions the neighbours correct: it puts a crease's interreflection peak,
+//!   which rises within a bin or two at the end of the pulse, into the direct light, and light
+//!   that starts just behind the window raises its level and takes direct light from under it.
+//!
+//! Measured on the bundled scenes and the Mitsuba references (README, "Separation"). What is
+//! left: at the crease pixel itself the interreflection is stronger than at its neighbours (the
+//! median under-estimates it), and at an occluding edge a pixel whose footprint holds a near and
+//! a far surface has two direct pulses, which one window either splits or bridges.
 
 use rayon::prelude::*;
 
 use super::cube::Cube;
 use super::separation::{finish, first_pulse, sum, Detector, Noise, Pulse, Split};
 
-/// How many neighbour rows and columns around a pixel the footprint window reads.
+/// How many neighbour rows and columns around a pixel the footprint window reads: its
+/// neighbours' first arrivals.
 pub const SUPPORT_RADIUS: usize = 1;
+
+/// How many the neighbour estimate of the indirect light reads: its neighbours' windows, each
+/// bounded by that neighbour's own neighbours.
+pub const NEIGHBOURS_SUPPORT_RADIUS: usize = 2;
 
 /// Gaussian timing jitter is counted out to this many σ on both sides of the window.
 pub const JITTER_SIGMAS: f64 = 3.0;
@@ -86,29 +109,50 @@ pub fn window(own: &Pulse, neighbour_end: Option<i64>, footprint: &Footprint, bi
     Window { first: own.start.saturating_sub(margin), start: own.start, last }
 }
 
-/// Σ of the window's bins less the indirect ramp under it: a line from zero at the left edge
-/// of the first-arrival bin to the level measured behind the window, at the centre of the bin
-/// after it. The level is the smaller of the two (2m+1)-bin means after the window (m = the
-/// detector's smoothing half-width, 0 on clean renders), which resists a noise spike; each
-/// bin gives up at most what it holds.
-pub fn window_direct(hist: &[f32], w: &Window, smooth_bins: usize) -> f64 {
-    let block = 2 * smooth_bins + 1;
-    let mean = |from: usize| {
-        let to = (from + block).min(hist.len());
-        if from >= to {
-            0.0
+/// The indirect light under a window modelled as a ramp: a line from zero at the left edge of
+/// the first-arrival bin to the level measured behind the window, at the centre of the bin after
+/// it. The level is the smaller of the two (2m+1)-bin means after the window (m = the detector's
+/// smoothing half-width, 0 on clean renders), which resists a noise spike.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ramp {
+    level: f64,
+    start: usize,
+    length: f64,
+}
+
+impl Ramp {
+    /// The ramp under window `w` of `hist`.
+    pub fn behind(hist: &[f32], w: &Window, smooth_bins: usize) -> Ramp {
+        let block = 2 * smooth_bins + 1;
+        let mean = |from: usize| {
+            let to = (from + block).min(hist.len());
+            if from >= to {
+                0.0
+            } else {
+                hist[from..to].iter().map(|&v| v.max(0.0) as f64).sum::<f64>() / (to - from) as f64
+            }
+        };
+        let level = mean(w.last + 1).min(mean(w.last + 1 + block));
+        Ramp { level, start: w.start, length: (w.last + 1) as f64 + 0.5 - w.start as f64 }
+    }
+
+    /// The ramp's value at bin `k` of the window.
+    pub fn at(&self, k: usize) -> f64 {
+        if self.level > 0.0 {
+            self.level * (k as f64 + 0.5 - self.start as f64) / self.length
         } else {
-            hist[from..to].iter().map(|&v| v.max(0.0) as f64).sum::<f64>() / (to - from) as f64
+            0.0
         }
-    };
-    let level = mean(w.last + 1).min(mean(w.last + 1 + block));
-    let length = (w.last + 1) as f64 + 0.5 - w.start as f64;
+    }
+}
+
+/// Σ of the window's bins less the indirect ramp under it ([`Ramp`]); each bin gives up at most
+/// what it holds.
+pub fn window_direct(hist: &[f32], w: &Window, smooth_bins: usize) -> f64 {
+    let ramp = Ramp::behind(hist, w, smooth_bins);
     let mut direct = sum(&hist[w.first..=w.last]);
-    if level > 0.0 {
-        for (k, &v) in hist.iter().enumerate().take(w.last + 1).skip(w.start) {
-            let ramp = level * (k as f64 + 0.5 - w.start as f64) / length;
-            direct -= ramp.min(v.max(0.0) as f64);
-        }
+    for (k, &v) in hist.iter().enumerate().take(w.last + 1).skip(w.start) {
+        direct -= ramp.at(k).min(v.max(0.0) as f64);
     }
     direct
 }
@@ -162,8 +206,8 @@ pub fn neighbour_end(starts: &[Option<usize>], width: usize, height: usize, row:
     end
 }
 
-/// The footprint window over a whole cube, pixels in parallel.
-pub fn split_cube(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
+/// Every pixel's window (None for a pixel without a return), pixels in parallel.
+pub fn windows(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Option<Window>> {
     let pulses: Vec<Option<Pulse>> = (0..cube.pixels())
         .into_par_iter()
         .map(|p| first_pulse(cube.histogram(p), &footprint.detector, noise))
@@ -172,14 +216,77 @@ pub fn split_cube(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Spli
     (0..cube.pixels())
         .into_par_iter()
         .map(|p| {
+            let own = pulses[p]?;
+            let end = neighbour_end(&starts, cube.width, cube.height, p / cube.width, p % cube.width);
+            Some(window(&own, end, footprint, cube.bins))
+        })
+        .collect()
+}
+
+/// The footprint window over a whole cube, the indirect light under each window a ramp, pixels
+/// in parallel.
+pub fn split_cube(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
+    let windows = windows(cube, footprint, noise);
+    (0..cube.pixels())
+        .into_par_iter()
+        .map(|p| {
             let hist = cube.histogram(p);
             let total = sum(hist);
-            let Some(own) = pulses[p] else { return finish(0.0, total) };
-            let end = neighbour_end(&starts, cube.width, cube.height, p / cube.width, p % cube.width);
-            let w = window(&own, end, footprint, cube.bins);
+            let Some(w) = windows[p] else { return finish(0.0, total) };
             finish(window_direct(hist, &w, footprint.detector.smooth_bins), total)
         })
         .collect()
+}
+
+/// The footprint window over a whole cube, the indirect light under each window estimated bin by
+/// bin from the pixel's 8 neighbours at the same time (see the module docs), pixels in parallel.
+pub fn split_cube_neighbours(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
+    let windows = windows(cube, footprint, noise);
+    (0..cube.pixels())
+        .into_par_iter()
+        .map(|p| {
+            let hist = cube.histogram(p);
+            let total = sum(hist);
+            let Some(w) = windows[p] else { return finish(0.0, total) };
+            let (row, col) = (p / cube.width, p % cube.width);
+            let mut neighbours: Vec<(&[f32], Window)> = Vec::with_capacity(8);
+            for r in row.saturating_sub(1)..(row + 2).min(cube.height) {
+                for c in col.saturating_sub(1)..(col + 2).min(cube.width) {
+                    let q = r * cube.width + c;
+                    if let (true, Some(wq)) = (q != p, windows[q]) {
+                        neighbours.push((cube.histogram(q), wq));
+                    }
+                }
+            }
+            let ramp = Ramp::behind(hist, &w, footprint.detector.smooth_bins);
+            let mut direct = sum(&hist[w.first..=w.last]);
+            let mut known: Vec<f64> = Vec::with_capacity(8);
+            for (k, &v) in hist.iter().enumerate().take(w.last + 1).skip(w.start) {
+                known.clear();
+                for (h, q) in &neighbours {
+                    // Behind its window a neighbour holds only indirect light; before its window, none.
+                    if k > q.last {
+                        known.push(h[k].max(0.0) as f64);
+                    } else if k < q.first {
+                        known.push(0.0);
+                    }
+                }
+                let indirect = median(&mut known).unwrap_or_else(|| ramp.at(k));
+                direct -= indirect.min(v.max(0.0) as f64);
+            }
+            finish(direct, total)
+        })
+        .collect()
+}
+
+/// The median of `values` (the mean of the middle two for an even count), None when empty.
+fn median(values: &mut [f64]) -> Option<f64> {
+    let n = values.len();
+    if n == 0 {
+        return None;
+    }
+    values.sort_by(f64::total_cmp);
+    Some(if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) })
 }
 
 #[cfg(test)]
@@ -330,5 +437,129 @@ mod tests {
         // extrapolated from pixel 1, which has none either.
         assert_eq!(neighbour_end(&starts, 3, 1, 0, 0), None);
         assert_eq!(neighbour_end(&starts, 3, 1, 0, 2), None);
+    }
+
+    /// A 3×3 cube whose every pixel holds a 4-bin direct plateau of height 1 starting at
+    /// `starts[p]` (bins `start..start + 4`, so that its neighbours bound each window at the
+    /// latest start + 1) plus the same indirect light, in absolute time, `indirect[k]`, from
+    /// each pixel's first arrival on (none before it: the triangle inequality).
+    fn shared_indirect(starts: [usize; 9], indirect: &[f32]) -> (Cube, [f64; 9]) {
+        let bins = indirect.len();
+        let mut cube = Cube::zeros(3, 3, bins);
+        let mut exact = [0.0; 9];
+        for (p, &s) in starts.iter().enumerate() {
+            let h = &mut cube.data[p * bins..(p + 1) * bins];
+            for v in &mut h[s..s + 4] {
+                *v = 1.0;
+            }
+            for k in s..bins {
+                h[k] += indirect[k];
+                exact[p] += indirect[k] as f64;
+            }
+        }
+        (cube, exact)
+    }
+
+    #[test]
+    fn a_crease_peak_under_the_window_is_taken_from_the_neighbours() {
+        // At a concave crease the interreflected light arrives at the crease's own path length,
+        // the end of the crease pixel's pulse, in every pixel near it: here a peak of 0.5 at bins
+        // 24–25 on a tail of 0.1. The centre pixel's pulse starts at 20 and its window (to its
+        // latest neighbour's start, 21, plus the pulse's own end) holds the peak; its neighbours
+        // start at 16–21 and their windows end before bin 24 or on it. The ramp (zero at the first
+        // arrival, 0.1 behind the window) takes the peak for direct light; the neighbours, which
+        // hold it behind their own windows at the same bins, give it back.
+        let mut indirect = vec![0.0f32; 60];
+        indirect[24] = 0.5;
+        indirect[25] = 0.5;
+        for v in &mut indirect[26..] {
+            *v = 0.1;
+        }
+        let (cube, exact) = shared_indirect([16, 17, 16, 17, 20, 17, 16, 21, 16], &indirect);
+        let f = Footprint::default();
+        let w = windows(&cube, &f, &Noise::CLEAN);
+        assert_eq!(w[4], Some(Window { first: 20, start: 20, last: 25 }));
+        let ramp = split_cube(&cube, &f, &Noise::CLEAN);
+        let neighbours = split_cube_neighbours(&cube, &f, &Noise::CLEAN);
+        // Bins 20–25 hold 4 direct + 1.0 indirect; the ramp from 0 at bin 20's left edge to 0.1
+        // at 26.5 takes (0.5 + 1.5 + … + 5.5)/6.5 · 0.1 = 0.277 of it. The neighbours' windows end
+        // at 21–23 (each is bounded by the centre's start, 20, plus one): their median at bins
+        // 22–25 is exact (0 and then 0.5), bin 20 is known to be dark from pixel 7 (which starts at
+        // 21), and only bin 21, inside every neighbour's window, falls back to the ramp.
+        assert!((ramp[4].direct - (5.0 - 1.8 / 6.5)).abs() < 1e-6, "{:?}", ramp[4]);
+        assert!((neighbours[4].direct - (4.0 - 0.15 / 6.5)).abs() < 1e-6, "{:?}", neighbours[4]);
+        assert!((neighbours[4].indirect - (exact[4] + 0.15 / 6.5)).abs() < 1e-5, "{:?}", neighbours[4]);
+    }
+
+    #[test]
+    fn light_that_starts_behind_the_window_is_not_taken_from_under_it() {
+        // Indirect light that starts right behind a window (the interreflection of a crease next
+        // to the pixel, arriving at the crease's path length) makes the ramp's level high and its
+        // subtraction wrong; the neighbours, whose windows ended earlier, show nothing there.
+        let mut indirect = vec![0.0f32; 60];
+        for v in &mut indirect[26..] {
+            *v = 0.4;
+        }
+        let (cube, _) = shared_indirect([16, 17, 16, 17, 21, 17, 16, 21, 16], &indirect);
+        let f = Footprint::default();
+        assert_eq!(windows(&cube, &f, &Noise::CLEAN)[4], Some(Window { first: 21, start: 21, last: 25 }));
+        let ramp = split_cube(&cube, &f, &Noise::CLEAN);
+        let neighbours = split_cube_neighbours(&cube, &f, &Noise::CLEAN);
+        // The ramp rises to 0.4 at 26.5 from 21: (0.5 + 1.5 + 2.5 + 3.5)/5.5 · 0.4 = 0.58 taken
+        // from the pulse (bin 25 holds nothing to give). The neighbours read 0 at bins 23–25;
+        // bins 21–22 are inside all their windows and fall back to the ramp: (0.5 + 1.5)/5.5 · 0.4.
+        assert!((ramp[4].direct - (4.0 - 3.2 / 5.5)).abs() < 1e-6, "{:?}", ramp[4]);
+        assert!((neighbours[4].direct - (4.0 - 0.8 / 5.5)).abs() < 1e-6, "{:?}", neighbours[4]);
+    }
+
+    #[test]
+    fn one_neighbour_s_noise_spike_does_not_leak_into_a_pixel() {
+        // Monte Carlo noise puts sparse spikes into one pixel's indirect light; the median of the
+        // eight neighbours ignores one of them, where a mean would spread it.
+        let (mut cube, _) = shared_indirect([16; 9], &[0.0; 40]);
+        cube.data[40 + 21] = 5.0; // pixel 1, bin 21: behind its window 16..=20
+        let s = split_cube_neighbours(&cube, &Footprint::default(), &Noise::CLEAN);
+        assert_eq!(s[4], Split { direct: 4.0, indirect: 0.0 });
+    }
+
+    #[test]
+    fn without_known_neighbours_the_ramp_stands_in() {
+        // Every pixel of a tilted plane with light growing from its first arrival: each window
+        // bin is inside its neighbours' windows too, so nothing is known and the ramp, exact for
+        // such light, is used throughout (`two_perpendicular_planes_the_second_bounce_is_indirect`).
+        let bins = 120;
+        let (mut cube, _) = tilted_plane(1, 1, 30.0, 3.0, 1.5, bins);
+        let start = first_pulse(cube.histogram(0), &Detector::default(), &Noise::CLEAN).unwrap().start;
+        for k in start..bins {
+            cube.data[k] += (0.001 * (k as f64 + 0.5 - start as f64)) as f32;
+        }
+        let f = Footprint::default();
+        assert_eq!(split_cube_neighbours(&cube, &f, &Noise::CLEAN), split_cube(&cube, &f, &Noise::CLEAN));
+    }
+
+    #[test]
+    fn bands_with_a_two_row_halo_split_like_the_whole_cube() {
+        // The neighbour estimate reads the neighbours' windows, which read their neighbours'
+        // first arrivals: two rows of halo give every core pixel what the whole cube gives it.
+        // First arrivals that are not linear in the pixel (here pseudo-random, 10–25) make a
+        // band's extrapolated outer neighbours differ from the real ones, so one row would not.
+        let bins = 80;
+        let mut cube = Cube::zeros(9, 5, bins);
+        for p in 0..45 {
+            let start = 10 + (p * 7919) % 16;
+            for (k, v) in cube.data[p * bins..(p + 1) * bins].iter_mut().enumerate() {
+                *v = if (start..start + 4).contains(&k) { 1.0 } else { 0.01 * ((k * 31 + p) % 13) as f32 };
+            }
+        }
+        let f = Footprint::default();
+        let whole = split_cube_neighbours(&cube, &f, &Noise::CLEAN);
+        let halo = NEIGHBOURS_SUPPORT_RADIUS;
+        for band in [0..3usize, 3..6, 6..9] {
+            let (r0, r1) = (band.start.saturating_sub(halo), (band.end + halo).min(9));
+            let rows = cube.data[r0 * 5 * bins..r1 * 5 * bins].to_vec();
+            let part = split_cube_neighbours(&Cube::from_data(r1 - r0, 5, bins, rows).unwrap(), &f, &Noise::CLEAN);
+            let core = (band.start - r0) * 5..(band.end - r0) * 5;
+            assert_eq!(part[core], whole[band.start * 5..band.end * 5], "rows {band:?}");
+        }
     }
 }

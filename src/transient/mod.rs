@@ -8,7 +8,8 @@
 //!   promises) with errors naming the view and the pixel.
 //! - [`separation`]: per-pixel direct/indirect separation methods (the paper's peak window and
 //!   better ones) and their error against the renderer's exact split.
-//! - [`footprint`]: the footprint window, the best measured separation (the default).
+//! - [`footprint`]: the footprint window, the indirect light under it a ramp or taken from the
+//!   neighbours (the default, the best measured).
 //! - [`gmm`]: the Gaussian-mixture split of Flying with Photons, a baseline.
 //! - [`spad`]: the SPAD sensor model (photon budget, Poisson counts, timing jitter, dark counts,
 //!   pile-up) and Coates' pile-up correction.

@@ -28,8 +28,10 @@
 //!
 //! - [`Method::Footprint`] — the footprint window (`super::footprint`): from the first arrival to
 //!   the latest first arrival among the 8 neighbours (the end of the footprint's depth range) or
-//!   the pulse's own mirrored end, minus the indirect ramp under it. The best measured, and the
-//!   default ([`Method::DEFAULT`]).
+//!   the pulse's own mirrored end, minus the indirect ramp under it.
+//! - [`Method::FootprintNeighbours`] — the same window, minus the indirect light under it taken
+//!   bin by bin from the 8 neighbours at the same time (their median, where a neighbour's window
+//!   has ended or not begun). The best measured, and the default ([`Method::DEFAULT`]).
 //! - [`Method::GaussianMixture`] — the Gaussian-mixture split of Flying with Photons
 //!   (`super::gmm`), a baseline.
 //!
@@ -116,6 +118,7 @@ pub enum Method {
     FirstReturn(Detector),
     SpatialWindow { detector: Detector, radius: usize },
     Footprint(Footprint),
+    FootprintNeighbours(Footprint),
     GaussianMixture(Mixture),
 }
 
@@ -130,17 +133,19 @@ impl Method {
             Method::FirstReturn(_) => "first-return",
             Method::SpatialWindow { .. } => "spatial-window",
             Method::Footprint(_) => "footprint",
+            Method::FootprintNeighbours(_) => "footprint-neighbours",
             Method::GaussianMixture(_) => "gaussian-mixture",
         }
     }
 
     /// Every method name `--method` accepts.
-    pub const NAMES: [&'static str; 5] =
-        ["peak-window", "first-return", "spatial-window", "footprint", "gaussian-mixture"];
+    pub const NAMES: [&'static str; 6] =
+        ["peak-window", "first-return", "spatial-window", "footprint", "footprint-neighbours", "gaussian-mixture"];
 
     /// The method `separate` and `run` use unless told otherwise: the one that measures best
     /// (`cargo bench --bench separate`; README, "Separation"), for clean renders.
-    pub const DEFAULT: Method = Method::Footprint(Footprint { detector: Detector::DEFAULT, jitter_bins: 0.0 });
+    pub const DEFAULT: Method =
+        Method::FootprintNeighbours(Footprint { detector: Detector::DEFAULT, jitter_bins: 0.0 });
 
     /// How many neighbour rows and columns around a pixel the method reads: a tile of a cube
     /// split on its own must carry this many rows and columns of its neighbours (a halo).
@@ -149,6 +154,7 @@ impl Method {
             Method::PeakWindow { .. } | Method::FirstReturn(_) | Method::GaussianMixture(_) => 0,
             Method::SpatialWindow { radius, .. } => *radius,
             Method::Footprint(_) => footprint::SUPPORT_RADIUS,
+            Method::FootprintNeighbours(_) => footprint::NEIGHBOURS_SUPPORT_RADIUS,
         }
     }
 
@@ -253,7 +259,8 @@ pub fn split(method: &Method, hist: &[f32], noise: &Noise) -> Split {
         Method::SpatialWindow { detector, .. } => {
             first_pulse(hist, detector, noise).map_or(0.0, |p| window_sum(hist, &p) - indirect_ramp(hist, &p))
         }
-        Method::Footprint(f) => return footprint::split_pixel(hist, f, noise),
+        // Alone, a pixel has no neighbours to take the indirect light from: the ramp stands in.
+        Method::Footprint(f) | Method::FootprintNeighbours(f) => return footprint::split_pixel(hist, f, noise),
         Method::GaussianMixture(m) => return gmm::split_pixel(hist, m),
     };
     finish(direct, total)
@@ -372,6 +379,7 @@ pub fn split_cube(method: &Method, cube: &Cube, noise: &Noise) -> (Image, Image)
     let splits: Vec<Split> = match method {
         Method::SpatialWindow { detector, radius } => spatial_window(cube, detector, *radius, noise),
         Method::Footprint(f) => footprint::split_cube(cube, f, noise),
+        Method::FootprintNeighbours(f) => footprint::split_cube_neighbours(cube, f, noise),
         _ => (0..cube.pixels()).into_par_iter().map(|p| split(method, cube.histogram(p), noise)).collect(),
     };
     let image = |f: fn(&Split) -> f64| Image {
@@ -500,23 +508,25 @@ mod tests {
         assert_eq!(peak_window(&h, 5, 0), Some(4..10));
     }
 
-    fn all_methods() -> [Method; 5] {
+    fn all_methods() -> [Method; 6] {
         let d = Detector::default();
         [
             Method::PAPER,
             Method::FirstReturn(d),
             Method::SpatialWindow { detector: d, radius: 2 },
+            Method::Footprint(Footprint::default()),
             Method::DEFAULT,
             Method::GaussianMixture(Mixture::default()),
         ]
     }
 
     #[test]
-    fn the_default_is_the_footprint_window_with_the_default_detector() {
-        assert_eq!(Method::DEFAULT, Method::Footprint(Footprint::default()));
-        assert!(Method::NAMES.contains(&Method::DEFAULT.name()));
+    fn the_default_is_the_footprint_window_with_neighbour_indirect_and_the_default_detector() {
+        assert_eq!(Method::DEFAULT, Method::FootprintNeighbours(Footprint::default()));
+        let names: Vec<&str> = all_methods().iter().map(|m| m.name()).collect();
+        assert_eq!(names, Method::NAMES);
         let radii: Vec<usize> = all_methods().iter().map(|m| m.support_radius()).collect();
-        assert_eq!(radii, [0, 0, 2, 1, 0]);
+        assert_eq!(radii, [0, 0, 2, 1, 2, 0]);
     }
 
     #[test]

@@ -98,7 +98,7 @@ fn paper_window_reproduces_the_issue_figure_and_writes_the_layout() {
 fn compare_ranks_the_methods_on_both_fixture_scenes() {
     let tmp = tempfile::tempdir().unwrap();
     let mut best = vec![];
-    let mut footprint = vec![];
+    let (mut footprint, mut neighbours) = (vec![], vec![]);
     for scene in ["plane", "corner"] {
         let render = mitsuba_render(tmp.path(), scene, 1, true);
         let out = tmp.path().join(format!("cmp_{scene}"));
@@ -107,7 +107,7 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
                 .stdout;
         let table = String::from_utf8(stdout).unwrap();
         eprintln!("{scene}:\n{table}");
-        for m in ["peak-window", "first-return", "spatial-window", "footprint", "gaussian-mixture"] {
+        for m in scene2nerf::transient::separation::Method::NAMES {
             assert!(table.contains(m), "{table}");
             assert!(out.join("compare").join(m).join("separation.json").is_file());
         }
@@ -119,11 +119,17 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
         };
         best.push((scene, psnr("peak-window"), psnr("first-return"), psnr("spatial-window")));
         footprint.push(psnr("footprint"));
+        neighbours.push(psnr("footprint-neighbours"));
     }
     // The footprint window, measured 98.7 dB on plane (its windows hold every pulse whole and
     // there is no indirect light: only float rounding is left) and 29.95 dB on corner, where
     // indirect light from the adjacent walls arrives inside the direct bins at the creases.
     assert!(footprint[0] > 90.0 && footprint[1] > 29.8, "footprint {footprint:?}");
+    // Taking the indirect light under each window from the neighbours at the same time instead
+    // of a ramp: measured 98.7 dB on plane (no indirect light, nothing changes) and 35.82 dB on
+    // corner, the issue's 35 dB with 0.8 dB to spare (deterministic: only a change of method
+    // moves it).
+    assert!(neighbours[0] > 90.0 && neighbours[1] > 35.5, "footprint-neighbours {neighbours:?}");
     // Measured (clean Mitsuba references, 32×32): plane 7.53 / 42.32 / 51.12 dB, corner
     // 16.60 / 28.23 / 30.38 dB for peak-window K=5 / first-return / spatial-window. The methods
     // are deterministic, so only a change of method moves these; the bounds are the issue's
@@ -136,16 +142,65 @@ fn compare_ranks_the_methods_on_both_fixture_scenes() {
 }
 
 #[test]
-fn the_default_method_is_the_footprint_window() {
+fn the_default_method_is_the_footprint_window_with_neighbour_indirect() {
     let tmp = tempfile::tempdir().unwrap();
     let render = mitsuba_render(tmp.path(), "plane", 1, true);
     let out = tmp.path().join("sep");
     run_ok(scene2nerf(tmp.path()).args(["separate", "-q"]).arg(&render).arg("-o").arg(&out));
     let report = read_json(&out.join("separation.json"));
-    assert_eq!(report["method"], "footprint");
-    assert_eq!(report["options"]["method"]["name"], "footprint");
+    assert_eq!(report["method"], "footprint-neighbours");
+    assert_eq!(report["options"]["method"]["name"], "footprint-neighbours");
     let help = String::from_utf8(run_ok(scene2nerf(tmp.path()).args(["separate", "--help"])).stdout).unwrap();
-    assert!(help.contains("[default: footprint]"), "{help}");
+    assert!(help.contains("[default: footprint-neighbours]"), "{help}");
+}
+
+/// The corner through the SPAD model at the issue's 10^4 photons a pixel (50 ps jitter, 1 kHz
+/// dark counts, seed 1): the default method, which reads the sensor's jitter and noise from
+/// render.json, keeps both components above the issue's 30 dB.
+#[test]
+fn the_default_method_holds_30_db_on_the_corner_through_the_spad() {
+    let tmp = tempfile::tempdir().unwrap();
+    let render = mitsuba_render(tmp.path(), "corner", 1, true);
+    let counts = tmp.path().join("spad");
+    run_ok(scene2nerf(tmp.path()).arg("spad").arg(&render).arg("-o").arg(&counts).args([
+        "--photons",
+        "1e4",
+        "--jitter-ps",
+        "50",
+        "--dark-rate",
+        "1000",
+        "--seed",
+        "1",
+        "-q",
+    ]));
+    let out = tmp.path().join("sep");
+    run_ok(scene2nerf(tmp.path()).args(["separate", "-q"]).arg(&counts).arg("-o").arg(&out));
+    let mean = read_json(&out.join("separation.json"))["mean"].clone();
+    let (d, i) = (mean["direct_psnr"].as_f64().unwrap(), mean["indirect_psnr"].as_f64().unwrap());
+    // Measured 33.5 / 33.8 dB (the footprint window with its ramp: 27.5 / 27.7). The photon
+    // counts are seeded, so the margin covers only a change of the noise model's draws.
+    assert!(d > 32.5 && i > 32.5, "direct {d}, indirect {i}");
+}
+
+/// `separate` streams a cube in bands of tile rows with the method's support radius of halo
+/// rows; the neighbour estimate reads two rows around a pixel, so a band's images must equal
+/// the split of the whole cube in memory, bit for bit, on a render with 8-row tiles.
+#[test]
+fn the_default_method_streams_bands_like_the_whole_cube() {
+    use scene2nerf::cubes::CubeReader;
+    use scene2nerf::transient::separation::{self, Method, Noise};
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = fixture("mitsuba/corner/corner.xml");
+    let args = ["-D", "res=40", "--spp", "16", "--tile-size", "8", "--no-progress", "--no-error-vs-time"];
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "r"]).args(args));
+    run_ok(scene2nerf(tmp.path()).args(["separate", "-q", "r", "-o", "s"]));
+    let cube = CubeReader::open(&tmp.path().join("r/view_0000/transient.cube"), "r").unwrap().read_all().unwrap();
+    let (direct, indirect) = separation::split_cube(&Method::DEFAULT, &cube, &Noise::CLEAN);
+    for (name, want) in [("direct.exr", direct), ("indirect.exr", indirect)] {
+        let got = io::read_exr(&tmp.path().join("s/view_0000").join(name)).unwrap();
+        let got: Vec<u32> = got.data.chunks(got.channels).map(|p| p[0].to_bits()).collect();
+        assert_eq!(got, want.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "{name}");
+    }
 }
 
 #[test]
