@@ -371,12 +371,12 @@ pub fn compare(
 pub fn compare_table(rows: &[CompareRow]) -> String {
     let f = |v: Option<f64>, digits: usize| v.map_or("-".to_string(), |x| format!("{x:.digits$}"));
     let mut text = format!(
-        "{:<14} {:>12} {:>14} {:>12} {:>14} {:>10}\n",
+        "{:<20} {:>12} {:>14} {:>12} {:>14} {:>10}\n",
         "method", "direct PSNR", "indirect PSNR", "direct SSIM", "indirect SSIM", "seconds"
     );
     for r in rows {
         text.push_str(&format!(
-            "{:<14} {:>12} {:>14} {:>12} {:>14} {:>10.3}\n",
+            "{:<20} {:>12} {:>14} {:>12} {:>14} {:>10.3}\n",
             r.method,
             f(r.mean.direct_psnr, 2),
             f(r.mean.indirect_psnr, 2),

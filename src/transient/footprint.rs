@@ -223,60 +223,71 @@ pub fn windows(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Option<
         .collect()
 }
 
-/// The footprint window over a whole cube, the indirect light under each window a ramp, pixels
-/// in parallel.
-pub fn split_cube(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
+/// Splits every pixel of a cube by its window, `direct(p, window, windows)` giving the direct
+/// light of pixel p from its window and every pixel's windows, pixels in parallel; a pixel
+/// without a return is zero direct.
+fn split_windows(
+    cube: &Cube,
+    footprint: &Footprint,
+    noise: &Noise,
+    direct: impl Fn(usize, &Window, &[Option<Window>]) -> f64 + Sync,
+) -> Vec<Split> {
     let windows = windows(cube, footprint, noise);
     (0..cube.pixels())
         .into_par_iter()
         .map(|p| {
-            let hist = cube.histogram(p);
-            let total = sum(hist);
-            let Some(w) = windows[p] else { return finish(0.0, total) };
-            finish(window_direct(hist, &w, footprint.detector.smooth_bins), total)
+            let total = sum(cube.histogram(p));
+            finish(windows[p].map_or(0.0, |w| direct(p, &w, &windows)), total)
         })
         .collect()
+}
+
+/// The footprint window over a whole cube, the indirect light under each window a ramp, pixels
+/// in parallel.
+pub fn split_cube(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
+    let smooth_bins = footprint.detector.smooth_bins;
+    split_windows(cube, footprint, noise, |p, w, _| window_direct(cube.histogram(p), w, smooth_bins))
 }
 
 /// The footprint window over a whole cube, the indirect light under each window estimated bin by
 /// bin from the pixel's 8 neighbours at the same time (see the module docs), pixels in parallel.
 pub fn split_cube_neighbours(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
-    let windows = windows(cube, footprint, noise);
-    (0..cube.pixels())
-        .into_par_iter()
-        .map(|p| {
-            let hist = cube.histogram(p);
-            let total = sum(hist);
-            let Some(w) = windows[p] else { return finish(0.0, total) };
-            let (row, col) = (p / cube.width, p % cube.width);
-            let mut neighbours: Vec<(&[f32], Window)> = Vec::with_capacity(8);
-            for r in row.saturating_sub(1)..(row + 2).min(cube.height) {
-                for c in col.saturating_sub(1)..(col + 2).min(cube.width) {
-                    let q = r * cube.width + c;
-                    if let (true, Some(wq)) = (q != p, windows[q]) {
-                        neighbours.push((cube.histogram(q), wq));
-                    }
-                }
+    let smooth_bins = footprint.detector.smooth_bins;
+    split_windows(cube, footprint, noise, |p, w, windows| neighbours_direct(cube, windows, p, w, smooth_bins))
+}
+
+/// Σ of pixel p's window bins less the indirect light under them, bin by bin the median of its
+/// neighbours that are known there (behind their own windows, or dark before them), else the
+/// ramp; each bin gives up at most what it holds.
+fn neighbours_direct(cube: &Cube, windows: &[Option<Window>], p: usize, w: &Window, smooth_bins: usize) -> f64 {
+    let hist = cube.histogram(p);
+    let (row, col) = (p / cube.width, p % cube.width);
+    let mut neighbours: Vec<(&[f32], Window)> = Vec::with_capacity(8);
+    for r in row.saturating_sub(1)..(row + 2).min(cube.height) {
+        for c in col.saturating_sub(1)..(col + 2).min(cube.width) {
+            let q = r * cube.width + c;
+            if let (true, Some(wq)) = (q != p, windows[q]) {
+                neighbours.push((cube.histogram(q), wq));
             }
-            let ramp = Ramp::behind(hist, &w, footprint.detector.smooth_bins);
-            let mut direct = sum(&hist[w.first..=w.last]);
-            let mut known: Vec<f64> = Vec::with_capacity(8);
-            for (k, &v) in hist.iter().enumerate().take(w.last + 1).skip(w.start) {
-                known.clear();
-                for (h, q) in &neighbours {
-                    // Behind its window a neighbour holds only indirect light; before its window, none.
-                    if k > q.last {
-                        known.push(h[k].max(0.0) as f64);
-                    } else if k < q.first {
-                        known.push(0.0);
-                    }
-                }
-                let indirect = median(&mut known).unwrap_or_else(|| ramp.at(k));
-                direct -= indirect.min(v.max(0.0) as f64);
+        }
+    }
+    let ramp = Ramp::behind(hist, w, smooth_bins);
+    let mut direct = sum(&hist[w.first..=w.last]);
+    let mut known: Vec<f64> = Vec::with_capacity(8);
+    for (k, &v) in hist.iter().enumerate().take(w.last + 1).skip(w.start) {
+        known.clear();
+        for (h, q) in &neighbours {
+            // Behind its window a neighbour holds only indirect light; before its window, none.
+            if k > q.last {
+                known.push(h[k].max(0.0) as f64);
+            } else if k < q.first {
+                known.push(0.0);
             }
-            finish(direct, total)
-        })
-        .collect()
+        }
+        let indirect = median(&mut known).unwrap_or_else(|| ramp.at(k));
+        direct -= indirect.min(v.max(0.0) as f64);
+    }
+    direct
 }
 
 /// The median of `values` (the mean of the middle two for an even count), None when empty.
