@@ -7,7 +7,10 @@
 //! rendered here like `run --quick` renders them (48 × 48, 256 spp, 3 bounces, bin width 0.08 of
 //! the object's half-diagonal) on a ring of `SCENE2NERF_BENCH_VIEWS` views (default 4).
 //! `SCENE2NERF_BENCH_SCENES` adds scenes (comma-separated paths or bundled names), e.g. ones no
-//! method was developed on. Renders are kept in target/bench-separate/ between runs.
+//! method was developed on, or render folders (a folder with a render.json), used as they are:
+//! a scene with its own sensor, as `scene2nerf render scene.xml -o DIR` renders it (the scenes in
+//! benches/scenes/ are such, README "Separation"). Renders are kept in target/bench-separate/
+//! between runs.
 //!
 //! SPAD inputs go through `spad` exactly as the CLI does (10⁴ and 10³ signal photons a pixel,
 //! 50 ps jitter, 1 kHz dark counts, the laser period set to the time window), and `separate`
@@ -150,7 +153,7 @@ fn print_rows(scene: &str, input: &str, rows: &[CompareRow], views: usize) {
     let f = |v: Option<f64>, d: usize| v.map_or("inf".to_string(), |x| format!("{x:.d$}"));
     for r in rows {
         println!(
-            "{:<14} {:<10} {:<17} {:>8} {:>8} {:>8} {:>8} {:>9.2}",
+            "{:<14} {:<10} {:<20} {:>8} {:>8} {:>8} {:>8} {:>9.2}",
             scene,
             input,
             r.method,
@@ -170,7 +173,7 @@ fn main() {
     let load = fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!("load average: {}", load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
     println!(
-        "{:<14} {:<10} {:<17} {:>8} {:>8} {:>8} {:>8} {:>9}",
+        "{:<14} {:<10} {:<20} {:>8} {:>8} {:>8} {:>8} {:>9}",
         "scene", "input", "method", "dir dB", "ind dB", "dir SSIM", "ind SSIM", "ms/view"
     );
     let mut scenes: Vec<(String, PathBuf, usize)> =
@@ -181,10 +184,17 @@ fn main() {
     }
     for name in names {
         let label = Path::new(&name).file_stem().map_or(name.clone(), |s| s.to_string_lossy().into_owned());
-        scenes.push((label, scene_render(&root, &name, views), views));
+        if Path::new(&name).join("render.json").is_file() {
+            let render = RenderDir::open(Path::new(&name)).unwrap();
+            scenes.push((label, PathBuf::from(&name), render.views.len()));
+        } else {
+            scenes.push((label, scene_render(&root, &name, views), views));
+        }
     }
     for (label, render, n) in &scenes {
-        let base = render.parent().unwrap().join(format!("separate_{}", label.replace('/', "_")));
+        // A render folder given as it is stays untouched: its SPAD versions go under root.
+        let parent = if render.starts_with(&root) { render.parent().unwrap() } else { root.as_path() };
+        let base = parent.join(format!("separate_{}", label.replace('/', "_")));
         for (input, dir) in [
             ("clean", render.clone()),
             ("spad 1e4", spad(render, &base.join("spad_1e4"), 1e4)),
