@@ -11,16 +11,10 @@ use serde_json::Value;
 
 use crate::util::{fixture, run_err, run_ok, scene2nerf};
 
-/// 12 cameras 2 units from the plane's centre, ±30° around its normal, 24×24 pixels.
-fn plane_render(dir: &Path) {
-    run_ok(scene2nerf(dir).args([
-        "sweep",
-        "--center",
-        "0,0,0",
-        "--radius",
-        "2",
-        "--count",
-        "12",
+/// Writes `cams.txt`: 12 cameras of 24×24 pixels on an arc `radius` from `center`, ±30°
+/// around the +z axis, `elevation` degrees up, `fov` degrees wide.
+fn arc_cameras(dir: &Path, center: &str, radius: &str, elevation: &str, fov: &str) {
+    run_ok(scene2nerf(dir).args(["sweep", "--center", center, "--radius", radius, "--count", "12"]).args([
         "--pattern",
         "arc",
         "--start-angle",
@@ -28,11 +22,11 @@ fn plane_render(dir: &Path) {
         "--end-angle",
         "-60",
         "--elevation",
-        "10",
+        elevation,
         "--up",
         "y",
         "--fov",
-        "40",
+        fov,
         "--width",
         "24",
         "--height",
@@ -42,6 +36,11 @@ fn plane_render(dir: &Path) {
         "-o",
         "cams.txt",
     ]));
+}
+
+/// 12 cameras 2 units from the plane's centre, ±30° around its normal, 24×24 pixels.
+fn plane_render(dir: &Path) {
+    arc_cameras(dir, "0,0,0", "2", "10", "40");
     // 100 bins of 0.02 from OPL 3.2: the plane's returns (ranges 1.9–2.5) all fit.
     run_ok(scene2nerf(dir).arg("render").arg(fixture("mitsuba/plane/plane.xml")).args([
         "--poses",
@@ -276,28 +275,7 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     fs::write(dir.join("corner.xml"), CORNER_XML).unwrap();
-    run_ok(scene2nerf(dir).args(["sweep", "--center", "0,0.4,-0.4", "--radius", "2.5", "--count", "12"]).args([
-        "--pattern",
-        "arc",
-        "--start-angle",
-        "-120",
-        "--end-angle",
-        "-60",
-        "--elevation",
-        "25",
-        "--up",
-        "y",
-        "--fov",
-        "45",
-        "--width",
-        "24",
-        "--height",
-        "24",
-        "--to",
-        "mitsuba-vec",
-        "-o",
-        "cams.txt",
-    ]));
+    arc_cameras(dir, "0,0.4,-0.4", "2.5", "25", "45");
     // 160 bins of 0.04 from OPL 3.2: direct returns at OPL 3.6–6.6, the second bounce up to
     // about 3 later, and 0.2 % of the energy past the window's end.
     let render = |out: &str, depth: &str| {
