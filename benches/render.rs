@@ -34,6 +34,8 @@
 //! ```
 //!
 //! `cargo bench --bench render -- NAME…` runs only the named scenes; `--speed` skips table 2.
+//! `SCENE2NERF_ISA=baseline|avx|avx2|avx512` renders with that instruction set instead of the
+//! CPU's widest (`render::accel::Isa`; the same bits with any), to compare them.
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -44,6 +46,7 @@ use std::time::Instant;
 use glam::Vec3;
 use scene2nerf::converters::Camera;
 use scene2nerf::io::read_npy;
+use scene2nerf::render::accel::{Isa, ISA_VARIABLE};
 use scene2nerf::render::output::render_tiles;
 use scene2nerf::render::{Prepared, RenderOptions, TraceStats, ViewCamera};
 
@@ -414,9 +417,12 @@ fn main() {
     let only: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
     let all_threads = rayon::current_num_threads();
     let load_average = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let isa = Isa::detect().expect("the instruction set");
     println!(
-        "scene2nerf render benchmark: {all_threads} threads; load average {} (timings on a shared machine are \
-         pessimistic; CPU-second rates are not)",
+        "scene2nerf render benchmark: {all_threads} threads, instruction set {} ({} picks another); load average {} \
+         (timings on a shared machine are pessimistic; CPU-second rates are not)",
+        isa.name(),
+        ISA_VARIABLE,
         load_average.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
     );
     let mitsuba = Mitsuba::find(&dir);

@@ -9,17 +9,24 @@
 //! Why our own traversal over obvhs's build: obvhs traverses its compressed wide BVH (CWBVH,
 //! quantised child boxes made for GPUs), whose node decoding costs more than it saves on a CPU.
 //! Here a node keeps its eight children's boxes uncompressed in SoA, so one AVX slab test (or
-//! two SSE ones on a CPU without AVX, chosen once at build time, with the same bits) tests all
-//! eight; children are visited nearest first, shadow rays stop at the first hit, and a leaf's
-//! triangles are tested four at a time. A BVH4 traversal of this kind measured 1.3× the camera
-//! paths/s of obvhs's own on the Mitsuba corner and 1.6× fewer instructions per path on small
-//! OBJ fixtures; eight children a node halve the depth of the tree and with it the dependent
-//! node loads of a ray, which dominate on meshes whose tree outgrows the caches (measurements
-//! in `benches/render.rs` and the README). The tree itself is obvhs's (PLOC, reinsertion, SAH
-//! leaf collapse), opened three levels at a time: each BVH8 node takes the children of a BVH2
-//! node and repeatedly replaces the inner child of largest surface area by its two. (obvhs's
-//! slower presets, with spatial splits and more reinsertion, cut traversal instructions by
-//! under 7 % on a 92k-triangle scan for 3× the build time; larger leaves did not help either.)
+//! two SSE ones on a CPU without AVX, with the same bits) tests all eight; children are visited
+//! nearest first, shadow rays stop at the first hit, and a leaf's triangles are tested four at
+//! a time. A BVH4 traversal of this kind measured 1.3× the camera paths/s of obvhs's own on the
+//! Mitsuba corner and 1.6× fewer instructions per path on small OBJ fixtures; eight children a
+//! node halve the depth of the tree and with it the dependent node loads of a ray, which
+//! dominate on meshes whose tree outgrows the caches (measurements in `benches/render.rs` and
+//! the README). The tree itself is obvhs's (PLOC, reinsertion, SAH leaf collapse), opened three
+//! levels at a time: each BVH8 node takes the children of a BVH2 node and repeatedly replaces
+//! the inner child of largest surface area by its two. (obvhs's slower presets, with spatial
+//! splits and more reinsertion, cut traversal instructions by under 7 % on a 92k-triangle scan
+//! for 3× the build time; larger leaves did not help either.)
+//!
+//! The traversal, and the integrator's path loop through [`isa_dispatch!`], are compiled once per
+//! instruction set ([`Isa`]: the SSE2 baseline, AVX, AVX2, AVX-512) and the widest the CPU runs is
+//! chosen when the BVH is built (`SCENE2NERF_ISA` picks a narrower one). All give the same bits;
+//! measured on the bench's bunny (pinned, load 27 on 2 cores, medians of six), AVX-512 gave 3 %
+//! more camera paths per CPU-second than AVX and 7 % more than the baseline, within the noise on
+//! the 16-triangle corner; under valgrind (no AVX-512) AVX2 ran 1 % fewer instructions than AVX.
 //!
 //! Robustness:
 //! - Degenerate triangles (non-finite vertices, zero area, or so thin that their normal is
@@ -137,12 +144,15 @@ pub struct Accel {
     pub stats: AccelStats,
     /// The bounds of all usable triangles (min, max), or None for an empty scene.
     pub bounds: Option<(Vec3, Vec3)>,
+    /// The instruction set of the traversal, which the integrator's path loop uses too.
+    isa: Isa,
 }
 
 impl Accel {
     /// Builds the BVH over every non-degenerate triangle of every mesh. Errors name the mesh
     /// and triangle when an index is out of range or an attribute array has the wrong length.
     pub fn build(scene: &Scene) -> Result<Accel> {
+        let isa = Isa::detect()?;
         let started = Instant::now();
         let mut tris = Vec::new();
         let mut shade = Vec::new();
@@ -218,7 +228,7 @@ impl Accel {
             // Leaves of up to four triangles: one four-lane block each.
             let params = BvhBuildParams { max_prims_per_leaf: 4, ..BvhBuildParams::medium_build() };
             let bvh2 = build_bvh2_from_tris(&bvh_tris, params, &mut Duration::default());
-            let (bvh, order) = Bvh8::from_bvh2(&bvh2, &tris);
+            let (bvh, order) = Bvh8::from_bvh2(&bvh2, &tris, isa);
             // Reorder the triangles into leaf order so that a lane's id indexes them directly.
             let tris = order.iter().map(|&i| tris[i as usize]).collect();
             let shade = order.iter().map(|&i| shade[i as usize].clone()).collect();
@@ -234,6 +244,7 @@ impl Accel {
                 build_seconds: started.elapsed().as_secs_f64(),
             },
             bounds: (triangles > 0).then_some((lo, hi)),
+            isa,
         })
     }
 
@@ -283,6 +294,21 @@ impl Accel {
         match self.bvh.as_ref() {
             Some(bvh) => bvh.traverse::<true>(origin.into(), dir.into(), 0.0, tmax).is_none(),
             None => true,
+        }
+    }
+
+    /// The instruction set traversals (and the path loop over them) are compiled for.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Makes traversals use `isa`, one of [`Isa::available`] (tests compare them bit for bit).
+    #[cfg(test)]
+    pub(crate) fn set_isa(&mut self, isa: Isa) {
+        assert!(Isa::available().contains(&isa), "{isa:?} is not available on this CPU");
+        self.isa = isa;
+        if let Some(bvh) = &mut self.bvh {
+            bvh.isa = isa;
         }
     }
 
@@ -499,8 +525,9 @@ impl Slab for SlabHalves {
     }
 }
 
-/// [`Slab`] on eight AVX lanes. Only reached through [`Bvh8::traverse_avx`], which is compiled
-/// with AVX and called only when the CPU has it; inlined there, these intrinsics are AVX code.
+/// [`Slab`] on eight AVX lanes. Only reached through the copies of [`Bvh8::traverse`] compiled
+/// with AVX or wider (see [`Isa`]), which run only where the CPU has it; inlined there, these
+/// intrinsics are AVX code.
 #[cfg(target_arch = "x86_64")]
 struct SlabAvx;
 
@@ -509,8 +536,8 @@ impl Slab for SlabAvx {
     #[inline(always)]
     fn slab(node: &Node8, r: &Ray4, tmin: f32, tmax: f32) -> (u32, [f32; WIDTH]) {
         use std::arch::x86_64::*;
-        // SAFETY: this runs inside `Bvh8::traverse_avx` only, after the CPU was found to have
-        // AVX; the loads read the 8 f32 of one bounds row (two adjacent [f32; 4]) unaligned,
+        // SAFETY: this runs inside the AVX-or-wider copies of `Bvh8::traverse` only, on a CPU
+        // found to have AVX; the loads read the 8 f32 of one bounds row (two adjacent [f32; 4]) unaligned,
         // and the store writes the 8 f32 of `out`.
         unsafe {
             let mut tnear = _mm256_set1_ps(tmin);
@@ -597,51 +624,155 @@ struct Bvh8 {
     root: u32,
     /// The most stack entries a traversal can need (pushes along the worst root-to-leaf path).
     stack_need: usize,
-    /// Whether traversals use the AVX slab test (the CPU has AVX).
-    avx: bool,
+    /// The instruction set traversals are compiled for (at most what the CPU has).
+    isa: Isa,
 }
 
 /// A traversal stack entry: a child reference and the distance at which the ray enters it.
 type Entry = (u32, f32);
 
-/// Whether this CPU runs the AVX slab test.
-fn has_avx() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx")
+/// The instruction sets the hot loops (this traversal, the integrator's path loop) are compiled
+/// for, chosen once from what the CPU has. Every variant does the same IEEE operations in the
+/// same order, so all give the same bits: Rust never contracts a·b + c into a fused
+/// multiply-add, whatever the target features, and the lane tests are written operation by
+/// operation. The wider sets only encode the same work better: the eight-lane slab test (AVX),
+/// three-operand instructions without register copies, `tzcnt` for the child masks (AVX2 with
+/// BMI), and 32 vector registers instead of 16 (AVX-512VL), so that the ray's splatted lanes
+/// stay in registers across the triangle tests instead of being spilled and reloaded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// SSE2, the x86-64 baseline (and plain arrays on other architectures).
+    Baseline,
+    /// AVX: the slab test on eight lanes at once.
+    Avx,
+    /// AVX2 with BMI1/BMI2, LZCNT and POPCNT (x86-64-v3 without relying on FMA).
+    Avx2,
+    /// AVX-512 F, VL, BW, DQ and CD on top of AVX2 (x86-64-v4).
+    Avx512,
+}
+
+/// The environment variable that picks a narrower [`Isa`] than the CPU's widest (to compare
+/// them; results are the same bits with any): `baseline`, `avx`, `avx2` or `avx512`.
+pub const ISA_VARIABLE: &str = "SCENE2NERF_ISA";
+
+impl Isa {
+    /// The widest set this CPU runs, or the one [`ISA_VARIABLE`] names; an error when it names
+    /// none or one this CPU lacks.
+    pub fn detect() -> Result<Isa> {
+        let available = Isa::available();
+        let Some(asked) = std::env::var_os(ISA_VARIABLE) else {
+            return Ok(*available.last().expect("the baseline is always available"));
+        };
+        let names: Vec<&str> = available.iter().map(|i| i.name()).collect();
+        let found = available.iter().copied().find(|i| asked.to_str() == Some(i.name()));
+        found.ok_or_else(|| {
+            anyhow::anyhow!(
+                "{ISA_VARIABLE}={}: expected one of the instruction sets this CPU runs: {}",
+                asked.to_string_lossy(),
+                names.join(", ")
+            )
+        })
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+
+    /// The name [`ISA_VARIABLE`] takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Baseline => "baseline",
+            Isa::Avx => "avx",
+            Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
+        }
+    }
+
+    /// Every set this CPU runs, narrowest first (the baseline always).
+    pub fn available() -> Vec<Isa> {
+        let mut out = vec![Isa::Baseline];
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            if has!("avx") {
+                out.push(Isa::Avx);
+                if has!("avx2") && has!("bmi1") && has!("bmi2") && has!("lzcnt") && has!("popcnt") {
+                    out.push(Isa::Avx2);
+                    let avx512 = has!("avx512f") && has!("avx512vl") && has!("avx512bw") && has!("avx512dq");
+                    if avx512 && has!("avx512cd") && has!("fma") {
+                        out.push(Isa::Avx512);
+                    }
+                }
+            }
+        }
+        out
     }
 }
+
+/// Defines, for one `#[inline(always)]` method `$on`, a copy per [`Isa`] compiled with its
+/// target features and a dispatcher calling the copy `isa` names. With `slab: BASE, WIDE`, `$on`
+/// takes the slab test as its last type parameter: BASE in the baseline copy, WIDE (AVX) in the
+/// others. The dispatcher is safe because an `Isa` is only ever one that [`Isa::available`]
+/// reported for this CPU.
+macro_rules! isa_dispatch {
+    (
+        $(#[$doc:meta])*
+        $vis:vis fn $name:ident<$($g:ident: $gt:ty),*>(&self $(, $arg:ident: $ty:ty)*) -> $ret:ty = $on:ident;
+        isa: $isa:ident;
+        variants: $avx:ident, $avx2:ident, $avx512:ident;
+        $(slab: $base:ty, $wide:ty;)?
+    ) => {
+        $(#[$doc])*
+        #[inline]
+        $vis fn $name<$(const $g: $gt),*>(&self $(, $arg: $ty)*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                // SAFETY: the `Isa` is one `Isa::available` found on this CPU (see the macro).
+                match self.$isa {
+                    Isa::Avx512 => return unsafe { self.$avx512::<$($g),*>($($arg),*) },
+                    Isa::Avx2 => return unsafe { self.$avx2::<$($g),*>($($arg),*) },
+                    Isa::Avx => return unsafe { self.$avx::<$($g),*>($($arg),*) },
+                    Isa::Baseline => {}
+                }
+            }
+            self.$on::<$($g,)* $($base)?>($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx")]
+        fn $avx<$(const $g: $gt),*>(&self $(, $arg: $ty)*) -> $ret {
+            self.$on::<$($g,)* $($wide)?>($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx,avx2,bmi1,bmi2,lzcnt,popcnt")]
+        fn $avx2<$(const $g: $gt),*>(&self $(, $arg: $ty)*) -> $ret {
+            self.$on::<$($g,)* $($wide)?>($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx,avx2,bmi1,bmi2,lzcnt,popcnt,fma")]
+        #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx512cd")]
+        fn $avx512<$(const $g: $gt),*>(&self $(, $arg: $ty)*) -> $ret {
+            self.$on::<$($g,)* $($wide)?>($($arg),*)
+        }
+    };
+}
+pub(crate) use isa_dispatch;
 
 impl Bvh8 {
     /// Collapses `bvh2` (over `tris`, in input order) into a BVH8; also returns the leaf order:
     /// entry i is the input index of the triangle in lane position i.
-    fn from_bvh2(bvh2: &Bvh2, tris: &[RtTri]) -> (Bvh8, Vec<u32>) {
+    fn from_bvh2(bvh2: &Bvh2, tris: &[RtTri], isa: Isa) -> (Bvh8, Vec<u32>) {
         let mut builder = Builder { bvh2, tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
         let (root, stack_need) = builder.node(0);
-        let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, avx: has_avx() };
+        let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, isa };
         (bvh, builder.order)
     }
 
-    /// The closest hit in (tmin, tmax), or with `ANY` the first hit found (occlusion).
-    #[inline]
-    fn traverse<const ANY: bool>(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> Option<Found> {
-        #[cfg(target_arch = "x86_64")]
-        if self.avx {
-            // SAFETY: `avx` is set only when the CPU has AVX.
-            return unsafe { self.traverse_avx::<ANY>(o, d, tmin, tmax) };
-        }
-        self.traverse_on::<ANY, SlabHalves>(o, d, tmin, tmax)
-    }
-
-    /// [`Bvh8::traverse`] compiled with AVX (for [`SlabAvx`]).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    fn traverse_avx<const ANY: bool>(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> Option<Found> {
-        self.traverse_on::<ANY, SlabAvx>(o, d, tmin, tmax)
+    isa_dispatch! {
+        /// The closest hit in (tmin, tmax), or with `ANY` the first hit found (occlusion), by
+        /// the traversal compiled for this BVH's [`Isa`].
+        fn traverse<ANY: bool>(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> Option<Found> = traverse_on;
+        isa: isa;
+        variants: traverse_avx, traverse_avx2, traverse_avx512;
+        slab: SlabHalves, SlabAvx;
     }
 
     /// The traversal with slab test `S`, on the machine stack or, for a deeper tree, the heap.
@@ -1213,8 +1344,9 @@ mod tests {
     }
 
     /// A larger soup gives a tree several BVH8 levels deep; the heap stack (used when a tree
-    /// needs more than [`STACK`] entries) and the SSE slab test (used without AVX) give the
-    /// same answers as the machine stack and the AVX test.
+    /// needs more than [`STACK`] entries) and the traversal of every instruction set this CPU
+    /// runs (the SSE slab test of the baseline included) give the same answers as the machine
+    /// stack and the widest set.
     #[test]
     fn deep_trees_and_the_heap_stack_agree_with_brute_force() {
         let mut accel = Accel::build(&scene_of(vec![soup(5000, 4)])).unwrap();
@@ -1239,8 +1371,10 @@ mod tests {
         }
         accel.bvh.as_mut().unwrap().stack_need = STACK + 1;
         assert_eq!(answers(&accel), on_stack);
-        accel.bvh.as_mut().unwrap().avx = false;
-        assert_eq!(answers(&accel), on_stack);
+        for isa in Isa::available() {
+            accel.set_isa(isa);
+            assert_eq!(answers(&accel), on_stack, "{isa:?}");
+        }
     }
 
     /// A leaf of more triangles than one reference holds (obvhs keeps leaves to 4, so only a
@@ -1257,7 +1391,7 @@ mod tests {
         let (root, stack_need) = builder.leaf(&all);
         assert_eq!(root & LEAF, 0, "300 triangles need more than one leaf reference");
         assert_eq!(builder.order.len(), 300);
-        let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, avx: has_avx() };
+        let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, isa: accel.isa() };
         let mut rng = crate::render::sampling::Pcg32::new(12, 2);
         for _ in 0..500 {
             let o = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * 2.5;

@@ -45,7 +45,7 @@
 
 use glam::Vec3;
 
-use super::accel::{offset_origin, Accel, Hit};
+use super::accel::{isa_dispatch, offset_origin, Accel, Hit, Isa};
 use super::bsdf::{Bsdf, MonoMaterial};
 use super::sampling::{cmj_2d, mix64, pixel_key, Pcg32, ONE_MINUS_EPSILON};
 use super::window::TimeWindow;
@@ -197,6 +197,8 @@ pub struct Integrator<'a> {
     materials: Vec<MonoMaterial>,
     settings: TransportSettings,
     window: TimeWindow,
+    /// The instruction set the path loop is compiled for (the same bits with any).
+    isa: Isa,
 }
 
 /// The spot a confocal laser lights: the first vertex of the camera path.
@@ -241,15 +243,32 @@ impl<'a> Integrator<'a> {
         settings: TransportSettings,
         window: TimeWindow,
     ) -> Self {
-        Integrator { accel, materials, settings, window }
+        Integrator { accel, materials, settings, window, isa: accel.isa() }
     }
 
     pub fn window(&self) -> &TimeWindow {
         &self.window
     }
 
-    /// Renders `tile` of `camera` with `spp` samples a pixel under `seed`.
-    pub fn render_tile(&self, camera: &ViewCamera, tile: Tile, spp: u32, seed: u64) -> TileResult {
+    /// Makes the path loop use `isa`, one of [`Isa::available`] (tests compare them bit for bit).
+    #[cfg(test)]
+    pub(crate) fn set_isa(&mut self, isa: Isa) {
+        assert!(Isa::available().contains(&isa), "{isa:?} is not available on this CPU");
+        self.isa = isa;
+    }
+
+    isa_dispatch! {
+        /// Renders `tile` of `camera` with `spp` samples a pixel under `seed`, by the path loop
+        /// compiled for this CPU's [`Isa`] (the same bits with any).
+        pub fn render_tile<>(&self, camera: &ViewCamera, tile: Tile, spp: u32, seed: u64) -> TileResult
+            = render_tile_on;
+        isa: isa;
+        variants: render_tile_avx, render_tile_avx2, render_tile_avx512;
+    }
+
+    /// [`Integrator::render_tile`]'s body, inlined into each [`Isa`]'s copy.
+    #[inline(always)]
+    fn render_tile_on(&self, camera: &ViewCamera, tile: Tile, spp: u32, seed: u64) -> TileResult {
         let bins = self.window.temporal_bins as usize;
         let pixels = tile.pixels();
         let mut result = TileResult {
@@ -299,6 +318,7 @@ impl<'a> Integrator<'a> {
     }
 
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn render_pixel(
         &self,
         camera: &ViewCamera,
@@ -333,7 +353,7 @@ impl<'a> Integrator<'a> {
     }
 
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     fn trace_path(
         &self,
         light: Vec3,

@@ -352,6 +352,58 @@ fn images_do_not_depend_on_threads_or_tiles() {
     }
 }
 
+/// The path loop and the traversal compiled for each instruction set this CPU has (see
+/// `accel::Isa`) give the same bits, tile by tile: on the bundled teapot (a real mesh on a floor)
+/// with its floor diffuse and the teapot rough plastic, then a rough and a smooth metal, coaxial
+/// and confocal, so that every BSDF branch and both shadow-ray kinds run.
+#[test]
+fn every_instruction_set_renders_the_same_bits() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let defines = [("res".to_string(), "24".to_string())];
+    let base = crate::scene::load(&root.join("scenes/teapot/scene.xml"), &defines).unwrap();
+    let camera = base.sensors[0].camera.clone();
+    let coats = [
+        Material::Plastic { diffuse: Texture::Constant([0.6, 0.5, 0.4]), specular: 0.04, alpha: 0.2, twosided: true },
+        Material::Conductor { reflectance: [0.9, 0.8, 0.7], alpha: 0.3, twosided: true },
+        Material::Conductor { reflectance: [0.9, 0.9, 0.9], alpha: 0.0, twosided: false },
+    ];
+    let mut checked = 0;
+    for coat in coats {
+        let mut scene = base.clone();
+        scene.materials.push(coat);
+        let coated = scene.materials.len() - 1;
+        for mesh in scene.meshes.iter_mut().filter(|m| m.name != "floor") {
+            mesh.material = coated;
+        }
+        for illumination in [Illumination::Coaxial, Illumination::Confocal] {
+            let opts = RenderOptions { illumination, ..options(8, None, WindowSpec::default()) };
+            let mut prepared = Prepared::new(&scene, std::slice::from_ref(&camera), &opts).unwrap();
+            let view = ViewCamera::new(&camera, 3);
+            let mut reference = None;
+            for isa in accel::Isa::available() {
+                prepared.accel.set_isa(isa);
+                let mut integrator = prepared.integrator();
+                integrator.set_isa(isa);
+                let tiles: Vec<_> = integrator::tiles(view.width, view.height, 8)
+                    .into_iter()
+                    .map(|tile| {
+                        let t = integrator.render_tile(&view, tile, 8, 5);
+                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        (bits(&t.transient), bits(&t.direct), bits(&t.indirect), t.stats)
+                    })
+                    .collect();
+                assert!(tiles.iter().any(|t| t.3.rays > t.3.paths), "{isa:?}: the paths should bounce");
+                match &reference {
+                    None => reference = Some(tiles),
+                    Some(r) => assert!(*r == tiles, "{isa:?} differs from the baseline ({illumination:?})"),
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 6, "at least the baseline ran for every case");
+}
+
 /// Two perpendicular planes: a floor y = 0 and a wall z = 0 meeting at the x axis. The earliest
 /// two-bounce path of a pixel seeing floor point x₁ has OPL r₁ + min_y (|x₁ − y| + |y − c|) over
 /// wall points y, and no two-bounce light arrives earlier.

@@ -378,3 +378,31 @@ fn a_render_that_will_not_fit_is_refused_before_it_starts() {
     assert!(err.contains("not enough disk space") && err.contains("64 views") && err.contains("MB are free"), "{err}");
     assert!(listing.is_empty(), "nothing may be written: {listing:?}");
 }
+
+/// `SCENE2NERF_ISA` picks the instruction set of the path loop: the baseline renders the same
+/// bytes as the default (the widest this CPU has), and a name the CPU cannot run is refused
+/// with the variable, the value and the choices, before anything is written.
+#[test]
+fn every_instruction_set_writes_the_same_cube_and_a_bad_one_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = fixture("mitsuba/corner/corner.xml");
+    let common = ["-D", "res=12", "--spp", "4", "--no-progress", "--no-error-vs-time", "--cube-format", "npy"];
+    run_ok(scene2nerf(tmp.path()).arg("render").arg(&scene).args(["-o", "widest"]).args(common));
+    run_ok(
+        scene2nerf(tmp.path())
+            .env("SCENE2NERF_ISA", "baseline")
+            .arg("render")
+            .arg(&scene)
+            .args(["-o", "base"])
+            .args(common),
+    );
+    for f in ["transient.npy", "steady.exr", "direct_gt.exr", "indirect_gt.exr"] {
+        let a = fs::read(tmp.path().join("widest/view_0000").join(f)).unwrap();
+        assert!(a == fs::read(tmp.path().join("base/view_0000").join(f)).unwrap(), "{f} differs");
+    }
+    let err = run_err(
+        scene2nerf(tmp.path()).env("SCENE2NERF_ISA", "mmx").arg("render").arg(&scene).args(["-o", "bad"]).args(common),
+    );
+    assert!(err.contains("SCENE2NERF_ISA=mmx") && err.contains("baseline"), "{err}");
+    assert!(!tmp.path().join("bad/view_0000/view.json").exists());
+}
