@@ -151,35 +151,9 @@ fn checkpoint(bytes: &[u8], scratch: &Path) -> Result<(), String> {
     scene2nerf::nerf::checkpoint::load(&path).map(drop).map_err(chain)
 }
 
-/// A steady model small enough to mutate quickly: 2 levels of 16 entries, 4³ occupancy cells.
-fn small_model_config() -> scene2nerf::nerf::model::ModelConfig {
-    use scene2nerf::nerf::{field, hash_grid, march, model, occupancy};
-    model::ModelConfig {
-        field: field::FieldConfig {
-            grid: hash_grid::HashGridConfig {
-                levels: 2,
-                features_per_level: 2,
-                log2_table_size: 4,
-                base_resolution: 4.0,
-                finest_resolution: 8.0,
-            },
-            hidden_width: 32,
-            density_hidden_layers: 1,
-            colour_hidden_layers: 1,
-        },
-        render: model::RenderConfig {
-            march: march::MarchConfig { step: 0.05, max_samples: 64, near: 0.0 },
-            background: [0.0; 3],
-            stop_transmittance: 1e-4,
-        },
-        occupancy: occupancy::OccupancyConfig { resolution: 4, ..Default::default() },
-        scene: march::SceneBox { min: [-1.0; 3], size: 2.0 },
-    }
-}
-
 fn checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
     let path = scratch.join("seed.model");
-    let m = scene2nerf::nerf::model::Model::new(small_model_config(), 1, 1.0, false);
+    let m = scene2nerf::nerf::model::Model::new(scene2nerf::nerf::model::ModelConfig::tiny(), 1, 1.0, false);
     scene2nerf::nerf::checkpoint::save(&path, &m, None).expect("writing the model seed");
     vec![std::fs::read(&path).expect("reading the model seed")]
 }
@@ -193,7 +167,7 @@ fn transient_checkpoint(bytes: &[u8], scratch: &Path) -> Result<(), String> {
 fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
     use scene2nerf::nerf::transient::{field::TimeModel, model, time};
     let config = model::TransientConfig {
-        base: small_model_config(),
+        base: scene2nerf::nerf::model::ModelConfig::tiny(),
         time: TimeModel {
             axis: time::TimeAxis { bins: 40, start_opl: 1.0, bin_width_opl: 0.05 },
             basis: time::Basis::with_means(&[2.0, 6.0]),

@@ -250,35 +250,10 @@ fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nerf::field::FieldConfig;
-    use crate::nerf::hash_grid::HashGridConfig;
-    use crate::nerf::march::{MarchConfig, SceneBox};
-    use crate::nerf::model::RenderConfig;
-    use crate::nerf::occupancy::OccupancyConfig;
 
     /// The bytes of a tiny model file (2 hash levels of 16 entries, one 32-wide MLP layer each).
     fn tiny_model_bytes() -> Vec<u8> {
-        let config = ModelConfig {
-            field: FieldConfig {
-                grid: HashGridConfig {
-                    levels: 2,
-                    features_per_level: 2,
-                    log2_table_size: 4,
-                    base_resolution: 4.0,
-                    finest_resolution: 8.0,
-                },
-                hidden_width: 32,
-                density_hidden_layers: 1,
-                colour_hidden_layers: 1,
-            },
-            render: RenderConfig {
-                march: MarchConfig { step: 0.05, max_samples: 64, near: 0.0 },
-                background: [0.0; 3],
-                stop_transmittance: 1e-4,
-            },
-            occupancy: OccupancyConfig { resolution: 4, ..OccupancyConfig::default() },
-            scene: SceneBox { min: [-1.0; 3], size: 2.0 },
-        };
+        let config = ModelConfig::tiny();
         let model = Model::new(config, 7, 1.0, false);
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.model");

@@ -38,6 +38,33 @@ pub struct ModelConfig {
 }
 
 impl ModelConfig {
+    /// The smallest model worth a file: 2 hash levels of 16 entries, one 32-wide layer an MLP,
+    /// 4³ occupancy cells, the box [−1, 1]³. For tests and fuzz seeds that need a real model
+    /// file quickly, not for training.
+    pub fn tiny() -> ModelConfig {
+        ModelConfig {
+            field: FieldConfig {
+                grid: HashGridConfig {
+                    levels: 2,
+                    features_per_level: 2,
+                    log2_table_size: 4,
+                    base_resolution: 4.0,
+                    finest_resolution: 8.0,
+                },
+                hidden_width: 32,
+                density_hidden_layers: 1,
+                colour_hidden_layers: 1,
+            },
+            render: RenderConfig {
+                march: MarchConfig { step: 0.05, max_samples: 64, near: 0.0 },
+                background: [0.0; 3],
+                stop_transmittance: 1e-4,
+            },
+            occupancy: OccupancyConfig { resolution: 4, ..OccupancyConfig::default() },
+            scene: SceneBox { min: [-1.0; 3], size: 2.0 },
+        }
+    }
+
     /// Defaults from the images' resolution and the scene's extent. With p the pixel footprint
     /// at the box centre and n = box side / p the pixels across the box:
     /// - finest hash resolution 2.5 n (Instant-NGP's 2048 for 800 px NeRF-synthetic is ≈ 2.5 n),
