@@ -97,17 +97,34 @@ impl RtTri {
     }
 }
 
-/// What the integrator needs about a triangle once it is hit, in BVH order.
-#[derive(Clone, Debug)]
+/// What the integrator needs about a triangle once it is hit, one per leaf-block lane (see
+/// [`Found::slot`]): 16 bytes, so that a hit reads one cache line of it (the vertices come from
+/// the leaf block the traversal has just tested, which is in cache). On meshes larger than the
+/// caches that line is a miss per hit; the 88-byte record this replaced, with the attributes
+/// inline and the vertices in another array, made two or three.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
 struct ShadeTri {
     /// Unit geometric normal from the winding: (v1 − v0) × (v2 − v0).
     ng: Vec3,
+    /// Index into [`Accel::attributes`] (its material, and its shading normals and texture
+    /// coordinates when the mesh has them).
+    attributes: u32,
+}
+
+impl ShadeTri {
+    /// The record of a padding lane, which no ray hits (its edges are zero).
+    const PADDING: ShadeTri = ShadeTri { ng: Vec3::ZERO, attributes: 0 };
+}
+
+/// A triangle's material and per-vertex shading attributes. Triangles without per-vertex
+/// attributes share one record per material.
+#[derive(Clone, Copy, Debug)]
+struct ShadeAttributes {
+    material: u32,
     /// Per-vertex shading normals, when the mesh has them.
     normals: Option<[Vec3; 3]>,
     uvs: Option<[Vec2; 3]>,
-    material: u32,
-    /// Index into the scene's meshes (for messages).
-    mesh: u32,
 }
 
 /// A surface point found by [`Accel::intersect`].
@@ -138,9 +155,12 @@ pub struct AccelStats {
 pub struct Accel {
     /// None when the scene has no usable triangle (every ray misses).
     bvh: Option<Bvh8>,
-    /// Triangles in leaf order (the order of [`Tri4`] lanes), indexed by a lane's `id`.
+    /// Triangles in leaf order (the order of [`Tri4`] lanes, padding lanes left out).
     tris: Vec<RtTri>,
+    /// One record per leaf-block lane, indexed by [`Found::slot`].
     shade: Vec<ShadeTri>,
+    /// The attributes [`ShadeTri::attributes`] indexes.
+    attributes: Vec<ShadeAttributes>,
     pub stats: AccelStats,
     /// The bounds of all usable triangles (min, max), or None for an empty scene.
     pub bounds: Option<(Vec3, Vec3)>,
@@ -156,11 +176,14 @@ impl Accel {
         let started = Instant::now();
         let mut tris = Vec::new();
         let mut shade = Vec::new();
+        let mut attributes = Vec::new();
+        // The shared attribute record of each material's triangles without vertex attributes.
+        let mut plain = vec![None; scene.materials.len()];
         let mut bvh_tris = Vec::new();
         let mut degenerate = 0usize;
         let mut lo = Vec3::splat(f32::INFINITY);
         let mut hi = Vec3::splat(f32::NEG_INFINITY);
-        for (mesh_index, mesh) in scene.meshes.iter().enumerate() {
+        for mesh in &scene.meshes {
             let n = mesh.positions.len();
             if let Some(normals) = &mesh.normals {
                 ensure!(
@@ -212,13 +235,27 @@ impl Accel {
                 let normals = mesh.normals.as_ref().map(|ns| tri.map(|i| ns[i as usize]));
                 // Shading normals that are zero or non-finite fall back to the geometric one.
                 let normals = normals.filter(|ns| ns.iter().all(|v| v.is_finite() && v.length_squared() > 0.0));
-                shade.push(ShadeTri {
-                    ng,
-                    normals,
-                    uvs: mesh.uvs.as_ref().map(|uv| tri.map(|i| uv[i as usize])),
-                    material: mesh.material as u32,
-                    mesh: mesh_index as u32,
-                });
+                let uvs = mesh.uvs.as_ref().map(|uv| tri.map(|i| uv[i as usize]));
+                let record = ShadeAttributes { material: mesh.material as u32, normals, uvs };
+                let shared = normals.is_none() && uvs.is_none();
+                let index = match plain[mesh.material] {
+                    Some(index) if shared => index,
+                    _ => {
+                        ensure!(
+                            attributes.len() < u32::MAX as usize,
+                            "{}: mesh {:?}: more than 2^32 triangles with normals or texture coordinates",
+                            scene.source.display(),
+                            mesh.name
+                        );
+                        attributes.push(record);
+                        let index = attributes.len() as u32 - 1;
+                        if shared {
+                            plain[mesh.material] = Some(index);
+                        }
+                        index
+                    }
+                };
+                shade.push(ShadeTri { ng, attributes: index });
             }
         }
         let triangles = tris.len();
@@ -228,16 +265,19 @@ impl Accel {
             // Leaves of up to four triangles: one four-lane block each.
             let params = BvhBuildParams { max_prims_per_leaf: 4, ..BvhBuildParams::medium_build() };
             let bvh2 = build_bvh2_from_tris(&bvh_tris, params, &mut Duration::default());
-            let (bvh, order) = Bvh8::from_bvh2(&bvh2, &tris, isa);
-            // Reorder the triangles into leaf order so that a lane's id indexes them directly.
-            let tris = order.iter().map(|&i| tris[i as usize]).collect();
-            let shade = order.iter().map(|&i| shade[i as usize].clone()).collect();
+            let (bvh, slots) = Bvh8::from_bvh2(&bvh2, &tris, isa);
+            // The shading records by slot, so that a hit's slot indexes them directly, and the
+            // triangles in the same order.
+            let shade =
+                slots.iter().map(|&i| if i == PADDING { ShadeTri::PADDING } else { shade[i as usize] }).collect();
+            let tris = slots.iter().filter(|&&i| i != PADDING).map(|&i| tris[i as usize]).collect();
             (Some(bvh), tris, shade)
         };
         Ok(Accel {
             bvh,
             tris,
             shade,
+            attributes,
             stats: AccelStats {
                 triangles,
                 degenerate_skipped: degenerate,
@@ -254,20 +294,19 @@ impl Accel {
     pub fn intersect(&self, origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Option<Hit> {
         let bvh = self.bvh.as_ref()?;
         let found = bvh.traverse::<false>(origin.into(), dir.into(), tmin, tmax)?;
-        let id = found.id as usize;
-        let tri = &self.tris[id];
-        let sh = &self.shade[id];
+        let sh = &self.shade[found.slot as usize];
+        let attributes = &self.attributes[sh.attributes as usize];
         let (u, v) = (found.u.clamp(0.0, 1.0), found.v.clamp(0.0, 1.0));
         let (u, v) = if u + v > 1.0 { (u / (u + v), v / (u + v)) } else { (u, v) };
         let w = 1.0 - u - v;
-        let v0: Vec3 = tri.v0.into();
-        let v1: Vec3 = (tri.v0 + tri.e1).into();
-        let v2: Vec3 = (tri.v0 + tri.e2).into();
+        // The vertices from the block the hit came from (the same floats as `tris`, in cache).
+        let [v0, e1, e2] = bvh.blocks[found.slot as usize / LANES].triangle(found.slot as usize % LANES);
+        let (v1, v2) = (v0 + e1, v0 + e2);
         let position = v0 * w + v1 * u + v2 * v;
         // pbrt-v4's bound for a barycentric interpolation: γ7·Σ|b_i·p_i|, projected on the normal.
         let abs_sum = (v0 * w).abs() + (v1 * u).abs() + (v2 * v).abs();
         let error = 7.0 * f32::EPSILON * 0.5 / (1.0 - 7.0 * f32::EPSILON * 0.5) * abs_sum.dot(sh.ng.abs());
-        let ns = match &sh.normals {
+        let ns = match &attributes.normals {
             Some(ns) => {
                 let n = (ns[0] * w + ns[1] * u + ns[2] * v).normalize_or_zero();
                 let n = if n == Vec3::ZERO { sh.ng } else { n };
@@ -281,11 +320,11 @@ impl Accel {
             }
             None => sh.ng,
         };
-        let uv = match &sh.uvs {
+        let uv = match &attributes.uvs {
             Some(t) => t[0] * w + t[1] * u + t[2] * v,
             None => Vec2::new(u, v),
         };
-        Some(Hit { t: found.t, position, ng: sh.ng, ns, uv, material: sh.material, error })
+        Some(Hit { t: found.t, position, ng: sh.ng, ns, uv, material: attributes.material, error })
     }
 
     /// True when nothing blocks the segment `origin + t·dir`, t in (0, tmax).
@@ -310,11 +349,6 @@ impl Accel {
         if let Some(bvh) = &mut self.bvh {
             bvh.isa = isa;
         }
-    }
-
-    /// The scene mesh a BVH-ordered triangle came from (for messages and tests).
-    pub fn mesh_of(&self, prim: usize) -> usize {
-        self.shade[prim].mesh as usize
     }
 
     /// Every usable triangle's vertices (BVH order), for exact distance bounds.
@@ -392,6 +426,9 @@ const WIDTH: usize = 8;
 /// Triangles of a leaf block (the lanes of one SSE triangle test).
 const LANES: usize = 4;
 
+/// The slot entry of a padding lane in [`Bvh8::from_bvh2`]'s slot list.
+const PADDING: u32 = u32::MAX;
+
 /// A child reference with this bit set is a leaf: bits 27..31 hold its block count − 1 and
 /// bits 0..27 its first block; otherwise the reference is a node index.
 const LEAF: u32 = 1 << 31;
@@ -421,15 +458,15 @@ struct Node8 {
     child: [u32; WIDTH],
 }
 
-/// Four triangles of a leaf as SoA lanes (vertex, edges), with their indices in leaf order.
-/// Padding lanes have zero edges (determinant 0), which the test rejects.
+/// Four triangles of a leaf as SoA lanes (vertex, edges). Padding lanes have zero edges
+/// (determinant 0), which the test rejects. 144 bytes at 16-byte alignment always span three
+/// cache lines. A lane's triangle is known by its slot, 4·block + lane ([`Found::slot`]).
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(16))]
 struct Tri4 {
     v0: [[f32; LANES]; 3],
     e1: [[f32; LANES]; 3],
     e2: [[f32; LANES]; 3],
-    id: [u32; LANES],
 }
 
 /// A ray prepared for the lane tests: origin, direction and 1/direction (splatted for the
@@ -467,11 +504,13 @@ impl Ray4 {
     }
 }
 
-/// The closest (or, for occlusion, any) hit of a traversal: the triangle's index in leaf
-/// order and the Möller–Trumbore (t, u, v).
+/// The closest (or, for occlusion, any) hit of a traversal: the triangle's slot and the
+/// Möller–Trumbore (t, u, v).
 #[derive(Clone, Copy, Debug)]
 struct Found {
-    id: u32,
+    /// 4·(leaf block index) + lane: the triangle's place among the blocks' lanes (padding lanes
+    /// included), which indexes the shading records.
+    slot: u32,
     t: f32,
     u: f32,
     v: f32,
@@ -564,6 +603,13 @@ impl Slab for SlabAvx {
 }
 
 impl Tri4 {
+    /// The vertex and the two edges of the triangle in `lane`.
+    #[inline(always)]
+    fn triangle(&self, lane: usize) -> [Vec3; 3] {
+        let at = |a: &[[f32; LANES]; 3]| Vec3::new(a[0][lane], a[1][lane], a[2][lane]);
+        [at(&self.v0), at(&self.e1), at(&self.e2)]
+    }
+
     /// Möller–Trumbore on four triangles, the scalar [`RtTri::intersect`]'s operations lane by
     /// lane: the lane of the closest hit in (tmin, tmax) (the first of equals) and its (t, u, v).
     #[inline(always)]
@@ -757,8 +803,8 @@ macro_rules! isa_dispatch {
 pub(crate) use isa_dispatch;
 
 impl Bvh8 {
-    /// Collapses `bvh2` (over `tris`, in input order) into a BVH8; also returns the leaf order:
-    /// entry i is the input index of the triangle in lane position i.
+    /// Collapses `bvh2` (over `tris`, in input order) into a BVH8; also returns the triangle of
+    /// each slot ([`Found::slot`]): its input index, or [`PADDING`] for a padding lane.
     fn from_bvh2(bvh2: &Bvh2, tris: &[RtTri], isa: Isa) -> (Bvh8, Vec<u32>) {
         let mut builder = Builder { bvh2, tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
         let (root, stack_need) = builder.node(0);
@@ -876,9 +922,9 @@ impl Bvh8 {
             } else {
                 let first = (cur & LEAF_FIRST_MASK) as usize;
                 let count = ((cur & !LEAF) >> LEAF_COUNT_SHIFT) as usize + 1;
-                for block in &self.blocks[first..first + count] {
+                for (k, block) in self.blocks[first..first + count].iter().enumerate() {
                     if let Some((lane, t, u, v)) = block.intersect(&r, tmin4, tmax) {
-                        let found = Found { id: block.id[lane], t, u, v };
+                        let found = Found { slot: ((first + k) * LANES + lane) as u32, t, u, v };
                         if ANY {
                             return Some(found);
                         }
@@ -911,6 +957,7 @@ struct Builder<'a> {
     tris: &'a [RtTri],
     nodes: Vec<Node8>,
     blocks: Vec<Tri4>,
+    /// The input index of the triangle in each slot so far ([`PADDING`] in padding lanes).
     order: Vec<u32>,
 }
 
@@ -978,8 +1025,7 @@ impl Builder<'_> {
         }
         let first = self.blocks.len();
         for chunk in prims.chunks(LANES) {
-            let mut block =
-                Tri4 { v0: [[0.0; LANES]; 3], e1: [[0.0; LANES]; 3], e2: [[0.0; LANES]; 3], id: [0; LANES] };
+            let mut block = Tri4 { v0: [[0.0; LANES]; 3], e1: [[0.0; LANES]; 3], e2: [[0.0; LANES]; 3] };
             for (lane, &p) in chunk.iter().enumerate() {
                 let t = &self.tris[p as usize];
                 for a in 0..3 {
@@ -987,9 +1033,9 @@ impl Builder<'_> {
                     block.e1[a][lane] = t.e1[a];
                     block.e2[a][lane] = t.e2[a];
                 }
-                block.id[lane] = self.order.len() as u32;
                 self.order.push(p);
             }
+            self.order.resize(self.order.len().next_multiple_of(LANES), PADDING);
             self.blocks.push(block);
         }
         let count = self.blocks.len() - first;
@@ -1390,7 +1436,7 @@ mod tests {
         let all: Vec<u32> = (0..300).collect();
         let (root, stack_need) = builder.leaf(&all);
         assert_eq!(root & LEAF, 0, "300 triangles need more than one leaf reference");
-        assert_eq!(builder.order.len(), 300);
+        assert_eq!(builder.order.iter().filter(|&&i| i != PADDING).count(), 300);
         let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, isa: accel.isa() };
         let mut rng = crate::render::sampling::Pcg32::new(12, 2);
         for _ in 0..500 {
