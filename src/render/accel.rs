@@ -836,21 +836,29 @@ impl Bvh8 {
     /// Asks the CPU to start loading the node or first leaf block that `child` refers to: a
     /// pushed child is visited later (unless the ray's hit culls it), by which time its lines
     /// can have arrived, instead of one dependent cache miss after another on trees larger
-    /// than the caches. Its lines 0 and 2: the hardware fetches each line's 128-byte pair.
+    /// than the caches. Every line of it: a node's four (its child references are in the
+    /// last), a block's three; not every CPU fetches a line's 128-byte neighbour by itself.
     #[inline(always)]
     fn prefetch(&self, child: u32) {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            let p: *const i8 = if child & LEAF == 0 {
-                self.nodes.as_ptr().wrapping_add(child as usize).cast()
+            // SAFETY (both arms): a prefetch is a hint that never faults, whatever the address.
+            if child & LEAF == 0 {
+                let p: *const i8 = self.nodes.as_ptr().wrapping_add(child as usize).cast();
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(p);
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64));
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(128));
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(192));
+                }
             } else {
-                self.blocks.as_ptr().wrapping_add((child & LEAF_FIRST_MASK) as usize).cast()
-            };
-            // SAFETY: a prefetch is a hint that never faults, whatever the address.
-            unsafe {
-                _mm_prefetch::<_MM_HINT_T0>(p);
-                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(128));
+                let p: *const i8 = self.blocks.as_ptr().wrapping_add((child & LEAF_FIRST_MASK) as usize).cast();
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(p);
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64));
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(128));
+                }
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
