@@ -21,6 +21,18 @@
 //! splits and more reinsertion, cut traversal instructions by under 7 % on a 92k-triangle scan
 //! for 3× the build time; larger leaves did not help either.)
 //!
+//! Where a path's time went before the last changes here (the bench's 3,676-triangle bunny,
+//! callgrind and `perf` sampling, one core): traversal 52 % (3.2 nodes and 3.1 four-triangle
+//! blocks a ray, ~300 instructions), the path loop itself 24 % (camera ray, NEE, splatting,
+//! RNG), turning a traversal's answer into a [`Hit`] 12 %, BSDF sampling 9 %. On the 940k
+//! tessellation the time is cache misses: the node and block loads of the traversal, and for
+//! each hit the loads of its vertices and shading record (half of the hit's cost). So a hit now
+//! takes its vertices from the leaf block just tested (in cache) and reads one 16-byte shading
+//! record; every line of a pushed child is prefetched; and the integrator's per-[`Isa`] path
+//! loop inlines the traversal ([`Accel::intersect_with`]) instead of calling a dispatcher per
+//! ray. Together +8 % camera paths per CPU-second on the bunny, +16 % on the corner, +11 % on
+//! the 940k bunny (pinned medians of five, load 27; the README has the Mitsuba comparison).
+//!
 //! The traversal, and the integrator's path loop through [`isa_dispatch!`], are compiled once per
 //! instruction set ([`Isa`]: the SSE2 baseline, AVX, AVX2, AVX-512) and the widest the CPU runs is
 //! chosen when the BVH is built (`SCENE2NERF_ISA` picks a narrower one). All give the same bits;
@@ -294,6 +306,32 @@ impl Accel {
     pub fn intersect(&self, origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Option<Hit> {
         let bvh = self.bvh.as_ref()?;
         let found = bvh.traverse::<false>(origin.into(), dir.into(), tmin, tmax)?;
+        Some(self.hit(bvh, found))
+    }
+
+    /// [`Accel::intersect`] with the traversal of slab test `S` inlined, for callers compiled
+    /// once per [`Isa`] (the integrator's path loop) that know theirs: no dispatch and no call
+    /// per ray. `S` must be the one [`isa_dispatch!`] gives that caller's copy.
+    #[inline(always)]
+    pub(crate) fn intersect_with<S: Slab>(&self, origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Option<Hit> {
+        let bvh = self.bvh.as_ref()?;
+        let found = bvh.traverse_on::<false, S>(origin.into(), dir.into(), tmin, tmax)?;
+        Some(self.hit(bvh, found))
+    }
+
+    /// [`Accel::unoccluded`] with the traversal of slab test `S` inlined (see
+    /// [`Accel::intersect_with`]).
+    #[inline(always)]
+    pub(crate) fn unoccluded_with<S: Slab>(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+        match self.bvh.as_ref() {
+            Some(bvh) => bvh.traverse_on::<true, S>(origin.into(), dir.into(), 0.0, tmax).is_none(),
+            None => true,
+        }
+    }
+
+    /// The surface point of a traversal's hit.
+    #[inline(always)]
+    fn hit(&self, bvh: &Bvh8, found: Found) -> Hit {
         let sh = &self.shade[found.slot as usize];
         let attributes = &self.attributes[sh.attributes as usize];
         let (u, v) = (found.u.clamp(0.0, 1.0), found.v.clamp(0.0, 1.0));
@@ -324,7 +362,7 @@ impl Accel {
             Some(t) => t[0] * w + t[1] * u + t[2] * v,
             None => Vec2::new(u, v),
         };
-        Some(Hit { t: found.t, position, ng: sh.ng, ns, uv, material: attributes.material, error })
+        Hit { t: found.t, position, ng: sh.ng, ns, uv, material: attributes.material, error }
     }
 
     /// True when nothing blocks the segment `origin + t·dir`, t in (0, tmax).
@@ -451,7 +489,7 @@ const FAR_SCALE: f32 = 1.0 + 2.0 * GAMMA3;
 /// that a node's 224 bytes are two of the 128-byte line pairs the hardware fetches together.
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(128))]
-struct Node8 {
+pub(crate) struct Node8 {
     /// [lower x, upper x, lower y, upper y, lower z, upper z], one lane per child, as two halves
     /// of four (one SSE register each, or together one AVX register).
     bounds: [[[f32; 4]; 2]; 6],
@@ -472,7 +510,7 @@ struct Tri4 {
 /// A ray prepared for the lane tests: origin, direction and 1/direction (splatted for the
 /// four-lane tests, scalar for the eight-lane AVX slab test), and per axis which bound is met
 /// first (the lower one unless the direction is negative).
-struct Ray4 {
+pub(crate) struct Ray4 {
     o: [F4; 3],
     d: [F4; 3],
     inv: [F4; 3],
@@ -534,12 +572,12 @@ impl Node8 {
 /// enters (bit i for child i) and the distance at which it enters each. Two implementations
 /// with the same operations in the same order, so the same bits: SSE on two halves (every
 /// x86-64 CPU; the arrays elsewhere), and AVX on all eight at once where the CPU has it.
-trait Slab {
+pub(crate) trait Slab {
     fn slab(node: &Node8, r: &Ray4, tmin: f32, tmax: f32) -> (u32, [f32; WIDTH]);
 }
 
 /// [`Slab`] on four lanes at a time.
-struct SlabHalves;
+pub(crate) struct SlabHalves;
 
 impl Slab for SlabHalves {
     #[inline(always)]
@@ -568,7 +606,7 @@ impl Slab for SlabHalves {
 /// with AVX or wider (see [`Isa`]), which run only where the CPU has it; inlined there, these
 /// intrinsics are AVX code.
 #[cfg(target_arch = "x86_64")]
-struct SlabAvx;
+pub(crate) struct SlabAvx;
 
 #[cfg(target_arch = "x86_64")]
 impl Slab for SlabAvx {

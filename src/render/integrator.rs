@@ -45,7 +45,9 @@
 
 use glam::Vec3;
 
-use super::accel::{isa_dispatch, offset_origin, Accel, Hit, Isa};
+#[cfg(target_arch = "x86_64")]
+use super::accel::SlabAvx;
+use super::accel::{isa_dispatch, offset_origin, Accel, Hit, Isa, Slab, SlabHalves};
 use super::bsdf::{Bsdf, MonoMaterial};
 use super::sampling::{cmj_2d, mix64, pixel_key, Pcg32, ONE_MINUS_EPSILON};
 use super::window::TimeWindow;
@@ -264,11 +266,13 @@ impl<'a> Integrator<'a> {
             = render_tile_on;
         isa: isa;
         variants: render_tile_avx, render_tile_avx2, render_tile_avx512;
+        slab: SlabHalves, SlabAvx;
     }
 
-    /// [`Integrator::render_tile`]'s body, inlined into each [`Isa`]'s copy.
+    /// [`Integrator::render_tile`]'s body, inlined into each [`Isa`]'s copy with that copy's
+    /// slab test `S`, so that the traversals inline into the path loop.
     #[inline(always)]
-    fn render_tile_on(&self, camera: &ViewCamera, tile: Tile, spp: u32, seed: u64) -> TileResult {
+    fn render_tile_on<S: Slab>(&self, camera: &ViewCamera, tile: Tile, spp: u32, seed: u64) -> TileResult {
         let bins = self.window.temporal_bins as usize;
         let pixels = tile.pixels();
         let mut result = TileResult {
@@ -293,7 +297,7 @@ impl<'a> Integrator<'a> {
         for row in tile.row0..tile.row1 {
             for col in tile.col0..tile.col1 {
                 let pixel = row as u64 * camera.width as u64 + col as u64;
-                self.render_pixel(camera, row, col, pixel, &patterns, seed, &mut acc, &mut result.stats);
+                self.render_pixel::<S>(camera, row, col, pixel, &patterns, seed, &mut acc, &mut result.stats);
                 let out = &mut result.transient[p * bins..(p + 1) * bins];
                 let mut sum = 0.0f64;
                 if acc.lo <= acc.hi {
@@ -319,7 +323,7 @@ impl<'a> Integrator<'a> {
 
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn render_pixel(
+    fn render_pixel<S: Slab>(
         &self,
         camera: &ViewCamera,
         row: u32,
@@ -343,18 +347,19 @@ impl<'a> Integrator<'a> {
             let (dir, len) = camera.ray(col as f32 + du, row as f32 + dv);
             stats.rays += 1;
             // Near and far clip are planar depths: along a ray at 1/cos θ = len they are scaled.
-            let Some(first) = self.accel.intersect(camera.origin, dir, camera.near * len, camera.far * len) else {
+            let Some(first) = self.accel.intersect_with::<S>(camera.origin, dir, camera.near * len, camera.far * len)
+            else {
                 continue;
             };
             let omega_pixel = 1.0 / (camera.fl_x * camera.fl_y * len * len * len);
             let u_bounce = rotate(patterns.bounce[(s + pairing) % spp], shift_bounce);
-            self.trace_path(camera.origin, dir, first, omega_pixel, u_bounce, &mut rng, acc, stats);
+            self.trace_path::<S>(camera.origin, dir, first, omega_pixel, u_bounce, &mut rng, acc, stats);
         }
     }
 
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn trace_path(
+    fn trace_path<S: Slab>(
         &self,
         light: Vec3,
         mut dir: Vec3,
@@ -401,7 +406,7 @@ impl<'a> Integrator<'a> {
                             let visible = bounce == 1 || {
                                 stats.rays += 1;
                                 let o = offset_origin(&hit, wl);
-                                self.accel.unoccluded(o, light - o, 1.0)
+                                self.accel.unoccluded_with::<S>(o, light - o, 1.0)
                             };
                             if visible {
                                 let c = beta * f * cos_l * intensity / dist2;
@@ -444,7 +449,7 @@ impl<'a> Integrator<'a> {
                                     stats.rays += 1;
                                     let o = offset_origin(&hit, ws);
                                     let target = offset_origin(&spot.hit, -ws);
-                                    if self.accel.unoccluded(o, target - o, 1.0) {
+                                    if self.accel.unoccluded_with::<S>(o, target - o, 1.0) {
                                         let spot_intensity = spot.power * f_1 * cos_1;
                                         let c = beta * f_k * cos_k * spot_intensity / dist2;
                                         let opl = spot.beam_opl + dist as f64 + opl_camera;
@@ -478,7 +483,7 @@ impl<'a> Integrator<'a> {
             }
             let origin = offset_origin(&hit, sample.wo);
             stats.rays += 1;
-            let Some(next) = self.accel.intersect(origin, sample.wo, 0.0, f32::INFINITY) else {
+            let Some(next) = self.accel.intersect_with::<S>(origin, sample.wo, 0.0, f32::INFINITY) else {
                 return;
             };
             opl_camera += next.t as f64;
