@@ -21,6 +21,18 @@
 //! splits and more reinsertion, cut traversal instructions by under 7 % on a 92k-triangle scan
 //! for 3× the build time; larger leaves did not help either.)
 //!
+//! Where a path's time went before the last changes here (the bench's 3,676-triangle bunny,
+//! callgrind and `perf` sampling, one core): traversal 52 % (3.2 nodes and 3.1 four-triangle
+//! blocks a ray, ~300 instructions), the path loop itself 24 % (camera ray, NEE, splatting,
+//! RNG), turning a traversal's answer into a [`Hit`] 12 %, BSDF sampling 9 %. On the 940k
+//! tessellation the time is cache misses: the node and block loads of the traversal, and for
+//! each hit the loads of its vertices and shading record (half of the hit's cost). So a hit now
+//! takes its vertices from the leaf block just tested (in cache) and reads one 16-byte shading
+//! record; every line of a pushed child is prefetched; and the integrator's per-[`Isa`] path
+//! loop inlines the traversal ([`Accel::intersect_with`]) instead of calling a dispatcher per
+//! ray. Together +8 % camera paths per CPU-second on the bunny, +16 % on the corner, +11 % on
+//! the 940k bunny (pinned medians of five, load 27; the README has the Mitsuba comparison).
+//!
 //! The traversal, and the integrator's path loop through [`isa_dispatch!`], are compiled once per
 //! instruction set ([`Isa`]: the SSE2 baseline, AVX, AVX2, AVX-512) and the widest the CPU runs is
 //! chosen when the BVH is built (`SCENE2NERF_ISA` picks a narrower one). All give the same bits;
@@ -97,17 +109,34 @@ impl RtTri {
     }
 }
 
-/// What the integrator needs about a triangle once it is hit, in BVH order.
-#[derive(Clone, Debug)]
+/// What the integrator needs about a triangle once it is hit, one per leaf-block lane (see
+/// [`Found::slot`]): 16 bytes, so that a hit reads one cache line of it (the vertices come from
+/// the leaf block the traversal has just tested, which is in cache). On meshes larger than the
+/// caches that line is a miss per hit; the 88-byte record this replaced, with the attributes
+/// inline and the vertices in another array, made two or three.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
 struct ShadeTri {
     /// Unit geometric normal from the winding: (v1 − v0) × (v2 − v0).
     ng: Vec3,
+    /// Index into [`Accel::attributes`] (its material, and its shading normals and texture
+    /// coordinates when the mesh has them).
+    attributes: u32,
+}
+
+impl ShadeTri {
+    /// The record of a padding lane, which no ray hits (its edges are zero).
+    const PADDING: ShadeTri = ShadeTri { ng: Vec3::ZERO, attributes: 0 };
+}
+
+/// A triangle's material and per-vertex shading attributes. Triangles without per-vertex
+/// attributes share one record per material.
+#[derive(Clone, Copy, Debug)]
+struct ShadeAttributes {
+    material: u32,
     /// Per-vertex shading normals, when the mesh has them.
     normals: Option<[Vec3; 3]>,
     uvs: Option<[Vec2; 3]>,
-    material: u32,
-    /// Index into the scene's meshes (for messages).
-    mesh: u32,
 }
 
 /// A surface point found by [`Accel::intersect`].
@@ -138,9 +167,12 @@ pub struct AccelStats {
 pub struct Accel {
     /// None when the scene has no usable triangle (every ray misses).
     bvh: Option<Bvh8>,
-    /// Triangles in leaf order (the order of [`Tri4`] lanes), indexed by a lane's `id`.
+    /// Triangles in leaf order (the order of [`Tri4`] lanes, padding lanes left out).
     tris: Vec<RtTri>,
+    /// One record per leaf-block lane, indexed by [`Found::slot`].
     shade: Vec<ShadeTri>,
+    /// The attributes [`ShadeTri::attributes`] indexes.
+    attributes: Vec<ShadeAttributes>,
     pub stats: AccelStats,
     /// The bounds of all usable triangles (min, max), or None for an empty scene.
     pub bounds: Option<(Vec3, Vec3)>,
@@ -156,11 +188,14 @@ impl Accel {
         let started = Instant::now();
         let mut tris = Vec::new();
         let mut shade = Vec::new();
+        let mut attributes = Vec::new();
+        // The shared attribute record of each material's triangles without vertex attributes.
+        let mut plain = vec![None; scene.materials.len()];
         let mut bvh_tris = Vec::new();
         let mut degenerate = 0usize;
         let mut lo = Vec3::splat(f32::INFINITY);
         let mut hi = Vec3::splat(f32::NEG_INFINITY);
-        for (mesh_index, mesh) in scene.meshes.iter().enumerate() {
+        for mesh in &scene.meshes {
             let n = mesh.positions.len();
             if let Some(normals) = &mesh.normals {
                 ensure!(
@@ -212,13 +247,27 @@ impl Accel {
                 let normals = mesh.normals.as_ref().map(|ns| tri.map(|i| ns[i as usize]));
                 // Shading normals that are zero or non-finite fall back to the geometric one.
                 let normals = normals.filter(|ns| ns.iter().all(|v| v.is_finite() && v.length_squared() > 0.0));
-                shade.push(ShadeTri {
-                    ng,
-                    normals,
-                    uvs: mesh.uvs.as_ref().map(|uv| tri.map(|i| uv[i as usize])),
-                    material: mesh.material as u32,
-                    mesh: mesh_index as u32,
-                });
+                let uvs = mesh.uvs.as_ref().map(|uv| tri.map(|i| uv[i as usize]));
+                let record = ShadeAttributes { material: mesh.material as u32, normals, uvs };
+                let shared = normals.is_none() && uvs.is_none();
+                let index = match plain[mesh.material] {
+                    Some(index) if shared => index,
+                    _ => {
+                        ensure!(
+                            attributes.len() < u32::MAX as usize,
+                            "{}: mesh {:?}: more than 2^32 triangles with normals or texture coordinates",
+                            scene.source.display(),
+                            mesh.name
+                        );
+                        attributes.push(record);
+                        let index = attributes.len() as u32 - 1;
+                        if shared {
+                            plain[mesh.material] = Some(index);
+                        }
+                        index
+                    }
+                };
+                shade.push(ShadeTri { ng, attributes: index });
             }
         }
         let triangles = tris.len();
@@ -228,16 +277,19 @@ impl Accel {
             // Leaves of up to four triangles: one four-lane block each.
             let params = BvhBuildParams { max_prims_per_leaf: 4, ..BvhBuildParams::medium_build() };
             let bvh2 = build_bvh2_from_tris(&bvh_tris, params, &mut Duration::default());
-            let (bvh, order) = Bvh8::from_bvh2(&bvh2, &tris, isa);
-            // Reorder the triangles into leaf order so that a lane's id indexes them directly.
-            let tris = order.iter().map(|&i| tris[i as usize]).collect();
-            let shade = order.iter().map(|&i| shade[i as usize].clone()).collect();
+            let (bvh, slots) = Bvh8::from_bvh2(&bvh2, &tris, isa);
+            // The shading records by slot, so that a hit's slot indexes them directly, and the
+            // triangles in the same order.
+            let shade =
+                slots.iter().map(|&i| if i == PADDING { ShadeTri::PADDING } else { shade[i as usize] }).collect();
+            let tris = slots.iter().filter(|&&i| i != PADDING).map(|&i| tris[i as usize]).collect();
             (Some(bvh), tris, shade)
         };
         Ok(Accel {
             bvh,
             tris,
             shade,
+            attributes,
             stats: AccelStats {
                 triangles,
                 degenerate_skipped: degenerate,
@@ -254,20 +306,45 @@ impl Accel {
     pub fn intersect(&self, origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Option<Hit> {
         let bvh = self.bvh.as_ref()?;
         let found = bvh.traverse::<false>(origin.into(), dir.into(), tmin, tmax)?;
-        let id = found.id as usize;
-        let tri = &self.tris[id];
-        let sh = &self.shade[id];
+        Some(self.hit(bvh, found))
+    }
+
+    /// [`Accel::intersect`] with the traversal of slab test `S` inlined, for callers compiled
+    /// once per [`Isa`] (the integrator's path loop) that know theirs: no dispatch and no call
+    /// per ray. `S` must be the one [`isa_dispatch!`] gives that caller's copy.
+    #[inline(always)]
+    pub(crate) fn intersect_with<S: Slab>(&self, origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Option<Hit> {
+        let bvh = self.bvh.as_ref()?;
+        let found = bvh.traverse_on::<false, S>(origin.into(), dir.into(), tmin, tmax)?;
+        Some(self.hit(bvh, found))
+    }
+
+    /// [`Accel::unoccluded`] with the traversal of slab test `S` inlined (see
+    /// [`Accel::intersect_with`]).
+    #[inline(always)]
+    pub(crate) fn unoccluded_with<S: Slab>(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+        match self.bvh.as_ref() {
+            Some(bvh) => bvh.traverse_on::<true, S>(origin.into(), dir.into(), 0.0, tmax).is_none(),
+            None => true,
+        }
+    }
+
+    /// The surface point of a traversal's hit.
+    #[inline(always)]
+    fn hit(&self, bvh: &Bvh8, found: Found) -> Hit {
+        let sh = &self.shade[found.slot as usize];
+        let attributes = &self.attributes[sh.attributes as usize];
         let (u, v) = (found.u.clamp(0.0, 1.0), found.v.clamp(0.0, 1.0));
         let (u, v) = if u + v > 1.0 { (u / (u + v), v / (u + v)) } else { (u, v) };
         let w = 1.0 - u - v;
-        let v0: Vec3 = tri.v0.into();
-        let v1: Vec3 = (tri.v0 + tri.e1).into();
-        let v2: Vec3 = (tri.v0 + tri.e2).into();
+        // The vertices from the block the hit came from (the same floats as `tris`, in cache).
+        let [v0, e1, e2] = bvh.blocks[found.slot as usize / LANES].triangle(found.slot as usize % LANES);
+        let (v1, v2) = (v0 + e1, v0 + e2);
         let position = v0 * w + v1 * u + v2 * v;
         // pbrt-v4's bound for a barycentric interpolation: γ7·Σ|b_i·p_i|, projected on the normal.
         let abs_sum = (v0 * w).abs() + (v1 * u).abs() + (v2 * v).abs();
         let error = 7.0 * f32::EPSILON * 0.5 / (1.0 - 7.0 * f32::EPSILON * 0.5) * abs_sum.dot(sh.ng.abs());
-        let ns = match &sh.normals {
+        let ns = match &attributes.normals {
             Some(ns) => {
                 let n = (ns[0] * w + ns[1] * u + ns[2] * v).normalize_or_zero();
                 let n = if n == Vec3::ZERO { sh.ng } else { n };
@@ -281,11 +358,11 @@ impl Accel {
             }
             None => sh.ng,
         };
-        let uv = match &sh.uvs {
+        let uv = match &attributes.uvs {
             Some(t) => t[0] * w + t[1] * u + t[2] * v,
             None => Vec2::new(u, v),
         };
-        Some(Hit { t: found.t, position, ng: sh.ng, ns, uv, material: sh.material, error })
+        Hit { t: found.t, position, ng: sh.ng, ns, uv, material: attributes.material, error }
     }
 
     /// True when nothing blocks the segment `origin + t·dir`, t in (0, tmax).
@@ -310,11 +387,6 @@ impl Accel {
         if let Some(bvh) = &mut self.bvh {
             bvh.isa = isa;
         }
-    }
-
-    /// The scene mesh a BVH-ordered triangle came from (for messages and tests).
-    pub fn mesh_of(&self, prim: usize) -> usize {
-        self.shade[prim].mesh as usize
     }
 
     /// Every usable triangle's vertices (BVH order), for exact distance bounds.
@@ -392,6 +464,9 @@ const WIDTH: usize = 8;
 /// Triangles of a leaf block (the lanes of one SSE triangle test).
 const LANES: usize = 4;
 
+/// The slot entry of a padding lane in [`Bvh8::from_bvh2`]'s slot list.
+const PADDING: u32 = u32::MAX;
+
 /// A child reference with this bit set is a leaf: bits 27..31 hold its block count − 1 and
 /// bits 0..27 its first block; otherwise the reference is a node index.
 const LEAF: u32 = 1 << 31;
@@ -414,28 +489,28 @@ const FAR_SCALE: f32 = 1.0 + 2.0 * GAMMA3;
 /// that a node's 224 bytes are two of the 128-byte line pairs the hardware fetches together.
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(128))]
-struct Node8 {
+pub(crate) struct Node8 {
     /// [lower x, upper x, lower y, upper y, lower z, upper z], one lane per child, as two halves
     /// of four (one SSE register each, or together one AVX register).
     bounds: [[[f32; 4]; 2]; 6],
     child: [u32; WIDTH],
 }
 
-/// Four triangles of a leaf as SoA lanes (vertex, edges), with their indices in leaf order.
-/// Padding lanes have zero edges (determinant 0), which the test rejects.
+/// Four triangles of a leaf as SoA lanes (vertex, edges). Padding lanes have zero edges
+/// (determinant 0), which the test rejects. 144 bytes at 16-byte alignment always span three
+/// cache lines. A lane's triangle is known by its slot, 4·block + lane ([`Found::slot`]).
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(16))]
 struct Tri4 {
     v0: [[f32; LANES]; 3],
     e1: [[f32; LANES]; 3],
     e2: [[f32; LANES]; 3],
-    id: [u32; LANES],
 }
 
 /// A ray prepared for the lane tests: origin, direction and 1/direction (splatted for the
 /// four-lane tests, scalar for the eight-lane AVX slab test), and per axis which bound is met
 /// first (the lower one unless the direction is negative).
-struct Ray4 {
+pub(crate) struct Ray4 {
     o: [F4; 3],
     d: [F4; 3],
     inv: [F4; 3],
@@ -467,11 +542,13 @@ impl Ray4 {
     }
 }
 
-/// The closest (or, for occlusion, any) hit of a traversal: the triangle's index in leaf
-/// order and the Möller–Trumbore (t, u, v).
+/// The closest (or, for occlusion, any) hit of a traversal: the triangle's slot and the
+/// Möller–Trumbore (t, u, v).
 #[derive(Clone, Copy, Debug)]
 struct Found {
-    id: u32,
+    /// 4·(leaf block index) + lane: the triangle's place among the blocks' lanes (padding lanes
+    /// included), which indexes the shading records.
+    slot: u32,
     t: f32,
     u: f32,
     v: f32,
@@ -495,12 +572,12 @@ impl Node8 {
 /// enters (bit i for child i) and the distance at which it enters each. Two implementations
 /// with the same operations in the same order, so the same bits: SSE on two halves (every
 /// x86-64 CPU; the arrays elsewhere), and AVX on all eight at once where the CPU has it.
-trait Slab {
+pub(crate) trait Slab {
     fn slab(node: &Node8, r: &Ray4, tmin: f32, tmax: f32) -> (u32, [f32; WIDTH]);
 }
 
 /// [`Slab`] on four lanes at a time.
-struct SlabHalves;
+pub(crate) struct SlabHalves;
 
 impl Slab for SlabHalves {
     #[inline(always)]
@@ -529,7 +606,7 @@ impl Slab for SlabHalves {
 /// with AVX or wider (see [`Isa`]), which run only where the CPU has it; inlined there, these
 /// intrinsics are AVX code.
 #[cfg(target_arch = "x86_64")]
-struct SlabAvx;
+pub(crate) struct SlabAvx;
 
 #[cfg(target_arch = "x86_64")]
 impl Slab for SlabAvx {
@@ -564,6 +641,13 @@ impl Slab for SlabAvx {
 }
 
 impl Tri4 {
+    /// The vertex and the two edges of the triangle in `lane`.
+    #[inline(always)]
+    fn triangle(&self, lane: usize) -> [Vec3; 3] {
+        let at = |a: &[[f32; LANES]; 3]| Vec3::new(a[0][lane], a[1][lane], a[2][lane]);
+        [at(&self.v0), at(&self.e1), at(&self.e2)]
+    }
+
     /// Möller–Trumbore on four triangles, the scalar [`RtTri::intersect`]'s operations lane by
     /// lane: the lane of the closest hit in (tmin, tmax) (the first of equals) and its (t, u, v).
     #[inline(always)]
@@ -757,8 +841,8 @@ macro_rules! isa_dispatch {
 pub(crate) use isa_dispatch;
 
 impl Bvh8 {
-    /// Collapses `bvh2` (over `tris`, in input order) into a BVH8; also returns the leaf order:
-    /// entry i is the input index of the triangle in lane position i.
+    /// Collapses `bvh2` (over `tris`, in input order) into a BVH8; also returns the triangle of
+    /// each slot ([`Found::slot`]): its input index, or [`PADDING`] for a padding lane.
     fn from_bvh2(bvh2: &Bvh2, tris: &[RtTri], isa: Isa) -> (Bvh8, Vec<u32>) {
         let mut builder = Builder { bvh2, tris, nodes: Vec::new(), blocks: Vec::new(), order: Vec::new() };
         let (root, stack_need) = builder.node(0);
@@ -790,21 +874,29 @@ impl Bvh8 {
     /// Asks the CPU to start loading the node or first leaf block that `child` refers to: a
     /// pushed child is visited later (unless the ray's hit culls it), by which time its lines
     /// can have arrived, instead of one dependent cache miss after another on trees larger
-    /// than the caches. Its lines 0 and 2: the hardware fetches each line's 128-byte pair.
+    /// than the caches. Every line of it: a node's four (its child references are in the
+    /// last), a block's three; not every CPU fetches a line's 128-byte neighbour by itself.
     #[inline(always)]
     fn prefetch(&self, child: u32) {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            let p: *const i8 = if child & LEAF == 0 {
-                self.nodes.as_ptr().wrapping_add(child as usize).cast()
+            // SAFETY (both arms): a prefetch is a hint that never faults, whatever the address.
+            if child & LEAF == 0 {
+                let p: *const i8 = self.nodes.as_ptr().wrapping_add(child as usize).cast();
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(p);
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64));
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(128));
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(192));
+                }
             } else {
-                self.blocks.as_ptr().wrapping_add((child & LEAF_FIRST_MASK) as usize).cast()
-            };
-            // SAFETY: a prefetch is a hint that never faults, whatever the address.
-            unsafe {
-                _mm_prefetch::<_MM_HINT_T0>(p);
-                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(128));
+                let p: *const i8 = self.blocks.as_ptr().wrapping_add((child & LEAF_FIRST_MASK) as usize).cast();
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(p);
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64));
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(128));
+                }
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
@@ -876,9 +968,9 @@ impl Bvh8 {
             } else {
                 let first = (cur & LEAF_FIRST_MASK) as usize;
                 let count = ((cur & !LEAF) >> LEAF_COUNT_SHIFT) as usize + 1;
-                for block in &self.blocks[first..first + count] {
+                for (k, block) in self.blocks[first..first + count].iter().enumerate() {
                     if let Some((lane, t, u, v)) = block.intersect(&r, tmin4, tmax) {
-                        let found = Found { id: block.id[lane], t, u, v };
+                        let found = Found { slot: ((first + k) * LANES + lane) as u32, t, u, v };
                         if ANY {
                             return Some(found);
                         }
@@ -911,6 +1003,7 @@ struct Builder<'a> {
     tris: &'a [RtTri],
     nodes: Vec<Node8>,
     blocks: Vec<Tri4>,
+    /// The input index of the triangle in each slot so far ([`PADDING`] in padding lanes).
     order: Vec<u32>,
 }
 
@@ -978,8 +1071,7 @@ impl Builder<'_> {
         }
         let first = self.blocks.len();
         for chunk in prims.chunks(LANES) {
-            let mut block =
-                Tri4 { v0: [[0.0; LANES]; 3], e1: [[0.0; LANES]; 3], e2: [[0.0; LANES]; 3], id: [0; LANES] };
+            let mut block = Tri4 { v0: [[0.0; LANES]; 3], e1: [[0.0; LANES]; 3], e2: [[0.0; LANES]; 3] };
             for (lane, &p) in chunk.iter().enumerate() {
                 let t = &self.tris[p as usize];
                 for a in 0..3 {
@@ -987,9 +1079,9 @@ impl Builder<'_> {
                     block.e1[a][lane] = t.e1[a];
                     block.e2[a][lane] = t.e2[a];
                 }
-                block.id[lane] = self.order.len() as u32;
                 self.order.push(p);
             }
+            self.order.resize(self.order.len().next_multiple_of(LANES), PADDING);
             self.blocks.push(block);
         }
         let count = self.blocks.len() - first;
@@ -1390,7 +1482,7 @@ mod tests {
         let all: Vec<u32> = (0..300).collect();
         let (root, stack_need) = builder.leaf(&all);
         assert_eq!(root & LEAF, 0, "300 triangles need more than one leaf reference");
-        assert_eq!(builder.order.len(), 300);
+        assert_eq!(builder.order.iter().filter(|&&i| i != PADDING).count(), 300);
         let bvh = Bvh8 { nodes: builder.nodes, blocks: builder.blocks, root, stack_need, isa: accel.isa() };
         let mut rng = crate::render::sampling::Pcg32::new(12, 2);
         for _ in 0..500 {
