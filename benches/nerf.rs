@@ -11,7 +11,8 @@
 //!    the budget; seconds are the trainer's CPU seconds per thread, `scene2nerf::clock`, so a busy
 //!    machine gives the same table, only later), with the held-out PSNR/SSIM on every fifth test
 //!    view at 10, 20, 30, 45, 60, 90, 120 and 180 s: the time to reach 25 and 30 dB.
-//!    (`S2N_LOG2=k` sets the full-size step's table to 2^k, to separate memory from compute.)
+//!    (`S2N_LOG2=k` sets the full-size step's table to 2^k, to separate memory from compute;
+//!    `S2N_BENCH_SAMPLES=n` trains with n samples a step instead of the default.)
 //!
 //! `cargo bench --bench nerf -- convergence` runs one section (kernel, step, convergence).
 //!
@@ -153,8 +154,11 @@ fn convergence(root: &Path, budget: f64) {
     let path = dir.path().join("bench.model");
     let model_config = ModelConfig::for_dataset(&data, [0.0; 3]);
     let views: Vec<&View> = test.views.iter().step_by(5).collect();
+    let defaults = TrainConfig::default();
+    let target_samples =
+        std::env::var("S2N_BENCH_SAMPLES").ok().and_then(|s| s.parse().ok()).unwrap_or(defaults.target_samples);
     println!(
-        "## {}: {} train views, default settings, one run of {budget} s of training (CPU seconds per thread, \
+        "## {}: {} train views, default settings ({target_samples} samples a step), one run of {budget} s of training (CPU seconds per thread, \
         scene2nerf::clock; its learning-rate schedule spans the budget), held-out PSNR/SSIM on {} of the {} test views",
         root.display(),
         data.views.len(),
@@ -200,7 +204,8 @@ fn convergence(root: &Path, budget: f64) {
         time_budget_s: Some(budget),
         checkpoint_every_s: 1e9,
         log_every: 20,
-        ..TrainConfig::default()
+        target_samples,
+        ..defaults
     };
     let wall = Instant::now();
     trainer::train_observed(&data, &path, model_config, config, false, &mut observe).expect("training");
