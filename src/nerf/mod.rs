@@ -8,7 +8,7 @@
 //! `occupancy`, `march` (the primitives, each with its own tests), `field` (the network),
 //! `dataset` (loading and HDR normalisation), `model` (a trained field with its scene box and
 //! grid, rendering), `checkpoint` (the model file), `train_loop` (the loop, batch layout and
-//! log both fields train with), `trainer`, `mesh` (marching cubes), `transient` (the
+//! log both fields train with), `trainer`, `mesh` (marching cubes), `mesh_score` (Chamfer and F-score against the scene), `transient` (the
 //! time-resolved field built on these).
 //! Units: world positions in scene units, the scene box mapped to the unit cube for the
 //! encoding and the grid; colours linear in the dataset's normalised [0, 1] scale.
@@ -54,6 +54,7 @@ pub mod field;
 pub mod hash_grid;
 pub mod march;
 pub mod mesh;
+pub mod mesh_score;
 pub mod mlp;
 pub mod model;
 pub mod occupancy;
