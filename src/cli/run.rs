@@ -1,4 +1,5 @@
-//! `scene2nerf run [SCENE] -o DIR [--quick]`: the whole pipeline (src/pipeline/run.rs).
+//! `scene2nerf run [SCENE] -o DIR [--quick] [--field components|transient|both]`: the whole
+//! pipeline (src/pipeline/run.rs).
 //!
 //! `--max-depth` and `--bounces` are `render`'s (Mitsuba's counting, and the bounce count);
 //! `-D NAME=VALUE` sets a Mitsuba scene's `$NAME` as `mitsuba -D` does.
@@ -6,7 +7,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use scene2nerf::pipeline::run::{self, Preset, RunOptions, Training};
+use scene2nerf::pipeline::run::{self, Fields, Preset, RunOptions, Training};
 use scene2nerf::transient::footprint::Footprint;
 use scene2nerf::transient::gmm::Mixture;
 use scene2nerf::transient::separation::{Detector, Method};
@@ -29,6 +30,12 @@ pub struct Args {
     /// side-by-side (doubles the training time).
     #[arg(long)]
     pub paper_fields: bool,
+    /// Which fields to train: `components`, a direct and an indirect field on the separated
+    /// images; `transient`, one time-resolved field on the cubes (`train --transient`), with the
+    /// whole training budget; `both`, each approach with the whole budget (twice the training
+    /// time), side by side in the report.
+    #[arg(long, value_enum, default_value_t = FieldArg::Components)]
+    pub field: FieldArg,
     /// Shapes to fit the cameras to, comma-separated (default: the scene's object, or all).
     #[arg(long)]
     pub object: Option<String>,
@@ -48,7 +55,7 @@ pub struct Args {
     pub steps: Option<u64>,
     /// Training time of the direct and indirect fields together, seconds: CPU seconds per thread,
     /// one wall-clock second each on idle cores (shared between them as the preset does; replaces
-    /// the preset's step count).
+    /// the preset's step count). The time-resolved field trains this long on its own.
     #[arg(long)]
     pub train_seconds: Option<f64>,
     /// Camera elevation above the object's centre, degrees.
@@ -76,6 +83,14 @@ pub struct Args {
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// `--field`'s values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FieldArg {
+    Components,
+    Transient,
+    Both,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -129,6 +144,11 @@ pub fn run(args: Args) -> Result<()> {
         progress: !args.quiet,
         defines: scene2nerf::converters::mitsuba::parse_defines(&args.define)?,
         paper_fields: args.paper_fields,
+        fields: match args.field {
+            FieldArg::Components => Fields::Components,
+            FieldArg::Transient => Fields::Transient,
+            FieldArg::Both => Fields::Both,
+        },
     })?;
     println!("{}", report.summary_table());
     println!("report: {}", args.output.join("report.html").display());

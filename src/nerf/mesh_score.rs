@@ -245,7 +245,11 @@ pub fn closest_point_on_triangle(p: DVec3, [a, b, c]: &Triangle) -> DVec3 {
 /// The distance from `p` to the nearest of `triangles` by trying every one (the reference twin
 /// of [`TriangleTree::nearest_distance`]); infinite for no triangles.
 pub fn nearest_distance_reference(p: DVec3, triangles: &[Triangle]) -> f64 {
-    triangles.iter().map(|t| (closest_point_on_triangle(p, t) - p).length_squared()).fold(f64::INFINITY, f64::min).sqrt()
+    triangles
+        .iter()
+        .map(|t| (closest_point_on_triangle(p, t) - p).length_squared())
+        .fold(f64::INFINITY, f64::min)
+        .sqrt()
 }
 
 /// A binary bounding-volume hierarchy over triangles for nearest-point queries (the renderer's
@@ -547,8 +551,14 @@ mod tests {
     fn the_region_clips_both_surfaces_and_an_empty_mesh_scores_zero() {
         // A unit square in z = 0 (two triangles) and a copy lifted by 0.1 that reaches twice as
         // far in x: clipped to x ≤ 1, both are the unit square, 0.1 apart everywhere.
-        let square = vec![tri([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]), tri([0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0])];
-        let wide = vec![tri([0.0, 0.0, 0.1], [2.0, 0.0, 0.1], [2.0, 1.0, 0.1]), tri([0.0, 0.0, 0.1], [2.0, 1.0, 0.1], [0.0, 1.0, 0.1])];
+        let square = vec![
+            tri([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]),
+            tri([0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]),
+        ];
+        let wide = vec![
+            tri([0.0, 0.0, 0.1], [2.0, 0.0, 0.1], [2.0, 1.0, 0.1]),
+            tri([0.0, 0.0, 0.1], [2.0, 1.0, 0.1], [0.0, 1.0, 0.1]),
+        ];
         let region = Some((DVec3::new(-1.0, -1.0, -1.0), DVec3::new(1.0, 2.0, 1.0)));
         let options = ScoreOptions { points: 2000, seed: 0, threshold: 0.05 };
         let s = score(&wide, &square, region, &options).unwrap();

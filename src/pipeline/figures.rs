@@ -1,7 +1,7 @@
 //! The report's figures, built from the stages' own outputs: a pixel's transient histogram with
-//! the direct window marked, render error against time, NeRF PSNR against time (SVG charts,
-//! `plot`), and for a few test views the exact split, the separated image and the field's
-//! render side by side (PNG, enlarged by pixel repetition to at least [`MIN_DISPLAY_WIDTH`]).
+//! the direct window marked, a held-out pixel's transient from the time-resolved field next to
+//! the render's, render error against time, NeRF PSNR against time (SVG charts, `plot`), and for
+//! a few test views the exact split, the separated image and the fields' renders side by side (PNG, enlarged by pixel repetition to at least [`MIN_DISPLAY_WIDTH`]).
 
 use std::path::Path;
 
@@ -165,32 +165,78 @@ const CHART_HEIGHT: u32 = 360;
 /// 48-pixel view is not a thumbnail in the report.
 pub const MIN_DISPLAY_WIDTH: usize = 256;
 
-/// One test view of one component: the renderer's exact split | the separated image (the
-/// field's training target) | the field's render, each divided by the white level and
-/// sRGB-encoded, enlarged by pixel repetition.
-pub fn comparison_figure(
-    component: &str,
-    view: &str,
-    [exact, separated, nerf]: [&Image; 3],
-    white: f32,
-    file: String,
-) -> Figure {
-    let factor = MIN_DISPLAY_WIDTH.div_ceil(exact.width.max(1));
-    let show = |image: &Image| enlarge(&display(image, white), factor);
+/// One test view of one component: labelled panels (the renderer's exact split, the separated
+/// image, the fields' renders), each divided by the white level and sRGB-encoded, enlarged by
+/// pixel repetition, left to right.
+pub fn comparison_figure(component: &str, view: &str, panels: &[(&str, &Image)], white: f32, file: String) -> Figure {
+    let width = panels.first().map_or(1, |(_, i)| i.width.max(1));
+    let factor = MIN_DISPLAY_WIDTH.div_ceil(width);
+    let shown: Vec<Image> = panels.iter().map(|(_, image)| enlarge(&display(image, white), factor)).collect();
+    let labels: Vec<&str> = panels.iter().map(|(label, _)| *label).collect();
     Figure {
         caption: format!(
-            "{component}, test view {view}: the renderer's exact split (left), the separated image (middle) and \
-             the {component} field's render (right), linear values divided by the white level {}, sRGB.",
+            "{component}, test view {view}, left to right: {}; linear values divided by the white level {}, sRGB.",
+            labels.join(", "),
             significant(white as f64, 3)
         ),
-        graphic: Graphic::Raster(side_by_side(&[&show(exact), &show(separated), &show(nerf)])),
+        graphic: Graphic::Raster(side_by_side(&shown.iter().collect::<Vec<_>>())),
         file,
+    }
+}
+
+/// One held-out pixel's transient: `[truth, field, field's direct, field's indirect]` histograms
+/// (the render's units, one value a bin) against OPL, over the bins that hold light.
+pub fn transient_pixel_figure(
+    view: &str,
+    (row, col): (usize, usize),
+    [truth, field, direct, indirect]: [&[f32]; 4],
+    (start_opl, bin_width_opl): (f64, f64),
+) -> Figure {
+    let lit = |h: &[f32]| (h.iter().position(|v| *v > 0.0), h.iter().rposition(|v| *v > 0.0));
+    let bins = truth.len();
+    let (mut first, mut last) = (bins, 0);
+    for h in [truth, field] {
+        if let (Some(a), Some(b)) = lit(h) {
+            first = first.min(a);
+            last = last.max(b);
+        }
+    }
+    let (first, last) = if first > last { (0, bins) } else { (first.saturating_sub(3), (last + 4).min(bins)) };
+    let opl = |k: usize| start_opl + k as f64 * bin_width_opl;
+    // Steps, as the histogram figure draws them: each bin a flat run over its OPL interval.
+    let steps = |h: &[f32]| -> Vec<(f64, f64)> {
+        (first..last.min(h.len())).flat_map(|k| [(opl(k), h[k] as f64), (opl(k + 1), h[k] as f64)]).collect()
+    };
+    let series =
+        [("rendered (truth)", truth), ("field", field), ("field: direct", direct), ("field: indirect", indirect)]
+            .iter()
+            .zip([PALETTE[0], PALETTE[1], PALETTE[2], PALETTE[3]])
+            .map(|((name, h), color)| Series { name: name.to_string(), points: steps(h), color })
+            .collect();
+    let chart = LineChart {
+        title: format!("Held-out transient of pixel (row {row}, col {col}) of {view}"),
+        x_label: "optical path length (scene units)".into(),
+        y_label: "radiance per bin (linear)".into(),
+        series,
+        bands: Vec::new(),
+        log_x: false,
+        log_y: false,
+        x_include: None,
+    };
+    Figure {
+        caption: format!(
+            "Test view {view}, pixel (row {row}, col {col}): the rendered histogram and the time-resolved field's, \
+             with the field's own direct and indirect parts. The pixel is the one with the median exact direct light \
+             among those whose centre ray first meets the object (the view's brightest direct pixel when none does)."
+        ),
+        graphic: Graphic::Svg(chart.svg(CHART_WIDTH, CHART_HEIGHT)),
+        file: "figures/transient_pixel.svg".into(),
     }
 }
 
 /// `value` to `digits` significant digits, without an exponent for the values a white level
 /// takes (1e-4 to 1e4).
-fn significant(value: f64, digits: i32) -> String {
+pub fn significant(value: f64, digits: i32) -> String {
     if value == 0.0 || !value.is_finite() {
         return format!("{value}");
     }
@@ -260,7 +306,9 @@ mod tests {
         exact.data[0] = 2.0;
         let separated = Image::new(48, 32, 3);
         let nerf = Image::new(48, 32, 3);
-        let figure = comparison_figure("direct", "view_0001", [&exact, &separated, &nerf], 2.0, "f.png".into());
+        let panels = [("exact", &exact), ("separated", &separated), ("field", &nerf)];
+        let figure = comparison_figure("direct", "view_0001", &panels, 2.0, "f.png".into());
+        assert!(figure.caption.contains("left to right: exact, separated, field;"), "{}", figure.caption);
         let Graphic::Raster(image) = &figure.graphic else { panic!("a comparison is a raster") };
         // 256 / 48 rounds up to 6: three 288-pixel images and two 2-pixel gaps.
         assert_eq!((image.width, image.height), (3 * 288 + 4, 192));

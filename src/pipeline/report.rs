@@ -18,23 +18,76 @@ use serde::{Deserialize, Serialize};
 use super::plot::escape;
 use crate::io::{self, Image};
 
-/// One row of the paper's Fig. 5 table: a component's field, trained on one separation method's
-/// images, scored over the test views.
+/// One row of the paper's Fig. 5 table: a component of one approach, scored over the test
+/// views. The per-component approach trains a field on one separation method's images of that
+/// component; the time-resolved approach trains one field on the cubes and renders both
+/// components from it.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ComponentRow {
+    /// Which approach: [`FIELD_COMPONENTS`] or [`FIELD_TRANSIENT`].
+    #[serde(default = "components_field")]
+    pub field: String,
     /// "direct" or "indirect".
     pub component: String,
-    /// The separation method whose images trained the field (its CLI name).
+    /// The separation method whose images trained the field (its CLI name); for the
+    /// time-resolved field, which trains on the cubes, [`NO_SEPARATION`].
     pub method: String,
     /// Against the renderer's exact split of the test views (`direct_gt.exr`/`indirect_gt.exr`).
     pub psnr_exact: f64,
     pub ssim_exact: f64,
-    /// Against the separated test images (what the paper reports).
-    pub psnr_separated: f64,
-    pub ssim_separated: f64,
+    /// Against the separated test images (what the paper reports); None for the time-resolved
+    /// field, which was not trained on separated images.
+    pub psnr_separated: Option<f64>,
+    pub ssim_separated: Option<f64>,
+    pub test_views: usize,
+    /// The training of the field this row's images come from (the time-resolved field's
+    /// seconds and steps are those of its one field, which renders both components).
+    pub train_seconds: f64,
+    pub train_steps: u64,
+}
+
+/// [`ComponentRow::field`] of a field trained on one component's separated images.
+pub const FIELD_COMPONENTS: &str = "per component";
+/// [`ComponentRow::field`] of the time-resolved field (`train --transient`).
+pub const FIELD_TRANSIENT: &str = "time-resolved";
+/// [`ComponentRow::method`] of the time-resolved field.
+pub const NO_SEPARATION: &str = "none (cubes)";
+
+fn components_field() -> String {
+    FIELD_COMPONENTS.into()
+}
+
+/// The time-resolved field's histogram metrics on the test views (means over views,
+/// `nerf::transient::evaluate` defines them; cubes divided by the model's white level).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TransientRow {
+    pub median_correlation: f64,
+    pub relative_l1: f64,
+    pub log_psnr: f64,
+    pub arrival_error_bins: f64,
     pub test_views: usize,
     pub train_seconds: f64,
     pub train_steps: u64,
+}
+
+/// A field's mesh scored against the scene's own triangles (`nerf::mesh_score`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MeshRow {
+    /// The field meshed ("direct", "time-resolved").
+    pub field: String,
+    /// The mesh file, relative to the run's folder.
+    pub file: String,
+    pub triangles: usize,
+    /// Scene units; None when the mesh has no surface in the scored region.
+    pub chamfer: Option<f64>,
+    pub precision: f64,
+    pub recall: f64,
+    pub f_score: f64,
+    /// The F-score's threshold (scene units) and the object's box diagonal it is a fraction of.
+    pub threshold: f64,
+    pub object_diagonal: f64,
+    /// Samples on each surface.
+    pub points: usize,
 }
 
 /// How well a separation matched the renderer's exact per-bounce split (mean over views).
@@ -118,6 +171,12 @@ pub struct Report {
     pub components: Vec<ComponentRow>,
     /// Each separation of the renders against the exact split, the run's method first.
     pub separation: Vec<SeparationRow>,
+    /// The time-resolved field's histogram metrics, when it was trained.
+    #[serde(default)]
+    pub transient: Option<TransientRow>,
+    /// Each field's mesh against the scene's triangles.
+    #[serde(default)]
+    pub meshes: Vec<MeshRow>,
     /// Sentences the pipeline adds under the Fig. 5 table (what was compared and why).
     pub notes: Vec<String>,
     pub stages: Vec<StageTiming>,
@@ -146,8 +205,9 @@ pub const PAPER_TABLE: [(&str, &str, f64, f64); 4] = [
 ];
 
 /// The Fig. 5 table's header; both the Markdown and the HTML tables use it.
-const FIG5_HEADER: [&str; 9] = [
+const FIG5_HEADER: [&str; 10] = [
     "scene",
+    "field",
     "separation",
     "component",
     "PSNR vs exact (dB)",
@@ -161,6 +221,24 @@ const FIG5_HEADER: [&str; 9] = [
 /// The stage table: wall-clock and CPU seconds (on a shared machine the CPU seconds say what a
 /// stage costs; on idle cores its wall time is about its CPU seconds over the cores it keeps busy).
 const STAGE_HEADER: [&str; 4] = ["stage", "seconds", "CPU seconds", ""];
+
+const TRANSIENT_HEADER: [&str; 2] = ["metric", "value"];
+
+const TRANSIENT_NOTE: &str = "Means over the test views of the field's histograms against the rendered cubes \
+    (nerf::transient::evaluate): the median over lit pixels of the Pearson correlation of a pixel's histogram with \
+    the truth; Σ|y − x| / Σx over the cube; the PSNR of both cubes compressed by ln(1 + v/ε), ε = 10⁻³ of the white \
+    level; and the mean over lit pixels of the distance between the two histograms' mean arrival bins.";
+
+const MESH_HEADER: [&str; 8] = [
+    "field",
+    "mesh",
+    "triangles",
+    "Chamfer (scene units)",
+    "Chamfer (% of diagonal)",
+    "precision",
+    "recall",
+    "F-score",
+];
 
 const SEPARATION_HEADER: [&str; 6] =
     ["method", "direct PSNR (dB)", "indirect PSNR (dB)", "direct SSIM", "indirect SSIM", "seconds a view"];
@@ -184,15 +262,27 @@ impl Report {
     /// The Fig. 5 table as plain text, for the terminal.
     pub fn summary_table(&self) -> String {
         let mut text = format!(
-            "{:<16} {:<15} {:<9} {:>15} {:>6} {:>19}\n",
-            "scene", "separation", "component", "PSNR vs exact", "SSIM", "PSNR vs separated"
+            "{:<16} {:<14} {:<21} {:<9} {:>15} {:>6} {:>19}\n",
+            "scene", "field", "separation", "component", "PSNR vs exact", "SSIM", "PSNR vs separated"
         );
         for row in &self.components {
+            let separated = row.psnr_separated.map_or_else(|| "-".to_string(), |v| format!("{v:.2} dB"));
             let _ = writeln!(
                 text,
-                "{:<16} {:<15} {:<9} {:>12.2} dB {:>6.3} {:>16.2} dB",
-                self.scene, row.method, row.component, row.psnr_exact, row.ssim_exact, row.psnr_separated
+                "{:<16} {:<14} {:<21} {:<9} {:>12.2} dB {:>6.3} {:>19}",
+                self.scene, row.field, row.method, row.component, row.psnr_exact, row.ssim_exact, separated
             );
+        }
+        if let Some(t) = &self.transient {
+            let _ = writeln!(
+                text,
+                "time-resolved field: median histogram correlation {:.3}, relative L1 {:.3}, log PSNR {:.2} dB, \
+                 arrival error {:.2} bins",
+                t.median_correlation, t.relative_l1, t.log_psnr, t.arrival_error_bins
+            );
+        }
+        for m in &self.meshes {
+            let _ = writeln!(text, "mesh ({}): {}", m.field, Self::mesh_sentence(m));
         }
         for sep in &self.separation {
             let _ = writeln!(
@@ -208,15 +298,17 @@ impl Report {
         text
     }
 
-    fn fig5_cells(&self, row: &ComponentRow) -> [String; 9] {
+    fn fig5_cells(&self, row: &ComponentRow) -> [String; 10] {
+        let or_dash = |v: Option<f64>, digits: usize| v.map_or_else(|| "-".to_string(), |v| format!("{v:.digits$}"));
         [
             self.scene.clone(),
+            row.field.clone(),
             row.method.clone(),
             row.component.clone(),
             format!("{:.2}", row.psnr_exact),
             format!("{:.3}", row.ssim_exact),
-            format!("{:.2}", row.psnr_separated),
-            format!("{:.3}", row.ssim_separated),
+            or_dash(row.psnr_separated, 2),
+            or_dash(row.ssim_separated, 3),
             row.test_views.to_string(),
             format!("{} steps, {:.0} s", row.train_steps, row.train_seconds),
         ]
@@ -233,10 +325,59 @@ impl Report {
         ]
     }
 
+    fn transient_rows(t: &TransientRow) -> Vec<[String; 2]> {
+        vec![
+            ["median histogram correlation".into(), format!("{:.3}", t.median_correlation)],
+            ["relative L1 of the cube".into(), format!("{:.3}", t.relative_l1)],
+            ["PSNR of the log-compressed cube (dB)".into(), format!("{:.2}", t.log_psnr)],
+            ["mean arrival error (bins)".into(), format!("{:.2}", t.arrival_error_bins)],
+            ["test views".into(), t.test_views.to_string()],
+            ["training".into(), format!("{} steps, {:.0} s", t.train_steps, t.train_seconds)],
+        ]
+    }
+
+    fn mesh_cells(m: &MeshRow) -> [String; 8] {
+        let chamfer = m.chamfer.map_or_else(|| "-".to_string(), |c| format!("{c:.4}"));
+        let relative = m.chamfer.map_or_else(|| "-".to_string(), |c| format!("{:.2}", 100.0 * c / m.object_diagonal));
+        [
+            m.field.clone(),
+            m.file.clone(),
+            m.triangles.to_string(),
+            chamfer,
+            relative,
+            format!("{:.3}", m.precision),
+            format!("{:.3}", m.recall),
+            format!("{:.3}", m.f_score),
+        ]
+    }
+
+    fn mesh_sentence(m: &MeshRow) -> String {
+        format!(
+            "Chamfer {}, F-score {:.3} (precision {:.3}, recall {:.3}) at {:.4} scene units",
+            m.chamfer.map_or_else(|| "- (no surface)".to_string(), |c| format!("{c:.4}")),
+            m.f_score,
+            m.precision,
+            m.recall,
+            m.threshold
+        )
+    }
+
+    fn mesh_note(&self) -> Option<String> {
+        let m = self.meshes.first()?;
+        Some(format!(
+            "Each mesh and the scene's own triangles are clipped to the region the fields reconstruct and sampled \
+             uniformly by area ({} points each, seeded); Chamfer is the mean of the two directions' mean \
+             nearest-surface distances (scene units, and as % of the object's box diagonal {:.4}); precision and \
+             recall are the fractions of mesh and scene samples within {:.4} (1 % of that diagonal) of the other \
+             surface. Surfaces no camera sees (under the object, say) count against recall.",
+            m.points, m.object_diagonal, m.threshold
+        ))
+    }
+
     fn preamble(&self) -> String {
         format!(
-            "Preset {}: {} views ({}×{} px, {} spp), even views train, odd views test; fields trained on the {} \
-             separation.",
+            "Preset {}: {} views ({}×{} px, {} spp), even views train, odd views test; per-component fields \
+             trained on the {} separation.",
             self.preset, self.views, self.width, self.height, self.spp, self.method
         )
     }
@@ -283,6 +424,18 @@ impl Report {
             md.push_str("\n## Separation against the renderer's exact split\n\n");
             md.push_str(&md_table(&SEPARATION_HEADER, self.separation.iter().map(Self::separation_cells)));
         }
+        if let Some(t) = &self.transient {
+            md.push_str("\n## The time-resolved field's histograms on the test views\n\n");
+            md.push_str(&md_table(&TRANSIENT_HEADER, Self::transient_rows(t).into_iter()));
+            let _ = writeln!(md, "\n{TRANSIENT_NOTE}");
+        }
+        if !self.meshes.is_empty() {
+            md.push_str("\n## Meshes against the scene's triangles\n\n");
+            md.push_str(&md_table(&MESH_HEADER, self.meshes.iter().map(Self::mesh_cells)));
+            if let Some(note) = self.mesh_note() {
+                let _ = writeln!(md, "\n{note}");
+            }
+        }
         md.push_str("\n## Stages\n\n");
         md.push_str(&md_table(&STAGE_HEADER, self.stage_rows().into_iter()));
         if let Some(note) = self.load_note() {
@@ -328,6 +481,18 @@ impl Report {
         if !self.separation.is_empty() {
             body.push_str("<h2>Separation against the renderer's exact split</h2>");
             body.push_str(&html_table(&SEPARATION_HEADER, self.separation.iter().map(Self::separation_cells)));
+        }
+        if let Some(t) = &self.transient {
+            body.push_str("<h2>The time-resolved field's histograms on the test views</h2>");
+            body.push_str(&html_table(&TRANSIENT_HEADER, Self::transient_rows(t).into_iter()));
+            let _ = write!(body, "<p>{}</p>", escape(TRANSIENT_NOTE));
+        }
+        if !self.meshes.is_empty() {
+            body.push_str("<h2>Meshes against the scene's triangles</h2>");
+            body.push_str(&html_table(&MESH_HEADER, self.meshes.iter().map(Self::mesh_cells)));
+            if let Some(note) = self.mesh_note() {
+                let _ = write!(body, "<p>{}</p>", escape(&note));
+            }
         }
         body.push_str("<h2>Stages</h2>");
         body.push_str(&html_table(&STAGE_HEADER, self.stage_rows().into_iter()));
@@ -452,12 +617,13 @@ mod tests {
 
     fn row(component: &str, method: &str, psnr_exact: f64, psnr_separated: f64) -> ComponentRow {
         ComponentRow {
+            field: FIELD_COMPONENTS.into(),
             component: component.into(),
             method: method.into(),
             psnr_exact,
             ssim_exact: 0.95,
-            psnr_separated,
-            ssim_separated: 0.96,
+            psnr_separated: Some(psnr_separated),
+            ssim_separated: Some(0.96),
             test_views: 12,
             train_seconds: 20.0,
             train_steps: 500,
@@ -491,6 +657,8 @@ mod tests {
                 indirect_ssim: 0.9,
                 seconds: 1.5,
             }],
+            transient: None,
+            meshes: Vec::new(),
             notes: vec!["The paper's fields were trained too.".into()],
             stages: vec![StageTiming { name: "render".into(), seconds: 3.0, cpu_seconds: Some(5.5), skipped: true }],
             total_seconds: 30.0,
@@ -541,13 +709,13 @@ mod tests {
     #[test]
     fn fig5_puts_the_exact_split_first_and_both_methods_side_by_side() {
         let md = sample().markdown();
-        let header = md.lines().find(|l| l.starts_with("| scene | separation |")).unwrap();
+        let header = md.lines().find(|l| l.starts_with("| scene | field | separation |")).unwrap();
         let exact = header.find("PSNR vs exact").unwrap();
         assert!(exact < header.find("PSNR vs separated").unwrap(), "{header}");
         assert!(md.contains(
-            "| toy <loader> | first-return | direct | 31.23 | 0.950 | 32.50 | 0.960 | 12 | 500 steps, 20 s |"
+            "| toy <loader> | per component | first-return | direct | 31.23 | 0.950 | 32.50 | 0.960 | 12 | 500 steps, 20 s |"
         ));
-        assert!(md.contains("| toy <loader> | peak-window | direct | 27.50 |"));
+        assert!(md.contains("| toy <loader> | per component | peak-window | direct | 27.50 |"));
         // The notes follow the table; the paper's own numbers follow them.
         let at = |needle: &str| md.find(needle).unwrap_or_else(|| panic!("{needle:?} missing:\n{md}"));
         assert!(at("| peak-window | direct") < at("The paper's fields were trained too."));

@@ -12,18 +12,32 @@
 //! DIR/models/{direct,indirect}   the trained fields (+ .log.csv: PSNR against time)
 //! DIR/eval/{direct,indirect}     test-view renders, metrics.json (against the separated images)
 //!                                and exact.json (against the renderer's exact split)
+//! DIR/models/transient.tmodel    with `--field transient|both`: the time-resolved field trained on
+//!                                the render's even views' cubes (+ .log.csv)
+//! DIR/eval/transient/            its histogram metrics on the odd views (metrics.json), and its
+//!                                direct/ and indirect/ test-view images with exact.json
 //! DIR/paper/…                    the paper's peak-window separation of the same renders (when the
 //!                                run's method is another), with separate/, and with --paper-fields
 //!                                also datasets/, models/ and eval/ as above
-//! DIR/mesh_direct.ply            marching cubes on the direct field's density
+//! DIR/mesh_direct.ply            marching cubes on the direct field's density (and
+//! DIR/mesh_transient.ply         on the time-resolved field's), each scored against the scene
 //! DIR/report.md, report.html, metrics.json, figures/
 //! DIR/stages/<stage>.json        what each finished stage was keyed on and reported
 //! ```
 //!
 //! Training: a preset gives either a step count per field or a time budget for the run's two
-//! fields, shared between them by [`Preset::indirect_share`] (each field's learning-rate schedule
-//! spans its own share, `nerf::trainer`). The default preset trains by time, so a busy machine
-//! gets fewer steps in the same minutes rather than a longer run.
+//! fields, shared between them by [`Training::Seconds`]'s `indirect_share` (each field's
+//! learning-rate schedule spans its own share, `nerf::trainer`). The time-resolved field
+//! (`--field transient`) gets the whole budget: as long as the two per-component fields
+//! together, the comparison the report makes. `--field both` trains both approaches, each with
+//! the whole budget, so the run trains twice as long and each approach's rows are the ones a run
+//! of that approach alone gives (the stages are the same, and a run of one is reused by `both`).
+//! The default preset trains by time, so a busy machine gets fewer steps in the same minutes
+//! rather than a longer run.
+//!
+//! Scoring both approaches side by side: the same test views, the same exact split, and each
+//! component's images divided by the same white level, its dataset's (so the datasets stage runs
+//! for the time-resolved field too, though it does not train on them).
 //!
 //! Reproducibility: renders are seeded per pixel and view, so every stage up to the datasets is
 //! deterministic for the run's seed; training is too when it runs a step count (`--steps`, the
@@ -40,7 +54,10 @@ use serde_json::{json, Value};
 
 use super::figures;
 use super::input::{self, Input};
-use super::report::{ComponentRow, DiskUse, Report, SeparationRow, StageTiming};
+use super::report::{
+    ComponentRow, DiskUse, MeshRow, Report, SeparationRow, StageTiming, TransientRow, FIELD_COMPONENTS,
+    FIELD_TRANSIENT, NO_SEPARATION,
+};
 use super::stage::{fingerprint_files, Stages};
 use crate::converters::nerf::{self as nerf_format, Flavor};
 use crate::converters::sweep::{self, Pattern};
@@ -48,6 +65,8 @@ use crate::converters::Camera;
 use crate::io::{self, Image};
 use crate::metrics;
 use crate::nerf;
+use crate::nerf::mesh_score::{self, ScoreOptions};
+use crate::nerf::transient as tfield;
 use crate::render::{self, Depth, RenderOptions};
 use crate::scene;
 use crate::transient::batch::{separate_render, SeparateOptions};
@@ -157,7 +176,7 @@ impl Training {
         Training::Seconds { total, indirect_share: INDIRECT_SHARE }
     }
 
-    /// The trainer's stopping rule for one component: (steps, seconds).
+    /// The trainer's stopping rule for one component's field: (steps, seconds).
     fn limits(&self, component: &str) -> (Option<u64>, Option<f64>) {
         match *self {
             Training::Steps(steps) => (Some(steps), None),
@@ -166,6 +185,37 @@ impl Training {
                 (None, Some(total * share))
             }
         }
+    }
+
+    /// The time-resolved field's stopping rule: the step count of each field, or the whole
+    /// time budget (the two per-component fields' together).
+    fn transient_limits(&self) -> (Option<u64>, Option<f64>) {
+        match *self {
+            Training::Steps(steps) => (Some(steps), None),
+            Training::Seconds { total, .. } => (None, Some(total)),
+        }
+    }
+}
+
+/// Which radiance fields a run trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Fields {
+    /// A direct and an indirect field on the separated images (the paper's pipeline).
+    Components,
+    /// One time-resolved field on the cubes (`train --transient`).
+    Transient,
+    /// Both approaches, each with the whole training budget.
+    Both,
+}
+
+impl Fields {
+    pub fn components(self) -> bool {
+        self != Fields::Transient
+    }
+
+    pub fn transient(self) -> bool {
+        self != Fields::Components
     }
 }
 
@@ -187,6 +237,8 @@ pub struct RunOptions {
     /// Also train and evaluate fields on the paper's peak-window separation (when the run's
     /// method is another), for the Fig. 5 table's side-by-side; its separation is always scored.
     pub paper_fields: bool,
+    /// Which approach's fields to train.
+    pub fields: Fields,
 }
 
 /// The two components a run reconstructs.
@@ -306,28 +358,83 @@ pub fn run(options: &RunOptions) -> Result<Report> {
 
     // 3–6. The run's separation, datasets, fields and their evaluation; then the paper's
     // separation of the same renders beside it (fields too with `paper_fields`).
-    let mut arms = vec![Arm { method: options.method, dir: out.clone(), suffix: "", fields: true }];
+    // The run's own datasets are written whichever fields train: their white levels normalise
+    // both approaches' scores.
+    let components = options.fields.components();
+    let mut arms =
+        vec![Arm { method: options.method, dir: out.clone(), suffix: "", datasets: true, fields: components }];
     if options.method != Method::PAPER {
+        let paper = options.paper_fields && components;
         arms.push(Arm {
             method: Method::PAPER,
             dir: out.join("paper"),
             suffix: "-paper",
-            fields: options.paper_fields,
+            datasets: paper,
+            fields: paper,
         });
     }
     let mut separation = Vec::new();
-    let mut components = Vec::new();
+    let mut component_rows = Vec::new();
     let mut logs = Vec::new();
     let context =
         ArmContext { stages: &stages, options, scene: &scene, bounds: (object_lo, object_hi), cameras: &cameras };
     for arm in &arms {
         let row = context.run_arm(arm, &render_dir, &outcome.record.fingerprint, &mut timings, &mut commands)?;
         separation.extend(row.separation);
-        components.extend(row.components);
+        component_rows.extend(row.components);
         logs.extend(row.logs);
     }
     let mut notes = Vec::new();
-    if arms.len() > 1 && !options.paper_fields {
+    let scene_triangles = mesh_score::scene_triangles(&scene);
+    let region = reconstruction_box(&scene, (object_lo, object_hi), &cameras);
+    let object_diagonal = (object_hi - object_lo).as_dvec3().length();
+    let scoring = MeshScoring {
+        reference: &scene_triangles,
+        scene_path: &input.scene_path,
+        scene_key: &scene_key,
+        object: &input.object,
+        defines: &options.defines,
+        region,
+        object_diagonal,
+        seed: options.seed,
+    };
+    let white_levels = {
+        let datasets = out.join("datasets");
+        [
+            read_white_level(&datasets.join("direct").join("transforms_test.json"))?,
+            read_white_level(&datasets.join("indirect").join("transforms_test.json"))?,
+        ]
+    };
+    let transient = if options.fields.transient() {
+        let context = TransientContext {
+            stages: &stages,
+            options,
+            cameras: &cameras,
+            render_dir: &render_dir,
+            out,
+            white_levels,
+        };
+        Some(context.run(&outcome.record.fingerprint, &mut timings, &mut commands)?)
+    } else {
+        None
+    };
+    if let Some(t) = &transient {
+        component_rows.extend(t.components.iter().cloned());
+        let budget = match preset.training {
+            Training::Steps(n) => format!("{n} steps, as many as each per-component field"),
+            Training::Seconds { total, .. } => {
+                format!("{total:.0} training seconds, as long as the two per-component fields together")
+            }
+        };
+        notes.push(format!(
+            "The time-resolved field trains on the even views' cubes for {budget}, and renders both components from \
+             one field; both approaches are scored on the same test views against the same exact split, each \
+             component divided by the same white level (its dataset's: direct {}, indirect {}).",
+            figures::significant(white_levels[0] as f64, 3),
+            figures::significant(white_levels[1] as f64, 3)
+        ));
+    }
+    if arms.len() > 1 && !options.paper_fields && components {
         notes.push(format!(
             "The paper's peak-window separation of the same renders is scored below; its fields are trained only \
              with --paper-fields, which doubles the training time: within the run's budget the side-by-side would \
@@ -336,33 +443,29 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         ));
     }
 
-    // 7. A mesh from the direct field's density.
-    let mesh_path = out.join("mesh_direct.ply");
-    let direct_model = out.join("models").join("direct.model");
-    let key =
-        json!({"model": fingerprint_files(std::slice::from_ref(&direct_model))?, "resolution": preset.mesh_resolution});
-    let outcome = stages.run("mesh", key, || {
-        let (model, _) = nerf::checkpoint::load(&direct_model)?;
-        let resolution = preset.mesh_resolution as usize;
-        let density = nerf::mesh::sample_density(&model, resolution);
-        let (threshold, rule) = nerf::mesh::default_threshold(&model, &density);
-        let scene_box = model.config.scene;
-        let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(u));
-        nerf::mesh::write(&mesh_path, &mesh)?;
-        Ok(json!({
-            "vertices": mesh.vertices.len(),
-            "triangles": mesh.triangles.len(),
-            "threshold": threshold,
-            "threshold_rule": rule,
-        }))
-    })?;
-    timings.push(timing(&outcome));
-    commands.push(format!(
-        "scene2nerf mesh {} -o {} --resolution {}",
-        direct_model.display(),
-        mesh_path.display(),
-        preset.mesh_resolution
-    ));
+    // 7. A mesh from the direct field's density (and the time-resolved field's), each scored
+    // against the scene's own triangles.
+    let mut meshes = Vec::new();
+    if components {
+        let direct_model = out.join("models").join("direct.model");
+        let (row, outcome) =
+            scoring.mesh_stage(&stages, "mesh", &direct_model, "direct", out, preset.mesh_resolution, &mut commands)?;
+        timings.push(timing(&outcome));
+        meshes.push(row);
+    }
+    if let Some(t) = &transient {
+        let (row, outcome) = scoring.mesh_stage(
+            &stages,
+            "mesh-transient",
+            &t.model_path,
+            FIELD_TRANSIENT,
+            out,
+            preset.mesh_resolution,
+            &mut commands,
+        )?;
+        timings.push(timing(&outcome));
+        meshes.push(row);
+    }
 
     // 8. The report.
     let report_started = Instant::now();
@@ -393,20 +496,42 @@ pub fn run(options: &RunOptions) -> Result<Report> {
             .collect();
     let log_refs: Vec<(&str, &Path)> =
         labels.iter().zip(&logs).map(|(l, (_, _, p))| (l.as_str(), p.as_path())).collect();
-    figures.push(figures::psnr_figure(&log_refs)?);
-    for component in COMPONENTS {
+    if !log_refs.is_empty() {
+        figures.push(figures::psnr_figure(&log_refs)?);
+    }
+    if let (Some(t), (Some(start), Some(width))) = (&transient, window) {
+        let view = 1.min(count - 1);
+        let pixel = figure_pixel(
+            &scene,
+            &input,
+            (object_lo, object_hi),
+            &cameras[view],
+            &render_dir.join(render::view_dir_name(view, count)),
+        )?;
+        figures.push(transient_pixel_figure(&t.model_path, &render_dir, view, &cameras[view], pixel, (start, width))?);
+    }
+    for (component, white) in COMPONENTS.into_iter().zip(white_levels) {
         let dataset = out.join("datasets").join(component);
-        let white = read_white_level(&dataset.join("transforms_test.json"))?;
         for i in figure_views(count) {
             let name = nerf_format::frame_name(&cameras[i].name);
             let exact =
                 io::read_exr(&render_dir.join(render::view_dir_name(i, count)).join(format!("{component}_gt.exr")))?;
             let separated = io::read_exr(&dataset.join("test").join(format!("{name}.exr")))?;
-            let nerf_image = io::read_exr(&out.join("eval").join(component).join(format!("{name}.exr")))?;
+            let mut panels =
+                vec![("the renderer's exact split".to_string(), exact), ("the separated image".into(), separated)];
+            if components {
+                let path = out.join("eval").join(component).join(format!("{name}.exr"));
+                panels.push((format!("the {component} field's render"), io::read_exr(&path)?));
+            }
+            if transient.is_some() {
+                let path = out.join("eval").join("transient").join(component).join(format!("{name}.exr"));
+                panels.push((format!("the time-resolved field's {component} render"), io::read_exr(&path)?));
+            }
+            let panels: Vec<(&str, &Image)> = panels.iter().map(|(l, i)| (l.as_str(), i)).collect();
             figures.push(figures::comparison_figure(
                 component,
                 &name,
-                [&exact, &separated, &nerf_image],
+                &panels,
                 white,
                 format!("figures/{component}_{name}.png"),
             ));
@@ -428,8 +553,10 @@ pub fn run(options: &RunOptions) -> Result<Report> {
         height: cameras[0].intrinsics.height,
         spp: preset.spp,
         method: options.method.name().to_string(),
-        components,
+        components: component_rows,
         separation,
+        transient: transient.as_ref().map(|t| t.row.clone()),
+        meshes,
         notes,
         stages: timings,
         total_seconds: started.elapsed().as_secs_f64(),
@@ -509,6 +636,9 @@ struct Arm {
     method: Method,
     dir: PathBuf,
     suffix: &'static str,
+    /// Write the datasets (the per-component fields' training images, whose white levels also
+    /// normalise the time-resolved field's scores).
+    datasets: bool,
     fields: bool,
 }
 
@@ -556,7 +686,7 @@ impl ArmContext<'_> {
             arm.method.name()
         ));
         let mut result = ArmResult { separation, components: Vec::new(), logs: Vec::new() };
-        if !arm.fields {
+        if !arm.datasets {
             return Ok(result);
         }
 
@@ -575,6 +705,9 @@ impl ArmContext<'_> {
         })?;
         timings.push(timing(&outcome));
         let datasets_key = outcome.record.fingerprint.clone();
+        if !arm.fields {
+            return Ok(result);
+        }
 
         // One radiance field per component, trained on the even views and evaluated on the odd
         // ones, against the separated images and against the exact split.
@@ -638,12 +771,13 @@ impl ArmContext<'_> {
             let e = &outcome.record.summary;
             let number = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
             result.components.push(ComponentRow {
+                field: FIELD_COMPONENTS.into(),
                 component: component.to_string(),
                 method: arm.method.name().to_string(),
                 psnr_exact: number("psnr_exact"),
                 ssim_exact: number("ssim_exact"),
-                psnr_separated: number("psnr_separated"),
-                ssim_separated: number("ssim_separated"),
+                psnr_separated: Some(number("psnr_separated")),
+                ssim_separated: Some(number("ssim_separated")),
                 test_views: e["views"].as_u64().unwrap_or(0) as usize,
                 train_seconds: trained["seconds"].as_f64().unwrap_or(f64::NAN),
                 train_steps: trained["steps"].as_u64().unwrap_or(0),
@@ -769,8 +903,11 @@ fn disk_use(out: &Path, render_dir: &Path) -> Result<Vec<DiskUse>> {
         stage("train", "models")?,
         stage("eval", "eval")?,
         stage("mesh", "mesh_direct.ply")?,
+        stage("mesh (time-resolved)", "mesh_transient.ply")?,
         stage("report", "figures")?,
     ];
+    // The time-resolved field's mesh is listed only when that field was trained.
+    rows.retain(|r| r.path != "mesh_transient.ply" || out.join(&r.path).exists());
     let total = tree_bytes(out)?;
     rows.push(DiskUse {
         stage: "total".into(),
@@ -935,4 +1072,323 @@ pub fn write_dataset(
         io::write_json_atomic(&dir.join(format!("transforms_{split}.json")), &json)?;
     }
     Ok(white)
+}
+
+/// What scoring a mesh against the scene needs (the same for every field's mesh).
+struct MeshScoring<'a> {
+    /// The scene's triangles, world space.
+    reference: &'a [mesh_score::Triangle],
+    scene_path: &'a Path,
+    scene_key: &'a str,
+    object: &'a [String],
+    defines: &'a [(String, String)],
+    /// The region both surfaces are clipped to: the box the fields reconstruct.
+    region: [[f64; 3]; 2],
+    object_diagonal: f64,
+    seed: u64,
+}
+
+impl MeshScoring<'_> {
+    fn options(&self) -> ScoreOptions {
+        ScoreOptions {
+            points: mesh_score::DEFAULT_POINTS,
+            seed: self.seed,
+            threshold: mesh_score::DEFAULT_THRESHOLD_OF_DIAGONAL * self.object_diagonal,
+        }
+    }
+
+    /// The stage `name`: marching cubes on the density of the model at `model_path` (steady or
+    /// time-resolved) into `DIR/mesh_<label>.ply`, scored against the scene.
+    fn mesh_stage(
+        &self,
+        stages: &Stages,
+        name: &str,
+        model_path: &Path,
+        field: &str,
+        out: &Path,
+        resolution: u32,
+        commands: &mut Vec<String>,
+    ) -> Result<(MeshRow, super::stage::StageOutcome)> {
+        let file =
+            if field == FIELD_TRANSIENT { "mesh_transient.ply".to_string() } else { format!("mesh_{field}.ply") };
+        let mesh_path = out.join(&file);
+        let options = self.options();
+        let key = json!({
+            "model": fingerprint_files(&[model_path.to_path_buf()])?,
+            "resolution": resolution,
+            "scene": self.scene_key,
+            "region": self.region,
+            "score": options,
+        });
+        let outcome = stages.run(name, key, || {
+            let mesh = extract_mesh(model_path, resolution as usize)?;
+            nerf::mesh::write(&mesh_path, &mesh.0)?;
+            let [lo, hi] = self.region.map(DVec3::from);
+            let score =
+                mesh_score::score(&mesh_score::mesh_triangles(&mesh.0), self.reference, Some((lo, hi)), &options)
+                    .with_context(|| {
+                        format!("scoring {} against {}", mesh_path.display(), self.scene_path.display())
+                    })?;
+            Ok(json!({
+                "vertices": mesh.0.vertices.len(),
+                "triangles": mesh.0.triangles.len(),
+                "threshold": mesh.1,
+                "threshold_rule": mesh.2,
+                "score": score,
+            }))
+        })?;
+        let score: mesh_score::MeshScore = serde_json::from_value(outcome.record.summary["score"].clone())
+            .with_context(|| format!("{name}: the stage record holds no mesh score"))?;
+        let mut command = format!(
+            "scene2nerf mesh {} -o {} --resolution {resolution} --score {} --region {} --seed {}",
+            model_path.display(),
+            mesh_path.display(),
+            shell_word(&self.scene_path.display().to_string()),
+            self.region.iter().flatten().map(|v| v.to_string()).collect::<Vec<_>>().join(","),
+            self.seed
+        );
+        if !self.object.is_empty() {
+            command.push_str(&format!(" --object {}", shell_word(&self.object.join(","))));
+        }
+        for (n, v) in self.defines {
+            command.push_str(&format!(" -D {}", shell_word(&format!("{n}={v}"))));
+        }
+        commands.push(command);
+        let row = MeshRow {
+            field: field.to_string(),
+            file,
+            triangles: outcome.record.summary["triangles"].as_u64().unwrap_or(0) as usize,
+            chamfer: score.chamfer,
+            precision: score.precision,
+            recall: score.recall,
+            f_score: score.f_score,
+            threshold: score.threshold,
+            object_diagonal: self.object_diagonal,
+            points: score.points,
+        };
+        log(format!("mesh ({field}): Chamfer {:?}, F-score {:.3}", row.chamfer, row.f_score));
+        Ok((row, outcome))
+    }
+}
+
+/// Marching cubes on the density of a steady or time-resolved model (the rule `scene2nerf mesh`
+/// uses): the mesh, the density threshold and the rule that chose it.
+pub fn extract_mesh(model_path: &Path, resolution: usize) -> Result<(nerf::mesh::Mesh, f32, &'static str)> {
+    let (density, step, scene_box) = if tfield::checkpoint::is_transient_model(model_path) {
+        let (model, _) = tfield::checkpoint::load(model_path)?;
+        let base = &model.config.base;
+        (nerf::mesh::sample_field_density(&model.field, &model.params, resolution), base.render.march.step, base.scene)
+    } else {
+        let (model, _) = nerf::checkpoint::load(model_path)?;
+        (nerf::mesh::sample_density(&model, resolution), model.config.render.march.step, model.config.scene)
+    };
+    let (threshold, rule) = nerf::mesh::default_threshold_for_step(step, &density);
+    let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(u));
+    Ok((mesh, threshold, rule))
+}
+
+/// What the time-resolved field's stages share.
+struct TransientContext<'a> {
+    stages: &'a Stages,
+    options: &'a RunOptions,
+    cameras: &'a [Camera],
+    render_dir: &'a Path,
+    out: &'a Path,
+    /// The datasets' white levels (direct, indirect), which its images are scored divided by.
+    white_levels: [f32; 2],
+}
+
+/// What the time-resolved field's stages measured.
+struct TransientResult {
+    model_path: PathBuf,
+    components: Vec<ComponentRow>,
+    row: TransientRow,
+}
+
+impl TransientContext<'_> {
+    /// Trains the time-resolved field on the render's even views and scores it on the odd ones.
+    fn run(
+        &self,
+        render_key: &str,
+        timings: &mut Vec<StageTiming>,
+        commands: &mut Vec<String>,
+    ) -> Result<TransientResult> {
+        let (options, render_dir) = (self.options, self.render_dir);
+        let model_path = self.out.join("models").join("transient.tmodel");
+        let (steps, seconds) = options.preset.training.transient_limits();
+        let split = tfield::data::Split::default();
+        let key = json!({
+            "render": render_key,
+            "steps": steps,
+            "seconds": seconds,
+            "seed": options.seed,
+            "holdout_every": split.holdout_every,
+        });
+        let outcome = self.stages.run("train-transient", key, || {
+            let data = tfield::data::RenderData::open(render_dir, split)?;
+            let model_config = tfield::trainer::config_for(&data, Default::default(), TRANSIENT_IMAGE_WEIGHT);
+            let config = nerf::trainer::TrainConfig {
+                steps,
+                time_budget_s: seconds,
+                seed: options.seed,
+                ..nerf::trainer::TrainConfig::default()
+            };
+            let summary = tfield::trainer::train(&data, &model_path, model_config, config, options.progress)?;
+            Ok(json!({"steps": summary.state.step, "seconds": summary.state.seconds, "white_level": summary.white_level}))
+        })?;
+        timings.push(timing(&outcome));
+        let trained = outcome.record.summary.clone();
+        let limit = match (steps, seconds) {
+            (Some(steps), _) => format!("--steps {steps}"),
+            (None, Some(seconds)) => format!("--time-budget {seconds}"),
+            (None, None) => unreachable!("a training has a step count or a time budget"),
+        };
+        commands.push(format!(
+            "scene2nerf train {} --transient -o {} {limit} --holdout-every {} --image-weight {TRANSIENT_IMAGE_WEIGHT} \
+             --seed {}",
+            render_dir.display(),
+            model_path.display(),
+            split.holdout_every,
+            options.seed
+        ));
+
+        // The histogram metrics (`eval` on the model), and the direct and indirect images of the
+        // same renders written beside them, scored as the per-component fields' are.
+        let eval_dir = self.out.join("eval").join("transient");
+        let key = json!({"model": outcome.record.fingerprint, "white_levels": self.white_levels});
+        let cameras = self.cameras;
+        let outcome = self.stages.run("eval-transient", key, || {
+            let m = tfield::evaluate::evaluate_with(&model_path, render_dir, &eval_dir, split, |view, r, white| {
+                let camera = cameras.get(view.index).with_context(|| format!("view {}: no such camera", view.name))?;
+                let name = nerf_format::frame_name(&camera.name);
+                for (component, values) in [("direct", &r.direct_image), ("indirect", &r.indirect_image)] {
+                    let data = values.iter().map(|v| v * white).collect();
+                    let image = Image { width: r.width, height: r.height, channels: 1, data };
+                    io::write_exr(&eval_dir.join(component).join(format!("{name}.exr")), &image)?;
+                }
+                Ok(())
+            })?;
+            let mut exact = serde_json::Map::new();
+            for (component, white) in COMPONENTS.into_iter().zip(self.white_levels) {
+                let scores = score_against_exact(&eval_dir.join(component), render_dir, cameras, component, white)?;
+                exact.insert(component.into(), json!({"psnr": scores.mean_psnr, "ssim": scores.mean_ssim}));
+            }
+            Ok(json!({"histograms": m.mean, "exact": exact, "views": m.views.len()}))
+        })?;
+        timings.push(timing(&outcome));
+        commands.push(format!(
+            "scene2nerf eval {} {} -o {}",
+            model_path.display(),
+            render_dir.display(),
+            eval_dir.display()
+        ));
+        let e = &outcome.record.summary;
+        let number = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+        let views = e["views"].as_u64().unwrap_or(0) as usize;
+        let (train_seconds, train_steps) = (number(&trained["seconds"]), trained["steps"].as_u64().unwrap_or(0));
+        let components = COMPONENTS
+            .into_iter()
+            .map(|component| ComponentRow {
+                field: FIELD_TRANSIENT.into(),
+                component: component.into(),
+                method: NO_SEPARATION.into(),
+                psnr_exact: number(&e["exact"][component]["psnr"]),
+                ssim_exact: number(&e["exact"][component]["ssim"]),
+                psnr_separated: None,
+                ssim_separated: None,
+                test_views: views,
+                train_seconds,
+                train_steps,
+            })
+            .collect();
+        let h = &e["histograms"];
+        let row = TransientRow {
+            median_correlation: number(&h["median_correlation"]),
+            relative_l1: number(&h["relative_l1"]),
+            log_psnr: number(&h["log_psnr"]),
+            arrival_error_bins: number(&h["arrival_error_bins"]),
+            test_views: views,
+            train_seconds,
+            train_steps,
+        };
+        Ok(TransientResult { model_path, components, row })
+    }
+}
+
+/// The time-resolved field's weight of the time-integrated image in its loss: `train
+/// --transient`'s default, given on the printed command so that it reproduces the stage.
+const TRANSIENT_IMAGE_WEIGHT: f32 = 1.0;
+
+/// The pixel of a test view whose transient the report shows: among the pixels whose centre ray
+/// first meets the object (a surface with one of the object's materials, inside its box), the
+/// one with the median exact direct light, a typical lit pixel of the object rather than its
+/// brightest highlight; the view's brightest direct pixel when no ray meets the object.
+fn figure_pixel(
+    scene: &scene::Scene,
+    input: &Input,
+    (lo, hi): (glam::Vec3, glam::Vec3),
+    camera: &Camera,
+    view_dir: &Path,
+) -> Result<(usize, usize)> {
+    let direct = io::read_exr(&view_dir.join("direct_gt.exr"))?;
+    let accel = render::accel::Accel::build(scene)?;
+    let materials: Vec<u32> = scene
+        .meshes
+        .iter()
+        .filter(|m| input.object.is_empty() || input.object.contains(&m.name))
+        .map(|m| m.material as u32)
+        .collect();
+    let pad = 1e-4 * (hi - lo).length();
+    let mut on_object = Vec::new();
+    let mut brightest = ((0, 0), f32::MIN);
+    for y in 0..direct.height {
+        for x in 0..direct.width {
+            let value = direct.pixel(y, x)[0];
+            if !value.is_finite() {
+                continue;
+            }
+            if value > brightest.1 {
+                brightest = ((y, x), value);
+            }
+            let (o, d) = nerf::dataset::pixel_ray(camera, y as u32, x as u32);
+            let hit = accel.intersect(glam::Vec3::from(o), glam::Vec3::from(d), 0.0, f32::INFINITY);
+            let inside = |p: glam::Vec3| p.cmpge(lo - pad).all() && p.cmple(hi + pad).all();
+            if hit.is_some_and(|h| materials.contains(&h.material) && inside(h.position)) && value > 0.0 {
+                on_object.push(((y, x), value));
+            }
+        }
+    }
+    if on_object.is_empty() {
+        return Ok(brightest.0);
+    }
+    on_object.sort_by(|a, b| a.1.total_cmp(&b.1));
+    Ok(on_object[on_object.len() / 2].0)
+}
+
+/// One held-out pixel's transient: the render's histogram, the time-resolved field's (what the
+/// sensor records) and its direct and indirect parts, in the render's units against OPL.
+fn transient_pixel_figure(
+    model_path: &Path,
+    render_dir: &Path,
+    view: usize,
+    camera: &Camera,
+    (row, col): (usize, usize),
+    (start_opl, bin_width_opl): (f64, f64),
+) -> Result<super::report::Figure> {
+    let (model, _) = tfield::checkpoint::load(model_path)?;
+    let render = crate::transient::layout::RenderDir::open(render_dir)?;
+    let entry = render.views.iter().find(|v| v.index == view).context("the figure's view is not in render.json")?;
+    let cube =
+        crate::cubes::CubeReader::open(&crate::cubes::view_cube(&render.view_dir(entry), &entry.name)?, &entry.name)?;
+    let truth = cube.pixel(row, col)?;
+    let (rays, _) = model.render_rays(&[nerf::dataset::pixel_ray(camera, row as u32, col as u32)]);
+    let white = model.white_level;
+    let scale = |v: &[f32]| v.iter().map(|x| x * white).collect::<Vec<f32>>();
+    let r = &rays[0];
+    Ok(figures::transient_pixel_figure(
+        &entry.name,
+        (row, col),
+        [&truth, &scale(&r.measured), &scale(&r.direct), &scale(&r.indirect)],
+        (start_opl, bin_width_opl),
+    ))
 }

@@ -337,3 +337,174 @@ fn printed_render_command_reproduces_the_render_stage() {
     let err = run_err(scene2nerf(dir.path()).args(base).arg("nothing_uses_this=1"));
     assert!(err.contains("unused parameter"), "{err}");
 }
+
+/// The Fig. 5 row of one approach (`field`) for a component.
+fn field_row<'a>(metrics: &'a Value, field: &str, component: &str) -> &'a Value {
+    metrics["components"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["field"] == field && r["component"] == component)
+        .unwrap_or_else(|| panic!("no {field} {component} row in {metrics:#}"))
+}
+
+/// `--field both`: the time-resolved field's rows beside the per-component fields' on the same
+/// test views, its histogram metrics, a mesh of each field scored against the scene, the pixel
+/// figure; and the per-component rows are the ones a `--field components` run has (the stages
+/// are shared, so that run skips every one of them).
+#[test]
+fn run_field_both_scores_both_approaches_side_by_side() {
+    let dir = tempfile::tempdir().unwrap();
+    // `small_run`'s settings at half its steps: both approaches in about 20 CPU s.
+    let run_with = |fields: &str| {
+        let mut cmd = scene2nerf(dir.path());
+        cmd.args(["run", "--quick", "-o", "both", "--views", "12", "--width", "24", "--height", "24", "--spp", "16"])
+            .args(["--steps", "60", "--quiet", "--field", fields]);
+        cmd
+    };
+    run_ok(&mut run_with("both"));
+    let run = dir.path().join("both");
+    let metrics = read_json(&run.join("metrics.json"));
+    for component in ["direct", "indirect"] {
+        let (steady, transient) =
+            (field_row(&metrics, "per component", component), field_row(&metrics, "time-resolved", component));
+        // The same 6 test views (odd views of 12) for both.
+        assert_eq!(steady["test_views"], 6);
+        assert_eq!(transient["test_views"], 6);
+        assert_eq!(transient["method"], "none (cubes)");
+        assert!(transient["psnr_separated"].is_null(), "{transient}");
+        assert_eq!(transient["train_steps"], 60);
+        for key in ["psnr_exact", "ssim_exact"] {
+            assert!(transient[key].as_f64().unwrap().is_finite(), "{transient}");
+        }
+        // Scored as the steady field's: its per-view scores against the exact split are on disk.
+        let exact = read_json(&run.join("eval/transient").join(component).join("exact.json"));
+        assert_eq!(exact["views"].as_array().unwrap().len(), 6);
+        // One f32 white level, written once as f32 and once widened to f64.
+        let white = |v: &Value| v["white_level"].as_f64().unwrap() as f32;
+        let dataset = read_json(&run.join("datasets").join(component).join("transforms_test.json"));
+        assert_eq!(white(&exact), white(&dataset));
+    }
+    let t = &metrics["transient"];
+    // A correlation is in [-1, 1]; the rest are finite and non-negative.
+    let corr = t["median_correlation"].as_f64().unwrap();
+    assert!((-1.0..=1.0).contains(&corr), "{t}");
+    for key in ["relative_l1", "arrival_error_bins"] {
+        assert!(t[key].as_f64().unwrap() >= 0.0, "{t}");
+    }
+    let meshes = metrics["meshes"].as_array().unwrap();
+    assert_eq!(meshes.iter().map(|m| m["field"].as_str().unwrap()).collect::<Vec<_>>(), ["direct", "time-resolved"]);
+    for m in meshes {
+        let f = m["f_score"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&f), "{m}");
+        // The threshold is 1 % of the object's box diagonal.
+        let (tau, diagonal) = (m["threshold"].as_f64().unwrap(), m["object_diagonal"].as_f64().unwrap());
+        assert!((tau - 0.01 * diagonal).abs() <= 1e-12 * diagonal, "{m}");
+        assert!(run.join(m["file"].as_str().unwrap()).exists());
+    }
+    let md = std::fs::read_to_string(run.join("report.md")).unwrap();
+    for wanted in [
+        "| toy_loader | time-resolved | none (cubes) | direct |",
+        "## The time-resolved field's histograms on the test views",
+        "## Meshes against the scene's triangles",
+        "figures/transient_pixel.svg",
+    ] {
+        assert!(md.contains(wanted), "{wanted:?} missing:\n{md}");
+    }
+    let commands: Vec<&str> = metrics["commands"].as_array().unwrap().iter().filter_map(Value::as_str).collect();
+    assert!(commands.iter().any(|c| c.starts_with("scene2nerf train ") && c.contains("--transient")), "{commands:?}");
+    let svg = std::fs::read_to_string(run.join("figures/transient_pixel.svg")).unwrap();
+    for series in ["rendered (truth)", "field", "field: direct", "field: indirect"] {
+        assert!(svg.contains(&format!(">{series}</text>")), "{series} missing from the pixel figure");
+    }
+
+    // The mesh command as printed reproduces the stage's score (into another file).
+    let command =
+        commands.iter().find(|c| c.starts_with("scene2nerf mesh ") && c.contains("transient.tmodel")).unwrap();
+    let mut words: Vec<String> = command.split_whitespace().skip(1).map(str::to_string).collect();
+    let o = words.iter().position(|w| w == "-o").unwrap();
+    words[o + 1] = "again.ply".into();
+    words.extend(["--score-json".into(), "again.json".into()]);
+    run_ok(scene2nerf(dir.path()).args(&words));
+    let again = read_json(&dir.path().join("again.json"));
+    assert_eq!(again["chamfer"], meshes[1]["chamfer"]);
+    assert_eq!(again["f_score"], meshes[1]["f_score"]);
+
+    // The per-component approach alone: every stage it needs finished in the `both` run.
+    run_ok(&mut run_with("components"));
+    let alone = read_json(&run.join("metrics.json"));
+    for component in ["direct", "indirect"] {
+        assert_eq!(field_row(&alone, "per component", component), field_row(&metrics, "per component", component));
+    }
+    assert!(alone["transient"].is_null() && alone["components"].as_array().unwrap().len() == 2, "{alone:#}");
+    assert!(
+        alone["stages"].as_array().unwrap().iter().filter(|s| s["name"] != "report").all(|s| s["skipped"] == true),
+        "{alone:#}"
+    );
+}
+
+/// A render folder broken after its stage finished (a view's cube gone, another view's window
+/// changed) stops the time-resolved field's training with `train --transient`'s error naming
+/// the view, exit 1, and no model, stage record or new report.
+#[test]
+fn run_field_transient_surfaces_a_broken_render_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = |field: &str| {
+        let mut cmd = scene2nerf(dir.path());
+        cmd.args(["run", "--quick", "-o", "r", "--views", "6", "--width", "12", "--height", "12", "--spp", "4"])
+            .args(["--steps", "10", "--quiet", "--field", field]);
+        cmd
+    };
+    run_ok(&mut small("components"));
+    let run = dir.path().join("r");
+    let report = std::fs::read(run.join("report.md")).unwrap();
+    let views = read_json(&run.join("render/render.json"))["views"].clone();
+    let name = |i: usize| views[i]["name"].as_str().unwrap().to_string();
+    let view_json = run.join("render/view_0003/view.json");
+    let mut v = read_json(&view_json);
+    v["settings"]["window"]["start_opl"] = Value::from(-1.0);
+    std::fs::write(&view_json, serde_json::to_string(&v).unwrap()).unwrap();
+    let err = run_err(&mut small("transient"));
+    assert!(err.contains("stage `train-transient`") && err.contains(&name(3)) && err.contains("time window"), "{err}");
+    let cube = std::fs::read_dir(run.join("render/view_0001"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("transient."))
+        .unwrap();
+    std::fs::remove_file(&cube).unwrap();
+    let err = run_err(&mut small("transient"));
+    assert!(err.contains(&name(1)), "{err}");
+    assert!(!run.join("models/transient.tmodel").exists() && !run.join("stages/train-transient.json").exists());
+    assert!(!run.join("eval/transient").exists());
+    assert_eq!(std::fs::read(run.join("report.md")).unwrap(), report, "the earlier report is left as it was");
+}
+
+/// `mesh --score` with a scene it cannot use fails before writing the mesh.
+#[test]
+fn mesh_score_rejects_a_bad_scene_and_writes_no_mesh() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    run_ok(
+        scene2nerf(d)
+            .args(["train"])
+            .arg(crate::util::fixture("nerf/suzanne/transforms_train.json"))
+            .args(["-o", "m.model", "--steps", "2", "--quiet"]),
+    );
+    let err = run_err(scene2nerf(d).args(["mesh", "m.model", "-o", "m.ply", "--score", "missing.xml"]));
+    assert!(err.contains("missing.xml"), "{err}");
+    std::fs::write(d.join("empty.obj"), "# nothing\n").unwrap();
+    let err = run_err(scene2nerf(d).args(["mesh", "m.model", "-o", "m.ply", "--score", "empty.obj"]));
+    assert!(err.contains("empty.obj"), "{err}");
+    let err = run_err(scene2nerf(d).args([
+        "mesh",
+        "m.model",
+        "-o",
+        "m.ply",
+        "--score",
+        "empty.obj",
+        "--region",
+        "1,1,1,0,0,0",
+    ]));
+    assert!(err.contains("--region"), "{err}");
+    assert!(!d.join("m.ply").exists());
+}

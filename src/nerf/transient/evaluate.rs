@@ -34,6 +34,7 @@ use crate::converters::Camera;
 use crate::io::{self, Image};
 use crate::metrics;
 use crate::render::view_dir_name;
+use crate::transient::layout::View;
 
 /// ε of the log-compressed cube's PSNR (normalised units).
 pub const LOG_EPSILON: f32 = 1e-3;
@@ -215,6 +216,20 @@ pub fn cube_metrics(pred: &[f32], truth: &[f32], bins: usize) -> (f64, f64, f64,
 /// Scores the model at `model_path` on `render_dir`'s held-out views under `split` (every view
 /// when the split holds none out) and writes `out_dir/metrics.json`.
 pub fn evaluate(model_path: &Path, render_dir: &Path, out_dir: &Path, split: Split) -> Result<EvalMetrics> {
+    evaluate_with(model_path, render_dir, out_dir, split, |_, _, _| Ok(()))
+}
+
+/// [`evaluate`], handing every scored view's render (normalised scale) and the model's white
+/// level to `on_view` as it goes, so that a caller can keep the images without a second render
+/// (the pipeline writes the direct and indirect images it scores side by side with the steady
+/// fields').
+pub fn evaluate_with(
+    model_path: &Path,
+    render_dir: &Path,
+    out_dir: &Path,
+    split: Split,
+    mut on_view: impl FnMut(&View, &RenderedView, f32) -> Result<()>,
+) -> Result<EvalMetrics> {
     let (model, train) = checkpoint::load(model_path)?;
     let data = RenderData::open(render_dir, split)?;
     let axis = model.config.time.axis;
@@ -242,6 +257,7 @@ pub fn evaluate(model_path: &Path, render_dir: &Path, out_dir: &Path, split: Spl
         let tick = Instant::now();
         let r: RenderedView = model.render_view(&data.cameras[i]);
         let seconds = tick.elapsed().as_secs_f64();
+        on_view(view, &r, white)?;
         let (corr, l1, log_psnr, arrival) = cube_metrics(&r.measured, &truth.data, axis.bins);
         let dir = data.render.view_dir(view);
         let exact = |name: &str| -> Result<Option<Image>> {
