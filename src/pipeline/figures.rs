@@ -192,7 +192,10 @@ pub fn transient_pixel_figure(
     [truth, field, direct, indirect]: [&[f32]; 4],
     (start_opl, bin_width_opl): (f64, f64),
 ) -> Figure {
-    let lit = |h: &[f32]| (h.iter().position(|v| *v > 0.0), h.iter().rposition(|v| *v > 0.0));
+    // The bins that hold light: above a thousandth of the larger peak (a field is faintly
+    // positive far along its delay kernels' tails, which would stretch the axis over nothing).
+    let peak = truth.iter().chain(field).copied().filter(|v| v.is_finite()).fold(0.0f32, f32::max);
+    let lit = |h: &[f32]| (h.iter().position(|v| *v > 1e-3 * peak), h.iter().rposition(|v| *v > 1e-3 * peak));
     let bins = truth.len();
     let (mut first, mut last) = (bins, 0);
     for h in [truth, field] {
@@ -286,6 +289,29 @@ mod tests {
         let texts = crate::pipeline::plot::tests::svg_texts(svg);
         assert!(texts.iter().any(|t| t == "peak window (+5 bins)"), "{texts:?}");
         assert!(texts.iter().any(|t| t == "optical path length (scene units)"), "{texts:?}");
+    }
+
+    #[test]
+    fn the_pixel_figure_draws_four_step_lines_over_the_lit_bins() {
+        // 20 bins of 0.5 from OPL 2: the truth lit in bins 5–7, the field in 6–8 with a tail a
+        // millionth of its peak out to bin 19, below the thousandth the axis keeps.
+        let mut truth = vec![0.0f32; 20];
+        truth[5..8].copy_from_slice(&[0.2, 1.0, 0.3]);
+        let mut field = vec![1e-6f32; 20];
+        field[6..9].copy_from_slice(&[0.8, 0.4, 0.1]);
+        let (direct, indirect) =
+            (field.iter().map(|v| 0.9 * v).collect::<Vec<_>>(), field.iter().map(|v| 0.1 * v).collect::<Vec<_>>());
+        let figure = transient_pixel_figure("view_001", (3, 4), [&truth, &field, &direct, &indirect], (2.0, 0.5));
+        let Graphic::Svg(svg) = &figure.graphic else { panic!("a chart is SVG") };
+        let texts = crate::pipeline::plot::tests::svg_texts(svg);
+        for name in ["rendered (truth)", "field", "field: direct", "field: indirect"] {
+            assert!(texts.iter().any(|t| t == name), "{name:?} missing from {texts:?}");
+        }
+        assert_eq!(svg.matches("<polyline").count(), 4);
+        // Lit bins 5..=8, three bins of room either side: bins 2..12, two points a bin.
+        let points = svg.split("<polyline points=\"").nth(1).unwrap().split('"').next().unwrap();
+        assert_eq!(points.split(' ').count(), 2 * 10, "{points}");
+        assert!(figure.caption.contains("median exact direct light"));
     }
 
     #[test]

@@ -730,6 +730,57 @@ mod tests {
     }
 
     #[test]
+    fn the_time_resolved_field_and_the_meshes_have_their_own_rows() {
+        let mut report = sample();
+        report.components.push(ComponentRow {
+            field: FIELD_TRANSIENT.into(),
+            method: NO_SEPARATION.into(),
+            psnr_separated: None,
+            ssim_separated: None,
+            ..row("direct", "", 29.5, 0.0)
+        });
+        report.transient = Some(TransientRow {
+            median_correlation: 0.9512,
+            relative_l1: 0.25,
+            log_psnr: 31.0,
+            arrival_error_bins: 0.75,
+            test_views: 12,
+            train_seconds: 20.0,
+            train_steps: 400,
+        });
+        let mesh = |field: &str, chamfer: Option<f64>, f_score: f64| MeshRow {
+            field: field.into(),
+            file: format!("mesh_{field}.ply"),
+            triangles: 10,
+            chamfer,
+            precision: f_score,
+            recall: f_score,
+            f_score,
+            threshold: 0.02,
+            object_diagonal: 2.0,
+            points: 1000,
+        };
+        report.meshes = vec![mesh("direct", Some(0.05), 0.5), mesh("time-resolved", None, 0.0)];
+        let md = report.markdown();
+        // The time-resolved field never saw separated images: dashes, not a made-up score.
+        assert!(
+            md.contains("| toy <loader> | time-resolved | none (cubes) | direct | 29.50 | 0.950 | - | - | 12 |"),
+            "{md}"
+        );
+        assert!(md.contains("| median histogram correlation | 0.951 |"), "{md}");
+        // 0.05 of a diagonal of 2 is 2.5 %; a mesh with no surface has no Chamfer distance.
+        assert!(md.contains("| direct | mesh_direct.ply | 10 | 0.0500 | 2.50 | 0.500 | 0.500 | 0.500 |"), "{md}");
+        assert!(md.contains("| time-resolved | mesh_time-resolved.ply | 10 | - | - | 0.000 |"), "{md}");
+        let html = report.html().unwrap();
+        assert!(html.contains("<h2>Meshes against the scene's triangles</h2>"), "{html}");
+        let text = report.summary_table();
+        assert!(
+            text.contains("median histogram correlation 0.951") && text.contains("mesh (direct): Chamfer 0.0500"),
+            "{text}"
+        );
+    }
+
+    #[test]
     fn stages_show_wall_and_cpu_seconds() {
         // The sample's render stage: 3.0 s wall, 5.5 CPU s, skipped; the run: 30 s, 50.3 CPU s.
         let mut report = sample();
