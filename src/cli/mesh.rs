@@ -9,7 +9,8 @@
 //! loaded by the same loader, `-D` as there; `nerf::mesh_score`): Chamfer distance and F-score
 //! at `--f-threshold` (a fraction, 1 % by default) of the object's box diagonal, the object being
 //! `--object`'s shapes or the whole scene, both surfaces clipped to `--region` (default: the
-//! model's scene box). The scores are printed and written to `--score-json` when given.
+//! object's box grown by a tenth of its diagonal on every side, `mesh_score::object_region`).
+//! The scores are printed and written to `--score-json` when given.
 
 use std::path::PathBuf;
 
@@ -43,7 +44,7 @@ pub struct Args {
     #[arg(long, default_value_t = mesh_score::DEFAULT_THRESHOLD_OF_DIAGONAL, requires = "score")]
     pub f_threshold: f64,
     /// With --score: the box both surfaces are clipped to, as X0,Y0,Z0,X1,Y1,Z1 in scene units
-    /// (default: the model's scene box, which the mesh fills).
+    /// (default: the object's box grown by a tenth of its diagonal on every side).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true, requires = "score")]
     pub region: Option<Vec<f64>>,
     /// With --score: sample points on each surface.
@@ -96,7 +97,8 @@ pub fn run(args: Args) -> Result<()> {
                 None => scene.bounds(),
                 Some(names) => object_bounds(&scene, names).with_context(|| format!("{}", path.display()))?,
             };
-            Some((mesh_score::scene_triangles(&scene), (hi - lo).as_dvec3().length()))
+            let box_region = mesh_score::object_region(lo.as_dvec3(), hi.as_dvec3());
+            Some((mesh_score::scene_triangles(&scene), (hi - lo).as_dvec3().length(), box_region))
         }
         None => None,
     };
@@ -116,11 +118,8 @@ pub fn run(args: Args) -> Result<()> {
     };
     let m = mesh::extract(&density, args.resolution, threshold, |u| scene.to_world(u));
     let score = match &reference {
-        Some((triangles, diagonal)) => {
-            let region = region.unwrap_or_else(|| {
-                let lo = DVec3::from(scene.min.map(f64::from));
-                (lo, lo + DVec3::splat(scene.size as f64))
-            });
+        Some((triangles, diagonal, object_region)) => {
+            let region = region.unwrap_or(*object_region);
             let options = ScoreOptions { points: args.points, seed: args.seed, threshold: args.f_threshold * diagonal };
             let score = mesh_score::score(&mesh_score::mesh_triangles(&m), triangles, Some(region), &options)
                 .with_context(|| format!("scoring the mesh against {}", args.score.as_ref().unwrap().display()))?;

@@ -31,7 +31,20 @@ pub const DEFAULT_POINTS: usize = 100_000;
 /// The F-score's threshold as a fraction of the object's bounding-box diagonal.
 pub const DEFAULT_THRESHOLD_OF_DIAGONAL: f64 = 0.01;
 
+/// How far the scored region reaches beyond the object's box, as a fraction of its diagonal.
+pub const REGION_MARGIN_OF_DIAGONAL: f64 = 0.1;
+
 pub type Triangle = [DVec3; 3];
+
+/// The region a mesh of an object is scored in: the object's box [lo, hi] grown by
+/// [`REGION_MARGIN_OF_DIAGONAL`] of its diagonal on every side. The F-score's scale is the
+/// object's, so is its region: the floor around the object and the space just under it are in
+/// (floaters there count against precision), the rest of a large floor, which would outweigh the
+/// object, is not.
+pub fn object_region(lo: DVec3, hi: DVec3) -> (DVec3, DVec3) {
+    let margin = DVec3::splat(REGION_MARGIN_OF_DIAGONAL * (hi - lo).length());
+    (lo - margin, hi + margin)
+}
 
 /// How to score.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -229,7 +229,8 @@ pub fn transient_pixel_figure(
     Figure {
         caption: format!(
             "Test view {view}, pixel (row {row}, col {col}): the rendered histogram and the time-resolved field's, \
-             with the field's own direct and indirect parts. The pixel is the one with the median exact direct light \
+             with the field's own direct and indirect parts (where the indirect part is small the field's total lies under \
+             its direct part). The pixel is the one with the median exact direct light \
              among those whose centre ray first meets the object (the view's brightest direct pixel when none does)."
         ),
         graphic: Graphic::Svg(chart.svg(CHART_WIDTH, CHART_HEIGHT)),

@@ -365,8 +365,8 @@ impl Report {
     fn mesh_note(&self) -> Option<String> {
         let m = self.meshes.first()?;
         Some(format!(
-            "Each mesh and the scene's own triangles are clipped to the region the fields reconstruct and sampled \
-             uniformly by area ({} points each, seeded); Chamfer is the mean of the two directions' mean \
+            "Each mesh and the scene's own triangles are clipped to the object's box grown by a tenth of its diagonal \
+             on every side and sampled uniformly by area ({} points each, seeded); Chamfer is the mean of the two directions' mean \
              nearest-surface distances (scene units, and as % of the object's box diagonal {:.4}); precision and \
              recall are the fractions of mesh and scene samples within {:.4} (1 % of that diagonal) of the other \
              surface. Surfaces no camera sees (under the object, say) count against recall.",

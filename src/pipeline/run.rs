@@ -386,8 +386,8 @@ pub fn run(options: &RunOptions) -> Result<Report> {
     }
     let mut notes = Vec::new();
     let scene_triangles = mesh_score::scene_triangles(&scene);
-    let region = reconstruction_box(&scene, (object_lo, object_hi), &cameras);
     let object_diagonal = (object_hi - object_lo).as_dvec3().length();
+    let region = scoring_region((object_lo, object_hi));
     let scoring = MeshScoring {
         reference: &scene_triangles,
         scene_path: &input.scene_path,
@@ -1074,6 +1074,12 @@ pub fn write_dataset(
     Ok(white)
 }
 
+/// The box meshes are scored in (`mesh_score::object_region`, as `mesh --score` does).
+fn scoring_region((lo, hi): (glam::Vec3, glam::Vec3)) -> [[f64; 3]; 2] {
+    let (lo, hi) = mesh_score::object_region(lo.as_dvec3(), hi.as_dvec3());
+    [lo.to_array(), hi.to_array()]
+}
+
 /// What scoring a mesh against the scene needs (the same for every field's mesh).
 struct MeshScoring<'a> {
     /// The scene's triangles, world space.
@@ -1082,7 +1088,7 @@ struct MeshScoring<'a> {
     scene_key: &'a str,
     object: &'a [String],
     defines: &'a [(String, String)],
-    /// The region both surfaces are clipped to: the box the fields reconstruct.
+    /// The region both surfaces are clipped to ([`scoring_region`]).
     region: [[f64; 3]; 2],
     object_diagonal: f64,
     seed: u64,
