@@ -22,7 +22,9 @@
 //! both sides divided by the pipeline's white level of that component and clipped to [0, 1]
 //! (one normalisation for both, so the PSNRs compare).
 //!
-//! `S2N_TFIELD_SECTIONS=cost` or `=numbers` runs one section. Wall-clock times on a shared
+//! Last, the direct image off the training ring (a plane, see `off_ring`).
+//!
+//! `S2N_TFIELD_SECTIONS=cost`, `=numbers` or `=offring` runs one section. Wall-clock times on a shared
 //! machine are noisy: run it pinned (`taskset -c 0 cargo bench --bench tfield`) and read the
 //! ratio, and say the load (`uptime`) beside the numbers.
 
@@ -233,6 +235,11 @@ fn numbers(dir: &Path) {
         v["white_level"].as_f64().expect("a white level") as f32
     };
     let whites = [white_of("direct"), white_of("indirect")];
+    let pipeline_own = |c: &str| -> f64 {
+        let path = dir.join(format!("run/eval/{c}/exact.json"));
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("exact.json")).unwrap();
+        v["mean_psnr"].as_f64().expect("a mean PSNR")
+    };
     // Per component: (transient field, pipeline field) PSNR sums over the test views.
     let mut sums = [[0.0f64; 2]; 2];
     for &i in &data.test {
@@ -252,6 +259,17 @@ fn numbers(dir: &Path) {
         }
     }
     let n = data.test.len() as f64;
+    // The pipeline scores its own renders against the exact split the same way
+    // (`pipeline::run::score_against_exact`): the two must agree, or this bench reads the wrong
+    // files or scales them differently.
+    for (c, name) in ["direct", "indirect"].iter().enumerate() {
+        let own = pipeline_own(name);
+        assert!(
+            (sums[c][1] / n - own).abs() < 1e-3,
+            "{name}: the bench says {:.3} dB, the pipeline {own:.3}",
+            sums[c][1] / n
+        );
+    }
     println!(
         "## the transient field vs separate-then-train, bunny, 100 views at 64×64 ({} held out), {seconds} s of \
          training each (wall: pipeline run {run_s:.0} s, transient training {train_s:.0} s)",
@@ -267,14 +285,133 @@ fn numbers(dir: &Path) {
     println!("| indirect PSNR vs exact (dB) | {:.2} | {:.2} |", sums[1][0] / n, sums[1][1] / n);
 }
 
+/// The direct image off the training ring: the plane fixture (a diffuse 3 × 3 square) seen
+/// from an arc of 12 cameras at radius 2 (even views train, 300 steps), scored on the odd
+/// views of that arc and of one at 0.75× its radius, both rendered with `render` in one time
+/// window that holds every return of both. PSNR against the exact direct image, divided by
+/// the training white level (what `eval` prints) and by the scored views' own 0.999 quantile
+/// (the nearer arc is (1/0.75)² = 1.78× brighter: a field whose error is a fixed fraction of the
+/// signal loses 20·log10(1.78) = 5 dB at the training white level and nothing at its own).
+fn off_ring(dir: &Path) {
+    let plane = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/mitsuba/plane/plane.xml");
+    let plane = plane.to_str().expect("a UTF-8 path");
+    for (radius, name) in [("2", "near_ring_train"), ("1.5", "near_ring_075")] {
+        let cams = format!("{name}.txt");
+        scene2nerf(
+            dir,
+            &[
+                "sweep",
+                "--center",
+                "0,0,0",
+                "--radius",
+                radius,
+                "--count",
+                "12",
+                "--pattern",
+                "arc",
+                "--start-angle",
+                "-120",
+                "--end-angle",
+                "-60",
+                "--elevation",
+                "10",
+                "--up",
+                "y",
+                "--fov",
+                "40",
+                "--width",
+                "24",
+                "--height",
+                "24",
+                "--to",
+                "mitsuba-vec",
+                "-o",
+                &cams,
+            ],
+        );
+        // 140 bins of 0.02 from OPL 2.4: ranges 1.4–2.5 over both arcs, OPL 2.8–5.0.
+        scene2nerf(
+            dir,
+            &[
+                "render",
+                plane,
+                "--poses",
+                &cams,
+                "-o",
+                name,
+                "--spp",
+                "32",
+                "--bins",
+                "140",
+                "--bin-width",
+                "0.02",
+                "--start",
+                "2.4",
+                "--no-error-vs-time",
+                "--no-progress",
+            ],
+        );
+    }
+    scene2nerf(
+        dir,
+        &[
+            "train",
+            "near_ring_train",
+            "--transient",
+            "-o",
+            "plane.model",
+            "--steps",
+            "300",
+            "--batch-samples",
+            "8192",
+            "--quiet",
+        ],
+    );
+    let (model, _) = checkpoint::load(&dir.join("plane.model")).expect("the plane model");
+    println!("## the direct image off the training ring: a plane, 300 steps on an arc of radius 2");
+    println!("| scored on | PSNR at the training white level (dB) | PSNR at its own (dB) | field / truth energy |");
+    println!("|---|---|---|---|");
+    for (name, label) in [("near_ring_train", "the training arc"), ("near_ring_075", "the arc at 0.75×")] {
+        let data = RenderData::open(&dir.join(name), Split::default()).expect("the render folder");
+        let mut pairs = Vec::new();
+        for &i in &data.test {
+            let vd = data.render.view_dir(&data.render.views[i]);
+            let exact = io::read_exr(&vd.join("direct_gt.exr")).expect("the exact split");
+            let r = model.render_view(&data.cameras[i]);
+            let field: Vec<f32> = r.direct_image.iter().map(|v| v * model.white_level).collect();
+            pairs.push((field, exact.to_rgb().data.chunks_exact(3).map(|p| p[0]).collect::<Vec<f32>>(), r.width));
+        }
+        let truth: Vec<f32> = pairs.iter().flat_map(|p| p.1.iter().copied()).collect();
+        let own = io::quantile(&truth, 0.999);
+        let psnr = |white: f32| {
+            let mut sum = 0.0;
+            for (field, exact, w) in &pairs {
+                let img = |v: &[f32]| Image { width: *w, height: v.len() / w, channels: 1, data: v.to_vec() };
+                sum += psnr_at(&img(field), &img(exact), white);
+            }
+            sum / pairs.len() as f64
+        };
+        let energy: f64 = pairs.iter().flat_map(|p| p.0.iter()).map(|&v| v as f64).sum::<f64>()
+            / truth.iter().map(|&v| v as f64).sum::<f64>();
+        println!("| {label} | {:.2} | {:.2} | {energy:.3} |", psnr(model.white_level), psnr(own));
+    }
+}
+
 fn main() {
-    // Cargo passes `--bench`; nothing else is read.
+    // Cargo passes `--bench`; nothing else is read. `S2N_TFIELD_DIR` keeps the work in that
+    // folder instead of a temporary one: run again, the pipeline's stages and a finished
+    // training are reused (`run` and `train` skip what is done).
     let sections = std::env::var("S2N_TFIELD_SECTIONS").unwrap_or_default();
     let tmp = tempfile::tempdir().expect("a temporary folder");
+    let dir = std::env::var_os("S2N_TFIELD_DIR").map_or_else(|| tmp.path().to_path_buf(), std::path::PathBuf::from);
+    std::fs::create_dir_all(&dir).expect("the work folder");
     if sections.is_empty() || sections == "cost" {
-        step_cost(tmp.path());
+        step_cost(&dir);
     }
     if sections.is_empty() || sections == "numbers" {
-        numbers(tmp.path());
+        numbers(&dir);
+    }
+    if sections.is_empty() || sections == "offring" {
+        off_ring(&dir);
     }
 }

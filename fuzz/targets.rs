@@ -170,13 +170,15 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
         base: scene2nerf::nerf::model::ModelConfig::tiny(),
         time: TimeModel {
             axis: time::TimeAxis { bins: 40, start_opl: 1.0, bin_width_opl: 0.05 },
-            basis: time::Basis::with_means(&[2.0, 6.0]),
+            basis: time::Basis::new(&[(0, 2.0), (4, 6.0)]),
             irf: time::Irf::gaussian(1.5),
             reference_distance: 2.0,
+            view_bands: 4,
         },
         illumination: scene2nerf::render::Illumination::Coaxial,
         loss: time::HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 },
         image_weight: 0.1,
+        arrival_weight: 1.0,
     };
     let path = scratch.join("seed.tmodel");
     let m = model::TransientModel::new(config, 1, 1.0);

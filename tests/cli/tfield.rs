@@ -344,16 +344,17 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
         assert!(n > 500, "only {n} pixels on the {}", if floor { "floor" } else { "wall" });
         // No two-bounce light arrives before the shortest two-bounce path, and higher orders
         // arrive later still: the indirect part's peak must not precede it by more than the
-        // one bin a splat reaches. (The field's indirect light starts at its sample's direct
-        // return by construction, the gamma-2 kernels rising from zero delay, so where the
-        // geometric delay is a few bins some pixels may peak early: 90 % must not.)
+        // one bin a splat reaches. (The field's first kernels start at or just after its
+        // sample's direct return, so where the geometric delay is a few bins some pixels may
+        // peak early: 90 % must not.)
         let late = rows.iter().filter(|r| r.0 == floor && r.1 >= -1.0).count();
         assert!(late as f64 >= 0.9 * n as f64, "{late} of {n} indirect peaks at or after the 2-bounce OPL");
         // The indirect part carries a share of the truth's late light. After 300 steps it
-        // holds about a tenth of it (median 0.12 on the floor, 0.08 on the wall) and peaks 15
-        // bins past the shortest two-bounce path (the truth 2–4): the first-order falloff
-        // and the four fixed kernels fit a delayed onset poorly (DESIGN.md, the time-resolved
-        // field). Half that share would mean the indirect part is being starved.
+        // holds a seventh to a tenth of it (median 0.145 on the floor, 0.10 on the wall) and
+        // peaks 14–16 bins past the shortest two-bounce path (the truth 2–4). Four kernels
+        // starting at zero delay held 0.12 and 0.08 and peaked as late, so the kernels'
+        // onsets are not what holds it back (README, the time-resolved field). Under half the
+        // smaller share would mean the indirect part is being starved.
         let share = median(floor, |r| r.3);
         assert!(share > 0.04, "indirect energy {share:.3} of the truth's");
         eprintln!(

@@ -3,16 +3,20 @@
 //! apart from the first 8 bytes. Written atomically (`io::atomic_write`): a killed run leaves
 //! the previous checkpoint intact.
 //!
-//! Layout (little endian): `S2NTNRF1`, a u64 header length, the header as JSON ([`Header`]),
+//! Layout (little endian): `S2NTNRF2`, a u64 header length, the header as JSON ([`Header`]),
 //! then the f32 arrays the header lists, in order: `params`, `occupancy`, and with training
 //! state `adam_m`, `adam_v`. Occupied flags are recomputed from the values on load exactly as
 //! training thresholds them, so a resumed run continues bit for bit.
+//!
+//! Versions: 2 gave the indirect basis kernels onsets (`time::Basis::onset_bins`, eight
+//! kernels); a version 1 file (four kernels at zero delay) is refused with a message saying
+//! to retrain, as is any other version.
 
 use std::fs;
 use std::io::Read;
 use std::path::Path;
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::model::{TransientConfig, TransientModel};
@@ -23,7 +27,9 @@ use crate::nerf::checkpoint::{
 };
 use crate::nerf::field::Field;
 
-const MAGIC: &[u8; 8] = b"S2NTNRF1";
+const MAGIC: &[u8; 8] = b"S2NTNRF2";
+/// What every version's magic starts with (the last byte is the version).
+const MAGIC_PREFIX: &[u8; 7] = b"S2NTNRF";
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Header {
@@ -36,10 +42,11 @@ pub struct Header {
     pub arrays: Vec<(String, usize)>,
 }
 
-/// Whether `path` starts like a transient model file (false when it cannot be read).
+/// Whether `path` starts like a transient model file of any version (false when it cannot be
+/// read), so that an old one reaches [`load`] and its message.
 pub fn is_transient_model(path: &Path) -> bool {
     let mut head = [0u8; 8];
-    fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && &head == MAGIC
+    fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && head.starts_with(MAGIC_PREFIX)
 }
 
 /// Writes `model` (and `train`/`adam` when given) to `path` atomically.
@@ -64,12 +71,26 @@ pub fn load(path: &Path) -> Result<(TransientModel, Option<(TrainState, Adam)>)>
 /// array lengths against the bytes present, every number a render loop depends on) and the
 /// time model's sizes.
 fn parse(bytes: &[u8]) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
+    if bytes.len() >= 8 && bytes.starts_with(MAGIC_PREFIX) && bytes[7] != MAGIC[7] {
+        bail!(
+            "a transient model file of version {} (this build reads version {}: its indirect basis changed); \
+             train it again with `scene2nerf train --transient`",
+            bytes[7] as char,
+            MAGIC[7] as char
+        );
+    }
     let (json, at) = split_header(bytes, MAGIC, "scene2nerf transient model file")?;
     let header: Header = serde_json::from_slice(json).context("malformed header")?;
     check_model_config(&header.model.base, header.white_level, header.occupancy_threshold)?;
     let time = &header.model.time;
     ensure!(time.axis.bins >= 1 && time.axis.bins <= 1 << 16, "the time axis must have 1..=65536 bins");
     ensure!(time.basis.len() <= 16, "at most 16 indirect basis kernels");
+    ensure!(
+        time.basis.onset_bins.len() == time.basis.len(),
+        "the indirect basis has {} decay factors but {} onsets",
+        time.basis.len(),
+        time.basis.onset_bins.len()
+    );
     let mut arrays = Arrays::read(bytes, at, &header.arrays)?;
     let field = Field::with_outputs(&header.model.base.field, time.outputs());
     let (params, occupancy, train) = arrays.model_parts(
@@ -79,4 +100,21 @@ fn parse(bytes: &[u8]) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
         header.train,
     )?;
     Ok((TransientModel { config: header.model, field, params, occupancy, white_level: header.white_level }, train))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_of_another_version_is_refused_with_a_message_saying_to_retrain() {
+        // A version 1 header: the magic and a header length; nothing past them is read.
+        let mut bytes = b"S2NTNRF1".to_vec();
+        bytes.extend_from_slice(&0u64.to_le_bytes());
+        let err = format!("{:#}", parse(&bytes).err().expect("an old file must be refused"));
+        assert!(err.contains("version 1") && err.contains("version 2") && err.contains("train it again"), "{err}");
+        // Not a transient model at all: the magic check's message.
+        let err = format!("{:#}", parse(b"S2NNERF1\0\0\0\0\0\0\0\0").err().unwrap());
+        assert!(err.contains("bad magic"), "{err}");
+    }
 }

@@ -10,7 +10,8 @@
 //! - direct(b) = Σ_k w_k g_k r_k S_b(2 t_k), S the linear splat of `time` (the coaxial and the
 //!   confocal source both sit at the camera centre, so one bounce at distance t has OPL 2t);
 //! - indirect(b) = Σ_j (B_j ∗ e_j)(b), e_j(b) = Σ_k w_k g_k a_kj S_b(2 t_k): each sample's
-//!   indirect light starts at its direct arrival and spreads over the delay basis B_j;
+//!   indirect light is placed after its direct arrival on the delay basis B_j, kernels that
+//!   start at onsets from zero delay to twice the box size (`time::Basis`);
 //! - measured = IRF ∗ (direct + indirect).
 //!
 //! Radiometry: the renderer's one-bounce radiance is f·cos θ·I/t² (`render::integrator`: the
@@ -28,7 +29,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::time::{Basis, HistogramLoss, Irf, TimeAxis};
+use super::time::{Basis, HistogramLoss, Irf, TimeAxis, LANES};
 use crate::nerf::field::{
     backward_block, fit, forward_block, forward_training_block, reset, sigma_at, Activations, BackwardScratch,
     BlockSamples, Field,
@@ -37,11 +38,12 @@ use crate::nerf::mlp::{Gemm, CHUNK};
 use crate::nerf::sh::SH_DIM;
 
 /// Pre-activation shifts of the head's outputs: softplus(x − 1) ≈ 0.31 for the direct response
-/// and softplus(x − 3) ≈ 0.05 for each indirect coefficient at initialisation (x ≈ 0), so that
-/// the first steps start from a dim direct image and a fainter indirect one rather than from
-/// an indirect part four times brighter than the direct.
+/// and softplus(x − 3.7) ≈ 0.024 for each indirect coefficient at initialisation (x ≈ 0), so
+/// that the first steps start from a dim direct image and a fainter indirect one (0.2 in all
+/// over the eight kernels `transient::trainer` uses) rather than from an indirect part several
+/// times brighter than the direct.
 const DIRECT_SHIFT: f32 = 1.0;
-const INDIRECT_SHIFT: f32 = 3.0;
+const INDIRECT_SHIFT: f32 = 3.7;
 
 #[inline(always)]
 fn softplus(x: f32) -> f32 {
@@ -75,6 +77,20 @@ pub struct TimeModel {
     /// t_ref of the falloff g = (t_ref / t)²: the median camera distance to the scene centre,
     /// so that r is about the normalised pixel value on the training ring.
     pub reference_distance: f32,
+    /// How many spherical-harmonic bands of the viewing direction the head sees (1–4; the
+    /// higher bands' coefficients are zeroed). See [`view_encoding`].
+    pub view_bands: u32,
+}
+
+/// The head's view encoding: SH₄(d) with the bands above `bands` zeroed. Under coaxial light
+/// the source direction is the viewing direction, so a Lambertian surface's direct response
+/// f·cos θ = (ρ/π)·(n·d) is linear in d: bands 0 and 1 hold it exactly. The higher bands let
+/// the head fit each training view's direction separately, which a ring of a few dozen views
+/// does not constrain between them.
+pub fn view_encoding(sh: &[f32; SH_DIM], bands: u32) -> [f32; SH_DIM] {
+    let mut v = *sh;
+    v[((bands.clamp(1, 4) as usize).pow(2)).min(SH_DIM)..].fill(0.0);
+    v
 }
 
 impl TimeModel {
@@ -131,9 +147,10 @@ pub fn ray_forward(
 ) -> RayTotals {
     let bins = tm.axis.bins;
     let m = tm.outputs();
-    let nb = tm.basis.len();
+    let groups = tm.basis.groups();
+    let group_len = bins * LANES;
     reset(&mut s.direct, bins, 0.0);
-    reset(&mut s.impulses, nb * bins, 0.0);
+    reset(&mut s.impulses, groups * group_len, 0.0);
     s.weights.clear();
     s.trans_after.clear();
     let mut trans = 1.0f32;
@@ -149,19 +166,14 @@ pub fn ray_forward(
         let opl = 2.0 * t[k];
         let h = &heads[k * m..(k + 1) * m];
         tm.axis.splat(opl, wg * h[0], &mut s.direct);
-        for j in 0..nb {
-            tm.axis.splat(opl, wg * h[1 + j], &mut s.impulses[j * bins..(j + 1) * bins]);
+        for (g, imp) in s.impulses.chunks_exact_mut(group_len).enumerate() {
+            let coefficients = &h[1 + g * LANES..(1 + (g + 1) * LANES).min(m)];
+            tm.axis.splat_lanes(opl, wg, coefficients, imp);
         }
         trans = next;
     }
-    reset(&mut s.indirect, bins, 0.0);
-    for j in 0..nb {
-        let e = &mut s.impulses[j * bins..(j + 1) * bins];
-        tm.basis.apply(j, e);
-        for (a, b) in s.indirect.iter_mut().zip(e.iter()) {
-            *a += *b;
-        }
-    }
+    fit(&mut s.indirect, bins);
+    tm.basis.apply_sum(&mut s.impulses, &mut s.indirect);
     fit(&mut s.total, bins);
     for b in 0..bins {
         s.total[b] = s.direct[b] + s.indirect[b];
@@ -192,16 +204,12 @@ pub fn ray_backward(
 ) {
     let bins = tm.axis.bins;
     let m = tm.outputs();
-    let nb = tm.basis.len();
+    let group_len = bins * LANES;
     fit(&mut s.d_total, bins);
     // The response is symmetric: its transpose is itself.
     tm.irf.apply(d_measured, &mut s.d_total);
-    fit(&mut s.d_impulses, nb * bins);
-    for j in 0..nb {
-        let g = &mut s.d_impulses[j * bins..(j + 1) * bins];
-        g.copy_from_slice(&s.d_total);
-        tm.basis.apply_transpose(j, g);
-    }
+    fit(&mut s.d_impulses, tm.basis.groups() * group_len);
+    tm.basis.apply_sum_transpose(&s.d_total, &mut s.d_impulses);
     let used = s.weights.len();
     d_sigma.fill(0.0);
     d_heads.fill(0.0);
@@ -216,10 +224,15 @@ pub fn ray_backward(
         let gd = tm.axis.gather(opl, &s.d_total);
         dh[0] = w * g * gd;
         let mut q = h[0] * gd;
-        for j in 0..nb {
-            let gj = tm.axis.gather(opl, &s.d_impulses[j * bins..(j + 1) * bins]);
-            dh[1 + j] = w * g * gj;
-            q += h[1 + j] * gj;
+        for (gi, d_imp) in s.d_impulses.chunks_exact(group_len).enumerate() {
+            let lanes = (1 + gi * LANES..(1 + (gi + 1) * LANES).min(m)).len();
+            let mut gj = [0.0f32; LANES];
+            tm.axis.gather_lanes(opl, d_imp, &mut gj[..lanes]);
+            for (l, &gj) in gj[..lanes].iter().enumerate() {
+                let c = 1 + gi * LANES + l;
+                dh[c] = w * g * gj;
+                q += h[c] * gj;
+            }
         }
         q *= g;
         d_sigma[k] = delta[k] * (s.trans_after[k] * q - suffix);
@@ -227,33 +240,60 @@ pub fn ray_backward(
     }
 }
 
+/// The weights of a ray's loss terms besides the per-bin histogram loss.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TermWeights {
+    /// The time-integrated image's squared error (Σ y − Σ x)².
+    pub image: f32,
+    /// The arrival term: the mean over bins of (C_y(b) − C_x(b))², C the cumulative histogram
+    /// (Σ_{i ≤ b}), i.e. the squared Cramér distance of the two histograms per bin.
+    pub arrival: f32,
+}
+
 /// The loss of one ray's measured histogram against its target, and its gradient into
-/// `d_measured`: Σ_b loss(y_b, x_b) · `hist_scale` + `image_weight` · (Σ y − Σ x)² · `image_scale`
-/// (the time-integrated image's squared error).
+/// `d_measured`: (Σ_b loss(y_b, x_b) + w_image · (Σ y − Σ x)² + w_arrival · (1/B) Σ_b
+/// (C_y(b) − C_x(b))²) · `scale`. The per-bin losses compress the range (the direct peak against
+/// the faint tail), and a compressive loss pays less for leaving a mislocated faint signal out
+/// than for putting it a few bins off: the arrival term charges for energy by when it
+/// arrives, so light that comes tens of bins late is fitted as late light rather than dropped.
+/// Its gradient is ∂/∂y_i = (2 w_arrival / B) Σ_{b ≥ i} (C_y(b) − C_x(b)): two passes, O(bins).
+/// Returns (the loss, the image's squared error).
 pub fn ray_loss(
     loss: &HistogramLoss,
     measured: &[f32],
     target: &[f32],
-    hist_scale: f32,
-    image_weight: f32,
-    image_scale: f32,
+    weights: TermWeights,
+    scale: f32,
     d_measured: &mut [f32],
 ) -> (f64, f64) {
+    let bins = measured.len();
     let mut hist = 0.0f64;
     let (mut sum_y, mut sum_x) = (0.0f32, 0.0f32);
-    for b in 0..measured.len() {
+    // C_y − C_x at each bin, summed and squared.
+    let (mut c, mut sum_c, mut sum_c2) = (0.0f64, 0.0f64, 0.0f64);
+    for b in 0..bins {
         let (l, d) = loss.eval(measured[b], target[b]);
         hist += l as f64;
-        d_measured[b] = d * hist_scale;
+        d_measured[b] = d * scale;
         sum_y += measured[b];
         sum_x += target[b];
+        c += (measured[b] - target[b]) as f64;
+        sum_c += c;
+        sum_c2 += c * c;
     }
     let e = sum_y - sum_x;
-    let g = 2.0 * image_weight * e * image_scale;
-    for v in d_measured.iter_mut() {
-        *v += g;
+    let g = 2.0 * weights.image * e * scale;
+    let arrival = weights.arrival as f64 / bins.max(1) as f64;
+    let ga = 2.0 * arrival * scale as f64;
+    // Σ_{b ≥ i} (C_y − C_x)(b) = Σ_b − Σ_{b < i}.
+    let (mut c, mut prefix) = (0.0f64, 0.0f64);
+    for b in 0..bins {
+        d_measured[b] += g + (ga * (sum_c - prefix)) as f32;
+        c += (measured[b] - target[b]) as f64;
+        prefix += c;
     }
-    (hist * hist_scale as f64 + (image_weight * e * e * image_scale) as f64, (e * e) as f64)
+    let total = hist + (weights.image * e * e) as f64 + arrival * sum_c2;
+    (total * scale as f64, (e * e) as f64)
 }
 
 /// One block of a training batch (as `field::BlockInput`, with histograms as targets).
@@ -263,7 +303,7 @@ pub struct BlockInput<'a> {
     pub target: &'a [f32],
     pub time: &'a TimeModel,
     pub loss: HistogramLoss,
-    pub image_weight: f32,
+    pub weights: TermWeights,
     pub stop_transmittance: f32,
     /// 1 / rays in the whole batch: the loss is a mean over rays.
     pub loss_scale: f32,
@@ -290,6 +330,8 @@ pub struct BlockScratch {
     d_measured: Vec<f32>,
     ray: RayScratch,
     back: BackwardScratch,
+    /// The block's rays' view encodings (`view_encoding`).
+    sh: Vec<[f32; SH_DIM]>,
 }
 
 thread_local! {
@@ -326,8 +368,11 @@ fn train_block_generic<G: Gemm>(
     let m = tm.outputs();
     let bins = tm.axis.bins;
     debug_assert_eq!(field.colour_mlp.dims.last(), Some(&m));
-    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, ray, back } = s;
-    forward_training_block::<G>(field, params, &input.samples, ray_of, acts);
+    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, ray, back, sh } = s;
+    sh.clear();
+    sh.extend(input.samples.sh.iter().map(|v| view_encoding(v, tm.view_bands)));
+    let samples = BlockSamples { sh, ..input.samples };
+    forward_training_block::<G>(field, params, &samples, ray_of, acts);
 
     reset(heads, n * m, 0.0);
     for i in 0..n {
@@ -357,8 +402,7 @@ fn train_block_generic<G: Gemm>(
             &input.loss,
             &ray.measured,
             &input.target[r * bins..(r + 1) * bins],
-            input.loss_scale,
-            input.image_weight,
+            input.weights,
             input.loss_scale,
             d_measured,
         );
@@ -480,9 +524,11 @@ mod tests {
         // 0.4–2.0, inside the window, the basis spreads them further (some past its end).
         TimeModel {
             axis: TimeAxis { bins: 32, start_opl: 0.4, bin_width_opl: 0.05 },
-            basis: Basis::with_means(&[1.0, 6.0]),
+            // One kernel at zero delay and one starting 5 bins after the direct arrival.
+            basis: Basis::new(&[(0, 1.0), (5, 3.0)]),
             irf: Irf::gaussian(1.2),
             reference_distance: 0.6,
+            view_bands: 4,
         }
     }
 
@@ -517,8 +563,7 @@ mod tests {
                 &input.loss,
                 &ray.measured,
                 &input.target[r * bins..(r + 1) * bins],
-                input.loss_scale,
-                input.image_weight,
+                input.weights,
                 input.loss_scale,
                 &mut d,
             )
@@ -560,7 +605,7 @@ mod tests {
             target: &target,
             time: &tm,
             loss: loss_kind,
-            image_weight: 0.5,
+            weights: TermWeights { image: 0.5, arrival: 2.0 },
             stop_transmittance: 0.0,
             loss_scale: 0.5,
         };
@@ -649,6 +694,26 @@ mod tests {
                 let fd = (f(&sigma, &up) - f(&sigma, &down)) / (2.0 * h as f64);
                 assert!((dh[k * m + c] as f64 - fd).abs() < 2e-3 + 1e-2 * fd.abs(), "d_heads[{k}][{c}]");
             }
+        }
+    }
+
+    #[test]
+    fn the_arrival_term_charges_a_bin_early_return_by_its_mass() {
+        // y: 1 in bin 3; x: 1 in bin 2. C_y − C_x is −1 at bin 2 and 0 elsewhere: the arrival
+        // term is w/B · 1 = 2/8; the image term 0 (same totals). Its gradient at bin i is
+        // (2w/B) Σ_{b ≥ i} (C_y − C_x)(b): −4/8 for i ≤ 2, 0 after; with the per-bin loss's on top.
+        let (mut y, mut x) = (vec![0.0f32; 8], vec![0.0f32; 8]);
+        y[3] = 1.0;
+        x[2] = 1.0;
+        let loss = HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 };
+        let mut d_plain = vec![0.0; 8];
+        let (plain, _) = ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 0.0 }, 1.0, &mut d_plain);
+        let mut d = vec![0.0; 8];
+        let (with, se) = ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 2.0 }, 1.0, &mut d);
+        assert!(se == 0.0 && (with - plain - 0.25).abs() < 1e-9, "{with} vs {plain}");
+        for i in 0..8 {
+            let want = if i <= 2 { -0.5 } else { 0.0 };
+            assert!((d[i] - d_plain[i] - want).abs() < 1e-6, "bin {i}: {} vs {}", d[i] - d_plain[i], want);
         }
     }
 

@@ -10,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::field::{query_block, ray_forward, RayScratch, TimeModel};
+use super::field::{query_block, ray_forward, view_encoding, RayScratch, TimeModel};
 use super::time::HistogramLoss;
 use crate::converters::Camera;
 use crate::nerf::field::Field;
@@ -29,6 +29,9 @@ pub struct TransientConfig {
     pub loss: HistogramLoss,
     /// Weight of the time-integrated image's squared error against the histogram loss.
     pub image_weight: f32,
+    /// Weight of the arrival term (the cumulative histograms' squared difference,
+    /// `field::TermWeights`).
+    pub arrival_weight: f32,
 }
 
 #[derive(Clone, Debug)]
@@ -85,7 +88,8 @@ impl TransientModel {
         let tm = &self.config.time;
         let m = tm.outputs();
         let q = march_and_query(base, &self.occupancy, rays, m, |pos, sh, sigma, heads: &mut [f32]| {
-            query_block(&self.field, &self.params, pos, sh, sigma, heads)
+            let sh: Vec<_> = sh.iter().map(|v| view_encoding(v, tm.view_bands)).collect();
+            query_block(&self.field, &self.params, pos, &sh, sigma, heads)
         });
         let mut scratch = RayScratch::default();
         let out = q

@@ -12,13 +12,34 @@
 //!   [`TimeAxis::gather`]. One splat a sample keeps the time axis O(samples), not
 //!   O(samples × bins).
 //! - [`Basis`]: the indirect transient of a sample is Σ_j a_j B_j(τ) over the delay τ after
-//!   the sample's direct arrival. B_j is a discrete gamma kernel of shape 2,
-//!   `B_j[n] = (1 − q_j)² (n + 1) q_j^n` (n bins of delay), which is causal, non-negative,
-//!   sums to 1 (so a_j is the energy it carries), rises from zero delay to a peak and decays:
-//!   the shape of light that took a detour. Its means `2 q_j / (1 − q_j)` are spaced
-//!   geometrically over the scene's scale, from a fraction of a bin to the box size. Being two
-//!   cascaded first-order recursive filters, it is applied to a ray's impulse histogram in
-//!   O(bins) per kernel, after all samples are splatted: O(samples·J + bins·J) per ray.
+//!   the sample's direct arrival. B_j is a discrete gamma kernel of shape 2 that starts
+//!   `onset_j` whole bins after the direct arrival,
+//!   `B_j[n] = (1 − q_j)² (n − onset_j + 1) q_j^(n − onset_j)` for n ≥ onset_j (n bins of
+//!   delay), 0 before: causal, non-negative, summing to 1 (so a_j is the energy it carries),
+//!   rising from its onset to a peak and decaying: the shape of light that took a detour. The
+//!   onsets lie on a geometric grid over the scene's scale, each kernel's mean spread
+//!   `2 q_j / (1 − q_j)` about half the gap to the next onset, so the kernels tile the delay
+//!   axis with a resolution proportional to the delay, from a fraction of a bin to twice the
+//!   box size (`transient::trainer::config_for`). A second bounce off another surface arrives
+//!   tens of bins after the direct return with little light before it; kernels that all start
+//!   at zero delay can only put that energy late by spreading it over the whole gap, which the
+//!   histogram loss punishes at the early bins. Being two cascaded first-order recursive
+//!   filters and a shift, each kernel is applied to a ray's impulse histogram in O(bins), after
+//!   all samples are splatted: O(samples·J + bins·J) per ray, [`LANES`] kernels at a time
+//!   ([`Basis::apply_sum`]).
+//!
+//!   Measured against the four kernels at zero delay this replaced (means 0.02–1 box side),
+//!   in one session on the same data, loaded machine: on the two planes of
+//!   `tests/cli/tfield.rs` (300 steps) the indirect part held 0.13 (floor) and 0.08 (wall) of
+//!   the truth's indirect energy, peaking 15 and 14 bins past the shortest two-bounce path,
+//!   where the old kernels held 0.12 and 0.08 peaking 16 and 15 bins past it: the onsets are
+//!   not what keeps the indirect part faint there. On the bunny (100 views at 64×64, 120
+//!   training seconds, the 50 odd views against the exact split) indirect PSNR rose from 16.1
+//!   to 17.5 dB and its energy from 0.39 to 0.59 of the truth's, direct from 27.0 to 28.0 dB,
+//!   partly because the grouped kernels make a step cheaper (2288 steps in the 120 s, 1735
+//!   before). A per-sample learned delay would make the splat position a network output
+//!   (a nonlinear, kinked gradient); a basis over absolute OPL per ray would not be a field
+//!   (nothing to carry to a novel view); fixed onsets keep every operator here linear.
 //! - [`Irf`]: the SPAD's timing jitter, a Gaussian of σ bins (render.json's `spad.jitter_opl`),
 //!   truncated at 3σ and normalised; applied once per ray after accumulation. Symmetric, so its
 //!   transpose is itself.
@@ -74,22 +95,78 @@ impl TimeAxis {
         s
     }
 
+    /// Adds `scale · values[l]` at `opl` to lane l of `hist` (bins × [`LANES`], bin-major; see
+    /// [`Basis::apply_sum`]), as [`TimeAxis::splat`] does for each lane.
+    #[inline(always)]
+    pub fn splat_lanes(&self, opl: f32, scale: f32, values: &[f32], hist: &mut [f32]) {
+        debug_assert!(values.len() <= LANES && hist.len() == self.bins * LANES);
+        let (i, f) = self.coordinate(opl);
+        let n = self.bins as isize;
+        if (0..n).contains(&i) {
+            let h = &mut hist[i as usize * LANES..][..values.len()];
+            for (o, &v) in h.iter_mut().zip(values) {
+                *o += (1.0 - f) * (scale * v);
+            }
+        }
+        if (0..n).contains(&(i + 1)) {
+            let h = &mut hist[(i + 1) as usize * LANES..][..values.len()];
+            for (o, &v) in h.iter_mut().zip(values) {
+                *o += f * (scale * v);
+            }
+        }
+    }
+
+    /// The transpose of [`TimeAxis::splat_lanes`]: per lane l, ∂(Σ_b g_b,l hist_b,l)/∂value_l
+    /// into `out` (as many lanes as it is long).
+    #[inline(always)]
+    pub fn gather_lanes(&self, opl: f32, g: &[f32], out: &mut [f32]) {
+        debug_assert!(out.len() <= LANES && g.len() == self.bins * LANES);
+        let (i, f) = self.coordinate(opl);
+        let n = self.bins as isize;
+        out.fill(0.0);
+        if (0..n).contains(&i) {
+            for (o, &v) in out.iter_mut().zip(&g[i as usize * LANES..]) {
+                *o += (1.0 - f) * v;
+            }
+        }
+        if (0..n).contains(&(i + 1)) {
+            for (o, &v) in out.iter_mut().zip(&g[(i + 1) as usize * LANES..]) {
+                *o += f * v;
+            }
+        }
+    }
+
     /// The OPL of bin `k`'s centre.
     pub fn centre(&self, k: usize) -> f64 {
         self.start_opl + (k as f64 + 0.5) * self.bin_width_opl
     }
 }
 
-/// The indirect basis: one decay factor q_j a kernel (see the module documentation).
+/// Kernels a group of [`Basis::apply_sum`]: eight f32 fill one AVX2 register.
+pub const LANES: usize = 8;
+
+/// The indirect basis: per kernel a decay factor q_j and an onset in whole bins (see the module
+/// documentation).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Basis {
     pub decay: Vec<f32>,
+    pub onset_bins: Vec<u32>,
 }
 
 impl Basis {
-    /// Kernels with the given mean delays in bins (each at least 0.25 bins).
+    /// Kernels starting at zero delay with the given mean delays in bins (each at least 0.25
+    /// bins).
     pub fn with_means(means_bins: &[f64]) -> Basis {
-        Basis { decay: means_bins.iter().map(|&m| (m.max(0.25) / (2.0 + m.max(0.25))) as f32).collect() }
+        let kernels: Vec<(u32, f64)> = means_bins.iter().map(|&m| (0, m)).collect();
+        Basis::new(&kernels)
+    }
+
+    /// Kernels of (onset in bins, mean delay after the onset in bins, at least 0.25).
+    pub fn new(kernels: &[(u32, f64)]) -> Basis {
+        Basis {
+            decay: kernels.iter().map(|&(_, m)| (m.max(0.25) / (2.0 + m.max(0.25))) as f32).collect(),
+            onset_bins: kernels.iter().map(|&(d, _)| d).collect(),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -100,34 +177,117 @@ impl Basis {
         self.decay.is_empty()
     }
 
-    /// Convolves `x` with kernel j in place (causal: output bin n sums inputs at n and before).
+    /// Convolves `x` with kernel j in place (causal: output bin n sums inputs at n − onset and
+    /// before; what is delayed past the end is dropped, as the renderer drops it).
     pub fn apply(&self, j: usize, x: &mut [f32]) {
         let q = self.decay[j];
+        let d = (self.onset_bins[j] as usize).min(x.len());
+        let n = x.len() - d;
+        // Only the first n inputs can land inside the window.
         for _ in 0..2 {
             let mut y = 0.0f32;
-            for v in x.iter_mut() {
+            for v in x[..n].iter_mut() {
                 y = (1.0 - q) * *v + q * y;
                 *v = y;
             }
         }
+        x.copy_within(..n, d);
+        x[..d].fill(0.0);
     }
 
     /// The transpose of [`Basis::apply`] in place (anti-causal).
     pub fn apply_transpose(&self, j: usize, g: &mut [f32]) {
         let q = self.decay[j];
+        let d = (self.onset_bins[j] as usize).min(g.len());
+        let n = g.len() - d;
+        g.copy_within(d.., 0);
+        g[n..].fill(0.0);
         for _ in 0..2 {
             let mut y = 0.0f32;
-            for v in g.iter_mut().rev() {
+            for v in g[..n].iter_mut().rev() {
                 y = (1.0 - q) * *v + q * y;
                 *v = y;
             }
         }
     }
 
-    /// Kernel j's value at a delay of `n` bins (for tests and documentation).
+    /// Groups of [`LANES`] kernels (the last one padded).
+    pub fn groups(&self) -> usize {
+        self.len().div_ceil(LANES)
+    }
+
+    /// Every kernel applied to its own impulse histogram, summed into `out` (bins, overwritten):
+    /// `impulses` holds [`Basis::groups`] × bins × [`LANES`] values, kernel j = g·LANES + l's
+    /// impulses at `[g][b][l]` (lanes past the last kernel must be zero); it is left holding the
+    /// filtered values. The same arithmetic as [`Basis::apply`] on each kernel and a sum over
+    /// kernels in order, so the results are the same to the bit, but one pass of the
+    /// recursions serves a group's kernels together (their dependency chains interleaved
+    /// instead of one after another).
+    pub fn apply_sum(&self, impulses: &mut [f32], out: &mut [f32]) {
+        let bins = out.len();
+        debug_assert_eq!(impulses.len(), self.groups() * bins * LANES);
+        out.fill(0.0);
+        for (g, x) in impulses.chunks_exact_mut(bins * LANES).enumerate() {
+            let q = self.lane_decays(g);
+            for _ in 0..2 {
+                let mut y = [0.0f32; LANES];
+                for v in x.chunks_exact_mut(LANES) {
+                    for l in 0..LANES {
+                        y[l] = (1.0 - q[l]) * v[l] + q[l] * y[l];
+                        v[l] = y[l];
+                    }
+                }
+            }
+            for l in 0..LANES.min(self.len() - g * LANES) {
+                let d = (self.onset_bins[g * LANES + l] as usize).min(bins);
+                for (o, v) in out[d..].iter_mut().zip(x.chunks_exact(LANES)) {
+                    *o += v[l];
+                }
+            }
+        }
+    }
+
+    /// The transpose of [`Basis::apply_sum`]: `d_impulses` (its layout, overwritten) from
+    /// `d_out` (bins).
+    pub fn apply_sum_transpose(&self, d_out: &[f32], d_impulses: &mut [f32]) {
+        let bins = d_out.len();
+        debug_assert_eq!(d_impulses.len(), self.groups() * bins * LANES);
+        for (g, x) in d_impulses.chunks_exact_mut(bins * LANES).enumerate() {
+            x.fill(0.0);
+            for l in 0..LANES.min(self.len() - g * LANES) {
+                let d = (self.onset_bins[g * LANES + l] as usize).min(bins);
+                for (v, &o) in x.chunks_exact_mut(LANES).zip(&d_out[d..]) {
+                    v[l] = o;
+                }
+            }
+            let q = self.lane_decays(g);
+            for _ in 0..2 {
+                let mut y = [0.0f32; LANES];
+                for v in x.chunks_exact_mut(LANES).rev() {
+                    for l in 0..LANES {
+                        y[l] = (1.0 - q[l]) * v[l] + q[l] * y[l];
+                        v[l] = y[l];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Group g's decay factors, 0 for padding lanes (which then pass zeros through).
+    fn lane_decays(&self, g: usize) -> [f32; LANES] {
+        let mut q = [0.0f32; LANES];
+        for (l, v) in q.iter_mut().enumerate() {
+            *v = self.decay.get(g * LANES + l).copied().unwrap_or(0.0);
+        }
+        q
+    }
+
+    /// Kernel j's value at a delay of `n` bins after the direct arrival (for tests and
+    /// documentation).
     pub fn kernel(&self, j: usize, n: usize) -> f64 {
         let q = self.decay[j] as f64;
-        (1.0 - q).powi(2) * (n as f64 + 1.0) * q.powi(n as i32)
+        let Some(k) = n.checked_sub(self.onset_bins[j] as usize) else { return 0.0 };
+        (1.0 - q).powi(2) * (k as f64 + 1.0) * q.powi(k as i32)
     }
 }
 
@@ -210,9 +370,11 @@ impl HistogramLoss {
                 (e.abs(), e.signum() * (e != 0.0) as u8 as f32 / (epsilon + y))
             }
             HistogramLoss::PowerL2 { gamma, epsilon } => {
+                // d/dy (y + ε)^p = p (y + ε)^p / (y + ε): one power fewer a bin.
                 let p = 1.0 / gamma;
-                let e = (y + epsilon).powf(p) - (x + epsilon).powf(p);
-                (e * e, 2.0 * e * p * (y + epsilon).powf(p - 1.0))
+                let yp = (y + epsilon).powf(p);
+                let e = yp - (x + epsilon).powf(p);
+                (e * e, 2.0 * e * p * yp / (y + epsilon))
             }
             HistogramLoss::RelativeMse { epsilon } => {
                 let s = 1.0 / ((y + epsilon) * (y + epsilon));
@@ -270,39 +432,106 @@ mod tests {
 
     #[test]
     fn basis_kernels_are_causal_unit_area_and_match_their_closed_form() {
-        let basis = Basis::with_means(&[0.5, 3.0, 20.0]);
-        for j in 0..basis.len() {
+        // (onset bins, mean after the onset): one at zero delay, two delayed.
+        let kernels = [(0, 0.5), (4, 3.0), (30, 20.0)];
+        let basis = Basis::new(&kernels);
+        for (j, &(onset, mean_after)) in kernels.iter().enumerate() {
             let mut x = vec![0.0f32; 400];
             x[5] = 1.0;
             basis.apply(j, &mut x);
-            assert!(x[..5].iter().all(|&v| v == 0.0), "causal");
-            for n in 0..50 {
+            assert!(x[..5 + onset as usize].iter().all(|&v| v == 0.0), "causal, nothing before the onset");
+            assert!(x[5 + onset as usize] > 0.0, "kernel {j} starts at its onset");
+            for n in 0..80 {
                 assert!((x[5 + n] as f64 - basis.kernel(j, n)).abs() < 1e-6, "kernel {j} at {n}");
             }
-            // Unit area, and the mean delay asked for: Σ n B[n] = 2q/(1−q).
+            // Unit area, and the mean delay asked for: onset + Σ n B[n] = onset + 2q/(1−q).
             let area: f64 = x.iter().map(|&v| v as f64).sum();
             let mean: f64 = x.iter().enumerate().map(|(i, &v)| (i as f64 - 5.0) * v as f64).sum::<f64>() / area;
+            let want = onset as f64 + mean_after;
             assert!((area - 1.0).abs() < 1e-4, "area {area}");
-            assert!((mean - [0.5, 3.0, 20.0][j]).abs() < 1e-2 * [0.5, 3.0, 20.0][j] + 1e-3, "mean {mean}");
+            assert!((mean - want).abs() < 1e-2 * want + 1e-3, "mean {mean}, want {want}");
+        }
+    }
+
+    #[test]
+    fn the_grouped_kernels_are_the_single_kernels_summed_and_their_transpose() {
+        // Ten kernels: a full group of eight and a padded one; onsets from 0 to past the end.
+        let kernels: Vec<(u32, f64)> = (0..10).map(|j| ([0, 1, 2, 4, 7, 11, 0, 3, 30, 5][j], 0.5 + j as f64)).collect();
+        let basis = Basis::new(&kernels);
+        let bins = 24;
+        let mut rng = Rng::new(9);
+        let x: Vec<Vec<f32>> = (0..10).map(|_| (0..bins).map(|_| rng.uniform()).collect()).collect();
+        let mut grouped = vec![0.0f32; basis.groups() * bins * LANES];
+        for (j, xj) in x.iter().enumerate() {
+            for b in 0..bins {
+                grouped[(j / LANES) * bins * LANES + b * LANES + j % LANES] = xj[b];
+            }
+        }
+        let mut out = vec![0.0f32; bins];
+        basis.apply_sum(&mut grouped, &mut out);
+        let mut want = vec![0.0f32; bins];
+        for (j, xj) in x.iter().enumerate() {
+            let mut e = xj.clone();
+            basis.apply(j, &mut e);
+            for (w, v) in want.iter_mut().zip(&e) {
+                *w += v;
+            }
+        }
+        assert_eq!(out, want, "the same arithmetic in the same order");
+        // ⟨A x, g⟩ = ⟨x, Aᵀ g⟩ over all kernels.
+        let g: Vec<f32> = (0..bins).map(|_| rng.uniform() - 0.5).collect();
+        let mut dg = vec![1.0f32; basis.groups() * bins * LANES];
+        basis.apply_sum_transpose(&g, &mut dg);
+        let lhs: f64 = out.iter().zip(&g).map(|(a, b)| (a * b) as f64).sum();
+        let mut rhs = 0.0f64;
+        for (j, xj) in x.iter().enumerate() {
+            for b in 0..bins {
+                rhs += (xj[b] * dg[(j / LANES) * bins * LANES + b * LANES + j % LANES]) as f64;
+            }
+        }
+        assert!((lhs - rhs).abs() < 1e-4, "{lhs} vs {rhs}");
+        // Padding lanes get no gradient.
+        assert!((2..LANES).all(|l| (0..bins).all(|b| dg[bins * LANES + b * LANES + l] == 0.0)));
+    }
+
+    #[test]
+    fn a_delayed_kernel_drops_what_lands_past_the_window() {
+        // An impulse 3 bins before the end of a 12-bin window and a kernel of onset 5: all of
+        // it would land past the end, so nothing is left; an onset as long as the window too.
+        let basis = Basis::new(&[(5, 1.0), (12, 1.0)]);
+        for j in 0..2 {
+            let mut x = vec![0.0f32; 12];
+            x[9] = 1.0;
+            basis.apply(j, &mut x);
+            assert!(x.iter().all(|&v| v == 0.0), "kernel {j}: {x:?}");
         }
     }
 
     #[test]
     fn transposes_match_dense_matrices() {
-        let basis = Basis::with_means(&[2.0]);
+        // Onsets of none, some and more than all of the window's bins.
+        let basis = Basis::new(&[(0, 2.0), (3, 2.0), (13, 1.0)]);
         let irf = Irf::gaussian(1.3);
         let n = 12;
         let mut rng = Rng::new(5);
         let x: Vec<f32> = (0..n).map(|_| rng.uniform()).collect();
         let g: Vec<f32> = (0..n).map(|_| rng.uniform() - 0.5).collect();
         // ⟨A x, g⟩ = ⟨x, Aᵀ g⟩ for both operators.
-        let mut ax = x.clone();
-        basis.apply(0, &mut ax);
-        let mut atg = g.clone();
-        basis.apply_transpose(0, &mut atg);
-        let lhs: f32 = ax.iter().zip(&g).map(|(a, b)| a * b).sum();
-        let rhs: f32 = x.iter().zip(&atg).map(|(a, b)| a * b).sum();
-        assert!((lhs - rhs).abs() < 1e-5);
+        for j in 0..basis.len() {
+            let mut ax = x.clone();
+            basis.apply(j, &mut ax);
+            let mut atg = g.clone();
+            basis.apply_transpose(j, &mut atg);
+            let lhs: f32 = ax.iter().zip(&g).map(|(a, b)| a * b).sum();
+            let rhs: f32 = x.iter().zip(&atg).map(|(a, b)| a * b).sum();
+            assert!((lhs - rhs).abs() < 1e-5, "kernel {j}: {lhs} vs {rhs}");
+            // And the fast operator is the dense matrix of its closed form: (A x)_b =
+            // Σ_{i ≤ b} B_j[b − i] x_i.
+            for b in 0..n {
+                let dense: f64 = (0..=b).map(|i| basis.kernel(j, b - i) * x[i] as f64).sum();
+                assert!((ax[b] as f64 - dense).abs() < 1e-5, "kernel {j}, bin {b}");
+            }
+        }
         let (mut ix, mut ig) = (vec![0.0; n], vec![0.0; n]);
         irf.apply(&x, &mut ix);
         irf.apply(&g, &mut ig);

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint;
 use super::data::{read_cube, RenderData};
-use super::field::{train_block, with_scratch, BlockInput, BlockStats, TimeModel};
+use super::field::{train_block, with_scratch, BlockInput, BlockStats, TermWeights, TimeModel};
 use super::model::{TransientConfig, TransientModel};
 use super::time::{Basis, HistogramLoss, Irf};
 use crate::nerf::adam::Adam;
@@ -33,9 +33,39 @@ pub use crate::nerf::train_loop::{log_path, StepScratch};
 use crate::nerf::trainer::TrainConfig;
 use crate::transient::cube::Cube;
 
-/// Mean delays of the indirect basis kernels as fractions of the scene box's side (OPL): from
-/// light that took a short detour near a surface to light that crossed the scene twice.
-pub const BASIS_MEANS_OF_BOX: [f64; 4] = [0.02, 0.08, 0.3, 1.0];
+/// Onset delays of the indirect basis kernels (`time::Basis`) as fractions of the scene box's
+/// side (OPL): a geometric grid from light that took a short detour near a surface to light
+/// that crossed the scene twice. Each kernel's mean spread after its onset is half the gap to
+/// the next onset (the last one's, half its own onset), so together they tile the delay axis.
+pub const BASIS_ONSETS_OF_BOX: [f64; 8] = [0.0, 0.03, 0.06, 0.125, 0.25, 0.5, 1.0, 2.0];
+
+/// The view encoding's bands (`field::view_encoding`): all four. Measured on the plane of
+/// `cargo bench --bench tfield`'s `offring` section (one run each, 300 steps): the direct PSNR
+/// on the training arc and at 0.75× its radius was 22.99 / 20.68 dB with 4 bands, 22.30 /
+/// 19.74 with 2 and 20.86 / 16.17 with 1: fewer bands lose on both arcs.
+pub const VIEW_BANDS: u32 = 4;
+
+/// The weight of the arrival term (`field::TermWeights::arrival`). Measured on the two planes
+/// of `tests/cli/tfield.rs` (300 steps): at 1 the indirect part held 0.145 / 0.10 of the
+/// truth's indirect energy (floor / wall) against 0.13 / 0.08 without the term; at 10 it put
+/// 90 % of the indirect peaks before the shortest two-bounce path. On the bunny (README) it
+/// moved the direct PSNR from 28.0 to 28.3 dB and the indirect from 17.5 to 17.6.
+pub const ARRIVAL_WEIGHT: f32 = 1.0;
+
+/// The indirect basis for a scene box of `box_side` and bins of `bin_width_opl`: the kernels of
+/// [`BASIS_ONSETS_OF_BOX`], onsets rounded to whole bins.
+pub fn basis_for(box_side: f64, bin_width_opl: f64) -> Basis {
+    let bins = |f: f64| f * box_side / bin_width_opl;
+    let kernels: Vec<(u32, f64)> = BASIS_ONSETS_OF_BOX
+        .iter()
+        .enumerate()
+        .map(|(j, &f)| {
+            let next = BASIS_ONSETS_OF_BOX.get(j + 1).copied().unwrap_or(2.0 * f);
+            (bins(f).round().min(u32::MAX as f64) as u32, 0.5 * bins(next - f))
+        })
+        .collect();
+    Basis::new(&kernels)
+}
 
 /// The model's settings for a render folder: the steady defaults for its cameras
 /// (`ModelConfig::for_dataset`) with a march step fine enough for its bins, its time window,
@@ -51,18 +81,18 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
     let step = base.render.march.step.min((0.5 * data.axis.bin_width_opl) as f32);
     base.render.march.step = step;
     base.render.march.max_samples = ((3f32.sqrt() * base.scene.size / step).ceil() as usize + 1).min(8192);
-    let means: Vec<f64> = BASIS_MEANS_OF_BOX.iter().map(|f| f * box_side / data.axis.bin_width_opl).collect();
     let c = base.scene.min.map(|v| v as f64 + 0.5 * box_side);
     let mut dist: Vec<f64> =
         cams.views.iter().map(|v| (v.camera.origin() - glam::DVec3::new(c[0], c[1], c[2])).length()).collect();
     dist.sort_by(f64::total_cmp);
     let time = TimeModel {
         axis: data.axis,
-        basis: Basis::with_means(&means),
+        basis: basis_for(box_side, data.axis.bin_width_opl),
         irf: Irf::gaussian(data.irf_sigma_bins),
         reference_distance: dist[dist.len() / 2].max(1e-6) as f32,
+        view_bands: VIEW_BANDS,
     };
-    TransientConfig { base, time, illumination: data.illumination, loss, image_weight }
+    TransientConfig { base, time, illumination: data.illumination, loss, image_weight, arrival_weight: ARRIVAL_WEIGHT }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -283,7 +313,7 @@ pub fn forward_backward(
                 target: &batch.target[rays.start * bins..rays.end * bins],
                 time: &cfg.time,
                 loss: cfg.loss,
-                image_weight: cfg.image_weight,
+                weights: TermWeights { image: cfg.image_weight, arrival: cfg.arrival_weight },
                 stop_transmittance: cfg.base.render.stop_transmittance,
                 loss_scale,
             };
