@@ -111,10 +111,14 @@ mod tests {
         // A version 1 header: the magic and a header length; nothing past them is read.
         let mut bytes = b"S2NTNRF1".to_vec();
         bytes.extend_from_slice(&0u64.to_le_bytes());
-        let err = format!("{:#}", parse(&bytes).err().expect("an old file must be refused"));
+        let message = |bytes: &[u8]| match parse(bytes) {
+            Ok(_) => panic!("the file must be refused"),
+            Err(e) => format!("{e:#}"),
+        };
+        let err = message(&bytes);
         assert!(err.contains("version 1") && err.contains("version 2") && err.contains("train it again"), "{err}");
         // Not a transient model at all: the magic check's message.
-        let err = format!("{:#}", parse(b"S2NNERF1\0\0\0\0\0\0\0\0").err().unwrap());
+        let err = message(b"S2NNERF1\0\0\0\0\0\0\0\0");
         assert!(err.contains("bad magic"), "{err}");
     }
 }
