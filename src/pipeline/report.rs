@@ -39,6 +39,11 @@ pub struct ComponentRow {
     /// field, which was not trained on separated images.
     pub psnr_separated: Option<f64>,
     pub ssim_separated: Option<f64>,
+    /// The separated test images themselves against the exact split, at the same white level:
+    /// the separation's own error where the field is scored (a field reproducing its training
+    /// images exactly would score this); None for the time-resolved field.
+    #[serde(default)]
+    pub separated_psnr_exact: Option<f64>,
     pub test_views: usize,
     /// The training of the field this row's images come from (the time-resolved field's
     /// seconds and steps are those of its one field, which renders both components).
@@ -205,7 +210,7 @@ pub const PAPER_TABLE: [(&str, &str, f64, f64); 4] = [
 ];
 
 /// The Fig. 5 table's header; both the Markdown and the HTML tables use it.
-const FIG5_HEADER: [&str; 10] = [
+const FIG5_HEADER: [&str; 11] = [
     "scene",
     "field",
     "separation",
@@ -214,6 +219,7 @@ const FIG5_HEADER: [&str; 10] = [
     "SSIM vs exact",
     "PSNR vs separated (dB)",
     "SSIM vs separated",
+    "separated images vs exact (dB)",
     "test views",
     "training",
 ];
@@ -298,7 +304,7 @@ impl Report {
         text
     }
 
-    fn fig5_cells(&self, row: &ComponentRow) -> [String; 10] {
+    fn fig5_cells(&self, row: &ComponentRow) -> [String; 11] {
         let or_dash = |v: Option<f64>, digits: usize| v.map_or_else(|| "-".to_string(), |v| format!("{v:.digits$}"));
         [
             self.scene.clone(),
@@ -309,6 +315,7 @@ impl Report {
             format!("{:.3}", row.ssim_exact),
             or_dash(row.psnr_separated, 2),
             or_dash(row.ssim_separated, 3),
+            or_dash(row.separated_psnr_exact, 2),
             row.test_views.to_string(),
             format!("{} steps, {:.0} s", row.train_steps, row.train_seconds),
         ]
@@ -624,6 +631,7 @@ mod tests {
             ssim_exact: 0.95,
             psnr_separated: Some(psnr_separated),
             ssim_separated: Some(0.96),
+            separated_psnr_exact: Some(psnr_exact - 0.5),
             test_views: 12,
             train_seconds: 20.0,
             train_steps: 500,
@@ -712,8 +720,9 @@ mod tests {
         let header = md.lines().find(|l| l.starts_with("| scene | field | separation |")).unwrap();
         let exact = header.find("PSNR vs exact").unwrap();
         assert!(exact < header.find("PSNR vs separated").unwrap(), "{header}");
+        assert!(header.find("PSNR vs separated").unwrap() < header.find("separated images vs exact").unwrap());
         assert!(md.contains(
-            "| toy <loader> | per component | first-return | direct | 31.23 | 0.950 | 32.50 | 0.960 | 12 | 500 steps, 20 s |"
+            "| toy <loader> | per component | first-return | direct | 31.23 | 0.950 | 32.50 | 0.960 | 30.73 | 12 | 500 steps, 20 s |"
         ));
         assert!(md.contains("| toy <loader> | per component | peak-window | direct | 27.50 |"));
         // The notes follow the table; the paper's own numbers follow them.
@@ -737,6 +746,7 @@ mod tests {
             method: NO_SEPARATION.into(),
             psnr_separated: None,
             ssim_separated: None,
+            separated_psnr_exact: None,
             ..row("direct", "", 29.5, 0.0)
         });
         report.transient = Some(TransientRow {
@@ -764,7 +774,7 @@ mod tests {
         let md = report.markdown();
         // The time-resolved field never saw separated images: dashes, not a made-up score.
         assert!(
-            md.contains("| toy <loader> | time-resolved | none (cubes) | direct | 29.50 | 0.950 | - | - | 12 |"),
+            md.contains("| toy <loader> | time-resolved | none (cubes) | direct | 29.50 | 0.950 | - | - | - | 12 |"),
             "{md}"
         );
         assert!(md.contains("| median histogram correlation | 0.951 |"), "{md}");

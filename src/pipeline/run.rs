@@ -434,6 +434,16 @@ pub fn run(options: &RunOptions) -> Result<Report> {
             figures::significant(white_levels[1] as f64, 3)
         ));
     }
+    if components {
+        notes.push(
+            "\"Separated images vs exact\" scores the separated test images themselves against the exact split, at \
+             the same white level as the field: the separation's own error where the field is measured. A field \
+             that reproduced its training images exactly would score that; one that smooths their noise can score \
+             higher, and no training makes up for the separation's systematic errors. (The separation table below \
+             divides both components by one white level, the total image's, so its indirect numbers are higher.)"
+                .to_string(),
+        );
+    }
     if arms.len() > 1 && !options.paper_fields && components {
         notes.push(format!(
             "The paper's peak-window separation of the same renders is scored below; its fields are trained only \
@@ -753,11 +763,20 @@ impl ArmContext<'_> {
                 let transforms = dataset_dir.join("transforms_test.json");
                 let m = nerf::evaluate::evaluate(&model_path, &transforms, &eval_dir, 1, false)?;
                 let exact = score_against_exact(&eval_dir, render_dir, cameras, component, m.white_level)?;
+                let training = score_images_against_exact(
+                    &dataset_dir.join("test"),
+                    "the separated image",
+                    render_dir,
+                    cameras,
+                    component,
+                    m.white_level,
+                )?;
                 Ok(json!({
                     "psnr_separated": m.mean_psnr,
                     "ssim_separated": m.mean_ssim,
                     "psnr_exact": exact.mean_psnr,
                     "ssim_exact": exact.mean_ssim,
+                    "separated_psnr_exact": training.mean_psnr,
                     "views": m.views.len(),
                 }))
             })?;
@@ -778,6 +797,7 @@ impl ArmContext<'_> {
                 ssim_exact: number("ssim_exact"),
                 psnr_separated: Some(number("psnr_separated")),
                 ssim_separated: Some(number("ssim_separated")),
+                separated_psnr_exact: e["separated_psnr_exact"].as_f64(),
                 test_views: e["views"].as_u64().unwrap_or(0) as usize,
                 train_seconds: trained["seconds"].as_f64().unwrap_or(f64::NAN),
                 train_steps: trained["steps"].as_u64().unwrap_or(0),
@@ -810,10 +830,28 @@ pub fn score_against_exact(
     component: &str,
     white_level: f32,
 ) -> Result<ExactScores> {
+    let scores =
+        score_images_against_exact(eval_dir, "the field's render", render_dir, cameras, component, white_level)?;
+    io::write_json_atomic(&eval_dir.join("exact.json"), &scores)?;
+    Ok(scores)
+}
+
+/// Scores the images `images_dir/<view>.exr` of the test views against the exact split as
+/// [`score_against_exact`] does, without writing anything. On a dataset's `test/` folder this is
+/// the separation's own error in the field's normalisation: a field that reproduced its training
+/// images exactly would score this (one that smooths the separation's errors can score higher).
+pub fn score_images_against_exact(
+    images_dir: &Path,
+    what: &str,
+    render_dir: &Path,
+    cameras: &[Camera],
+    component: &str,
+    white_level: f32,
+) -> Result<ExactScores> {
     ensure!(
         white_level > 0.0 && white_level.is_finite(),
         "{}: white level {white_level} is not positive",
-        eval_dir.display()
+        images_dir.display()
     );
     let count = cameras.len();
     let scale = |image: Image| {
@@ -826,9 +864,8 @@ pub fn score_against_exact(
         let name = nerf_format::frame_name(&cameras[i].name);
         let exact_path = render_dir.join(render::view_dir_name(i, count)).join(format!("{component}_gt.exr"));
         let exact = scale(io::read_exr(&exact_path).with_context(|| format!("the exact split of test view {name}"))?);
-        let field_path = eval_dir.join(format!("{name}.exr"));
-        let field =
-            scale(io::read_exr(&field_path).with_context(|| format!("the field's render of test view {name}"))?);
+        let field_path = images_dir.join(format!("{name}.exr"));
+        let field = scale(io::read_exr(&field_path).with_context(|| format!("{what} of test view {name}"))?);
         ensure!(
             (exact.width, exact.height) == (field.width, field.height),
             "{} is {}×{} but {} is {}×{}",
@@ -853,7 +890,6 @@ pub fn score_against_exact(
         mean_ssim: views.iter().map(|v| v.2).sum::<f64>() / n,
         views,
     };
-    io::write_json_atomic(&eval_dir.join("exact.json"), &scores)?;
     Ok(scores)
 }
 
@@ -1301,6 +1337,7 @@ impl TransientContext<'_> {
                 psnr_exact: number(&e["exact"][component]["psnr"]),
                 ssim_exact: number(&e["exact"][component]["ssim"]),
                 psnr_separated: None,
+                separated_psnr_exact: None,
                 ssim_separated: None,
                 test_views: views,
                 train_seconds,

@@ -230,7 +230,7 @@ fn a_killed_run_resumes_and_finishes_with_the_same_numbers() {
             image.data.iter_mut().for_each(|v| *v /= white);
             image
         };
-        let mut sum = 0.0;
+        let (mut sum, mut sum_separated) = (0.0, 0.0);
         let frames = test["frames"].as_array().unwrap();
         for (k, frame) in frames.iter().enumerate() {
             // The test split is the odd views, in order.
@@ -241,8 +241,11 @@ fn a_killed_run_resumes_and_finishes_with_the_same_numbers() {
             let view_dir = run.join("render").join(scene2nerf::render::view_dir_name(view, count));
             let exact = load(&view_dir.join(format!("{name}_gt.exr")));
             sum += scene2nerf::metrics::psnr(&field, &exact);
+            let separated = load(&run.join("datasets").join(name).join(file));
+            sum_separated += scene2nerf::metrics::psnr(&separated, &exact);
         }
         let recomputed = sum / frames.len() as f64;
+        let separated_recomputed = sum_separated / frames.len() as f64;
         let row = row(&whole, name);
         let reported = row["psnr_exact"].as_f64().unwrap();
         // The same arithmetic on the same files: equal to rounding of the sum's order.
@@ -250,6 +253,9 @@ fn a_killed_run_resumes_and_finishes_with_the_same_numbers() {
         // The separation is not exact at 16 spp, so scoring against the separated images would
         // give another number.
         assert_ne!(reported, row["psnr_separated"].as_f64().unwrap(), "{name}: scored against the separated images");
+        // The separated test images themselves, scored the same way: the same arithmetic again.
+        let separated = row["separated_psnr_exact"].as_f64().unwrap();
+        assert!((separated - separated_recomputed).abs() < 1e-9, "{name}: {separated} vs {separated_recomputed}");
     }
 }
 
