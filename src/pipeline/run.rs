@@ -729,22 +729,13 @@ impl ArmContext<'_> {
             let outcome = stages.run(&stage(&format!("train-{component}")), key, || {
                 let data = nerf::dataset::load(&dataset_dir.join("transforms_train.json"), [0.0; 3], None)?;
                 let model_config = nerf::model::ModelConfig::for_dataset(&data, [0.0; 3]);
-                let config = nerf::trainer::TrainConfig {
-                    steps,
-                    time_budget_s: seconds,
-                    seed: options.seed,
-                    ..nerf::trainer::TrainConfig::default()
-                };
+                let config = training_config(steps, seconds, options.seed);
                 let summary = nerf::trainer::train(&data, &model_path, model_config, config, options.progress)?;
                 Ok(json!({"steps": summary.state.step, "seconds": summary.state.seconds}))
             })?;
             timings.push(timing(&outcome));
             let trained = outcome.record.summary.clone();
-            let limit = match (steps, seconds) {
-                (Some(steps), _) => format!("--steps {steps}"),
-                (None, Some(seconds)) => format!("--time-budget {seconds}"),
-                (None, None) => unreachable!("a training has a step count or a time budget"),
-            };
+            let limit = limit_flag(steps, seconds);
             commands.push(format!(
                 "scene2nerf train {} -o {} {limit} --seed {}",
                 dataset_dir.join("transforms_train.json").display(),
@@ -804,6 +795,20 @@ impl ArmContext<'_> {
             });
         }
         Ok(result)
+    }
+}
+
+/// A training stage's settings: a fixed step count or a time budget (CPU seconds per thread).
+fn training_config(steps: Option<u64>, seconds: Option<f64>, seed: u64) -> nerf::trainer::TrainConfig {
+    nerf::trainer::TrainConfig { steps, time_budget_s: seconds, seed, ..nerf::trainer::TrainConfig::default() }
+}
+
+/// The `scene2nerf train` flag that reproduces a training stage's limit.
+fn limit_flag(steps: Option<u64>, seconds: Option<f64>) -> String {
+    match (steps, seconds) {
+        (Some(steps), _) => format!("--steps {steps}"),
+        (None, Some(seconds)) => format!("--time-budget {seconds}"),
+        (None, None) => unreachable!("a training has a step count or a time budget"),
     }
 }
 
@@ -1269,22 +1274,13 @@ impl TransientContext<'_> {
         let outcome = self.stages.run("train-transient", key, || {
             let data = tfield::data::RenderData::open(render_dir, split)?;
             let model_config = tfield::trainer::config_for(&data, Default::default(), TRANSIENT_IMAGE_WEIGHT);
-            let config = nerf::trainer::TrainConfig {
-                steps,
-                time_budget_s: seconds,
-                seed: options.seed,
-                ..nerf::trainer::TrainConfig::default()
-            };
+            let config = training_config(steps, seconds, options.seed);
             let summary = tfield::trainer::train(&data, &model_path, model_config, config, options.progress)?;
             Ok(json!({"steps": summary.state.step, "seconds": summary.state.seconds, "white_level": summary.white_level}))
         })?;
         timings.push(timing(&outcome));
         let trained = outcome.record.summary.clone();
-        let limit = match (steps, seconds) {
-            (Some(steps), _) => format!("--steps {steps}"),
-            (None, Some(seconds)) => format!("--time-budget {seconds}"),
-            (None, None) => unreachable!("a training has a step count or a time budget"),
-        };
+        let limit = limit_flag(steps, seconds);
         commands.push(format!(
             "scene2nerf train {} --transient -o {} {limit} --holdout-every {} --image-weight {TRANSIENT_IMAGE_WEIGHT} \
              --seed {}",
