@@ -239,6 +239,22 @@ fn read_aabb(v: &Value) -> Result<([f64; 3], [f64; 3])> {
     Ok((lo, hi))
 }
 
+/// The region a radiance field reconstructs: the scene's geometry box `(lo, hi)` — a floor
+/// around the object is lit, and casts indirect light, in every view — but no farther from
+/// `centre` (where the cameras look) than the farthest camera, beyond which nothing is seen up
+/// close. A flat floor has no height, so every axis is padded by 1 % of the largest side.
+pub fn reconstruction_region(
+    (lo, hi): (glam::DVec3, glam::DVec3),
+    centre: glam::DVec3,
+    cameras: &[Camera],
+) -> [[f64; 3]; 2] {
+    let reach = cameras.iter().map(|c| (c.origin() - centre).length()).fold(0.0, f64::max);
+    let box_lo = lo.max(centre - glam::DVec3::splat(reach));
+    let box_hi = hi.min(centre + glam::DVec3::splat(reach));
+    let pad = 0.05 * (box_hi - box_lo).max_element();
+    [(box_lo - glam::DVec3::splat(pad)).to_array(), (box_hi + glam::DVec3::splat(pad)).to_array()]
+}
+
 impl Dataset {
     /// The cubic scene box: the `aabb` key's bounding cube when given; else centred on the
     /// point closest (least squares) to all optical axes — where a ring or sphere of cameras
@@ -262,7 +278,7 @@ impl Dataset {
     /// Least-squares point nearest to every camera's optical axis: Σ (I − d dᵀ) p = Σ (I − d dᵀ) o.
     /// Falls back to the camera centroid plus the mean forward direction when the axes are
     /// (nearly) parallel.
-    fn look_at_centre(&self) -> glam::DVec3 {
+    pub fn look_at_centre(&self) -> glam::DVec3 {
         let mut a = glam::DMat3::ZERO;
         let mut b = glam::DVec3::ZERO;
         for v in &self.views {

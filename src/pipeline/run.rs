@@ -1051,18 +1051,15 @@ fn separation_row(method: &Method, mean: &Value) -> Option<SeparationRow> {
     })
 }
 
-/// The region the radiance fields reconstruct (the datasets' `aabb`): the whole scene — the
-/// floor around the object is lit, and casts indirect light, in every view — but no farther
-/// from the object's centre than the farthest camera, beyond which nothing is seen up close.
+/// The region the radiance fields reconstruct (the datasets' `aabb`): the scene's geometry
+/// around the object's centre, out to the farthest camera ([`nerf::dataset::reconstruction_region`]).
 fn reconstruction_box(scene: &scene::Scene, (lo, hi): (glam::Vec3, glam::Vec3), cameras: &[Camera]) -> [[f64; 3]; 2] {
-    let centre = 0.5 * (lo + hi).as_dvec3();
-    let reach = cameras.iter().map(|c| (c.origin() - centre).length()).fold(0.0, f64::max);
     let (scene_lo, scene_hi) = scene.bounds();
-    let box_lo = scene_lo.as_dvec3().max(centre - DVec3::splat(reach));
-    let box_hi = scene_hi.as_dvec3().min(centre + DVec3::splat(reach));
-    // A flat floor has no height: pad every axis by 1 % of the largest side.
-    let pad = 0.01 * (box_hi - box_lo).max_element();
-    [(box_lo - DVec3::splat(pad)).to_array(), (box_hi + DVec3::splat(pad)).to_array()]
+    nerf::dataset::reconstruction_region(
+        (scene_lo.as_dvec3(), scene_hi.as_dvec3()),
+        0.5 * (lo + hi).as_dvec3(),
+        cameras,
+    )
 }
 
 /// The white level of a component's dataset: the 99.5th percentile of its training images'

@@ -684,6 +684,7 @@ fn write_render_json(
         "cube_precision": options.cube_precision,
         "threads": rayon::current_num_threads(),
         "triangles": prepared.accel.stats.triangles,
+        "scene_bounds": scene_bounds_json(scene),
         "degenerate_triangles_skipped": prepared.accel.stats.degenerate_skipped,
         "unsupported_scene_elements": scene.unsupported,
         "scene_fingerprint": prepared.scene_fingerprint,
@@ -703,6 +704,16 @@ fn write_render_json(
         "views": views,
     });
     crate::io::write_json_atomic(&out_dir.join("render.json"), &body)
+}
+
+/// The scene's geometry box `[[min x, y, z], [max x, y, z]]` in world units, which the
+/// time-resolved field takes as the region to reconstruct; null for a scene without vertices.
+fn scene_bounds_json(scene: &Scene) -> Value {
+    if scene.is_empty() {
+        return Value::Null;
+    }
+    let (lo, hi) = scene.bounds();
+    json!([lo.to_array(), hi.to_array()])
 }
 
 /// A stable FNV-1a fingerprint of everything in the scene that changes the images: geometry,

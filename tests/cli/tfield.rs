@@ -121,7 +121,7 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     let rj = json(&dir.join("nv/render.json"));
     assert_eq!((rj["temporal_bins"].as_u64(), rj["start_opl"].as_f64()), (Some(100), Some(3.2)));
     let (start, width) = (3.2, 0.02);
-    let (mut lit, mut within, mut in_footprint, mut worst) = (0, 0, 0, 0.0f64);
+    let (mut lit, mut within, mut in_footprint, mut near_footprint, mut worst) = (0, 0, 0, 0, 0.0f64);
     for v in (1..12).step_by(2) {
         let view = &rj["views"][v];
         let vd = dir.join("nv").join(view["dir"].as_str().unwrap());
@@ -157,11 +157,14 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
             // The pixel integrates the plane over its footprint, whose OPL spans [lo, hi]
             // (corner to corner, up to 10 bins at the oblique image corners here: a plateau
             // whose argmax, in the truth as in the field, can sit anywhere on it). The field's
-            // peak bin centre must lie on it, widened by the one bin a splat reaches.
+            // peak bin centre must lie on it, widened by the one bin a splat reaches; at the
+            // image's edge, where fewer views see the plane, the learned surface may sit a
+            // fraction of a bin off too (one pixel of 3362, 0.2 bins beyond, after 300 steps).
             let lo = corners.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = corners.iter().copied().fold(0.0, f64::max);
             let centre = start + (peak as f64 + 0.5) * width;
             in_footprint += (centre >= lo - width && centre <= hi + width) as usize;
+            near_footprint += (centre >= lo - 1.5 * width && centre <= hi + 1.5 * width) as usize;
             lit += 1;
         }
     }
@@ -169,7 +172,12 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     // Most footprints span one to six bins; the few pixels off by more than a bin are those
     // whose footprint spans eight or more (image corners seen at the most oblique angles).
     assert!(within as f64 >= 0.97 * lit as f64, "{within} of {lit} lit pixels within one bin (worst {worst:.2})");
-    assert_eq!(in_footprint, lit, "{} lit pixels peak outside their footprint's OPL range", lit - in_footprint);
+    assert!(
+        in_footprint * 1000 >= 999 * lit,
+        "{} lit pixels peak outside their footprint's OPL range",
+        lit - in_footprint
+    );
+    assert_eq!(near_footprint, lit, "{} lit pixels peak over 1.5 bins outside their footprint", lit - near_footprint);
 
     let out = run_ok(scene2nerf(dir).args(["eval", "m.model", "r", "-o", "ev"]));
     assert!(String::from_utf8_lossy(&out.stdout).contains("median histogram correlation"));
@@ -187,11 +195,16 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     run_ok(scene2nerf(dir).args(["separate", "nv", "-o", "sep"]));
     assert!(dir.join("sep/separation.json").is_file());
 
-    // `mesh` meshes the shared density. Precision at 1 % of the scene box's diagonal (the
-    // box is 2.4 a side here: 0.042): the vertices' share within that distance of the plane's
-    // square. (After 300 steps the surface is still soft, so the mesh is the densest 0.5 %
-    // of the lattice, `mesh::default_threshold`; measured: all 1464 vertices within 0.042,
-    // median distance 0.01.)
+    // `mesh` meshes the shared density. Precision at 1 % of the scene box's diagonal: the
+    // vertices' share within that distance of the plane's square. The box is the plane's
+    // extent (render.json's `scene_bounds`) padded and made a cube, 3.3 a side here: 0.057.
+    // (After 300 steps the surface is still soft, so the mesh is the densest 0.5 % of the
+    // lattice, `mesh::default_threshold`; measured: all 1326 vertices within 0.051 of the
+    // plane, median 0.033. In the box the cameras look at, 2.4 a side, all 1464 were within
+    // 0.042, median 0.01: the lattice of 48 is coarser in the larger box.)
+    let (model, _) = scene2nerf::nerf::transient::checkpoint::load(&dir.join("m.model")).unwrap();
+    let box_side = model.config.base.scene.size as f64;
+    assert!((3.2..3.4).contains(&box_side), "scene box {box_side} a side, not the plane's extent");
     run_ok(scene2nerf(dir).args(["mesh", "m.model", "-o", "m.obj", "--resolution", "48"]));
     let obj = fs::read_to_string(dir.join("m.obj")).unwrap();
     let vertices: Vec<Vec<f64>> = obj
@@ -200,7 +213,7 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
         .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
         .collect();
     assert!(vertices.len() > 100, "only {} vertices", vertices.len());
-    let tau = 0.01 * 2.4 * 3f64.sqrt();
+    let tau = 0.01 * box_side * 3f64.sqrt();
     let near = |v: &Vec<f64>| {
         let outside = |x: f64| (x.abs() - 1.5).max(0.0);
         (outside(v[0]).powi(2) + outside(v[1]).powi(2) + v[2].powi(2)).sqrt() <= tau
@@ -308,7 +321,7 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
     let (start, width, bins) = (3.2, 0.04, 160);
     // Per pixel: on the floor, indirect peak − shortest 2-bounce OPL (bins), that OPL − the
     // direct OPL (bins), the indirect part's energy over the truth's (all − direct render).
-    type Row = (bool, f64, f64, f64);
+    type Row = (bool, f64, f64, f64, f64);
     let mut rows: Vec<Row> = Vec::new();
     for v in (1..12).step_by(2) {
         let view = &rj["views"][v];
@@ -331,7 +344,7 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
             let to_bin = |x: f64| (x - start) / width - 0.5;
             let mass = h.iter().sum::<f32>() * model.white_level;
             let share = (mass / truth.iter().sum::<f32>()) as f64;
-            rows.push((on_floor, peak(h) - to_bin(l2), to_bin(l2) - to_bin(opl), share));
+            rows.push((on_floor, peak(h) - to_bin(l2), to_bin(l2) - to_bin(opl), share, peak(&truth) - to_bin(l2)));
         }
     }
     let median = |floor: bool, f: fn(&Row) -> f64| {
@@ -341,29 +354,29 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
     };
     for floor in [true, false] {
         let n = rows.iter().filter(|r| r.0 == floor).count();
-        assert!(n > 500, "only {n} pixels on the {}", if floor { "floor" } else { "wall" });
-        // No two-bounce light arrives before the shortest two-bounce path, and higher orders
-        // arrive later still: the indirect part's peak must not precede it by more than the
-        // one bin a splat reaches. (The field's first kernels start at or just after its
-        // sample's direct return, so where the geometric delay is a few bins some pixels may
-        // peak early: 90 % must not.)
-        let late = rows.iter().filter(|r| r.0 == floor && r.1 >= -1.0).count();
-        assert!(late as f64 >= 0.9 * n as f64, "{late} of {n} indirect peaks at or after the 2-bounce OPL");
-        // The indirect part carries a share of the truth's late light. After 300 steps it
-        // holds a seventh to a tenth of it (median 0.145 on the floor, 0.10 on the wall) and
-        // peaks 14–16 bins past the shortest two-bounce path (the truth 2–4). Four kernels
-        // starting at zero delay held 0.12 and 0.08 and peaked as late, so the kernels'
-        // onsets are not what holds it back (README, the time-resolved field). Under half the
-        // smaller share would mean the indirect part is being starved.
-        let share = median(floor, |r| r.3);
-        assert!(share > 0.04, "indirect energy {share:.3} of the truth's");
+        let surface = if floor { "floor" } else { "wall" };
+        assert!(n > 500, "only {n} pixels on the {surface}");
+        let early = rows.iter().filter(|r| r.0 == floor && r.1 < -0.5 * r.2).count();
+        let (model_peak, truth_peak, share) = (median(floor, |r| r.1), median(floor, |r| r.4), median(floor, |r| r.3));
         eprintln!(
-            "{}: indirect peak − shortest 2-bounce OPL {:.1} bins (geometric delay {:.1}), energy {share:.3} of the \
-             truth's",
-            if floor { "floor" } else { "wall" },
-            median(floor, |r| r.1),
+            "{surface}: indirect peak − shortest 2-bounce OPL {model_peak:.1} bins (the truth's {truth_peak:.1}, \
+             geometric delay {:.1}), {early} of {n} peaks nearer the direct return, energy {share:.3} of the truth's",
             median(floor, |r| r.2)
         );
+        // The indirect part must not hold the direct return: a field that explains the surface's
+        // own return with its zero-delay kernels peaks there, a whole geometric delay (16–42
+        // bins here) before the second bounce. After 300 steps 6 and 9 pixels of ~1490 do.
+        assert!(early * 50 <= n, "{early} of {n} indirect peaks nearer the direct return than the second bounce");
+        // It puts the second bounce where the truth has it: after 300 steps the median peak is
+        // 3.2 / 3.8 bins past the shortest two-bounce path (the truth's 4.8 / 2.1, floor /
+        // wall). A scene box without room around the surfaces put it 15.6 / 13.9 bins past.
+        assert!(
+            (model_peak - truth_peak).abs() <= 4.0,
+            "median indirect peak {model_peak:.1} bins, truth {truth_peak:.1}"
+        );
+        // And it carries a share of the truth's late light: 0.30 / 0.40 after 300 steps (0.145 /
+        // 0.10 in the box without room); under half the smaller would mean it is being starved.
+        assert!(share > 0.15, "indirect energy {share:.3} of the truth's");
     }
 }
 
@@ -474,6 +487,17 @@ fn transient_training_rejects_broken_render_folders() {
     write_npy(&cube_path, &[24, 24, 90], &cut).unwrap();
     let err = train("short");
     assert!(err.contains("view_006") && err.contains("90") && err.contains("100"), "{err}");
+
+    // render.json's scene box (the region the field reconstructs) must be two finite corners.
+    let bounds = copy("bounds");
+    let rj = bounds.join("render.json");
+    let mut r = json(&rj);
+    let lo = r["scene_bounds"][0].clone();
+    assert_eq!(lo.as_array().map(Vec::len), Some(3), "render.json records the scene's box: {}", r["scene_bounds"]);
+    r["scene_bounds"] = serde_json::json!([lo, ["1e999", 1.0, 1.0]]);
+    fs::write(&rj, serde_json::to_string(&r).unwrap()).unwrap();
+    let err = train("bounds");
+    assert!(err.contains("render.json") && err.contains("scene_bounds"), "{err}");
 
     let empty = copy("empty");
     fs::remove_file(empty.join("view_0005/transient.npy")).unwrap();

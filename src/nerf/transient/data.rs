@@ -54,6 +54,10 @@ pub struct RenderData {
     pub illumination: Illumination,
     /// The instrument response's σ in bins (the SPAD jitter; 0 for clean renders).
     pub irf_sigma_bins: f64,
+    /// render.json's `scene_bounds` (the scene's geometry box), when the renderer wrote it: the
+    /// field reconstructs that box out to the farthest camera, as the pipeline's steady fields
+    /// do; without it, the box the cameras look at ([`Dataset::scene_box`]).
+    pub scene_bounds: Option<(glam::DVec3, glam::DVec3)>,
     pub train: Vec<usize>,
     pub test: Vec<usize>,
 }
@@ -79,6 +83,15 @@ impl RenderData {
                 format!("{}: `illumination` must be \"coaxial\" or \"confocal\"", json_path.display())
             })?,
         };
+        let scene_bounds = match render.json.get("scene_bounds") {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(read_bounds(v).with_context(|| {
+                format!(
+                    "{}: `scene_bounds` must be [[min x, y, z], [max x, y, z]] of finite numbers",
+                    json_path.display()
+                )
+            })?),
+        };
         let irf_sigma_bins = render.sensor.as_ref().map_or(0.0, |s| s.jitter_opl / render.bin_width_opl);
         let list = render.json["views"].as_array().context("render.json has no views")?;
         let mut cameras = Vec::with_capacity(render.views.len());
@@ -92,7 +105,7 @@ impl RenderData {
         let (test, train): (Vec<usize>, Vec<usize>) =
             (0..render.views.len()).partition(|&i| split.is_test(render.views[i].index));
         ensure!(!train.is_empty(), "{}: the split leaves no training view", root.display());
-        Ok(RenderData { render, cameras, axis, illumination, irf_sigma_bins, train, test })
+        Ok(RenderData { render, cameras, axis, illumination, irf_sigma_bins, scene_bounds, train, test })
     }
 
     /// The training cubes, read and checked, and the white level they set.
@@ -117,7 +130,7 @@ impl RenderData {
     /// The training views' cameras as a NeRF dataset without images: the steady field's scene
     /// box and model defaults are derived from it.
     pub fn camera_dataset(&self) -> Dataset {
-        Dataset {
+        let mut cams = Dataset {
             json_path: self.render.root.join(crate::transient::layout::RENDER_JSON),
             views: self
                 .train
@@ -133,8 +146,32 @@ impl RenderData {
             white_level_source: "cubes".into(),
             hdr: true,
             aabb: None,
+        };
+        if let Some(bounds) = self.scene_bounds {
+            let train: Vec<Camera> = self.train.iter().map(|&i| self.cameras[i].clone()).collect();
+            let [lo, hi] = dataset::reconstruction_region(bounds, cams.look_at_centre(), &train);
+            if (0..3).all(|a| hi[a] > lo[a]) {
+                cams.aabb = Some((lo, hi));
+            }
         }
+        cams
     }
+}
+
+/// `[[min x, y, z], [max x, y, z]]`, finite, with max ≥ min on every axis.
+fn read_bounds(v: &Value) -> Result<(glam::DVec3, glam::DVec3)> {
+    let corner = |c: Option<&Value>| -> Result<glam::DVec3> {
+        let a = c.and_then(Value::as_array).filter(|a| a.len() == 3).context("a corner is not 3 numbers")?;
+        let mut p = [0.0; 3];
+        for (k, x) in a.iter().enumerate() {
+            p[k] = x.as_f64().filter(|x| x.is_finite()).context("a coordinate is not a finite number")?;
+        }
+        Ok(glam::DVec3::from(p))
+    };
+    let a = v.as_array().filter(|a| a.len() == 2).context("not a pair of corners")?;
+    let (lo, hi) = (corner(a.first())?, corner(a.get(1))?);
+    ensure!(lo.cmple(hi).all(), "the minimum corner exceeds the maximum");
+    Ok((lo, hi))
 }
 
 /// A view's camera from its render.json entry (NeRF convention, as `render` writes it).
