@@ -23,10 +23,13 @@ pub struct Args {
     /// With --transient: view i is held out when i % N == 1 (2: odd views; 1: none).
     #[arg(long, default_value_t = 2, requires = "transient")]
     pub holdout_every: usize,
-    /// With --transient: the histogram loss. power-l2 is the default: on a 12-view plane
-    /// (24×24, 100 bins, 300 steps of 8192 samples) it reached a held-out relative L1 of 0.30
-    /// where log-l1 collapsed to an empty field (0.95; its 1/ε gradient on empty bins wins).
-    #[arg(long, value_enum, default_value_t = LossArg::PowerL2, requires = "transient")]
+    /// With --transient: the histogram loss. poisson is the default: on the bunny (100 views at
+    /// 64×64, 64 spp, 120 s of training, the 50 odd views against the exact split) it scored
+    /// 29.75 / 18.97 dB direct / indirect and held 0.72 of the truth's indirect energy, where
+    /// power-l2 scored 29.13 / 17.05 holding 0.47 (it fits a sparse bin below its mean) and
+    /// relative-mse 25.76 / 20.56 holding 0.94. On a 12-view plane (24×24, 100 bins, 300 steps)
+    /// log-l1 collapsed to an empty field (its 1/ε gradient on empty bins wins).
+    #[arg(long, value_enum, default_value_t = LossArg::Poisson, requires = "transient")]
     pub loss: LossArg,
     /// With --transient: weight of the time-integrated image's squared error.
     #[arg(long, default_value_t = 1.0, requires = "transient")]
@@ -83,6 +86,8 @@ pub enum LossArg {
     PowerL2,
     /// (y − x)² / (y + ε)², ε = 1e-2, the denominator held constant.
     RelativeMse,
+    /// y − x − x·ln((y + ε)/(x + ε)), ε = 1e-4: the Poisson deviance, fits noisy bins at their mean.
+    Poisson,
 }
 
 impl LossArg {
@@ -91,6 +96,7 @@ impl LossArg {
             LossArg::LogL1 => HistogramLoss::LogL1 { epsilon: 1e-3 },
             LossArg::PowerL2 => HistogramLoss::PowerL2 { gamma: 2.2, epsilon: 1e-4 },
             LossArg::RelativeMse => HistogramLoss::RelativeMse { epsilon: 1e-2 },
+            LossArg::Poisson => HistogramLoss::Poisson { epsilon: 1e-4 },
         }
     }
 }

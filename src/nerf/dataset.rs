@@ -239,18 +239,17 @@ fn read_aabb(v: &Value) -> Result<([f64; 3], [f64; 3])> {
     Ok((lo, hi))
 }
 
-/// The region a radiance field reconstructs: the scene's geometry box `(lo, hi)` — a floor
-/// around the object is lit, and casts indirect light, in every view — but no farther from
-/// `centre` (where the cameras look) than the farthest camera, beyond which nothing is seen up
-/// close. A flat floor has no height, so every axis is padded by 1 % of the largest side.
+/// The region a radiance field reconstructs: the scene's geometry box `bounds` — a floor
+/// around the object is lit, and casts indirect light, in every view — cut to the part `within`
+/// that its caller can see, and padded by 5 % of its largest side, so that no surface lies on
+/// the box's face (a flat floor has no height; and a time-resolved field with a surface on the
+/// face put its second bounce 15 bins late, `tests/cli/tfield.rs`). Both are `(min, max)`.
 pub fn reconstruction_region(
     (lo, hi): (glam::DVec3, glam::DVec3),
-    centre: glam::DVec3,
-    cameras: &[Camera],
+    (within_lo, within_hi): (glam::DVec3, glam::DVec3),
 ) -> [[f64; 3]; 2] {
-    let reach = cameras.iter().map(|c| (c.origin() - centre).length()).fold(0.0, f64::max);
-    let box_lo = lo.max(centre - glam::DVec3::splat(reach));
-    let box_hi = hi.min(centre + glam::DVec3::splat(reach));
+    let box_lo = lo.max(within_lo);
+    let box_hi = hi.min(within_hi);
     let pad = 0.05 * (box_hi - box_lo).max_element();
     [(box_lo - glam::DVec3::splat(pad)).to_array(), (box_hi + glam::DVec3::splat(pad)).to_array()]
 }

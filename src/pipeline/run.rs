@@ -1051,14 +1051,16 @@ fn separation_row(method: &Method, mean: &Value) -> Option<SeparationRow> {
     })
 }
 
-/// The region the radiance fields reconstruct (the datasets' `aabb`): the scene's geometry
-/// around the object's centre, out to the farthest camera ([`nerf::dataset::reconstruction_region`]).
+/// The region the radiance fields reconstruct (the datasets' `aabb`): the scene's geometry, but
+/// no farther from the object's centre than the farthest camera, beyond which nothing is seen
+/// up close ([`nerf::dataset::reconstruction_region`]).
 fn reconstruction_box(scene: &scene::Scene, (lo, hi): (glam::Vec3, glam::Vec3), cameras: &[Camera]) -> [[f64; 3]; 2] {
+    let centre = 0.5 * (lo + hi).as_dvec3();
+    let reach = cameras.iter().map(|c| (c.origin() - centre).length()).fold(0.0, f64::max);
     let (scene_lo, scene_hi) = scene.bounds();
     nerf::dataset::reconstruction_region(
         (scene_lo.as_dvec3(), scene_hi.as_dvec3()),
-        0.5 * (lo + hi).as_dvec3(),
-        cameras,
+        (centre - DVec3::splat(reach), centre + DVec3::splat(reach)),
     )
 }
 

@@ -5,7 +5,9 @@
 //! # The render layout (a contract: users, scripts and later stages rely on it)
 //!
 //! ```text
-//! DIR/render.json                  every parameter, the time window, timings, paths/s, and the
+//! DIR/render.json                  every parameter, the time window, timings, paths/s, the
+//!                                  scene's geometry box (`scene_bounds`: [[min], [max]], world
+//!                                  units; null for an empty scene), and the
 //!                                  views: {index, name, dir, transform_matrix (4×4 camera-to-world,
 //!                                  NeRF convention), fl_x, fl_y, cx, cy, w, h, seconds, ...}
 //! DIR/view_NNNN/transient.cube     the H×W×T cube (row 0 = top of the image): radiance arriving

@@ -55,8 +55,8 @@ pub struct RenderData {
     /// The instrument response's σ in bins (the SPAD jitter; 0 for clean renders).
     pub irf_sigma_bins: f64,
     /// render.json's `scene_bounds` (the scene's geometry box), when the renderer wrote it: the
-    /// field reconstructs that box out to the farthest camera, as the pipeline's steady fields
-    /// do; without it, the box the cameras look at ([`Dataset::scene_box`]).
+    /// field reconstructs the part of it a training camera can record ([`Self::camera_dataset`]);
+    /// without it, the box the cameras look at ([`Dataset::scene_box`]).
     pub scene_bounds: Option<(glam::DVec3, glam::DVec3)>,
     pub train: Vec<usize>,
     pub test: Vec<usize>,
@@ -148,8 +148,15 @@ impl RenderData {
             aabb: None,
         };
         if let Some(bounds) = self.scene_bounds {
-            let train: Vec<Camera> = self.train.iter().map(|&i| self.cameras[i].clone()).collect();
-            let [lo, hi] = dataset::reconstruction_region(bounds, cams.look_at_centre(), &train);
+            // What a training camera can record: a surface whose one-bounce path ends inside
+            // the time window, at most half its end OPL from the camera. Light from farther
+            // surfaces that the box cut off would have to come from its face, and arrive late
+            // there, which the field could only explain as indirect light.
+            let reach = glam::DVec3::splat(0.5 * self.axis.end_opl());
+            let origins = || self.train.iter().map(|&i| self.cameras[i].origin());
+            let cams_lo = origins().fold(glam::DVec3::INFINITY, glam::DVec3::min);
+            let cams_hi = origins().fold(glam::DVec3::NEG_INFINITY, glam::DVec3::max);
+            let [lo, hi] = dataset::reconstruction_region(bounds, (cams_lo - reach, cams_hi + reach));
             if (0..3).all(|a| hi[a] > lo[a]) {
                 cams.aabb = Some((lo, hi));
             }

@@ -56,6 +56,11 @@ pub struct TimeAxis {
 }
 
 impl TimeAxis {
+    /// The OPL where the last bin ends.
+    pub fn end_opl(&self) -> f64 {
+        self.start_opl + self.bins as f64 * self.bin_width_opl
+    }
+
     /// The fractional bin coordinate of `opl`, 0 at the centre of bin 0.
     #[inline(always)]
     fn coordinate(&self, opl: f32) -> (isize, f32) {
@@ -349,12 +354,18 @@ pub enum HistogramLoss {
     PowerL2 { gamma: f32, epsilon: f32 },
     /// (y − x)² / (y' + ε)² with y' the prediction held constant (RawNeRF's relative MSE).
     RelativeMse { epsilon: f32 },
+    /// The Poisson deviance y − x − x·ln((y + ε)/(x + ε)): zero at y = x, and its expectation
+    /// over a noisy target is least at y = E[x], so a sparse, noisy tail (a few paths a bin)
+    /// is fitted at its mean. Its gradient 1 − x/(y + ε) weighs a residual by about 1/y, as
+    /// the power loss does, which fits (E[x^(1/γ)])^γ instead: below the mean by Jensen's
+    /// inequality, the more so the sparser the bin.
+    Poisson { epsilon: f32 },
 }
 
 impl Default for HistogramLoss {
     /// The loss that trained best where measured (the `train --loss` help gives the numbers).
     fn default() -> HistogramLoss {
-        HistogramLoss::PowerL2 { gamma: 2.2, epsilon: 1e-4 }
+        HistogramLoss::Poisson { epsilon: 1e-4 }
     }
 }
 
@@ -380,6 +391,12 @@ impl HistogramLoss {
                 let s = 1.0 / ((y + epsilon) * (y + epsilon));
                 ((y - x) * (y - x) * s, 2.0 * (y - x) * s)
             }
+            HistogramLoss::Poisson { epsilon } => {
+                let r = (x + epsilon) / (y + epsilon);
+                // y − x + x·ln r ≥ 0; for x = 0 it is y, and ln is never taken of 0.
+                let l = if x > 0.0 { y - x + x * r.ln() } else { y };
+                (l.max(0.0), 1.0 - x / (y + epsilon))
+            }
         }
     }
 
@@ -389,6 +406,7 @@ impl HistogramLoss {
             HistogramLoss::LogL1 { .. } => "log_l1",
             HistogramLoss::PowerL2 { .. } => "power_l2",
             HistogramLoss::RelativeMse { .. } => "relative_mse",
+            HistogramLoss::Poisson { .. } => "poisson",
         }
     }
 }
@@ -544,12 +562,41 @@ mod tests {
         assert!(Irf::gaussian(0.0).is_identity());
     }
 
+    /// A bin a few paths reach: 0 in 9 of 10 renders, 1 in the tenth (mean 0.1). The value each
+    /// loss fits there (its expectation's minimum, by golden-section search): the Poisson
+    /// deviance the mean, the power loss a twelfth of it.
+    #[test]
+    fn the_poisson_loss_fits_a_sparse_bin_at_its_mean_and_the_power_loss_below() {
+        let fitted = |loss: HistogramLoss| {
+            let expected = |y: f32| 0.9 * loss.eval(y, 0.0).0 + 0.1 * loss.eval(y, 1.0).0;
+            let (mut a, mut b) = (0.0f32, 1.0f32);
+            for _ in 0..80 {
+                let (c, d) = (b - 0.618 * (b - a), a + 0.618 * (b - a));
+                if expected(c) < expected(d) {
+                    b = d;
+                } else {
+                    a = c;
+                }
+            }
+            0.5 * (a + b)
+        };
+        let poisson = fitted(HistogramLoss::Poisson { epsilon: 1e-4 });
+        assert!((poisson - 0.1).abs() < 1e-3, "{poisson}");
+        // E[((y + ε)^p − (x + ε)^p)²] is least at (y + ε)^p = E[(x + ε)^p]: with p = 1/2.2 and
+        // ε = 1e-4, y = (0.9 ε^p + 0.1 (1 + ε)^p)^2.2 − ε = 0.0083, a twelfth of the mean.
+        let (p, e) = (1.0 / 2.2f32, 1e-4f32);
+        let want = (0.9 * e.powf(p) + 0.1 * (1.0 + e).powf(p)).powf(2.2) - e;
+        let power = fitted(HistogramLoss::PowerL2 { gamma: 2.2, epsilon: e });
+        assert!((power - want).abs() < 1e-4 && power < 0.1 / 10.0, "{power} vs {want}");
+    }
+
     #[test]
     fn loss_derivatives_match_finite_differences() {
         for loss in [
             HistogramLoss::LogL1 { epsilon: 1e-2 },
             HistogramLoss::PowerL2 { gamma: 2.2, epsilon: 1e-3 },
             HistogramLoss::RelativeMse { epsilon: 1e-2 },
+            HistogramLoss::Poisson { epsilon: 1e-4 },
         ] {
             for (y, x) in [(0.3f32, 0.1f32), (0.02, 0.5), (1.5, 1.2)] {
                 let h = 1e-3 * y;
