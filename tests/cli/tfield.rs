@@ -368,15 +368,17 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
         // bins here) before the second bounce. After 300 steps 6 and 9 pixels of ~1490 do.
         assert!(early * 50 <= n, "{early} of {n} indirect peaks nearer the direct return than the second bounce");
         // It puts the second bounce where the truth has it: after 300 steps the median peak is
-        // 3.2 / 3.8 bins past the shortest two-bounce path (the truth's 4.8 / 2.1, floor /
-        // wall). A scene box without room around the surfaces put it 15.6 / 13.9 bins past.
+        // 4.4 / 2.1 bins past the shortest two-bounce path (the truth's 4.8 / 2.1, floor /
+        // wall). A scene box without room around the surfaces put it 15.6 / 13.9 bins past,
+        // and the power loss in the roomy box 3.2 / 3.8.
         assert!(
-            (model_peak - truth_peak).abs() <= 4.0,
+            (model_peak - truth_peak).abs() <= 3.0,
             "median indirect peak {model_peak:.1} bins, truth {truth_peak:.1}"
         );
-        // And it carries a share of the truth's late light: 0.30 / 0.40 after 300 steps (0.145 /
-        // 0.10 in the box without room); under half the smaller would mean it is being starved.
-        assert!(share > 0.15, "indirect energy {share:.3} of the truth's");
+        // And it carries the truth's late light: 0.89 / 0.98 of it after 300 steps with the
+        // Poisson loss (the power loss, which fits a sparse bin below its mean, 0.30 / 0.40;
+        // in the box without room 0.145 / 0.10). Under half the smaller would be a regression.
+        assert!(share > 0.45, "indirect energy {share:.3} of the truth's");
     }
 }
 
