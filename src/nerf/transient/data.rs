@@ -148,21 +148,97 @@ impl RenderData {
             aabb: None,
         };
         if let Some(bounds) = self.scene_bounds {
-            // What a training camera can record: a surface whose one-bounce path ends inside
-            // the time window, at most half its end OPL from the camera. Light from farther
-            // surfaces that the box cut off would have to come from its face, and arrive late
-            // there, which the field could only explain as indirect light.
-            let reach = glam::DVec3::splat(0.5 * self.axis.end_opl());
-            let origins = || self.train.iter().map(|&i| self.cameras[i].origin());
-            let cams_lo = origins().fold(glam::DVec3::INFINITY, glam::DVec3::min);
-            let cams_hi = origins().fold(glam::DVec3::NEG_INFINITY, glam::DVec3::max);
-            let [lo, hi] = dataset::reconstruction_region(bounds, (cams_lo - reach, cams_hi + reach));
-            if (0..3).all(|a| hi[a] > lo[a]) {
-                cams.aabb = Some((lo, hi));
+            // What a training camera can record: the part of the scene's box inside its view
+            // frustum, out to half the window's end OPL (no one-bounce path from farther ends
+            // inside the window). Light from surfaces that a smaller box cut off would have to
+            // come from its face, and arrive late there, which the field could only explain as
+            // indirect light; a larger box spends the first steps marching space no view sees.
+            let cameras: Vec<&Camera> = self.train.iter().map(|&i| &self.cameras[i]).collect();
+            if let Some(seen) = visible_region(bounds, &cameras, 0.5 * self.axis.end_opl()) {
+                let [lo, hi] = dataset::reconstruction_region(bounds, seen);
+                if (0..3).all(|a| hi[a] > lo[a]) {
+                    cams.aabb = Some((lo, hi));
+                }
             }
         }
         cams
     }
+}
+
+/// Rays a side of the interior grid, and along each image edge, that [`visible_region`] casts
+/// per camera.
+const VISIBILITY_GRID: u32 = 32;
+const VISIBILITY_EDGE: u32 = 512;
+
+/// The box `(lo, hi)` ∩ the cameras' view frusta cut at `max_distance` from each, as a box
+/// (None when no camera sees any of it). The intersection is convex, so its box is that of its
+/// extreme points: where the frustum's edge rays cross the box (exact: the image corners are
+/// cast), box corners inside the frustum (tested exactly), box edges crossing the frustum's
+/// faces (rays along the image edges, 1/512 of the side apart) and the cap where the reach
+/// ends (an interior grid of 33 × 33 rays); the last two to within their spacing, which the
+/// region's padding covers. Each ray's segment [0, max_distance] inside the box counts.
+pub fn visible_region(
+    (lo, hi): (glam::DVec3, glam::DVec3),
+    cameras: &[&Camera],
+    max_distance: f64,
+) -> Option<(glam::DVec3, glam::DVec3)> {
+    let mut seen: Option<(glam::DVec3, glam::DVec3)> = None;
+    let mut add = |p: glam::DVec3| {
+        let (a, b) = seen.unwrap_or((p, p));
+        seen = Some((a.min(p), b.max(p)));
+    };
+    for camera in cameras {
+        let (w, h) = (camera.intrinsics.width as f64, camera.intrinsics.height as f64);
+        let o = camera.origin();
+        let mut cast = |x: f64, y: f64| {
+            let d = camera.pixel_ray(0, 0, x, y);
+            // The slab test; an axis the ray runs parallel to either holds it or not.
+            let (mut t0, mut t1) = (0.0f64, max_distance);
+            for a in 0..3 {
+                if d[a] == 0.0 {
+                    if o[a] < lo[a] || o[a] > hi[a] {
+                        return;
+                    }
+                    continue;
+                }
+                let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+                t0 = t0.max(ta.min(tb));
+                t1 = t1.min(ta.max(tb));
+            }
+            if t0 <= t1 {
+                add(o + t0 * d);
+                add(o + t1 * d);
+            }
+        };
+        let n = VISIBILITY_GRID as f64;
+        for gy in 0..=VISIBILITY_GRID {
+            for gx in 0..=VISIBILITY_GRID {
+                cast(w * gx as f64 / n, h * gy as f64 / n);
+            }
+        }
+        let n = VISIBILITY_EDGE as f64;
+        for k in 0..=VISIBILITY_EDGE {
+            let f = k as f64 / n;
+            for (x, y) in [(w * f, 0.0), (w * f, h), (0.0, h * f), (w, h * f)] {
+                cast(x, y);
+            }
+        }
+        let camera_from_world = camera.world_from_camera.inverse();
+        for c in 0..8 {
+            let p = glam::DVec3::new(
+                if c & 1 == 0 { lo.x } else { hi.x },
+                if c & 2 == 0 { lo.y } else { hi.y },
+                if c & 4 == 0 { lo.z } else { hi.z },
+            );
+            let q = camera_from_world.transform_point3(p);
+            let k = &camera.intrinsics;
+            let (u, v) = (k.cx + k.fl_x * q.x / -q.z, k.cy - k.fl_y * q.y / -q.z);
+            if q.z < 0.0 && (0.0..=w).contains(&u) && (0.0..=h).contains(&v) && (p - o).length() <= max_distance {
+                add(p);
+            }
+        }
+    }
+    seen.map(|(a, b)| (a.max(lo), b.min(hi)))
 }
 
 /// `[[min x, y, z], [max x, y, z]]`, finite, with max ≥ min on every axis.
@@ -235,4 +311,58 @@ fn check_window(render: &RenderDir, view: &View, axis: &TimeAxis) -> Result<()> 
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    /// A camera at `origin` looking down −Z (NeRF convention), 90° horizontal field of view.
+    fn camera(origin: DVec3, width: u32, height: u32) -> Camera {
+        Camera {
+            name: "c".into(),
+            world_from_camera: DMat4::from_translation(origin),
+            intrinsics: Intrinsics::from_fov_x(width, height, std::f64::consts::FRAC_PI_2),
+            near_clip: 0.0,
+            far_clip: f64::INFINITY,
+        }
+    }
+
+    #[test]
+    fn the_visible_region_is_the_frustum_inside_the_box_out_to_the_reach() {
+        // Inside a large box, reach 3: the central ray ends at z = 5 − 3, and the farthest
+        // sideways point is on the side face's middle ray (45° off the axis) at 3/√2.
+        let big = (DVec3::splat(-10.0), DVec3::splat(10.0));
+        let c = camera(DVec3::new(0.0, 0.0, 5.0), 40, 40);
+        let (lo, hi) = visible_region(big, &[&c], 3.0).unwrap();
+        let s = 3.0 / 2f64.sqrt();
+        for (got, want) in [(lo, DVec3::new(-s, -s, 2.0)), (hi, DVec3::new(s, s, 5.0))] {
+            assert!((got - want).abs().max_element() < 1e-9, "{got} vs {want}");
+        }
+        // A unit cube far away and well inside the view: all of it, and no more.
+        let cube = (DVec3::splat(-0.5), DVec3::splat(0.5));
+        let (lo, hi) = visible_region(cube, &[&c], 100.0).unwrap();
+        assert!((lo - cube.0).abs().max_element() < 1e-9 && (hi - cube.1).abs().max_element() < 1e-9, "{lo} {hi}");
+        // Out of reach, behind the camera, or beside the frustum: nothing.
+        assert!(visible_region(cube, &[&c], 4.0).is_none());
+        assert!(visible_region(cube, &[&camera(DVec3::new(0.0, 0.0, -5.0), 40, 40)], 100.0).is_none());
+        assert!(visible_region(cube, &[&camera(DVec3::new(20.0, 0.0, 5.0), 40, 40)], 100.0).is_none());
+        // A wide floor seen from above at 45° down: only the part in view, within the box.
+        let floor = (DVec3::new(-50.0, -0.01, -50.0), DVec3::new(50.0, 0.01, 50.0));
+        let tilted = Camera {
+            world_from_camera: DMat4::from_translation(DVec3::new(0.0, 2.0, 2.0))
+                * DMat4::from_rotation_x(-std::f64::consts::FRAC_PI_4),
+            ..camera(DVec3::ZERO, 32, 24)
+        };
+        let (lo, hi) = visible_region(floor, &[&tilted], 10.0).unwrap();
+        // Half the vertical field of view is atan(12/16) = 36.87°: the lowest row looks 81.87°
+        // down (tan = 7) and enters the floor's slab (top at 0.01) at z = 2 − 1.99/7. The top row looks 8.13°
+        // down, so the reach of 10 ends before the floor there; the farthest floor point is
+        // where the reach meets it, 9.80 away horizontally: z = −7.80, which the interior grid
+        // finds to within its spacing (−7.68 here, 1.2 % of the extent).
+        assert!((hi.z - (2.0 - 1.99 / 7.0)).abs() < 1e-9, "{lo} {hi}");
+        assert!(lo.z >= -7.80 && lo.z < -7.5, "{lo} {hi}");
+        assert!(lo.y >= -0.01 && hi.y <= 0.01 && hi.x < 10.0 && lo.x > -10.0, "{lo} {hi}");
+    }
 }
