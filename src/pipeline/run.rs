@@ -144,7 +144,7 @@ impl Preset {
 /// other stages cost about 155 CPU s before training (the 128-spp render most of it) and 60–90
 /// CPU s for each component's evaluation of the 100 test views, about three minutes on two
 /// cores; the fields get the rest. That is a third of the old fixed 2 × 2500 steps (about 450
-/// training seconds), and enough: with 2^14 samples a step (`nerf::trainer::TrainConfig`) the toy
+/// training seconds), and enough: with 2^14 samples a step (the default then; `nerf::trainer::TrainConfig`) the toy
 /// loader's direct field scores 25.8, 28.5 and 31.1 dB on held-out views (every fifth test view,
 /// against the separated images) after 10, 20 and 40 s of a 40-s run, where the 2500-step field
 /// scored 22.3 dB on the 100 test views (against the separated images and the exact split alike),
