@@ -77,22 +77,13 @@ impl Adam {
     }
 }
 
-/// The training progress at which the learning rate drops ×0.33 (nerfacc drops it at 50 %,
-/// 75 % and 90 %). Measured on fixtures/nerf/suzanne (`cargo bench --bench nerf --
-/// convergence`, 2^13 samples a step, idle machine, held-out PSNR at the end of a 20 s budget):
-/// 30.65 and 30.86 dB in two runs, against 29.71 with nerfacc's milestones, 29.75 with a
-/// cosine decay and 25.76 with an exponential one to 0.03; at a 60 s budget 33.62 against
-/// 33.74 (one run each, within the runs' spread). A longer phase at the full rate is what a
-/// short budget lacks.
-pub const LR_MILESTONES: [f64; 3] = [0.7, 0.85, 0.95];
-
 /// The learning-rate multiplier at training progress `step` of `total`: a linear warm-up from
-/// 0.01 over the first 100 steps, then ×0.33 at each of [`LR_MILESTONES`] (nerfacc's
-/// `LinearLR` + `MultiStepLR`, later). `progress` ∈ [0, 1] replaces step/total when a time
-/// budget rather than a step count ends the run.
+/// 0.01 over the first 100 steps, then ×0.33 at 50 %, 75 % and 90 % of the run (nerfacc's
+/// `LinearLR` + `MultiStepLR`). `progress` ∈ [0, 1] replaces step/total when a time budget
+/// rather than a step count ends the run.
 pub fn lr_factor(step: u64, progress: f64) -> f32 {
     let warm = if step < 100 { 0.01 + 0.99 * step as f32 / 100.0 } else { 1.0 };
-    let decays = LR_MILESTONES.iter().filter(|&&m| progress >= m).count();
+    let decays = [0.5, 0.75, 0.9].iter().filter(|&&m| progress >= m).count();
     warm * 0.33f32.powi(decays as i32)
 }
 
@@ -137,7 +128,6 @@ mod tests {
     fn schedule() {
         assert!((lr_factor(0, 0.0) - 0.01).abs() < 1e-7);
         assert_eq!(lr_factor(100, 0.1), 1.0);
-        assert!((lr_factor(5000, 0.6) - 1.0).abs() < 1e-6);
-        assert!((lr_factor(5000, 0.9) - 0.33 * 0.33).abs() < 1e-6);
+        assert!((lr_factor(5000, 0.8) - 0.33 * 0.33).abs() < 1e-6);
     }
 }

@@ -241,16 +241,16 @@ fn read_aabb(v: &Value) -> Result<([f64; 3], [f64; 3])> {
 
 /// The region a radiance field reconstructs: the scene's geometry box `bounds` — a floor
 /// around the object is lit, and casts indirect light, in every view — cut to the part `within`
-/// that its caller can see, and padded by 5 % of its largest side, so that no surface lies on
-/// the box's face (a flat floor has no height; and a time-resolved field with a surface on the
-/// face put its second bounce 15 bins late, `tests/cli/tfield.rs`). Both are `(min, max)`.
+/// that its caller can see, and padded by `pad` times its largest side, so that no surface lies
+/// on the box's face (a flat floor has no height). Both boxes are `(min, max)`.
 pub fn reconstruction_region(
     (lo, hi): (glam::DVec3, glam::DVec3),
     (within_lo, within_hi): (glam::DVec3, glam::DVec3),
+    pad: f64,
 ) -> [[f64; 3]; 2] {
     let box_lo = lo.max(within_lo);
     let box_hi = hi.min(within_hi);
-    let pad = 0.05 * (box_hi - box_lo).max_element();
+    let pad = pad * (box_hi - box_lo).max_element();
     [(box_lo - glam::DVec3::splat(pad)).to_array(), (box_hi + glam::DVec3::splat(pad)).to_array()]
 }
 

@@ -118,8 +118,8 @@ impl ModelConfig {
 /// How often a grid of `resolution³` cells is probed in training: every 16 steps (nerfacc's
 /// cadence) at 64³, every 16 · (resolution / 64)² steps above, so that the probes stay a small
 /// part of a step's work. A full probe of 128³ cells is 2.1 M density queries, 8× the samples of
-/// a training step of 2^14 (16× at today's 2^13, `trainer::TrainConfig`; nerfacc's 2^18 made
-/// the same probe half a step): probed every 16 steps it halved the training steps a second on the bundled bunny
+/// a training step (`trainer::TrainConfig`: 2^14, where nerfacc's 2^18 made the same probe half
+/// a step): probed every 16 steps it halved the training steps a second on the bundled bunny
 /// (its indirect field made 753 steps in 42 s of training; probed every 64 steps, 1233, and
 /// scored 28.92 dB against the exact split of its test views where the other had 27.27 dB).
 /// A 64³ grid's full probe is one step's samples, and keeps nerfacc's cadence.

@@ -47,19 +47,17 @@ pub struct TrainConfig {
 }
 
 impl Default for TrainConfig {
-    /// nerfacc's settings except the batch: 2^13 samples a step rather than 2^18, since on two
+    /// nerfacc's settings except the batch: 2^14 samples a step rather than 2^18, since on two
     /// CPU cores more, smaller steps reach a given PSNR sooner. Measured on fixtures/nerf/suzanne
     /// (`cargo bench --bench nerf -- convergence`, one run each, load 25–30): held-out PSNR at 10
     /// and 20 s of training 20.9 and 23.3 dB with 2^16 samples a step, 22.7 at 10 s with 2^15,
-    /// 23.3 and 28.2 dB with 2^14. With the later learning-rate milestones
-    /// (`adam::LR_MILESTONES`), on an idle machine at the end of a 20 s budget: 29.47 dB with
-    /// 2^14, 30.65 and 30.86 with 2^13, 29.88 with 2^12; at 60 s 33.73 with 2^14, 33.62 with 2^13.
+    /// 23.3 and 28.2 dB with 2^14.
     fn default() -> TrainConfig {
         TrainConfig {
             steps: Some(3000),
             time_budget_s: None,
             seed: 0,
-            target_samples: 1 << 13,
+            target_samples: 1 << 14,
             initial_rays: 1024,
             adam: AdamConfig::default(),
             checkpoint_every_s: 30.0,

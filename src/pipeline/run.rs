@@ -144,7 +144,7 @@ impl Preset {
 /// other stages cost about 155 CPU s before training (the 128-spp render most of it) and 60–90
 /// CPU s for each component's evaluation of the 100 test views, about three minutes on two
 /// cores; the fields get the rest. That is a third of the old fixed 2 × 2500 steps (about 450
-/// training seconds), and enough: with 2^14 samples a step (the default then; `nerf::trainer::TrainConfig`) the toy
+/// training seconds), and enough: with 2^14 samples a step (`nerf::trainer::TrainConfig`) the toy
 /// loader's direct field scores 25.8, 28.5 and 31.1 dB on held-out views (every fifth test view,
 /// against the separated images) after 10, 20 and 40 s of a 40-s run, where the 2500-step field
 /// scored 22.3 dB on the 100 test views (against the separated images and the exact split alike),
@@ -1051,6 +1051,13 @@ fn separation_row(method: &Method, mean: &Value) -> Option<SeparationRow> {
     })
 }
 
+/// The steady fields' box padding, a fraction of its largest side. Measured on toy_loader's
+/// direct dataset of a default run (78 s of training, the 100 test views against the separated
+/// images): 37.23 dB with 1 %, 35.06 with the 5 % the time-resolved field takes
+/// (`nerf::transient::data::BOX_PAD`): the floor makes the box 8 units wide, and 5 % of it
+/// is a coarser grid everywhere for no surface that needs the room.
+const STEADY_BOX_PAD: f64 = 0.01;
+
 /// The region the radiance fields reconstruct (the datasets' `aabb`): the scene's geometry, but
 /// no farther from the object's centre than the farthest camera, beyond which nothing is seen
 /// up close ([`nerf::dataset::reconstruction_region`]).
@@ -1061,6 +1068,7 @@ fn reconstruction_box(scene: &scene::Scene, (lo, hi): (glam::Vec3, glam::Vec3), 
     nerf::dataset::reconstruction_region(
         (scene_lo.as_dvec3(), scene_hi.as_dvec3()),
         (centre - DVec3::splat(reach), centre + DVec3::splat(reach)),
+        STEADY_BOX_PAD,
     )
 }
 

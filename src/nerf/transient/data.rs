@@ -155,7 +155,7 @@ impl RenderData {
             // indirect light; a larger box spends the first steps marching space no view sees.
             let cameras: Vec<&Camera> = self.train.iter().map(|&i| &self.cameras[i]).collect();
             if let Some(seen) = visible_region(bounds, &cameras, 0.5 * self.axis.end_opl()) {
-                let [lo, hi] = dataset::reconstruction_region(bounds, seen);
+                let [lo, hi] = dataset::reconstruction_region(bounds, seen, BOX_PAD);
                 if (0..3).all(|a| hi[a] > lo[a]) {
                     cams.aabb = Some((lo, hi));
                 }
@@ -164,6 +164,14 @@ impl RenderData {
         cams
     }
 }
+
+/// The scene box's padding, a fraction of its largest side. On the two planes of
+/// `tests/cli/tfield.rs` (300 steps, the power loss then) padding by 1 % left the floor 0.02
+/// inside the box's face, and the field put the second bounce at the direct return
+/// (1487 pixels: 43 peaks after the second bounce's arrival); 3, 5, 10, 20 and 30 % put the
+/// median peak 2.4, 3.2, 1.4, 1.9 and 9.0 bins past it (the truth 4.8) holding 0.31, 0.30,
+/// 0.28, 0.21 and 0.18 of the truth's energy.
+pub const BOX_PAD: f64 = 0.05;
 
 /// Rays a side of the interior grid, and along each image edge, that [`visible_region`] casts
 /// per camera.
