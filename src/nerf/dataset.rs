@@ -223,6 +223,14 @@ pub fn load(json_path: &Path, background: [f32; 3], white_level: Option<f32>) ->
 }
 
 fn read_aabb(v: &Value) -> Result<([f64; 3], [f64; 3])> {
+    let (lo, hi) = read_corners(v)?;
+    ensure!((0..3).all(|a| hi[a] > lo[a]), "the maximum corner must exceed the minimum on every axis");
+    Ok((lo, hi))
+}
+
+/// The two corners `[[x, y, z], [x, y, z]]` of a box as JSON gives them, finite (their order is
+/// the caller's to check).
+pub fn read_corners(v: &Value) -> Result<([f64; 3], [f64; 3])> {
     let corner = |c: Option<&Value>| -> Result<[f64; 3]> {
         let a = c
             .and_then(Value::as_array)
@@ -234,9 +242,7 @@ fn read_aabb(v: &Value) -> Result<([f64; 3], [f64; 3])> {
         }
         Ok(out)
     };
-    let (lo, hi) = (corner(v.get(0))?, corner(v.get(1))?);
-    ensure!((0..3).all(|a| hi[a] > lo[a]), "the maximum corner must exceed the minimum on every axis");
-    Ok((lo, hi))
+    Ok((corner(v.get(0))?, corner(v.get(1))?))
 }
 
 /// The region a radiance field reconstructs: the scene's geometry box `bounds` — a floor

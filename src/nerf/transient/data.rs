@@ -249,18 +249,12 @@ pub fn visible_region(
     seen.map(|(a, b)| (a.max(lo), b.min(hi)))
 }
 
-/// `[[min x, y, z], [max x, y, z]]`, finite, with max ≥ min on every axis.
+/// `[[min x, y, z], [max x, y, z]]`, finite, with max ≥ min on every axis (a flat scene has
+/// no extent along one).
 fn read_bounds(v: &Value) -> Result<(glam::DVec3, glam::DVec3)> {
-    let corner = |c: Option<&Value>| -> Result<glam::DVec3> {
-        let a = c.and_then(Value::as_array).filter(|a| a.len() == 3).context("a corner is not 3 numbers")?;
-        let mut p = [0.0; 3];
-        for (k, x) in a.iter().enumerate() {
-            p[k] = x.as_f64().filter(|x| x.is_finite()).context("a coordinate is not a finite number")?;
-        }
-        Ok(glam::DVec3::from(p))
-    };
-    let a = v.as_array().filter(|a| a.len() == 2).context("not a pair of corners")?;
-    let (lo, hi) = (corner(a.first())?, corner(a.get(1))?);
+    ensure!(v.as_array().is_some_and(|a| a.len() == 2), "not a pair of corners");
+    let (lo, hi) = dataset::read_corners(v)?;
+    let (lo, hi) = (glam::DVec3::from(lo), glam::DVec3::from(hi));
     ensure!(lo.cmple(hi).all(), "the minimum corner exceeds the maximum");
     Ok((lo, hi))
 }
