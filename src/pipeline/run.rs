@@ -1052,8 +1052,9 @@ fn separation_row(method: &Method, mean: &Value) -> Option<SeparationRow> {
 }
 
 /// The steady fields' box padding, a fraction of its largest side. Measured on toy_loader's
-/// direct dataset of a default run (78 s of training, the 100 test views against the separated
-/// images): 37.23 dB with 1 %, 35.06 with the 5 % the time-resolved field takes
+/// direct dataset of a default run (78 s of training, the 100 test views against the exact
+/// split; against the separated images): 35.34 dB (37.23) with 1 %, 34.07 (35.06) with the 5 %
+/// the time-resolved field takes
 /// (`nerf::transient::data::BOX_PAD`): the floor makes the box 8 units wide, and 5 % of it
 /// is a coarser grid everywhere for no surface that needs the room.
 const STEADY_BOX_PAD: f64 = 0.01;
