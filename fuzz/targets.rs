@@ -179,6 +179,8 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
         loss: time::HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 },
         image_weight: 0.1,
         arrival_weight: 1.0,
+        distortion_weight: 0.01,
+        rays_per_pixel: 4,
     };
     let path = scratch.join("seed.tmodel");
     let m = model::TransientModel::new(config, 1, 1.0);

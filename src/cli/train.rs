@@ -34,6 +34,16 @@ pub struct Args {
     /// With --transient: weight of the time-integrated image's squared error.
     #[arg(long, default_value_t = 1.0, requires = "transient")]
     pub image_weight: f32,
+    /// With --transient: weight of the distortion loss on each ray's weights (Mip-NeRF 360's,
+    /// distances in units of the median camera distance), which draws a ray's density into one
+    /// opaque surface (default: the trainer's `DISTORTION_WEIGHT`).
+    #[arg(long, requires = "transient")]
+    pub distortion_weight: Option<f32>,
+    /// With --transient: rays a pixel, a square number (1, 4, 9, 16), on a stratified grid
+    /// over the pixel; the pixel's histogram is their mean, as a render's pixel is the mean over
+    /// its area (default: the trainer's `RAYS_PER_PIXEL`).
+    #[arg(long, requires = "transient")]
+    pub rays_per_pixel: Option<u32>,
     /// The model file to write (also the checkpoint an interrupted run resumes from).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -191,6 +201,17 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     let data = transient::data::RenderData::open(&args.transforms, split)
         .with_context(|| format!("loading the render folder {}", args.transforms.display()))?;
     let mut model = transient::trainer::config_for(&data, args.loss.loss(), args.image_weight);
+    if let Some(w) = args.distortion_weight {
+        ensure!(w.is_finite() && w >= 0.0, "--distortion-weight must be ≥ 0");
+        model.distortion_weight = w;
+    }
+    if let Some(k) = args.rays_per_pixel {
+        ensure!(
+            (1..=16).contains(&k) && transient::model::grid_side(k).pow(2) == k,
+            "--rays-per-pixel must be 1, 4, 9 or 16 (an s × s grid over the pixel), not {k}"
+        );
+        model.rays_per_pixel = k;
+    }
     if let Some(t) = args.log2_table {
         model.base.field.grid.log2_table_size = t;
     }

@@ -321,7 +321,13 @@ impl Dataset {
 
 /// The world ray (origin, unit direction) through the centre of pixel (row, col), f32.
 pub fn pixel_ray(camera: &Camera, row: u32, col: u32) -> ([f32; 3], [f32; 3]) {
-    let d = camera.pixel_ray(row, col, 0.5, 0.5);
+    pixel_ray_at(camera, row, col, 0.5, 0.5)
+}
+
+/// The world ray (origin, unit direction) through the point (fx, fy) ∈ [0, 1]² of pixel (row,
+/// col), f32.
+pub fn pixel_ray_at(camera: &Camera, row: u32, col: u32, fx: f64, fy: f64) -> ([f32; 3], [f32; 3]) {
+    let d = camera.pixel_ray(row, col, fx, fy);
     let o = camera.origin();
     ([o.x as f32, o.y as f32, o.z as f32], [d.x as f32, d.y as f32, d.z as f32])
 }

@@ -322,17 +322,20 @@ impl RayBlocks {
 const BLOCK_SAMPLES: usize = 1024;
 
 /// Marches `n_rays` rays through `config`'s box and `occupancy`. Ray r draws from its own
-/// stream (`seed`, `stream`, r): `pick` chooses its ray (world origin, unit direction) and a
-/// payload (its target, say), then the march draws its jitter. Returns the blocks and the
-/// payloads in ray order.
+/// stream (`seed`, `stream`, r): `pick` (given r) chooses its ray (world origin, unit
+/// direction) and a payload (its target, say), then the march draws its jitter. A block ends
+/// only after a multiple of `ray_group` rays, so rays that a loss takes together (the rays of
+/// one pixel) share a block. Returns the blocks and the payloads in ray order.
 pub fn march_batch<P: Send>(
     config: &ModelConfig,
     occupancy: &OccupancyGrid,
     n_rays: usize,
+    ray_group: usize,
     seed: u64,
     stream: u64,
-    pick: impl Fn(&mut Rng) -> ([f32; 3], [f32; 3], P) + Sync,
+    pick: impl Fn(usize, &mut Rng) -> ([f32; 3], [f32; 3], P) + Sync,
 ) -> (RayBlocks, Vec<P>) {
+    let ray_group = ray_group.max(1);
     const GROUP: usize = 128;
     // Marched in parallel groups; every ray's pixel and jitter come from its own stream.
     type Marched<P> = (Vec<(u32, [f32; SH_DIM], P)>, Samples);
@@ -343,7 +346,7 @@ pub fn march_batch<P: Send>(
             let mut rays = Vec::with_capacity(GROUP);
             for r in g * GROUP..((g + 1) * GROUP).min(n_rays) {
                 let mut rng = Rng::stream(seed, stream, r as u64);
-                let (o, d, payload) = pick(&mut rng);
+                let (o, d, payload) = pick(r, &mut rng);
                 let n = march(o, d, &config.scene, occupancy, &config.render.march, rng.uniform(), &mut samples);
                 rays.push((n as u32, sh4(d), payload));
             }
@@ -380,7 +383,7 @@ pub fn march_batch<P: Send>(
             b.delta.extend_from_slice(&samples.delta[at..at + n]);
             at += n;
             in_block += n;
-            if in_block >= BLOCK_SAMPLES {
+            if in_block >= BLOCK_SAMPLES && b.rays.len().is_multiple_of(ray_group) {
                 close(&mut b, block_ray, block_sample);
                 block_ray = b.rays.len();
                 block_sample = b.positions.len();

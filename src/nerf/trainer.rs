@@ -271,7 +271,7 @@ pub fn make_batch(
     seed: u64,
 ) -> Batch {
     let stream = step.wrapping_add(0x5A3B << 32);
-    let (rays, target) = train_loop::march_batch(&model.config, &model.occupancy, n_rays, seed, stream, |rng| {
+    let (rays, target) = train_loop::march_batch(&model.config, &model.occupancy, n_rays, 1, seed, stream, |_, rng| {
         let pixel = rng.below(total_pixels as u64) as usize;
         let view = view_start.partition_point(|&s| s <= pixel) - 1;
         let local = pixel - view_start[view];

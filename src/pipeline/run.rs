@@ -1428,7 +1428,7 @@ fn transient_pixel_figure(
     let cube =
         crate::cubes::CubeReader::open(&crate::cubes::view_cube(&render.view_dir(entry), &entry.name)?, &entry.name)?;
     let truth = cube.pixel(row, col)?;
-    let (rays, _) = model.render_rays(&[nerf::dataset::pixel_ray(camera, row as u32, col as u32)]);
+    let (rays, _) = model.render_pixels(&model.pixel_rays(camera, row as u32, col as u32));
     let white = model.white_level;
     let scale = |v: &[f32]| v.iter().map(|x| x * white).collect::<Vec<f32>>();
     let r = &rays[0];

@@ -91,6 +91,13 @@ fn parse(bytes: &[u8]) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
         time.basis.len(),
         time.basis.onset_bins.len()
     );
+    let k = header.model.rays_per_pixel;
+    ensure!(
+        (1..=16).contains(&k) && super::model::grid_side(k).pow(2) == k,
+        "rays_per_pixel must be 1, 4, 9 or 16, not {k}"
+    );
+    let w = header.model.distortion_weight;
+    ensure!(w.is_finite() && w >= 0.0, "distortion_weight must be finite and ≥ 0, not {w}");
     let mut arrays = Arrays::read(bytes, at, &header.arrays)?;
     let field = Field::with_outputs(&header.model.base.field, time.outputs());
     let (params, occupancy, train) = arrays.model_parts(

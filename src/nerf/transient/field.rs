@@ -121,6 +121,9 @@ pub struct RayScratch {
     trans_after: Vec<f32>,
     d_total: Vec<f32>,
     d_impulses: Vec<f32>,
+    /// ∂L/∂w_k of the terms on the weights themselves ([`distortion`]), added in the backward
+    /// when it holds one value a used sample.
+    d_weights: Vec<f32>,
 }
 
 /// What compositing a ray gives besides its histograms.
@@ -153,6 +156,7 @@ pub fn ray_forward(
     reset(&mut s.impulses, groups * group_len, 0.0);
     s.weights.clear();
     s.trans_after.clear();
+    s.d_weights.clear();
     let mut trans = 1.0f32;
     for k in 0..sigma.len() {
         if trans < stop_transmittance {
@@ -235,9 +239,49 @@ pub fn ray_backward(
             }
         }
         q *= g;
+        if let Some(dw) = s.d_weights.get(k) {
+            q += dw;
+        }
         d_sigma[k] = delta[k] * (s.trans_after[k] * q - suffix);
         suffix += w * q;
     }
+}
+
+/// The distortion loss of Mip-NeRF 360 (Barron et al. 2022, eq. 15) on the weights of the ray
+/// [`ray_forward`] just composited, with distances in units of `unit`:
+/// L = Σ_i Σ_j w_i w_j |m_i − m_j| + ⅓ Σ_i w_i² δ_i (m the samples' distances, δ their
+/// intervals), times `weight`. It is least when the weight sits in one short interval: an opaque
+/// surface. Without it the field can place light that arrives after a surface's return as
+/// direct light from density behind the surface (a fuzzy surface) instead of as indirect light
+/// from the surface itself. Sets the gradient ∂L/∂w_k that [`ray_backward`] adds to the
+/// histogram terms', 2 (m_k W_<k − S_<k + S_>k − m_k W_>k) + ⅔ w_k δ_k with W and S the sums of
+/// w and w·m before and after k (samples are in order along the ray), so it costs O(samples).
+/// Returns L.
+pub fn distortion(t: &[f32], delta: &[f32], unit: f32, weight: f32, s: &mut RayScratch) -> f64 {
+    let used = s.weights.len();
+    s.d_weights.clear();
+    if weight == 0.0 || used == 0 {
+        return 0.0;
+    }
+    let inv = 1.0 / unit as f64;
+    let (mut total_w, mut total_s) = (0.0f64, 0.0f64);
+    for k in 0..used {
+        let w = s.weights[k] as f64;
+        total_w += w;
+        total_s += w * t[k] as f64 * inv;
+    }
+    let (mut before_w, mut before_s, mut loss) = (0.0f64, 0.0f64, 0.0f64);
+    for k in 0..used {
+        let (w, m, d) = (s.weights[k] as f64, t[k] as f64 * inv, delta[k] as f64 * inv);
+        let after_w = total_w - before_w - w;
+        let after_s = total_s - before_s - w * m;
+        let spread = m * before_w - before_s + after_s - m * after_w;
+        loss += w * spread + w * w * d / 3.0;
+        s.d_weights.push((weight as f64 * (2.0 * spread + 2.0 / 3.0 * w * d)) as f32);
+        before_w += w;
+        before_s += w * m;
+    }
+    weight as f64 * loss
 }
 
 /// The weights of a ray's loss terms besides the per-bin histogram loss.
@@ -248,6 +292,9 @@ pub struct TermWeights {
     /// The arrival term: the mean over bins of (C_y(b) − C_x(b))², C the cumulative histogram
     /// (Σ_{i ≤ b}), i.e. the squared Cramér distance of the two histograms per bin.
     pub arrival: f32,
+    /// The distortion loss on the ray's weights ([`distortion`]), distances in units of the
+    /// time model's reference distance.
+    pub distortion: f32,
 }
 
 /// The loss of one ray's measured histogram against its target, and its gradient into
@@ -305,8 +352,11 @@ pub struct BlockInput<'a> {
     pub loss: HistogramLoss,
     pub weights: TermWeights,
     pub stop_transmittance: f32,
-    /// 1 / rays in the whole batch: the loss is a mean over rays.
+    /// 1 / pixels in the whole batch: the loss is a mean over pixels.
     pub loss_scale: f32,
+    /// Consecutive rays a pixel (the block's rays are whole pixels): the pixel's histogram is
+    /// their mean.
+    pub rays_per_pixel: usize,
 }
 
 /// What a block's pass gives besides gradients.
@@ -328,7 +378,9 @@ pub struct BlockScratch {
     d_heads: Vec<f32>,
     d_sigma: Vec<f32>,
     d_measured: Vec<f32>,
-    ray: RayScratch,
+    /// One a ray of the pixel being composited.
+    rays: Vec<RayScratch>,
+    pixel: Vec<f32>,
     back: BackwardScratch,
     /// The block's rays' view encodings (`view_encoding`).
     sh: Vec<[f32; SH_DIM]>,
@@ -368,7 +420,7 @@ fn train_block_generic<G: Gemm>(
     let m = tm.outputs();
     let bins = tm.axis.bins;
     debug_assert_eq!(field.colour_mlp.dims.last(), Some(&m));
-    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, ray, back, sh } = s;
+    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, rays, pixel, back, sh } = s;
     sh.clear();
     sh.extend(input.samples.sh.iter().map(|v| view_encoding(v, tm.view_bands)));
     let samples = BlockSamples { sh, ..input.samples };
@@ -382,45 +434,71 @@ fn train_block_generic<G: Gemm>(
     reset(d_sigma, n, 0.0);
     fit(d_measured, bins);
     let mut stats = BlockStats::default();
+    let k = input.rays_per_pixel.max(1);
+    debug_assert!(input.samples.rays.len().is_multiple_of(k));
+    if rays.len() < k {
+        rays.resize_with(k, RayScratch::default);
+    }
+    let inv_k = 1.0 / k as f32;
     let mut sig = Vec::new();
-    for (r, &(s0, len)) in input.samples.rays.iter().enumerate() {
-        let range = s0 as usize..(s0 + len) as usize;
-        sig.clear();
-        sig.extend(range.clone().map(|i| sigma_at(acts, i)));
-        let hr = range.start * m..range.end * m;
-        let totals = ray_forward(
-            tm,
-            &sig,
-            &heads[hr.clone()],
-            &input.samples.t[range.clone()],
-            &input.samples.delta[range.clone()],
-            input.stop_transmittance,
-            ray,
-        );
-        stats.used_samples += totals.used;
+    for (p, pixel_rays) in input.samples.rays.chunks_exact(k).enumerate() {
+        // Each ray composited into its own scratch, the pixel their mean.
+        reset(pixel, bins, 0.0);
+        for (j, &(s0, len)) in pixel_rays.iter().enumerate() {
+            let range = s0 as usize..(s0 + len) as usize;
+            sig.clear();
+            sig.extend(range.clone().map(|i| sigma_at(acts, i)));
+            let totals = ray_forward(
+                tm,
+                &sig,
+                &heads[range.start * m..range.end * m],
+                &input.samples.t[range.clone()],
+                &input.samples.delta[range.clone()],
+                input.stop_transmittance,
+                &mut rays[j],
+            );
+            stats.used_samples += totals.used;
+            stats.loss += distortion(
+                &input.samples.t[range.clone()],
+                &input.samples.delta[range],
+                tm.reference_distance,
+                input.weights.distortion * input.loss_scale * inv_k,
+                &mut rays[j],
+            );
+            for (a, b) in pixel.iter_mut().zip(&rays[j].measured) {
+                *a += b * inv_k;
+            }
+        }
         let (l, se) = ray_loss(
             &input.loss,
-            &ray.measured,
-            &input.target[r * bins..(r + 1) * bins],
+            pixel,
+            &input.target[p * bins..(p + 1) * bins],
             input.weights,
             input.loss_scale,
             d_measured,
         );
         stats.loss += l;
         stats.image_squared_error += se;
-        ray_backward(
-            tm,
-            &heads[hr.clone()],
-            &input.samples.t[range.clone()],
-            &input.samples.delta[range.clone()],
-            d_measured,
-            ray,
-            &mut d_sigma[range.clone()],
-            &mut d_heads[hr],
-        );
-        for (k, i) in range.enumerate() {
-            // dσ/dx = σ (the truncated exponential's straight-through gradient, as `field`).
-            d_sigma[i] *= sig[k];
+        if k > 1 {
+            d_measured.iter_mut().for_each(|d| *d *= inv_k);
+        }
+        for (j, &(s0, len)) in pixel_rays.iter().enumerate() {
+            let range = s0 as usize..(s0 + len) as usize;
+            let hr = range.start * m..range.end * m;
+            ray_backward(
+                tm,
+                &heads[hr.clone()],
+                &input.samples.t[range.clone()],
+                &input.samples.delta[range.clone()],
+                d_measured,
+                &mut rays[j],
+                &mut d_sigma[range.clone()],
+                &mut d_heads[hr],
+            );
+            for i in range {
+                // dσ/dx = σ (the truncated exponential's straight-through gradient, as `field`).
+                d_sigma[i] *= sigma_at(acts, i);
+            }
         }
     }
 
@@ -545,34 +623,39 @@ mod tests {
         let mut heads = vec![0.0; n * m];
         query_block(field, params, input.samples.positions, &sh, &mut sigma, &mut heads);
         let mut ray = RayScratch::default();
-        let mut d = vec![0.0; tm.axis.bins];
+        let bins = tm.axis.bins;
+        let mut d = vec![0.0; bins];
         let mut total = 0.0;
-        for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
-            let range = s as usize..(s + len) as usize;
-            ray_forward(
-                tm,
-                &sigma[range.clone()],
-                &heads[range.start * m..range.end * m],
-                &input.samples.t[range.clone()],
-                &input.samples.delta[range.clone()],
-                input.stop_transmittance,
-                &mut ray,
-            );
-            let bins = tm.axis.bins;
-            total += ray_loss(
-                &input.loss,
-                &ray.measured,
-                &input.target[r * bins..(r + 1) * bins],
-                input.weights,
-                input.loss_scale,
-                &mut d,
-            )
-            .0;
+        let k = input.rays_per_pixel;
+        for (p, pixel_rays) in input.samples.rays.chunks_exact(k).enumerate() {
+            let mut pixel = vec![0.0f32; bins];
+            for &(s, len) in pixel_rays {
+                let range = s as usize..(s + len) as usize;
+                ray_forward(
+                    tm,
+                    &sigma[range.clone()],
+                    &heads[range.start * m..range.end * m],
+                    &input.samples.t[range.clone()],
+                    &input.samples.delta[range.clone()],
+                    input.stop_transmittance,
+                    &mut ray,
+                );
+                total += distortion(
+                    &input.samples.t[range.clone()],
+                    &input.samples.delta[range.clone()],
+                    tm.reference_distance,
+                    input.weights.distortion * input.loss_scale / k as f32,
+                    &mut ray,
+                );
+                pixel.iter_mut().zip(&ray.measured).for_each(|(a, b)| *a += b / k as f32);
+            }
+            let target = &input.target[p * bins..(p + 1) * bins];
+            total += ray_loss(&input.loss, &pixel, target, input.weights, input.loss_scale, &mut d).0;
         }
         total
     }
 
-    fn check_gradients(loss_kind: HistogramLoss) {
+    fn check_gradients(loss_kind: HistogramLoss, rays_per_pixel: usize) {
         let tm = time_model();
         let (field, params) = tiny(&tm);
         // Two rays of 40 and 50 samples along x, padded to 128 samples; distances 0.2 … 1.0.
@@ -605,9 +688,10 @@ mod tests {
             target: &target,
             time: &tm,
             loss: loss_kind,
-            weights: TermWeights { image: 0.5, arrival: 2.0 },
+            weights: TermWeights { image: 0.5, arrival: 2.0, distortion: 0.5 },
             stop_transmittance: 0.0,
             loss_scale: 0.5,
+            rays_per_pixel,
         };
         let mlp_t = field.transposed_mlp(&params);
         let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
@@ -654,7 +738,13 @@ mod tests {
         // relative MSE holds its denominator constant, so finite differences of their values
         // are not their gradients; `time`'s loss test checks each per-bin derivative, and the
         // chain behind them is the same.
-        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 });
+        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 1);
+    }
+
+    #[test]
+    fn whole_field_gradient_matches_finite_differences_with_two_rays_a_pixel() {
+        // The two rays as one pixel, its histogram their mean against the first target.
+        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 2);
     }
 
     #[test]
@@ -698,6 +788,69 @@ mod tests {
     }
 
     #[test]
+    fn distortion_gradient_matches_f64_finite_differences_of_sigma() {
+        // The distortion loss alone (a zero histogram gradient) through the weights to σ.
+        let tm = time_model();
+        let n = 24;
+        let mut rng = crate::nerf::rng::Rng::new(5);
+        let sigma: Vec<f32> = (0..n).map(|_| rng.uniform() * 6.0).collect();
+        let heads = vec![0.5; n * tm.outputs()];
+        let t: Vec<f32> = (0..n).map(|k| 0.3 + 0.03 * k as f32 + 0.01 * rng.uniform()).collect();
+        let delta: Vec<f32> = (0..n).map(|_| 0.02 + 0.02 * rng.uniform()).collect();
+        let (unit, weight) = (0.7, 1.5);
+        let f = |sigma: &[f32]| {
+            let mut s = RayScratch::default();
+            ray_forward(&tm, sigma, &heads, &t, &delta, 0.0, &mut s);
+            distortion(&t, &delta, unit, weight, &mut s)
+        };
+        let mut s = RayScratch::default();
+        ray_forward(&tm, &sigma, &heads, &t, &delta, 0.0, &mut s);
+        distortion(&t, &delta, unit, weight, &mut s);
+        let zero = vec![0.0; tm.axis.bins];
+        let (mut ds, mut dh) = (vec![0.0; n], vec![0.0; n * tm.outputs()]);
+        ray_backward(&tm, &heads, &t, &delta, &zero, &mut s, &mut ds, &mut dh);
+        assert!(dh.iter().all(|&v| v == 0.0), "the distortion loss does not depend on the heads");
+        let h = 1e-3f32;
+        for k in 0..n {
+            let (mut up, mut down) = (sigma.clone(), sigma.clone());
+            up[k] += h;
+            down[k] -= h;
+            let fd = (f(&up) - f(&down)) / (2.0 * h as f64);
+            // The loss is a few tenths, summed in f64 from f32 weights (~1e-7 relative): the
+            // difference quotient's rounding is ~1e-7 / 2e-3, far under the tolerance.
+            assert!((ds[k] as f64 - fd).abs() < 1e-3 + 1e-2 * fd.abs(), "d_sigma[{k}] {} vs {fd}", ds[k]);
+        }
+    }
+
+    #[test]
+    fn distortion_prefers_one_opaque_interval_to_the_same_opacity_spread_out() {
+        // The same total weight 0.99, once in one interval of 0.02 and once over five at
+        // 0.02 apart: L = ⅓ w² δ = 0.00653 for the first; the spread one pays for the
+        // distances between its samples (Σ_ij w_i w_j |m_i − m_j| = 0.0314 here) on top.
+        let tm = time_model();
+        let heads = vec![0.5; 5 * tm.outputs()];
+        let t = [0.50, 0.52, 0.54, 0.56, 0.58];
+        let delta = [0.02; 5];
+        let mut s = RayScratch::default();
+        ray_forward(&tm, &[230.0, 0.0, 0.0, 0.0, 0.0], &heads, &t, &delta, 0.0, &mut s);
+        let sharp = distortion(&t, &delta, 1.0, 1.0, &mut s);
+        assert!((sharp - 0.99f64.powi(2) * 0.02 / 3.0).abs() < 1e-5, "{sharp}");
+        // Five equal weights of 0.198: σ_k δ = −ln(1 − 0.198 / T_k).
+        let mut sigma = [0.0f32; 5];
+        let mut trans = 1.0f64;
+        for v in &mut sigma {
+            *v = (-(1.0 - 0.198 / trans).ln() / 0.02) as f32;
+            trans -= 0.198;
+        }
+        ray_forward(&tm, &sigma, &heads, &t, &delta, 0.0, &mut s);
+        let spread = distortion(&t, &delta, 1.0, 1.0, &mut s);
+        let pairs: f64 =
+            (0..5).flat_map(|i| (0..5).map(move |j| 0.198f64 * 0.198 * 0.02 * (i as f64 - j as f64).abs())).sum();
+        let want = pairs + 5.0 * 0.198f64.powi(2) * 0.02 / 3.0;
+        assert!((spread - want).abs() < 1e-4 && spread > 4.0 * sharp, "{spread} vs {want}, sharp {sharp}");
+    }
+
+    #[test]
     fn the_arrival_term_charges_a_bin_early_return_by_its_mass() {
         // y: 1 in bin 3; x: 1 in bin 2. C_y − C_x is −1 at bin 2 and 0 elsewhere: the arrival
         // term is w/B · 1 = 2/8; the image term 0 (same totals). Its gradient at bin i is
@@ -707,9 +860,11 @@ mod tests {
         x[2] = 1.0;
         let loss = HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 };
         let mut d_plain = vec![0.0; 8];
-        let (plain, _) = ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 0.0 }, 1.0, &mut d_plain);
+        let (plain, _) =
+            ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 0.0, distortion: 0.0 }, 1.0, &mut d_plain);
         let mut d = vec![0.0; 8];
-        let (with, se) = ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 2.0 }, 1.0, &mut d);
+        let (with, se) =
+            ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 2.0, distortion: 0.0 }, 1.0, &mut d);
         assert!(se == 0.0 && (with - plain - 0.25).abs() < 1e-9, "{with} vs {plain}");
         for i in 0..8 {
             let want = if i <= 2 { -0.5 } else { 0.0 };

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::field::{query_block, ray_forward, view_encoding, RayScratch, TimeModel};
 use super::time::HistogramLoss;
 use crate::converters::Camera;
+use crate::nerf::dataset::pixel_ray_at;
 use crate::nerf::field::Field;
 use crate::nerf::model::{march_and_query, render_in_groups, view_rays, ModelConfig};
 use crate::nerf::occupancy::OccupancyGrid;
@@ -32,6 +33,35 @@ pub struct TransientConfig {
     /// Weight of the arrival term (the cumulative histograms' squared difference,
     /// `field::TermWeights`).
     pub arrival_weight: f32,
+    /// Weight of the distortion loss on each ray's weights (`field::distortion`); 0 in model
+    /// files written before it, which trained without it.
+    #[serde(default)]
+    pub distortion_weight: f32,
+    /// Rays a pixel, s × s of them on a stratified grid over the pixel (1: the pixel's centre;
+    /// 1 in model files written before it). A pixel of a render is the mean over its area, and
+    /// its direct pulse spans the depths its footprint sees, which one ray through the centre of
+    /// an opaque surface cannot produce; see [`sub_pixel`].
+    #[serde(default = "one")]
+    pub rays_per_pixel: u32,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// The side s of the s × s grid of `rays_per_pixel` rays (a square number, checked on load and
+/// from the command line).
+pub fn grid_side(rays_per_pixel: u32) -> u32 {
+    (rays_per_pixel.max(1) as f64).sqrt().round() as u32
+}
+
+/// The point of ray i of a pixel's `rays_per_pixel` in the pixel, (fx, fy) ∈ [0, 1]²: stratum
+/// i of the s × s grid, at `jitter` ∈ [0, 1)² inside it (training draws it; rendering takes the
+/// strata's centres, (0.5, 0.5)).
+pub fn sub_pixel(rays_per_pixel: u32, i: u32, jitter: (f64, f64)) -> (f64, f64) {
+    let s = grid_side(rays_per_pixel);
+    let (cx, cy) = ((i % s) as f64, (i / s % s) as f64);
+    ((cx + jitter.0) / s as f64, (cy + jitter.1) / s as f64)
 }
 
 #[derive(Clone, Debug)]
@@ -119,11 +149,61 @@ impl TransientModel {
         (out, q.samples.len())
     }
 
-    /// Renders the view of `camera` at its intrinsics' resolution (pixel-centre rays).
+    /// The rays of pixel (row, col) of `camera`: `rays_per_pixel` of them at the strata's
+    /// centres ([`sub_pixel`]).
+    pub fn pixel_rays(&self, camera: &Camera, row: u32, col: u32) -> Vec<([f32; 3], [f32; 3])> {
+        let k = self.config.rays_per_pixel.max(1);
+        (0..k)
+            .map(|i| {
+                let (fx, fy) = sub_pixel(k, i, (0.5, 0.5));
+                pixel_ray_at(camera, row, col, fx, fy)
+            })
+            .collect()
+    }
+
+    /// Renders pixels given as their rays, `rays_per_pixel` consecutive rays a pixel
+    /// ([`TransientModel::pixel_rays`]): each pixel the mean of its rays. Returns the pixels and
+    /// the samples evaluated.
+    pub fn render_pixels(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<RenderedRay>, usize) {
+        let k = self.config.rays_per_pixel.max(1) as usize;
+        let (out, samples) = self.render_rays(rays);
+        if k == 1 {
+            return (out, samples);
+        }
+        let inv = 1.0 / k as f32;
+        let mean = |v: &[RenderedRay], f: fn(&RenderedRay) -> &Vec<f32>| {
+            let mut m = f(&v[0]).clone();
+            for r in &v[1..] {
+                m.iter_mut().zip(f(r)).for_each(|(a, b)| *a += b);
+            }
+            m.iter_mut().for_each(|a| *a *= inv);
+            m
+        };
+        let pixels = out
+            .chunks_exact(k)
+            .map(|v| RenderedRay {
+                direct: mean(v, |r| &r.direct),
+                indirect: mean(v, |r| &r.indirect),
+                measured: mean(v, |r| &r.measured),
+                direct_total: v.iter().map(|r| r.direct_total).sum::<f32>() * inv,
+                indirect_total: v.iter().map(|r| r.indirect_total).sum::<f32>() * inv,
+                opacity: v.iter().map(|r| r.opacity).sum::<f32>() * inv,
+            })
+            .collect();
+        (pixels, samples)
+    }
+
+    /// Renders the view of `camera` at its intrinsics' resolution, each pixel the mean of its
+    /// `rays_per_pixel` rays.
     pub fn render_view(&self, camera: &Camera) -> RenderedView {
         let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
         let bins = self.config.time.axis.bins;
-        let (out, samples) = self.render_rays(&view_rays(camera));
+        let rays: Vec<_> = if self.config.rays_per_pixel <= 1 {
+            view_rays(camera)
+        } else {
+            (0..h * w).flat_map(|i| self.pixel_rays(camera, (i / w) as u32, (i % w) as u32)).collect()
+        };
+        let (out, samples) = self.render_pixels(&rays);
         let mut v = RenderedView {
             width: w,
             height: h,

@@ -22,10 +22,10 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint;
 use super::data::{read_cube, RenderData};
 use super::field::{train_block, with_scratch, BlockInput, BlockStats, TermWeights, TimeModel};
-use super::model::{TransientConfig, TransientModel};
+use super::model::{sub_pixel, TransientConfig, TransientModel};
 use super::time::{Basis, HistogramLoss, Irf};
 use crate::nerf::adam::Adam;
-use crate::nerf::dataset::pixel_ray;
+use crate::nerf::dataset::{pixel_ray, pixel_ray_at};
 use crate::nerf::model::ModelConfig;
 use crate::nerf::rng::Rng;
 use crate::nerf::train_loop::{self, LogCsv, ModelMut, RayBlocks, StepResult, Trainee};
@@ -51,6 +51,13 @@ pub const VIEW_BANDS: u32 = 4;
 /// 90 % of the indirect peaks before the shortest two-bounce path. On the bunny (README) it
 /// moved the direct PSNR from 28.0 to 28.3 dB and the indirect from 17.5 to 17.6.
 pub const ARRIVAL_WEIGHT: f32 = 1.0;
+
+/// The weight of the distortion loss (`field::distortion`, distances in units of the median
+/// camera distance).
+pub const DISTORTION_WEIGHT: f32 = 0.0;
+
+/// Rays a training pixel (`TransientConfig::rays_per_pixel`).
+pub const RAYS_PER_PIXEL: u32 = 1;
 
 /// The indirect basis for a scene box of `box_side` and bins of `bin_width_opl`: the kernels of
 /// [`BASIS_ONSETS_OF_BOX`], onsets rounded to whole bins.
@@ -92,7 +99,16 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
         reference_distance: dist[dist.len() / 2].max(1e-6) as f32,
         view_bands: VIEW_BANDS,
     };
-    TransientConfig { base, time, illumination: data.illumination, loss, image_weight, arrival_weight: ARRIVAL_WEIGHT }
+    TransientConfig {
+        base,
+        time,
+        illumination: data.illumination,
+        loss,
+        image_weight,
+        arrival_weight: ARRIVAL_WEIGHT,
+        distortion_weight: DISTORTION_WEIGHT,
+        rays_per_pixel: RAYS_PER_PIXEL,
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -173,7 +189,7 @@ pub fn train(
         return Ok(Summary { state, resumed_from, already_done: true, white_level: white });
     }
     let cfg = state.config.clone();
-    let check = check_subset(data, &cubes, white, cfg.psnr_pixels, cfg.seed)?;
+    let check = check_subset(&model, data, &cubes, white, cfg.psnr_pixels, cfg.seed)?;
     let (view_start, total_pixels) = train_loop::view_starts(cubes.iter().map(Cube::pixels));
     let train_cameras: Vec<_> = data.train.iter().map(|&i| data.cameras[i].clone()).collect();
     let bar = train_loop::progress_bar("train --transient", &cfg, show_progress, state.step, state.seconds);
@@ -251,11 +267,12 @@ pub struct Sources<'a> {
     pub total_pixels: usize,
 }
 
-/// A training batch: the marched samples in blocks (as the steady batch) and per ray its
-/// target histogram.
+/// A training batch: the marched samples in blocks (as the steady batch), `rays_per_pixel`
+/// consecutive rays a pixel, and per pixel its target histogram.
 pub struct Batch {
     rays: RayBlocks,
     target: Vec<f32>,
+    rays_per_pixel: usize,
 }
 
 impl Batch {
@@ -263,30 +280,58 @@ impl Batch {
         self.rays.n_rays()
     }
 
+    pub fn n_pixels(&self) -> usize {
+        self.rays.n_rays() / self.rays_per_pixel
+    }
+
     pub fn n_samples(&self) -> usize {
         self.rays.n_samples()
     }
 }
 
-/// Draws `n_rays` random training pixels for `step` and marches their rays.
+/// Draws random training pixels for `step`, as many as `n_rays` rays hold (at least one), and
+/// marches their rays: with one ray a pixel the pixel's centre, else `rays_per_pixel` rays a
+/// pixel, each at a random point of its stratum (`model::sub_pixel`), so that the mean of a
+/// pixel's rays estimates the mean over its area that the render recorded.
 pub fn make_batch(model: &TransientModel, src: &Sources, n_rays: usize, step: u64, seed: u64) -> Batch {
     let bins = model.config.time.axis.bins;
+    let k = model.config.rays_per_pixel.max(1) as usize;
+    let n_rays = (n_rays / k).max(1) * k;
     let stream = step.wrapping_add(0x7A3B << 32);
-    let (rays, pixels) = train_loop::march_batch(&model.config.base, &model.occupancy, n_rays, seed, stream, |rng| {
+    let pick_pixel = |rng: &mut Rng| {
         let pixel = rng.below(src.total_pixels as u64) as usize;
         let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
-        let local = pixel - src.view_start[view];
-        let camera = &src.cameras[view];
-        let w = camera.intrinsics.width as usize;
-        let (o, d) = pixel_ray(camera, (local / w) as u32, (local % w) as u32);
-        (o, d, (view, local))
-    });
-    let mut target = Vec::with_capacity(n_rays * bins);
-    for (view, local) in pixels {
+        (view, pixel - src.view_start[view])
+    };
+    let (rays, pixels) =
+        train_loop::march_batch(&model.config.base, &model.occupancy, n_rays, k, seed, stream, |r, rng| {
+            let (view, local) = if k == 1 {
+                pick_pixel(rng)
+            } else {
+                // The pixel from the pixel's own stream, shared by its rays.
+                pick_pixel(&mut Rng::stream(seed, stream ^ PIXEL_STREAM, (r / k) as u64))
+            };
+            let camera = &src.cameras[view];
+            let w = camera.intrinsics.width as usize;
+            let (row, col) = ((local / w) as u32, (local % w) as u32);
+            let (o, d) = if k == 1 {
+                pixel_ray(camera, row, col)
+            } else {
+                let jitter = (rng.uniform() as f64, rng.uniform() as f64);
+                let (fx, fy) = sub_pixel(k as u32, (r % k) as u32, jitter);
+                pixel_ray_at(camera, row, col, fx, fy)
+            };
+            (o, d, (view, local))
+        });
+    let mut target = Vec::with_capacity(n_rays / k * bins);
+    for &(view, local) in pixels.iter().step_by(k) {
         target.extend_from_slice(src.cubes[view].histogram(local));
     }
-    Batch { rays, target }
+    Batch { rays, target, rays_per_pixel: k }
 }
+
+/// The tag of the pixels' random streams when a pixel has several rays.
+const PIXEL_STREAM: u64 = 0x51B0 << 48;
 
 /// Forward and backward of a whole batch into `grads` (overwritten); returns the summed
 /// statistics and the number of (unpadded) samples.
@@ -299,7 +344,8 @@ pub fn forward_backward(
     let field = &model.field;
     let cfg = &model.config;
     let bins = cfg.time.axis.bins;
-    let loss_scale = 1.0 / batch.n_rays().max(1) as f32;
+    let k = batch.rays_per_pixel;
+    let loss_scale = 1.0 / batch.n_pixels().max(1) as f32;
     grads.fill(0.0);
     let per_block = train_loop::blocks_forward_backward(
         field,
@@ -310,10 +356,15 @@ pub fn forward_backward(
         |samples, rays, mlp_t, d_enc, d_mlp| {
             let input = BlockInput {
                 samples,
-                target: &batch.target[rays.start * bins..rays.end * bins],
+                target: &batch.target[rays.start / k * bins..rays.end / k * bins],
+                rays_per_pixel: k,
                 time: &cfg.time,
                 loss: cfg.loss,
-                weights: TermWeights { image: cfg.image_weight, arrival: cfg.arrival_weight },
+                weights: TermWeights {
+                    image: cfg.image_weight,
+                    arrival: cfg.arrival_weight,
+                    distortion: cfg.distortion_weight,
+                },
                 stop_transmittance: cfg.base.render.stop_transmittance,
                 loss_scale,
             };
@@ -331,12 +382,20 @@ pub fn forward_backward(
 
 /// The fixed subset of pixels the log measures the model on.
 pub struct CheckSet {
+    /// The pixels' rays (`TransientModel::pixel_rays`).
     rays: Vec<([f32; 3], [f32; 3])>,
     /// Per ray the normalised target histogram.
     target: Vec<Vec<f32>>,
 }
 
-fn check_subset(data: &RenderData, train_cubes: &[Cube], white: f32, n: usize, seed: u64) -> Result<CheckSet> {
+fn check_subset(
+    model: &TransientModel,
+    data: &RenderData,
+    train_cubes: &[Cube],
+    white: f32,
+    n: usize,
+    seed: u64,
+) -> Result<CheckSet> {
     let mut rng = Rng::stream(seed, 0x7C4E, 0);
     let held: Vec<(usize, Cube)> = if data.test.is_empty() {
         data.train.iter().copied().zip(train_cubes.iter().cloned()).collect()
@@ -354,7 +413,7 @@ fn check_subset(data: &RenderData, train_cubes: &[Cube], white: f32, n: usize, s
     for _ in 0..n.max(1) {
         let (i, cube) = &held[rng.below(held.len() as u64) as usize];
         let p = rng.below(cube.pixels() as u64) as usize;
-        rays.push(pixel_ray(&data.cameras[*i], (p / cube.width) as u32, (p % cube.width) as u32));
+        rays.extend(model.pixel_rays(&data.cameras[*i], (p / cube.width) as u32, (p % cube.width) as u32));
         target.push(cube.histogram(p).to_vec());
     }
     Ok(CheckSet { rays, target })
@@ -363,7 +422,7 @@ fn check_subset(data: &RenderData, train_cubes: &[Cube], white: f32, n: usize, s
 impl CheckSet {
     /// (relative L1 of the histograms, PSNR of the time-integrated image) on the subset.
     pub fn measure(&self, model: &TransientModel) -> (f64, f64) {
-        let (out, _) = model.render_rays(&self.rays);
+        let (out, _) = model.render_pixels(&self.rays);
         let (mut err, mut mass) = (0.0f64, 0.0f64);
         let (mut pred, mut want) = (Vec::with_capacity(out.len()), Vec::with_capacity(out.len()));
         for (r, x) in out.iter().zip(&self.target) {
