@@ -123,8 +123,13 @@ fn step_cost(dir: &Path) {
     }
     let (starts, total) = train_loop::view_starts(cams.views.iter().map(|v| v.pixels.len()));
     let train_cameras: Vec<_> = data.train.iter().map(|&i| data.cameras[i].clone()).collect();
-    let sources =
-        ttrainer::Sources { cameras: &train_cameras, cubes: &cubes, view_start: &starts, total_pixels: total };
+    let sources = ttrainer::Sources {
+        cameras: &train_cameras,
+        cubes: &cubes,
+        view_start: &starts,
+        total_pixels: total,
+        prior: &[],
+    };
     let target = TrainConfig::default().target_samples;
     let probe = trainer::make_batch(&steady, &cams, &starts, total, 4096, 0, 0);
     let rays = ((4096.0 * target as f64 / probe.n_samples().max(1) as f64) as usize).max(64);

@@ -44,6 +44,11 @@ pub struct Args {
     /// its area (default: the trainer's `RAYS_PER_PIXEL`).
     #[arg(long, requires = "transient")]
     pub rays_per_pixel: Option<u32>,
+    /// With --transient: weight of the split prior, the squared difference between a training
+    /// pixel's direct light as the field splits it and as `separate`'s default method splits its
+    /// cube (0: the field's structure alone; default: the trainer's `SPLIT_PRIOR_WEIGHT`).
+    #[arg(long, requires = "transient")]
+    pub split_prior_weight: Option<f32>,
     /// The model file to write (also the checkpoint an interrupted run resumes from).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -211,6 +216,10 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
             "--rays-per-pixel must be 1, 4, 9 or 16 (an s × s grid over the pixel), not {k}"
         );
         model.rays_per_pixel = k;
+    }
+    if let Some(w) = args.split_prior_weight {
+        ensure!(w.is_finite() && w >= 0.0, "--split-prior-weight must be ≥ 0");
+        model.split_prior_weight = w;
     }
     if let Some(t) = args.log2_table {
         model.base.field.grid.log2_table_size = t;

@@ -98,6 +98,8 @@ fn parse(bytes: &[u8]) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
     );
     let w = header.model.distortion_weight;
     ensure!(w.is_finite() && w >= 0.0, "distortion_weight must be finite and ≥ 0, not {w}");
+    let w = header.model.split_prior_weight;
+    ensure!(w.is_finite() && w >= 0.0, "split_prior_weight must be finite and ≥ 0, not {w}");
     let mut arrays = Arrays::read(bytes, at, &header.arrays)?;
     let field = Field::with_outputs(&header.model.base.field, time.outputs());
     let (params, occupancy, train) = arrays.model_parts(

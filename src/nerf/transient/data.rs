@@ -127,6 +127,39 @@ impl RenderData {
         Ok((cubes, white))
     }
 
+    /// Per training cube (as [`Self::training_cubes`] returns them, divided by `white`) the
+    /// direct image that `separate`'s default method (`Method::DEFAULT`, the footprint window
+    /// with neighbour indirect) finds in it, one value a pixel on the same scale: the prior the
+    /// field's own split is drawn towards (`TransientConfig::split_prior_weight`). A SPAD
+    /// folder's counts are separated as `separate` does: dark counts subtracted, the noise
+    /// model of its gain, the window widened by its jitter.
+    pub fn prior_direct(&self, cubes: &[Cube], white: f32) -> Vec<Vec<f32>> {
+        use crate::transient::footprint::Footprint;
+        use crate::transient::separation::{split_cube, Detector, Method, Noise};
+        let sensor = self.render.sensor.as_ref();
+        let noise = sensor
+            .map_or(Noise::CLEAN, |s| Noise { counts_per_unit: s.gain, background_counts: s.dark_counts_per_bin });
+        let method =
+            Method::FootprintNeighbours(Footprint { detector: Detector::DEFAULT, jitter_bins: self.irf_sigma_bins });
+        cubes
+            .iter()
+            .map(|cube| {
+                // Back to the render's units: counts − dark counts, ÷ gain for a SPAD folder.
+                let mut c = cube.clone();
+                for v in &mut c.data {
+                    *v *= white;
+                    if let Some(s) = sensor {
+                        *v = ((*v as f64 - s.dark_counts_per_bin) / s.gain) as f32;
+                    }
+                }
+                let (direct, _) = split_cube(&method, &c, &noise);
+                // The cube's own scale again: counts (× gain) ÷ white.
+                let back = sensor.map_or(1.0, |s| s.gain) as f32 / white;
+                direct.data.iter().map(|&d| d * back).collect()
+            })
+            .collect()
+    }
+
     /// The training views' cameras as a NeRF dataset without images: the steady field's scene
     /// box and model defaults are derived from it.
     pub fn camera_dataset(&self) -> Dataset {

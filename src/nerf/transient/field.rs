@@ -23,6 +23,11 @@
 //! 1/t² too (the surfaces around the point are at about that distance from the source), so
 //! the same g_k scales a_kj: exact for direct light, a first-order model for indirect light.
 //!
+//! A pixel is the mean of its `rays_per_pixel` rays (the block holds whole pixels), and its
+//! loss (`ray_loss`) is on that mean; two terms act on a ray itself or on the pixel's split:
+//! the distortion loss on the ray's weights ([`distortion`]) and the split prior on the pixel's
+//! direct total ([`split_prior`]).
+//!
 //! Backward: with G(k) the gathered histogram gradients at 2t_k, ∂L/∂r_k = w_k g_k G_d(k),
 //! ∂L/∂a_kj = w_k g_k G_j(k), and with q_k = ∂L/∂w_k = g_k (r_k G_d(k) + Σ_j a_kj G_j(k)),
 //! ∂L/∂σ_k = δ_k (T_{k+1} q_k − Σ_{i>k} w_i q_i) (the weights' derivative, `composite`).
@@ -193,8 +198,9 @@ pub fn ray_forward(
 }
 
 /// The backward of [`ray_forward`] (called right after it on the same scratch): from
-/// `d_measured` (bins) to ∂L/∂σ (`d_sigma`) and ∂L/∂(activated head outputs) (`d_heads`), for
-/// the used samples; later samples get zeros.
+/// `d_measured` (bins) and `d_direct` (∂L/∂ of the direct histogram's sum, `RayTotals::direct`)
+/// to ∂L/∂σ (`d_sigma`) and ∂L/∂(activated head outputs) (`d_heads`), for the used samples;
+/// later samples get zeros.
 #[allow(clippy::too_many_arguments)]
 pub fn ray_backward(
     tm: &TimeModel,
@@ -202,6 +208,7 @@ pub fn ray_backward(
     t: &[f32],
     delta: &[f32],
     d_measured: &[f32],
+    d_direct: f32,
     s: &mut RayScratch,
     d_sigma: &mut [f32],
     d_heads: &mut [f32],
@@ -225,7 +232,9 @@ pub fn ray_backward(
         let w = s.weights[k];
         let h = &heads[k * m..(k + 1) * m];
         let dh = &mut d_heads[k * m..(k + 1) * m];
-        let gd = tm.axis.gather(opl, &s.d_total);
+        // ∂L/∂(the ray's direct total) reaches every bin of the direct histogram alike: the
+        // splat's mass inside the window.
+        let gd = tm.axis.gather(opl, &s.d_total) + if d_direct != 0.0 { d_direct * tm.axis.mass(opl) } else { 0.0 };
         dh[0] = w * g * gd;
         let mut q = h[0] * gd;
         for (gi, d_imp) in s.d_impulses.chunks_exact(group_len).enumerate() {
@@ -284,6 +293,19 @@ pub fn distortion(t: &[f32], delta: &[f32], unit: f32, weight: f32, s: &mut RayS
     weight as f64 * loss
 }
 
+/// The split prior's term on a pixel's direct light `direct` (the mean of its rays'
+/// [`RayTotals::direct`]) against the prior's `want` (none: no term): weight · (D − D_prior)²
+/// and its derivative in D.
+pub fn split_prior(direct: f32, want: Option<f32>, weight: f32) -> (f32, f32) {
+    match want {
+        Some(want) if weight > 0.0 => {
+            let e = direct - want;
+            (weight * e * e, 2.0 * weight * e)
+        }
+        _ => (0.0, 0.0),
+    }
+}
+
 /// The weights of a ray's loss terms besides the per-bin histogram loss.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TermWeights {
@@ -295,6 +317,8 @@ pub struct TermWeights {
     /// The distortion loss on the ray's weights ([`distortion`]), distances in units of the
     /// time model's reference distance.
     pub distortion: f32,
+    /// The split prior: (D − D_prior)² on the pixel's direct light D.
+    pub split_prior: f32,
 }
 
 /// The loss of one ray's measured histogram against its target, and its gradient into
@@ -357,6 +381,9 @@ pub struct BlockInput<'a> {
     /// Consecutive rays a pixel (the block's rays are whole pixels): the pixel's histogram is
     /// their mean.
     pub rays_per_pixel: usize,
+    /// Per pixel the prior's direct light (`data::RenderData::prior_direct`); empty without a
+    /// prior.
+    pub prior: &'a [f32],
 }
 
 /// What a block's pass gives besides gradients.
@@ -444,6 +471,7 @@ fn train_block_generic<G: Gemm>(
     for (p, pixel_rays) in input.samples.rays.chunks_exact(k).enumerate() {
         // Each ray composited into its own scratch, the pixel their mean.
         reset(pixel, bins, 0.0);
+        let mut direct = 0.0f32;
         for (j, &(s0, len)) in pixel_rays.iter().enumerate() {
             let range = s0 as usize..(s0 + len) as usize;
             sig.clear();
@@ -458,6 +486,7 @@ fn train_block_generic<G: Gemm>(
                 &mut rays[j],
             );
             stats.used_samples += totals.used;
+            direct += totals.direct * inv_k;
             stats.loss += distortion(
                 &input.samples.t[range.clone()],
                 &input.samples.delta[range],
@@ -482,6 +511,9 @@ fn train_block_generic<G: Gemm>(
         if k > 1 {
             d_measured.iter_mut().for_each(|d| *d *= inv_k);
         }
+        let (prior_loss, d_direct) = split_prior(direct, input.prior.get(p).copied(), input.weights.split_prior);
+        stats.loss += (prior_loss * input.loss_scale) as f64;
+        let d_direct = d_direct * input.loss_scale * inv_k;
         for (j, &(s0, len)) in pixel_rays.iter().enumerate() {
             let range = s0 as usize..(s0 + len) as usize;
             let hr = range.start * m..range.end * m;
@@ -491,6 +523,7 @@ fn train_block_generic<G: Gemm>(
                 &input.samples.t[range.clone()],
                 &input.samples.delta[range.clone()],
                 d_measured,
+                d_direct,
                 &mut rays[j],
                 &mut d_sigma[range.clone()],
                 &mut d_heads[hr],
@@ -629,9 +662,10 @@ mod tests {
         let k = input.rays_per_pixel;
         for (p, pixel_rays) in input.samples.rays.chunks_exact(k).enumerate() {
             let mut pixel = vec![0.0f32; bins];
+            let mut direct = 0.0;
             for &(s, len) in pixel_rays {
                 let range = s as usize..(s + len) as usize;
-                ray_forward(
+                direct += ray_forward(
                     tm,
                     &sigma[range.clone()],
                     &heads[range.start * m..range.end * m],
@@ -639,7 +673,9 @@ mod tests {
                     &input.samples.delta[range.clone()],
                     input.stop_transmittance,
                     &mut ray,
-                );
+                )
+                .direct
+                    / k as f32;
                 total += distortion(
                     &input.samples.t[range.clone()],
                     &input.samples.delta[range.clone()],
@@ -651,6 +687,8 @@ mod tests {
             }
             let target = &input.target[p * bins..(p + 1) * bins];
             total += ray_loss(&input.loss, &pixel, target, input.weights, input.loss_scale, &mut d).0;
+            total += (split_prior(direct, input.prior.get(p).copied(), input.weights.split_prior).0 * input.loss_scale)
+                as f64;
         }
         total
     }
@@ -688,10 +726,11 @@ mod tests {
             target: &target,
             time: &tm,
             loss: loss_kind,
-            weights: TermWeights { image: 0.5, arrival: 2.0, distortion: 0.5 },
+            weights: TermWeights { image: 0.5, arrival: 2.0, distortion: 0.5, split_prior: 3.0 },
             stop_transmittance: 0.0,
             loss_scale: 0.5,
             rays_per_pixel,
+            prior: &[0.2, 0.05],
         };
         let mlp_t = field.transposed_mlp(&params);
         let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
@@ -762,13 +801,14 @@ mod tests {
         let g: Vec<f32> = (0..tm.axis.bins).map(|_| rng.uniform() - 0.5).collect();
         let f = |sigma: &[f32], heads: &[f32]| {
             let mut s = RayScratch::default();
-            ray_forward(&tm, sigma, heads, &t, &delta, 0.0, &mut s);
-            s.measured.iter().zip(&g).map(|(a, b)| (*a as f64) * (*b as f64)).sum::<f64>()
+            let totals = ray_forward(&tm, sigma, heads, &t, &delta, 0.0, &mut s);
+            // The split prior's path too: 0.7 × the direct total.
+            s.measured.iter().zip(&g).map(|(a, b)| (*a as f64) * (*b as f64)).sum::<f64>() + 0.7 * totals.direct as f64
         };
         let mut s = RayScratch::default();
         ray_forward(&tm, &sigma, &heads, &t, &delta, 0.0, &mut s);
         let (mut ds, mut dh) = (vec![0.0; n], vec![0.0; n * m]);
-        ray_backward(&tm, &heads, &t, &delta, &g, &mut s, &mut ds, &mut dh);
+        ray_backward(&tm, &heads, &t, &delta, &g, 0.7, &mut s, &mut ds, &mut dh);
         let h = 1e-3f32;
         for k in 0..n {
             let (mut up, mut down) = (sigma.clone(), sigma.clone());
@@ -808,7 +848,7 @@ mod tests {
         distortion(&t, &delta, unit, weight, &mut s);
         let zero = vec![0.0; tm.axis.bins];
         let (mut ds, mut dh) = (vec![0.0; n], vec![0.0; n * tm.outputs()]);
-        ray_backward(&tm, &heads, &t, &delta, &zero, &mut s, &mut ds, &mut dh);
+        ray_backward(&tm, &heads, &t, &delta, &zero, 0.0, &mut s, &mut ds, &mut dh);
         assert!(dh.iter().all(|&v| v == 0.0), "the distortion loss does not depend on the heads");
         let h = 1e-3f32;
         for k in 0..n {
@@ -860,11 +900,23 @@ mod tests {
         x[2] = 1.0;
         let loss = HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 };
         let mut d_plain = vec![0.0; 8];
-        let (plain, _) =
-            ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 0.0, distortion: 0.0 }, 1.0, &mut d_plain);
+        let (plain, _) = ray_loss(
+            &loss,
+            &y,
+            &x,
+            TermWeights { image: 1.0, arrival: 0.0, distortion: 0.0, split_prior: 0.0 },
+            1.0,
+            &mut d_plain,
+        );
         let mut d = vec![0.0; 8];
-        let (with, se) =
-            ray_loss(&loss, &y, &x, TermWeights { image: 1.0, arrival: 2.0, distortion: 0.0 }, 1.0, &mut d);
+        let (with, se) = ray_loss(
+            &loss,
+            &y,
+            &x,
+            TermWeights { image: 1.0, arrival: 2.0, distortion: 0.0, split_prior: 0.0 },
+            1.0,
+            &mut d,
+        );
         assert!(se == 0.0 && (with - plain - 0.25).abs() < 1e-9, "{with} vs {plain}");
         for i in 0..8 {
             let want = if i <= 2 { -0.5 } else { 0.0 };

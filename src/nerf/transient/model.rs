@@ -43,6 +43,12 @@ pub struct TransientConfig {
     /// an opaque surface cannot produce; see [`sub_pixel`].
     #[serde(default = "one")]
     pub rays_per_pixel: u32,
+    /// Weight of the squared difference between a training pixel's direct light (the field's
+    /// own split) and the direct light `separate`'s default method finds in its cube
+    /// (`data::RenderData::prior_direct`); 0 (and in model files written before it): the
+    /// field splits by its structure alone.
+    #[serde(default)]
+    pub split_prior_weight: f32,
 }
 
 fn one() -> u32 {

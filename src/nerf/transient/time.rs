@@ -100,6 +100,22 @@ impl TimeAxis {
         s
     }
 
+    /// The share of a splat at `opl` that lands inside the window (1 inside, 0 outside, a
+    /// fraction across its ends): [`TimeAxis::gather`] of a histogram of ones.
+    #[inline(always)]
+    pub fn mass(&self, opl: f32) -> f32 {
+        let (i, f) = self.coordinate(opl);
+        let n = self.bins as isize;
+        let mut s = 0.0;
+        if (0..n).contains(&i) {
+            s += 1.0 - f;
+        }
+        if (0..n).contains(&(i + 1)) {
+            s += f;
+        }
+        s
+    }
+
     /// Adds `scale · values[l]` at `opl` to lane l of `hist` (bins × [`LANES`], bin-major; see
     /// [`Basis::apply_sum`]), as [`TimeAxis::splat`] does for each lane.
     #[inline(always)]

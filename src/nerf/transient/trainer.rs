@@ -53,11 +53,27 @@ pub const VIEW_BANDS: u32 = 4;
 pub const ARRIVAL_WEIGHT: f32 = 1.0;
 
 /// The weight of the distortion loss (`field::distortion`, distances in units of the median
-/// camera distance).
-pub const DISTORTION_WEIGHT: f32 = 0.0;
+/// camera distance). Measured on the bunny of `cargo bench --bench tfield` (100 views at 64²,
+/// 64 spp; 10 of the odd views against the exact split, direct / indirect dB; one run each,
+/// idle machine; README, "A time-resolved field"): with one ray a pixel, 60 s of training,
+/// 27.66 / 19.03 without it, 30.43 / 19.48 at 0.01, 30.28 / 19.18 at 0.1 and 26.96 / 17.20 at
+/// 1 (at 1 the far floor, whose footprints span many bins, turned blotchy); with 4 rays a pixel
+/// and 120 s, 31.41 / 21.04 at 0.01 and 30.46 / 20.68 at 0.1.
+pub const DISTORTION_WEIGHT: f32 = 0.01;
 
-/// Rays a training pixel (`TransientConfig::rays_per_pixel`).
-pub const RAYS_PER_PIXEL: u32 = 1;
+/// Rays a training pixel (`TransientConfig::rays_per_pixel`). Same measurement as
+/// [`DISTORTION_WEIGHT`], 120 s: one ray 28.58 / 18.78 dB without the distortion loss and
+/// 30.16 / 18.82 with it at 0.01; 4 rays 31.41 / 21.04 with it.
+pub const RAYS_PER_PIXEL: u32 = 4;
+
+/// The weight of the split prior (`TransientConfig::split_prior_weight`). Same measurement
+/// (4 rays a pixel, distortion 0.01, 120 s): 31.41 / 21.04 dB without it, 32.83 / 22.46 at 1,
+/// 34.62 / 23.94 at 3, 36.32 / 24.39 at 10, 32.95 / 19.60 at 100, and at 10 falling to 0 over
+/// the first half of the run 31.71 / 22.47. Above 1 it fails the corner of `tests/cli/tfield.rs`
+/// (300 steps): at 3, 51 of 1487 floor pixels and at 10, 65 put their indirect peak at the
+/// direct return (the prior's direct light is short there, and the field moves the rest into its
+/// zero-delay kernels rather than to the second bounce); at 1, 7 do, as without it.
+pub const SPLIT_PRIOR_WEIGHT: f32 = 1.0;
 
 /// The indirect basis for a scene box of `box_side` and bins of `bin_width_opl`: the kernels of
 /// [`BASIS_ONSETS_OF_BOX`], onsets rounded to whole bins.
@@ -108,6 +124,7 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
         arrival_weight: ARRIVAL_WEIGHT,
         distortion_weight: DISTORTION_WEIGHT,
         rays_per_pixel: RAYS_PER_PIXEL,
+        split_prior_weight: SPLIT_PRIOR_WEIGHT,
     }
 }
 
@@ -193,7 +210,9 @@ pub fn train(
     let (view_start, total_pixels) = train_loop::view_starts(cubes.iter().map(Cube::pixels));
     let train_cameras: Vec<_> = data.train.iter().map(|&i| data.cameras[i].clone()).collect();
     let bar = train_loop::progress_bar("train --transient", &cfg, show_progress, state.step, state.seconds);
-    let sources = Sources { cameras: &train_cameras, cubes: &cubes, view_start: &view_start, total_pixels };
+    let prior = if model.config.split_prior_weight > 0.0 { data.prior_direct(&cubes, white) } else { Vec::new() };
+    let sources =
+        Sources { cameras: &train_cameras, cubes: &cubes, view_start: &view_start, total_pixels, prior: &prior };
     let mut trainee = Transient { model: &mut model, sources, check, scratch: StepScratch::default() };
     train_loop::run(&mut trainee, model_path, &mut state, &mut adam, &bar, &mut |_, _| {})?;
     Ok(Summary { state, resumed_from, already_done: false, white_level: white })
@@ -265,6 +284,9 @@ pub struct Sources<'a> {
     pub cubes: &'a [Cube],
     pub view_start: &'a [usize],
     pub total_pixels: usize,
+    /// Per training view the prior's direct image (`RenderData::prior_direct`); empty
+    /// without a prior.
+    pub prior: &'a [Vec<f32>],
 }
 
 /// A training batch: the marched samples in blocks (as the steady batch), `rays_per_pixel`
@@ -273,6 +295,8 @@ pub struct Batch {
     rays: RayBlocks,
     target: Vec<f32>,
     rays_per_pixel: usize,
+    /// Per pixel the prior's direct light (empty without a prior).
+    prior: Vec<f32>,
 }
 
 impl Batch {
@@ -324,10 +348,14 @@ pub fn make_batch(model: &TransientModel, src: &Sources, n_rays: usize, step: u6
             (o, d, (view, local))
         });
     let mut target = Vec::with_capacity(n_rays / k * bins);
+    let mut prior = Vec::new();
     for &(view, local) in pixels.iter().step_by(k) {
         target.extend_from_slice(src.cubes[view].histogram(local));
+        if let Some(image) = src.prior.get(view) {
+            prior.push(image[local]);
+        }
     }
-    Batch { rays, target, rays_per_pixel: k }
+    Batch { rays, target, rays_per_pixel: k, prior }
 }
 
 /// The tag of the pixels' random streams when a pixel has several rays.
@@ -358,12 +386,14 @@ pub fn forward_backward(
                 samples,
                 target: &batch.target[rays.start / k * bins..rays.end / k * bins],
                 rays_per_pixel: k,
+                prior: batch.prior.get(rays.start / k..rays.end / k).unwrap_or(&[]),
                 time: &cfg.time,
                 loss: cfg.loss,
                 weights: TermWeights {
                     image: cfg.image_weight,
                     arrival: cfg.arrival_weight,
                     distortion: cfg.distortion_weight,
+                    split_prior: cfg.split_prior_weight,
                 },
                 stop_transmittance: cfg.base.render.stop_transmittance,
                 loss_scale,
