@@ -40,7 +40,7 @@ use scene2nerf::nerf::train_loop;
 use scene2nerf::nerf::trainer::{self, TrainConfig};
 use scene2nerf::nerf::transient::checkpoint;
 use scene2nerf::nerf::transient::data::{RenderData, Split};
-use scene2nerf::nerf::transient::model::TransientModel;
+use scene2nerf::nerf::transient::model::{TransientConfig, TransientModel};
 use scene2nerf::nerf::transient::time::HistogramLoss;
 use scene2nerf::nerf::transient::trainer as ttrainer;
 
@@ -110,9 +110,14 @@ fn step_cost(dir: &Path) {
         ],
     );
     let data = RenderData::open(&dir.join("r"), Split::default()).expect("the render folder");
-    let config = ttrainer::config_for(&data, HistogramLoss::default(), 1.0);
+    // One ray a pixel, so that both fields march the same rays; the default's pixels of several
+    // rays are timed after, on their own batches (the same ray count, the samples counted).
+    let grouped = ttrainer::config_for(&data, HistogramLoss::default(), 1.0);
+    let config = TransientConfig { rays_per_pixel: 1, ..grouped.clone() };
     let (cubes, white) = data.training_cubes().expect("the cubes");
+    let mut pixels = TransientModel::new(grouped.clone(), 0, white);
     let transient = TransientModel::new(config.clone(), 0, white);
+    pixels.occupancy = transient.occupancy.clone();
     let mut steady = Model::new(config.base.clone(), 0, 1.0, true);
     steady.occupancy = transient.occupancy.clone();
     let mut transient = transient;
@@ -137,8 +142,11 @@ fn step_cost(dir: &Path) {
     let (mut adam_s, mut adam_t) = (Adam::new(steady.field.n_params), Adam::new(transient.field.n_params));
     let (mut grads_s, mut grads_t) = (vec![0.0f32; steady.field.n_params], vec![0.0f32; transient.field.n_params]);
     let (mut scratch_s, mut scratch_t) = (trainer::StepScratch::default(), ttrainer::StepScratch::default());
-    let mut times: [[Vec<f64>; 3]; 2] = Default::default();
+    let mut times: [[Vec<f64>; 3]; 3] = Default::default();
     let mut samples = 0;
+    let mut grouped_samples = 0;
+    let (mut adam_g, mut grads_g, mut scratch_g) =
+        (Adam::new(pixels.field.n_params), vec![0.0f32; pixels.field.n_params], ttrainer::StepScratch::default());
     for step in 0..12u64 {
         let s_stream = step;
         let t_stream = step.wrapping_add(STEADY_TAG).wrapping_sub(TRANSIENT_TAG);
@@ -155,8 +163,15 @@ fn step_cost(dir: &Path) {
         let t5 = Instant::now();
         adam_t.step(&adam_cfg, 1e-2, &mut transient.params, &mut grads_t, transient.field.density_offset);
         let t6 = Instant::now();
+        let gb = ttrainer::make_batch(&pixels, &sources, rays, t_stream, 0);
+        let t7 = Instant::now();
+        ttrainer::forward_backward(&pixels, &gb, &mut grads_g, &mut scratch_g);
+        let t8 = Instant::now();
+        adam_g.step(&adam_cfg, 1e-2, &mut pixels.params, &mut grads_g, pixels.field.density_offset);
+        let t9 = Instant::now();
         assert_eq!(sb.n_samples(), tb.n_samples(), "the two batches must march the same rays");
         samples = sb.n_samples();
+        grouped_samples += gb.n_samples();
         // The first step of each warms caches and allocates the scratch buffers.
         if step > 1 {
             for (k, d) in [t1 - t0, t2 - t1, t3 - t2].into_iter().enumerate() {
@@ -164,6 +179,11 @@ fn step_cost(dir: &Path) {
             }
             for (k, d) in [t4 - t3, t5 - t4, t6 - t5].into_iter().enumerate() {
                 times[1][k].push(d.as_secs_f64());
+            }
+            // Per sample of its own batch, scaled to the shared batch's samples.
+            let scale = samples as f64 / gb.n_samples().max(1) as f64;
+            for (k, d) in [t7 - t6, t8 - t7, t9 - t8].into_iter().enumerate() {
+                times[2][k].push(d.as_secs_f64() * scale);
             }
         }
     }
@@ -176,8 +196,9 @@ fn step_cost(dir: &Path) {
     );
     println!("| field | march ms | forward+backward ms | Adam ms | step ms | ns/sample |");
     println!("|---|---|---|---|---|---|");
-    let mut step_ms = [0.0; 2];
-    for (f, name) in ["steady", "transient"].iter().enumerate() {
+    let mut step_ms = [0.0; 3];
+    let grouped_name = format!("transient, {} rays a pixel (per sample of its own batch)", grouped.rays_per_pixel);
+    for (f, name) in ["steady", "transient, one ray a pixel", grouped_name.as_str()].iter().enumerate() {
         let [m, fb, a] = [0, 1, 2].map(|k| median(times[f][k].clone()) * 1e3);
         step_ms[f] = m + fb + a;
         println!(
@@ -186,7 +207,14 @@ fn step_cost(dir: &Path) {
             step_ms[f] * 1e6 / samples.max(1) as f64
         );
     }
-    println!("transient / steady step: {:.2}× (contract: ≤ 2×)", step_ms[1] / step_ms[0]);
+    println!(
+        "transient / steady step: {:.2}× with one ray a pixel, {:.2}× with {} ({} samples a step on average; contract: \
+         ≤ 2×)",
+        step_ms[1] / step_ms[0],
+        step_ms[2] / step_ms[0],
+        grouped.rays_per_pixel,
+        grouped_samples / 12
+    );
 }
 
 /// PSNR of `field` against `exact`, both divided by `white` and clipped to [0, 1] (RGB).

@@ -202,23 +202,29 @@ pub fn run(args: Args) -> Result<()> {
 fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     ensure!(args.holdout_every >= 1, "--holdout-every must be at least 1");
     ensure!(args.image_weight.is_finite() && args.image_weight >= 0.0, "--image-weight must be ≥ 0");
-    let split = Split { holdout_every: args.holdout_every };
-    let data = transient::data::RenderData::open(&args.transforms, split)
-        .with_context(|| format!("loading the render folder {}", args.transforms.display()))?;
-    let mut model = transient::trainer::config_for(&data, args.loss.loss(), args.image_weight);
     if let Some(w) = args.distortion_weight {
         ensure!(w.is_finite() && w >= 0.0, "--distortion-weight must be ≥ 0");
-        model.distortion_weight = w;
     }
     if let Some(k) = args.rays_per_pixel {
         ensure!(
             (1..=16).contains(&k) && transient::model::grid_side(k).pow(2) == k,
             "--rays-per-pixel must be 1, 4, 9 or 16 (an s × s grid over the pixel), not {k}"
         );
-        model.rays_per_pixel = k;
     }
     if let Some(w) = args.split_prior_weight {
         ensure!(w.is_finite() && w >= 0.0, "--split-prior-weight must be ≥ 0");
+    }
+    let split = Split { holdout_every: args.holdout_every };
+    let data = transient::data::RenderData::open(&args.transforms, split)
+        .with_context(|| format!("loading the render folder {}", args.transforms.display()))?;
+    let mut model = transient::trainer::config_for(&data, args.loss.loss(), args.image_weight);
+    if let Some(w) = args.distortion_weight {
+        model.distortion_weight = w;
+    }
+    if let Some(k) = args.rays_per_pixel {
+        model.rays_per_pixel = k;
+    }
+    if let Some(w) = args.split_prior_weight {
         model.split_prior_weight = w;
     }
     if let Some(t) = args.log2_table {

@@ -505,6 +505,27 @@ fn transient_training_rejects_broken_render_folders() {
     let err = train("empty");
     assert!(err.contains("view_005") && err.contains("transient.npy"), "{err}");
 
+    // Settings out of range are refused before anything is read or written.
+    for (arg, says) in [
+        ("--rays-per-pixel=3", "--rays-per-pixel must be 1, 4, 9 or 16"),
+        ("--rays-per-pixel=25", "--rays-per-pixel must be 1, 4, 9 or 16"),
+        ("--distortion-weight=NaN", "--distortion-weight must be ≥ 0"),
+        ("--split-prior-weight=-1", "--split-prior-weight must be ≥ 0"),
+    ] {
+        let err = run_err(scene2nerf(dir).args([
+            "train",
+            "r",
+            "--transient",
+            "-o",
+            "bad.model",
+            "--steps",
+            "5",
+            "--quiet",
+            arg,
+        ]));
+        assert!(err.contains(says), "{arg}: {err}");
+    }
+
     assert!(!dir.join("bad.model").exists() && !dir.join("bad.model.log.csv").exists());
 }
 
