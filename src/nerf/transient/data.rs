@@ -69,6 +69,29 @@ pub fn read_cube(render: &RenderDir, view: &View) -> Result<Cube> {
     Cube::read(&path, &view.name, render.dims())
 }
 
+/// The direct image of one training cube (divided by `white`) as `separate`'s default method
+/// splits it, on the cube's scale ([`RenderData::prior_direct`]). `sensor`: a SPAD folder's
+/// (gain, dark counts a bin), whose counts are taken back to the render's units as `separate`
+/// takes them (dark counts subtracted, ÷ gain) and separated with its noise model; `jitter_bins`
+/// widens the window as `separate --jitter` does.
+pub fn prior_direct(cube: &Cube, white: f32, sensor: Option<(f64, f64)>, jitter_bins: f64) -> Vec<f32> {
+    use crate::transient::footprint::Footprint;
+    use crate::transient::separation::{split_cube, Detector, Method, Noise};
+    let noise = sensor.map_or(Noise::CLEAN, |(gain, dark)| Noise { counts_per_unit: gain, background_counts: dark });
+    let method = Method::FootprintNeighbours(Footprint { detector: Detector::DEFAULT, jitter_bins });
+    let mut c = cube.clone();
+    for v in &mut c.data {
+        *v *= white;
+        if let Some((gain, dark)) = sensor {
+            *v = ((*v as f64 - dark) / gain) as f32;
+        }
+    }
+    let (direct, _) = split_cube(&method, &c, &noise);
+    // The cube's own scale again: × gain for counts, ÷ white.
+    let back = sensor.map_or(1.0, |(gain, _)| gain) as f32 / white;
+    direct.data.iter().map(|&d| d * back).collect()
+}
+
 impl RenderData {
     /// Opens and checks `root` (see the module documentation).
     pub fn open(root: &Path, split: Split) -> Result<RenderData> {
@@ -134,30 +157,8 @@ impl RenderData {
     /// folder's counts are separated as `separate` does: dark counts subtracted, the noise
     /// model of its gain, the window widened by its jitter.
     pub fn prior_direct(&self, cubes: &[Cube], white: f32) -> Vec<Vec<f32>> {
-        use crate::transient::footprint::Footprint;
-        use crate::transient::separation::{split_cube, Detector, Method, Noise};
-        let sensor = self.render.sensor.as_ref();
-        let noise = sensor
-            .map_or(Noise::CLEAN, |s| Noise { counts_per_unit: s.gain, background_counts: s.dark_counts_per_bin });
-        let method =
-            Method::FootprintNeighbours(Footprint { detector: Detector::DEFAULT, jitter_bins: self.irf_sigma_bins });
-        cubes
-            .iter()
-            .map(|cube| {
-                // Back to the render's units: counts − dark counts, ÷ gain for a SPAD folder.
-                let mut c = cube.clone();
-                for v in &mut c.data {
-                    *v *= white;
-                    if let Some(s) = sensor {
-                        *v = ((*v as f64 - s.dark_counts_per_bin) / s.gain) as f32;
-                    }
-                }
-                let (direct, _) = split_cube(&method, &c, &noise);
-                // The cube's own scale again: counts (× gain) ÷ white.
-                let back = sensor.map_or(1.0, |s| s.gain) as f32 / white;
-                direct.data.iter().map(|&d| d * back).collect()
-            })
-            .collect()
+        let sensor = self.render.sensor.as_ref().map(|s| (s.gain, s.dark_counts_per_bin));
+        cubes.iter().map(|cube| prior_direct(cube, white, sensor, self.irf_sigma_bins)).collect()
     }
 
     /// The training views' cameras as a NeRF dataset without images: the steady field's scene
@@ -352,6 +353,37 @@ fn check_window(render: &RenderDir, view: &View, axis: &TimeAxis) -> Result<()> 
 mod tests {
     use super::*;
     use glam::DVec3;
+
+    /// A 4 × 4 cube whose every pixel holds a direct pulse of 1 in bins 10–11 (0.6, 0.4) and a
+    /// late indirect bump of 0.3 over bins 30–35: what `separate` calls direct is the pulse.
+    fn pulse_and_bump() -> Cube {
+        let mut cube = Cube::zeros(4, 4, 50);
+        for p in 0..16 {
+            let h = &mut cube.data[p * 50..(p + 1) * 50];
+            h[10] = 0.6;
+            h[11] = 0.4;
+            h[30..36].fill(0.05);
+        }
+        cube
+    }
+
+    #[test]
+    fn the_prior_is_the_default_split_on_the_cubes_scale() {
+        // Clean, divided by a white level of 2: the direct light 1 is 0.5 on the cube's scale.
+        let mut cube = pulse_and_bump();
+        cube.data.iter_mut().for_each(|v| *v /= 2.0);
+        let prior = prior_direct(&cube, 2.0, None, 0.0);
+        assert_eq!(prior.len(), 16);
+        assert!(prior.iter().all(|&d| (d - 0.5).abs() < 1e-4), "{prior:?}");
+        // Counts: 1000 a unit plus 0.5 dark counts a bin, the cube divided by its white level of
+        // 1300 counts; the direct light is 1000 counts, 1000 / 1300 on the cube's scale.
+        let (gain, dark, white) = (1000.0, 0.5, 1300.0f32);
+        let mut counts = pulse_and_bump();
+        counts.data.iter_mut().for_each(|v| *v = ((*v as f64 * gain + dark) / white as f64) as f32);
+        let prior = prior_direct(&counts, white, Some((gain, dark)), 0.0);
+        let want = gain as f32 / white;
+        assert!(prior.iter().all(|&d| (d - want).abs() < 2e-3 * want), "{prior:?} vs {want}");
+    }
 
     /// A camera at `origin` looking down −Z (NeRF convention), 90° horizontal field of view.
     fn camera(origin: DVec3, width: u32, height: u32) -> Camera {
