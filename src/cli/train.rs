@@ -207,7 +207,7 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     }
     if let Some(k) = args.rays_per_pixel {
         ensure!(
-            (1..=16).contains(&k) && transient::model::grid_side(k).pow(2) == k,
+            transient::model::valid_rays_per_pixel(k),
             "--rays-per-pixel must be 1, 4, 9 or 16 (an s × s grid over the pixel), not {k}"
         );
     }

@@ -92,10 +92,7 @@ fn parse(bytes: &[u8]) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
         time.basis.onset_bins.len()
     );
     let k = header.model.rays_per_pixel;
-    ensure!(
-        (1..=16).contains(&k) && super::model::grid_side(k).pow(2) == k,
-        "rays_per_pixel must be 1, 4, 9 or 16, not {k}"
-    );
+    ensure!(super::model::valid_rays_per_pixel(k), "rays_per_pixel must be 1, 4, 9 or 16, not {k}");
     let w = header.model.distortion_weight;
     ensure!(w.is_finite() && w >= 0.0, "distortion_weight must be finite and ≥ 0, not {w}");
     let w = header.model.split_prior_weight;

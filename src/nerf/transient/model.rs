@@ -15,7 +15,7 @@ use super::time::HistogramLoss;
 use crate::converters::Camera;
 use crate::nerf::dataset::pixel_ray_at;
 use crate::nerf::field::Field;
-use crate::nerf::model::{march_and_query, render_in_groups, view_rays, ModelConfig};
+use crate::nerf::model::{march_and_query, render_in_groups, ModelConfig};
 use crate::nerf::occupancy::OccupancyGrid;
 use crate::render::Illumination;
 
@@ -55,10 +55,15 @@ fn one() -> u32 {
     1
 }
 
-/// The side s of the s × s grid of `rays_per_pixel` rays (a square number, checked on load and
-/// from the command line).
+/// The side s of the s × s grid of `rays_per_pixel` rays (a square number, [`valid_rays_per_pixel`]).
 pub fn grid_side(rays_per_pixel: u32) -> u32 {
     (rays_per_pixel.max(1) as f64).sqrt().round() as u32
+}
+
+/// Whether `rays_per_pixel` is one the field takes: 1, 4, 9 or 16 (checked on load and from the
+/// command line).
+pub fn valid_rays_per_pixel(rays_per_pixel: u32) -> bool {
+    (1..=16).contains(&rays_per_pixel) && grid_side(rays_per_pixel).pow(2) == rays_per_pixel
 }
 
 /// The point of ray i of a pixel's `rays_per_pixel` in the pixel, (fx, fy) ∈ [0, 1]²: stratum
@@ -204,11 +209,7 @@ impl TransientModel {
     pub fn render_view(&self, camera: &Camera) -> RenderedView {
         let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
         let bins = self.config.time.axis.bins;
-        let rays: Vec<_> = if self.config.rays_per_pixel <= 1 {
-            view_rays(camera)
-        } else {
-            (0..h * w).flat_map(|i| self.pixel_rays(camera, (i / w) as u32, (i % w) as u32)).collect()
-        };
+        let rays: Vec<_> = (0..h * w).flat_map(|i| self.pixel_rays(camera, (i / w) as u32, (i % w) as u32)).collect();
         let (out, samples) = self.render_pixels(&rays);
         let mut v = RenderedView {
             width: w,
