@@ -58,18 +58,18 @@ pub const ARRIVAL_WEIGHT: f32 = 1.0;
 /// idle machine; README, "A time-resolved field"): with one ray a pixel, 60 s of training,
 /// 27.66 / 19.03 without it, 30.43 / 19.48 at 0.01, 30.28 / 19.18 at 0.1 and 26.96 / 17.20 at
 /// 1 (at 1 the far floor, whose footprints span many bins, turned blotchy); with 4 rays a pixel
-/// and 120 s, 31.41 / 21.04 at 0.01 and 30.46 / 20.68 at 0.1.
+/// and 120 s, 31.42 / 21.06 at 0.01 and 30.46 / 20.68 at 0.1.
 pub const DISTORTION_WEIGHT: f32 = 0.01;
 
 /// Rays a training pixel (`TransientConfig::rays_per_pixel`). Same measurement as
 /// [`DISTORTION_WEIGHT`], 120 s: one ray 28.58 / 18.78 dB without the distortion loss and
-/// 30.16 / 18.82 with it at 0.01; 4 rays 31.41 / 21.04 with it.
+/// 30.16 / 18.82 with it at 0.01; 4 rays 31.42 / 21.06 with it.
 pub const RAYS_PER_PIXEL: u32 = 4;
 
 /// The weight of the split prior (`TransientConfig::split_prior_weight`). Same measurement
-/// (4 rays a pixel, distortion 0.01, 120 s): 31.41 / 21.04 dB without it, 32.83 / 22.46 at 1,
-/// 34.62 / 23.94 at 3, 36.32 / 24.39 at 10, 32.95 / 19.60 at 100, and at 10 falling to 0 over
-/// the first half of the run 31.71 / 22.47. Above 1 it fails the corner of `tests/cli/tfield.rs`
+/// (4 rays a pixel, distortion 0.01, 120 s): 31.42 / 21.06 dB without it, 32.83 / 22.49 at 1,
+/// 34.61 / 23.93 at 3, 36.32 / 24.39 at 10, 32.96 / 19.63 at 100, and at 10 falling to 0 over
+/// the first half of the run 31.71 / 22.45. Above 1 it fails the corner of `tests/cli/tfield.rs`
 /// (300 steps): at 3, 51 of 1487 floor pixels and at 10, 65 put their indirect peak at the
 /// direct return (the prior's direct light is short there, and the field moves the rest into its
 /// zero-delay kernels rather than to the second bounce); at 1, 7 do, as without it.
