@@ -174,6 +174,7 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
             irf: time::Irf::gaussian(1.5),
             reference_distance: 2.0,
             view_bands: 4,
+            spread: scene2nerf::nerf::transient::field::SampleSpread::Interval,
         },
         illumination: scene2nerf::render::Illumination::Coaxial,
         loss: time::HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 },

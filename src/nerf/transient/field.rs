@@ -34,7 +34,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::time::{Basis, HistogramLoss, Irf, TimeAxis, LANES};
+use super::time::{Basis, HistogramLoss, Irf, Place, TimeAxis, LANES};
 use crate::nerf::field::{
     backward_block, fit, forward_block, forward_training_block, reset, sigma_at, Activations, BackwardScratch,
     BlockSamples, Field,
@@ -85,6 +85,30 @@ pub struct TimeModel {
     /// How many spherical-harmonic bands of the viewing direction the head sees (1–4; the
     /// higher bands' coefficients are zeroed). See [`view_encoding`].
     pub view_bands: u32,
+    /// How a sample's light is spread in time ([`SampleSpread`]); model files written before
+    /// it have the linear splat.
+    #[serde(default)]
+    pub spread: SampleSpread,
+}
+
+/// How a sample's light is placed on the time axis ([`TimeModel::place`]).
+///
+/// A sample stands for its march interval [t − δ/2, t + δ/2], OPL [2t − δ, 2t + δ], and the
+/// surface that returns its light lies somewhere inside it. The renderer bins each path's OPL
+/// into the one bin holding it, so a flat footprint's return fills one bin. The linear splat
+/// between the two nearest bin centres is the box of one bin's width: on a march step of half a
+/// bin (one bin of OPL) it is the interval itself, but it can never be sharper, and a return
+/// that the render holds in one bin the field can only fit as two, by how the sample grid falls.
+/// `Interval` spreads the light over the sample's own OPL interval (at most one bin, the width
+/// [`TimeAxis::place`] handles), so a finer march step makes a sharper return.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SampleSpread {
+    /// Linearly between the two nearest bin centres, whatever the step.
+    #[default]
+    Linear,
+    /// Evenly over the sample's OPL interval 2δ (capped at one bin), box-binned.
+    Interval,
 }
 
 /// The head's view encoding: SH₄(d) with the bands above `bands` zeroed. Under coaxial light
@@ -102,6 +126,16 @@ impl TimeModel {
     /// Outputs of the head MLP: the direct response and one coefficient a basis kernel.
     pub fn outputs(&self) -> usize {
         1 + self.basis.len()
+    }
+
+    /// Where the light of a sample at distance `t` with march interval `delta` lands.
+    #[inline(always)]
+    pub fn place(&self, t: f32, delta: f32) -> Place {
+        let width = match self.spread {
+            SampleSpread::Linear => 1.0,
+            SampleSpread::Interval => 2.0 * delta / self.axis.bin_width_opl as f32,
+        };
+        self.axis.place(2.0 * t, width)
     }
 
     #[inline(always)]
@@ -172,12 +206,12 @@ pub fn ray_forward(
         s.weights.push(w);
         s.trans_after.push(next);
         let wg = w * tm.falloff(t[k]);
-        let opl = 2.0 * t[k];
+        let at = tm.place(t[k], delta[k]);
         let h = &heads[k * m..(k + 1) * m];
-        tm.axis.splat(opl, wg * h[0], &mut s.direct);
+        tm.axis.splat(at, wg * h[0], &mut s.direct);
         for (g, imp) in s.impulses.chunks_exact_mut(group_len).enumerate() {
             let coefficients = &h[1 + g * LANES..(1 + (g + 1) * LANES).min(m)];
-            tm.axis.splat_lanes(opl, wg, coefficients, imp);
+            tm.axis.splat_lanes(at, wg, coefficients, imp);
         }
         trans = next;
     }
@@ -228,19 +262,19 @@ pub fn ray_backward(
     let mut suffix = 0.0f32;
     for k in (0..used).rev() {
         let g = tm.falloff(t[k]);
-        let opl = 2.0 * t[k];
+        let at = tm.place(t[k], delta[k]);
         let w = s.weights[k];
         let h = &heads[k * m..(k + 1) * m];
         let dh = &mut d_heads[k * m..(k + 1) * m];
         // ∂L/∂(the ray's direct total) reaches every bin of the direct histogram alike: the
         // splat's mass inside the window.
-        let gd = tm.axis.gather(opl, &s.d_total) + if d_direct != 0.0 { d_direct * tm.axis.mass(opl) } else { 0.0 };
+        let gd = tm.axis.gather(at, &s.d_total) + if d_direct != 0.0 { d_direct * tm.axis.mass(at) } else { 0.0 };
         dh[0] = w * g * gd;
         let mut q = h[0] * gd;
         for (gi, d_imp) in s.d_impulses.chunks_exact(group_len).enumerate() {
             let lanes = (1 + gi * LANES..(1 + (gi + 1) * LANES).min(m)).len();
             let mut gj = [0.0f32; LANES];
-            tm.axis.gather_lanes(opl, d_imp, &mut gj[..lanes]);
+            tm.axis.gather_lanes(at, d_imp, &mut gj[..lanes]);
             for (l, &gj) in gj[..lanes].iter().enumerate() {
                 let c = 1 + gi * LANES + l;
                 dh[c] = w * g * gj;
@@ -640,6 +674,7 @@ mod tests {
             irf: Irf::gaussian(1.2),
             reference_distance: 0.6,
             view_bands: 4,
+            spread: SampleSpread::Linear,
         }
     }
 
@@ -693,8 +728,8 @@ mod tests {
         total
     }
 
-    fn check_gradients(loss_kind: HistogramLoss, rays_per_pixel: usize) {
-        let tm = time_model();
+    fn check_gradients(loss_kind: HistogramLoss, rays_per_pixel: usize, spread: SampleSpread) {
+        let tm = TimeModel { spread, ..time_model() };
         let (field, params) = tiny(&tm);
         // Two rays of 40 and 50 samples along x, padded to 128 samples; distances 0.2 … 1.0.
         let mut positions = Vec::new();
@@ -777,27 +812,40 @@ mod tests {
         // relative MSE holds its denominator constant, so finite differences of their values
         // are not their gradients; `time`'s loss test checks each per-bin derivative, and the
         // chain behind them is the same.
-        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 1);
+        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 1, SampleSpread::Linear);
+    }
+
+    #[test]
+    fn whole_field_gradient_matches_finite_differences_with_interval_spreads() {
+        // Samples 0.02 apart spread over 0.8 of a 0.05 bin: most land in one bin, some in two.
+        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 2, SampleSpread::Interval);
     }
 
     #[test]
     fn whole_field_gradient_matches_finite_differences_with_two_rays_a_pixel() {
         // The two rays as one pixel, its histogram their mean against the first target.
-        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 2);
+        check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 2, SampleSpread::Linear);
     }
 
     #[test]
     fn ray_gradient_matches_f64_finite_differences_of_sigma_and_heads() {
         // The compositing into histograms alone, on hand-made σ and heads, against central
         // differences in f64 of the same f32 forward: isolates `ray_backward` from the MLPs.
-        let tm = time_model();
+        // Linearly, and spread over samples' intervals of 0.3 bins.
+        for (spread, step) in [(SampleSpread::Linear, 0.035), (SampleSpread::Interval, 0.0075)] {
+            check_ray_gradient(TimeModel { spread, ..time_model() }, step);
+        }
+    }
+
+    fn check_ray_gradient(tm: TimeModel, step: f32) {
         let m = tm.outputs();
         let n = 20;
         let mut rng = crate::nerf::rng::Rng::new(11);
-        let sigma: Vec<f32> = (0..n).map(|_| rng.uniform() * 4.0).collect();
+        // Opacities σδ up to 0.14 a sample at either step.
+        let sigma: Vec<f32> = (0..n).map(|_| rng.uniform() * 0.14 / step).collect();
         let heads: Vec<f32> = (0..n * m).map(|_| rng.uniform()).collect();
-        let t: Vec<f32> = (0..n).map(|k| 0.25 + 0.035 * k as f32).collect();
-        let delta = vec![0.035; n];
+        let t: Vec<f32> = (0..n).map(|k| 0.25 + step * k as f32).collect();
+        let delta = vec![step; n];
         let g: Vec<f32> = (0..tm.axis.bins).map(|_| rng.uniform() - 0.5).collect();
         let f = |sigma: &[f32], heads: &[f32]| {
             let mut s = RayScratch::default();
@@ -939,5 +987,12 @@ mod tests {
         // At 1.5 times the distance (OPL 1.8, still inside the window) the falloff is 1/2.25.
         let out = ray_forward(&tm, &[1e4], &heads, &[0.9], &[1.0], 1e-4, &mut s);
         assert!((out.direct - 0.5 / 2.25).abs() < 1e-4, "{}", out.direct);
+        // Spread over its interval instead: a sample of δ = 0.01 at t = 0.61 covers OPL
+        // [1.21, 1.23], inside bin 16 = [1.20, 1.25): all of it lands there. Linearly it would
+        // put a fifth in bin 17.
+        tm.spread = SampleSpread::Interval;
+        ray_forward(&tm, &[1e4], &heads, &[0.61], &[0.01], 1e-4, &mut s);
+        let want = 0.5 * (0.6f32 / 0.61).powi(2);
+        assert!((s.direct[16] - want).abs() < 1e-4 && s.direct[15] == 0.0 && s.direct[17] == 0.0, "{:?}", s.direct);
     }
 }

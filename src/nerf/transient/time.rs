@@ -7,9 +7,10 @@
 //! `[start_opl + k·bin_width_opl, start_opl + (k+1)·bin_width_opl)`, so its centre is at
 //! `start_opl + (k + ½)·bin_width_opl`. A histogram is a slice of `bins` f32 values.
 //!
-//! - [`TimeAxis::splat`] puts a value at an OPL linearly into the two bins whose centres
-//!   bracket it (mass outside the window is dropped, as the renderer drops it); its transpose is
-//!   [`TimeAxis::gather`]. One splat a sample keeps the time axis O(samples), not
+//! - [`TimeAxis::splat`] puts a sample's light into the bins its OPL interval overlaps
+//!   ([`TimeAxis::place`]: spread evenly over at most one bin's width and box-binned, as the
+//!   renderer bins a path; mass outside the window is dropped, as the renderer drops it); its
+//!   transpose is [`TimeAxis::gather`]. One splat a sample keeps the time axis O(samples), not
 //!   O(samples × bins).
 //! - [`Basis`]: the indirect transient of a sample is Σ_j a_j B_j(τ) over the delay τ after
 //!   the sample's direct arrival. B_j is a discrete gamma kernel of shape 2 that starts
@@ -55,27 +56,49 @@ pub struct TimeAxis {
     pub bin_width_opl: f64,
 }
 
+/// Where one sample's light lands on a [`TimeAxis`] ([`TimeAxis::place`]): bin `i` takes
+/// 1 − f of it and bin i + 1 takes f (bins outside the window take nothing). Computed once a
+/// sample and used by the splats and their transposes alike.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Place {
+    i: isize,
+    f: f32,
+}
+
 impl TimeAxis {
     /// The OPL where the last bin ends.
     pub fn end_opl(&self) -> f64 {
         self.start_opl + self.bins as f64 * self.bin_width_opl
     }
 
-    /// The fractional bin coordinate of `opl`, 0 at the centre of bin 0.
+    /// Where a sample's light lands: spread evenly over `width` bins of OPL (at most 1)
+    /// centred at `opl`, box-binned as the renderer bins a path. A width of 1 is the linear
+    /// splat between the two nearest bin centres; narrower spreads land in one bin unless they
+    /// straddle its edge. Either way at most two bins receive light.
     #[inline(always)]
-    fn coordinate(&self, opl: f32) -> (isize, f32) {
+    pub fn place(&self, opl: f32, width: f32) -> Place {
         // Clamped so that any OPL (even ±∞ from a degenerate sample) maps to a bin index that
         // cannot overflow; everything outside [−1, bins] is dropped anyway.
-        let u = (((opl as f64 - self.start_opl) / self.bin_width_opl - 0.5) as f32).clamp(-2.0, self.bins as f32 + 1.0);
+        let clamp = |u: f64| (u as f32).clamp(-2.0, self.bins as f32 + 1.0);
+        let u = (opl as f64 - self.start_opl) / self.bin_width_opl;
         debug_assert!(!u.is_nan(), "OPL {opl} is NaN");
-        let i = u.floor();
-        (i as isize, u - i)
+        if width >= 1.0 {
+            // The linear splat (the spread's lower end is the bin coordinate measured from bin
+            // 0's centre), in the arithmetic of the models written before spreads narrowed.
+            let lo = clamp(u - 0.5);
+            let i = lo.floor();
+            return Place { i: i as isize, f: lo - i };
+        }
+        let width = width.max(1e-6);
+        let lo = clamp(u - 0.5 * width as f64);
+        let i = lo.floor();
+        Place { i: i as isize, f: ((lo - i + width - 1.0) / width).clamp(0.0, 1.0) }
     }
 
-    /// Adds `value` at `opl` to `hist`, linearly between the two nearest bin centres.
+    /// Adds `value` at `at` to `hist`.
     #[inline(always)]
-    pub fn splat(&self, opl: f32, value: f32, hist: &mut [f32]) {
-        let (i, f) = self.coordinate(opl);
+    pub fn splat(&self, at: Place, value: f32, hist: &mut [f32]) {
+        let Place { i, f } = at;
         let n = self.bins as isize;
         if (0..n).contains(&i) {
             hist[i as usize] += (1.0 - f) * value;
@@ -87,8 +110,8 @@ impl TimeAxis {
 
     /// The transpose of [`TimeAxis::splat`]: ∂(Σ_b g_b hist_b)/∂value.
     #[inline(always)]
-    pub fn gather(&self, opl: f32, g: &[f32]) -> f32 {
-        let (i, f) = self.coordinate(opl);
+    pub fn gather(&self, at: Place, g: &[f32]) -> f32 {
+        let Place { i, f } = at;
         let n = self.bins as isize;
         let mut s = 0.0;
         if (0..n).contains(&i) {
@@ -100,11 +123,11 @@ impl TimeAxis {
         s
     }
 
-    /// The share of a splat at `opl` that lands inside the window (1 inside, 0 outside, a
+    /// The share of a splat at `at` that lands inside the window (1 inside, 0 outside, a
     /// fraction across its ends): [`TimeAxis::gather`] of a histogram of ones.
     #[inline(always)]
-    pub fn mass(&self, opl: f32) -> f32 {
-        let (i, f) = self.coordinate(opl);
+    pub fn mass(&self, at: Place) -> f32 {
+        let Place { i, f } = at;
         let n = self.bins as isize;
         let mut s = 0.0;
         if (0..n).contains(&i) {
@@ -116,12 +139,12 @@ impl TimeAxis {
         s
     }
 
-    /// Adds `scale · values[l]` at `opl` to lane l of `hist` (bins × [`LANES`], bin-major; see
+    /// Adds `scale · values[l]` at `at` to lane l of `hist` (bins × [`LANES`], bin-major; see
     /// [`Basis::apply_sum`]), as [`TimeAxis::splat`] does for each lane.
     #[inline(always)]
-    pub fn splat_lanes(&self, opl: f32, scale: f32, values: &[f32], hist: &mut [f32]) {
+    pub fn splat_lanes(&self, at: Place, scale: f32, values: &[f32], hist: &mut [f32]) {
         debug_assert!(values.len() <= LANES && hist.len() == self.bins * LANES);
-        let (i, f) = self.coordinate(opl);
+        let Place { i, f } = at;
         let n = self.bins as isize;
         if (0..n).contains(&i) {
             let h = &mut hist[i as usize * LANES..][..values.len()];
@@ -140,9 +163,9 @@ impl TimeAxis {
     /// The transpose of [`TimeAxis::splat_lanes`]: per lane l, ∂(Σ_b g_b,l hist_b,l)/∂value_l
     /// into `out` (as many lanes as it is long).
     #[inline(always)]
-    pub fn gather_lanes(&self, opl: f32, g: &[f32], out: &mut [f32]) {
+    pub fn gather_lanes(&self, at: Place, g: &[f32], out: &mut [f32]) {
         debug_assert!(out.len() <= LANES && g.len() == self.bins * LANES);
-        let (i, f) = self.coordinate(opl);
+        let Place { i, f } = at;
         let n = self.bins as isize;
         out.fill(0.0);
         if (0..n).contains(&i) {
@@ -370,11 +393,14 @@ pub enum HistogramLoss {
     PowerL2 { gamma: f32, epsilon: f32 },
     /// (y − x)² / (y' + ε)² with y' the prediction held constant (RawNeRF's relative MSE).
     RelativeMse { epsilon: f32 },
-    /// The Poisson deviance y − x − x·ln((y + ε)/(x + ε)): zero at y = x, and its expectation
-    /// over a noisy target is least at y = E[x], so a sparse, noisy tail (a few paths a bin)
-    /// is fitted at its mean. Its gradient 1 − x/(y + ε) weighs a residual by about 1/y, as
-    /// the power loss does, which fits (E[x^(1/γ)])^γ instead: below the mean by Jensen's
-    /// inequality, the more so the sparser the bin.
+    /// The Poisson deviance of y + ε against x + ε, y − x − (x + ε)·ln((y + ε)/(x + ε)): zero
+    /// at y = x, and its gradient (y − x)/(y + ε) has expectation zero over a noisy target at
+    /// y = E[x] exactly, so a sparse, noisy tail (a few paths a bin) is fitted at its mean,
+    /// however faint. It weighs a residual by about 1/y, as the power loss does, which fits
+    /// (E[x^(1/γ)])^γ instead: below the mean by Jensen's inequality, the more so the sparser
+    /// the bin. (The deviance of y against x with ε only inside the logarithm, the form before,
+    /// has gradient 1 − x/(y + ε) and is least at E[x] − ε: it fitted every bin whose mean is
+    /// below ε at zero, and on the bunny the late tail's mean bin is about ε.)
     Poisson { epsilon: f32 },
 }
 
@@ -408,10 +434,11 @@ impl HistogramLoss {
                 ((y - x) * (y - x) * s, 2.0 * (y - x) * s)
             }
             HistogramLoss::Poisson { epsilon } => {
-                let r = (x + epsilon) / (y + epsilon);
-                // y − x + x·ln r ≥ 0; for x = 0 it is y, and ln is never taken of 0.
-                let l = if x > 0.0 { y - x + x * r.ln() } else { y };
-                (l.max(0.0), 1.0 - x / (y + epsilon))
+                // (y + ε) − (x + ε) − (x + ε)·ln((y + ε)/(x + ε)) ≥ 0, both logarithm's arguments
+                // ≥ ε > 0; ln_1p of the relative difference keeps it accurate near y = x.
+                let (ye, xe) = (y + epsilon, x + epsilon);
+                let l = (y - x) - xe * ((y - x) / xe).ln_1p();
+                (l.max(0.0), (y - x) / ye)
             }
         }
     }
@@ -435,19 +462,52 @@ mod tests {
     #[test]
     fn splat_puts_a_bin_centre_in_its_bin_and_conserves_mass_inside() {
         let axis = TimeAxis { bins: 10, start_opl: 2.0, bin_width_opl: 0.1 };
-        let mut h = vec![0.0; 10];
-        // Bin 3's centre is 2.35: all of the value lands in bin 3.
-        axis.splat(2.35, 1.0, &mut h);
-        assert!((h[3] - 1.0).abs() < 1e-5 && h.iter().sum::<f32>() - 1.0 < 1e-5);
-        // A quarter of a bin past bin 3's centre: ¾ in bin 3, ¼ in bin 4.
-        let mut h = vec![0.0; 10];
-        axis.splat(2.375, 1.0, &mut h);
+        let splat = |opl: f32, width: f32| {
+            let mut h = vec![0.0; 10];
+            axis.splat(axis.place(opl, width), 1.0, &mut h);
+            h
+        };
+        // Bin 3's centre is 2.35: all of the value lands in bin 3, at any width.
+        for width in [1.0, 0.5, 0.1] {
+            let h = splat(2.35, width);
+            assert!((h[3] - 1.0).abs() < 1e-5 && h.iter().sum::<f32>() - 1.0 < 1e-5, "{width}: {h:?}");
+        }
+        // A quarter of a bin past bin 3's centre: linearly ¾ in bin 3 and ¼ in bin 4; spread
+        // over half a bin it spans [2.35, 2.40), all inside bin 3; over 0.8 bins, [2.335, 2.415),
+        // of which 0.015 / 0.08 lies in bin 4.
+        let h = splat(2.375, 1.0);
         assert!((h[3] - 0.75).abs() < 1e-4 && (h[4] - 0.25).abs() < 1e-4, "{h:?}");
+        let h = splat(2.375, 0.5);
+        assert!((h[3] - 1.0).abs() < 1e-4 && h[4].abs() < 1e-6, "{h:?}");
+        let h = splat(2.375, 0.8);
+        assert!((h[3] - 0.8125).abs() < 1e-4 && (h[4] - 0.1875).abs() < 1e-4, "{h:?}");
         // Outside the window nothing lands.
         let mut h = vec![0.0; 10];
-        axis.splat(1.0, 1.0, &mut h);
-        axis.splat(9.0, 1.0, &mut h);
+        for width in [1.0, 0.3] {
+            axis.splat(axis.place(1.0, width), 1.0, &mut h);
+            axis.splat(axis.place(9.0, width), 1.0, &mut h);
+            axis.splat(axis.place(f32::INFINITY, width), 1.0, &mut h);
+            axis.splat(axis.place(f32::NEG_INFINITY, width), 1.0, &mut h);
+        }
         assert_eq!(h.iter().sum::<f32>(), 0.0);
+    }
+
+    #[test]
+    fn a_spread_is_a_box_of_its_width_binned_exactly() {
+        // Against the overlap of [opl − w/2, opl + w/2] with each bin, computed in f64.
+        let axis = TimeAxis { bins: 12, start_opl: 0.5, bin_width_opl: 0.25 };
+        let mut rng = Rng::new(11);
+        for _ in 0..500 {
+            let (opl, width) = (0.6 + 2.6 * rng.uniform() as f64, 0.02 + 0.98 * rng.uniform() as f64);
+            let mut h = vec![0.0; 12];
+            axis.splat(axis.place(opl as f32, width as f32), 1.0, &mut h);
+            let (lo, hi) = (opl - 0.5 * width * 0.25, opl + 0.5 * width * 0.25);
+            for (k, &got) in h.iter().enumerate() {
+                let (a, b) = (0.5 + 0.25 * k as f64, 0.75 + 0.25 * k as f64);
+                let want = (hi.min(b) - lo.max(a)).max(0.0) / (hi - lo);
+                assert!((got as f64 - want).abs() < 2e-4, "opl {opl} width {width} bin {k}: {got} vs {want}");
+            }
+        }
     }
 
     #[test]
@@ -456,11 +516,12 @@ mod tests {
         let mut rng = Rng::new(3);
         let g: Vec<f32> = (0..16).map(|_| rng.uniform() - 0.5).collect();
         for _ in 0..50 {
-            let opl = -0.5 + rng.uniform() * 1.6;
+            let at = axis.place(-0.5 + rng.uniform() * 1.6, if rng.uniform() < 0.5 { 1.0 } else { rng.uniform() });
             let mut h = vec![0.0; 16];
-            axis.splat(opl, 1.0, &mut h);
+            axis.splat(at, 1.0, &mut h);
             let dot: f32 = h.iter().zip(&g).map(|(a, b)| a * b).sum();
-            assert!((dot - axis.gather(opl, &g)).abs() < 1e-6);
+            assert!((dot - axis.gather(at, &g)).abs() < 1e-6);
+            assert!((h.iter().sum::<f32>() - axis.mass(at)).abs() < 1e-6);
         }
     }
 
@@ -598,6 +659,24 @@ mod tests {
         };
         let poisson = fitted(HistogramLoss::Poisson { epsilon: 1e-4 });
         assert!((poisson - 0.1).abs() < 1e-3, "{poisson}");
+        // Below ε too: a bin that holds 1e-3 in one render of twenty (mean 5e-5, half of ε) is
+        // fitted at its mean, where the deviance with ε only in the logarithm fitted it at 0.
+        let loss = HistogramLoss::Poisson { epsilon: 1e-4 };
+        let expected = |y: f32| 0.95 * loss.eval(y, 0.0).0 as f64 + 0.05 * loss.eval(y, 1e-3).0 as f64;
+        let (mut a, mut b) = (0.0f32, 1e-3f32);
+        for _ in 0..80 {
+            let (c, d) = (b - 0.618 * (b - a), a + 0.618 * (b - a));
+            if expected(c) < expected(d) {
+                b = d;
+            } else {
+                a = c;
+            }
+        }
+        let faint = 0.5 * (a + b);
+        assert!((faint - 5e-5).abs() < 2e-6, "{faint}");
+        // The gradient's expectation vanishes at the mean.
+        let g = 0.95 * loss.eval(5e-5, 0.0).1 + 0.05 * loss.eval(5e-5, 1e-3).1;
+        assert!(g.abs() < 1e-5, "{g}");
         // E[((y + ε)^p − (x + ε)^p)²] is least at (y + ε)^p = E[(x + ε)^p]: with p = 1/2.2 and
         // ε = 1e-4, y = (0.9 ε^p + 0.1 (1 + ε)^p)^2.2 − ε = 0.0083, a twelfth of the mean.
         let (p, e) = (1.0 / 2.2f32, 1e-4f32);
