@@ -97,7 +97,10 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     plane_render(dir);
-    // 300 steps of 8192 samples: about a minute on a loaded two-core machine.
+    // 600 steps of 8192 samples: about half a minute on a loaded two-core machine. (300 were
+    // enough with a march step of half a bin; at a quarter a ray has twice the samples, so a
+    // step holds half the rays, and after 300 one dim corner pixel of the arc's last view, on a
+    // part of the plane few views see, still peaked 2.5 bins before its footprint.)
     let out = run_ok(scene2nerf(dir).args([
         "train",
         "r",
@@ -105,17 +108,17 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
         "-o",
         "m.model",
         "--steps",
-        "300",
+        "600",
         "--batch-samples",
         "8192",
         "--log-every",
         "100",
         "--quiet",
     ]));
-    assert!(String::from_utf8_lossy(&out.stdout).contains("trained 300 steps"));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("trained 600 steps"));
     let log = fs::read_to_string(dir.join("m.model.log.csv")).unwrap();
     assert!(log.starts_with("step,seconds,loss,heldout_relative_l1"), "{log}");
-    assert_eq!(log.lines().count(), 4, "{log}");
+    assert_eq!(log.lines().count(), 7, "{log}");
 
     run_ok(scene2nerf(dir).args(["render-nerf", "m.model", "--poses", "cams.txt", "-o", "nv"]));
     let rj = json(&dir.join("nv/render.json"));
@@ -159,7 +162,8 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
             // whose argmax, in the truth as in the field, can sit anywhere on it). The field's
             // peak bin centre must lie on it, widened by the one bin a splat reaches; at the
             // image's edge, where fewer views see the plane, the learned surface may sit a
-            // fraction of a bin off too (one pixel of 3362, 0.2 bins beyond, after 300 steps).
+            // fraction of a bin off too (one pixel of 3362 was 0.2 bins beyond, after 300 steps
+            // with the linear spread).
             let lo = corners.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = corners.iter().copied().fold(0.0, f64::max);
             let centre = start + (peak as f64 + 0.5) * width;
@@ -318,9 +322,18 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
     let (model, _) = scene2nerf::nerf::transient::checkpoint::load(&dir.join("m.model")).unwrap();
     let rj = json(&dir.join("r/render.json"));
     let (start, width, bins) = (3.2, 0.04, 160);
-    // Per pixel: on the floor, indirect peak − shortest 2-bounce OPL (bins), that OPL − the
-    // direct OPL (bins), the indirect part's energy over the truth's (all − direct render).
-    type Row = (bool, f64, f64, f64, f64);
+    // Per pixel: on the floor or not, the indirect part's peak and the truth's (all − direct
+    // render) relative to the shortest 2-bounce OPL, that OPL − the direct OPL (bins), the
+    // indirect part's energy over the truth's, and around the direct return (its bin ± 3) the
+    // indirect part's light, the truth's indirect light and all the render's light.
+    struct Row {
+        on_floor: bool,
+        peak: f64,
+        truth_peak: f64,
+        delay: f64,
+        share: f64,
+        near: [f64; 3],
+    }
     let mut rows: Vec<Row> = Vec::new();
     for v in (1..12).step_by(2) {
         let view = &rj["views"][v];
@@ -337,45 +350,73 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
         }
         let (out, _) = model.render_rays(&rays);
         for (r, &(p, opl, l2, on_floor)) in out.iter().zip(&geometry) {
-            let h = &r.indirect;
-            let truth: Vec<f32> = (0..bins).map(|b| all.data[p * bins + b] - direct.data[p * bins + b]).collect();
+            let h: Vec<f32> = r.indirect.iter().map(|v| v * model.white_level).collect();
+            let all = &all.data[p * bins..(p + 1) * bins];
+            let truth: Vec<f32> = (0..bins).map(|b| all[b] - direct.data[p * bins + b]).collect();
             let peak = |h: &[f32]| (0..h.len()).max_by(|&a, &b| h[a].total_cmp(&h[b])).unwrap() as f64;
             let to_bin = |x: f64| (x - start) / width - 0.5;
-            let mass = h.iter().sum::<f32>() * model.white_level;
-            let share = (mass / truth.iter().sum::<f32>()) as f64;
-            rows.push((on_floor, peak(h) - to_bin(l2), to_bin(l2) - to_bin(opl), share, peak(&truth) - to_bin(l2)));
+            let share = (h.iter().sum::<f32>() / truth.iter().sum::<f32>()) as f64;
+            let c = to_bin(opl).round() as usize;
+            let near = c.saturating_sub(3)..(c + 4).min(bins);
+            let sum = |h: &[f32]| h[near.clone()].iter().map(|&v| v as f64).sum::<f64>();
+            rows.push(Row {
+                on_floor,
+                peak: peak(&h) - to_bin(l2),
+                truth_peak: peak(&truth) - to_bin(l2),
+                delay: to_bin(l2) - to_bin(opl),
+                share,
+                near: [sum(&h), sum(&truth), sum(all)],
+            });
         }
     }
-    let median = |floor: bool, f: fn(&Row) -> f64| {
-        let mut v: Vec<f64> = rows.iter().filter(|r| r.0 == floor).map(f).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     for floor in [true, false] {
-        let n = rows.iter().filter(|r| r.0 == floor).count();
+        let rows: Vec<&Row> = rows.iter().filter(|r| r.on_floor == floor).collect();
+        let n = rows.len();
         let surface = if floor { "floor" } else { "wall" };
         assert!(n > 500, "only {n} pixels on the {surface}");
-        let early = rows.iter().filter(|r| r.0 == floor && r.1 < -0.5 * r.2).count();
-        let (model_peak, truth_peak, share) = (median(floor, |r| r.1), median(floor, |r| r.4), median(floor, |r| r.3));
+        let median = |f: fn(&Row) -> f64| {
+            let mut v: Vec<f64> = rows.iter().map(|r| f(r)).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let early = rows.iter().filter(|r| r.peak < -0.5 * r.delay).count();
+        let near = |i: usize| rows.iter().map(|r| r.near[i]).sum::<f64>();
+        let (held, truth_near) = (near(0) / near(2), near(1) / near(2));
+        let (model_peak, truth_peak, share) = (median(|r| r.peak), median(|r| r.truth_peak), median(|r| r.share));
         eprintln!(
             "{surface}: indirect peak − shortest 2-bounce OPL {model_peak:.1} bins (the truth's {truth_peak:.1}, \
-             geometric delay {:.1}), {early} of {n} peaks nearer the direct return, energy {share:.3} of the truth's",
-            median(floor, |r| r.2)
+             geometric delay {:.1}), {early} of {n} peaks nearer the direct return, energy {share:.3} of the truth's; \
+             within 3 bins of the direct return it holds {held:.4} of the light, the truth's indirect light {truth_near:.4}",
+            median(|r| r.delay)
         );
-        // The indirect part must not hold the direct return: a field that explains the surface's
-        // own return with its zero-delay kernels peaks there, a whole geometric delay (16–42
-        // bins here) before the second bounce. After 300 steps 6 and 9 pixels of ~1490 do.
-        assert!(early * 50 <= n, "{early} of {n} indirect peaks nearer the direct return than the second bounce");
+        // The indirect part must not hold the direct return. A field that explains a surface's
+        // own return with its zero-delay kernels puts light there that the truth does not
+        // have: within 3 bins of the direct return the truth's indirect light is 0.43 % / 1.28 %
+        // of all the light (floor / wall). With the defaults the indirect part holds 0.20 % /
+        // 0.09 % there (0.12–0.29 % / 0.07–0.17 % in every variant measured that was right
+        // elsewhere), but 1.2 % / 0.9 % with the split prior at 10, which pulled the floor's
+        // direct light below its return.
+        assert!(
+            held <= 1.5 * truth_near,
+            "near the direct return the indirect part holds {held:.4} of the light, the truth {truth_near:.4}"
+        );
+        // Where its peak falls is a coarser sign of the same fault: at prior 10, 584–896 of 1487
+        // floor peaks came at the direct return. Runs that were right by the light above put
+        // 7–47 of them there (the defaults 21): a bump of a few thousandths of the return
+        // outweighs the second bounce's spread-out light on a pixel, so the count is noisy at
+        // that level.
+        assert!(early * 10 <= n, "{early} of {n} indirect peaks nearer the direct return than the second bounce");
         // It puts the second bounce where the truth has it: after 300 steps the median peak is
-        // 7.5 / 2.1 bins past the shortest two-bounce path (the truth's 4.8 / 2.1, floor /
-        // wall). A scene box without room around the surfaces put it 15.6 / 13.9 bins past,
-        // and the power loss 3.2 / 3.8 (in a box of the whole scene, which held 4.4 / 2.1).
+        // 7.5 / 2.1 bins past the shortest two-bounce path with the defaults (2.0–7.5 / 1.8–2.1
+        // in the variants above; the truth's 4.8 / 2.1, floor / wall). A scene box without room around the surfaces put it 15.6 / 13.9 bins
+        // past, and the power loss 3.2 / 3.8 (in a box of the whole scene, which held 4.4 / 2.1).
         assert!(
             (model_peak - truth_peak).abs() <= 4.0,
             "median indirect peak {model_peak:.1} bins, truth {truth_peak:.1}"
         );
-        // And it carries the truth's late light: 0.69 / 0.95 of it after 300 steps with the
-        // Poisson loss (the power loss, which fits a sparse bin below its mean, 0.30 / 0.40;
+        // And it carries the truth's late light: 0.81 / 1.0 of it after 300 steps with the
+        // defaults (0.64–0.74 / 0.90–0.94 with the Poisson deviance that fitted faint bins at their
+        // mean − ε, 0.30 / 0.40 with the power loss, which fits a sparse bin below its mean;
         // in the box without room 0.145 / 0.10). Under half the smaller would be a regression.
         assert!(share > 0.35, "indirect energy {share:.3} of the truth's");
     }

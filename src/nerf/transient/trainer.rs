@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint;
 use super::data::{read_cube, RenderData};
-use super::field::{train_block, with_scratch, BlockInput, BlockStats, TermWeights, TimeModel};
+use super::field::{train_block, with_scratch, BlockInput, BlockStats, SampleSpread, TermWeights, TimeModel};
 use super::model::{sub_pixel, TransientConfig, TransientModel};
 use super::time::{Basis, HistogramLoss, Irf};
 use crate::nerf::adam::Adam;
@@ -67,13 +67,29 @@ pub const DISTORTION_WEIGHT: f32 = 0.01;
 pub const RAYS_PER_PIXEL: u32 = 4;
 
 /// The weight of the split prior (`TransientConfig::split_prior_weight`). Same measurement
-/// (4 rays a pixel, distortion 0.01, 120 s): 31.42 / 21.06 dB without it, 32.83 / 22.49 at 1,
-/// 34.61 / 23.93 at 3, 36.32 / 24.39 at 10, 32.96 / 19.63 at 100, and at 10 falling to 0 over
-/// the first half of the run 31.71 / 22.45. Above 1 it fails the corner of `tests/cli/tfield.rs`
-/// (300 steps): at 3, 51 of 1487 floor pixels and at 10, 65 put their indirect peak at the
-/// direct return (the prior's direct light is short there, and the field moves the rest into its
-/// zero-delay kernels rather than to the second bounce); at 1, 7 do, as without it.
-pub const SPLIT_PRIOR_WEIGHT: f32 = 1.0;
+/// (4 rays a pixel, distortion 0.01, 120 s). With the linear spread and the Poisson deviance
+/// that fitted faint bins at their mean − ε (before this session): 31.42 / 21.06 dB without it,
+/// 32.83 / 22.49 at 1, 34.61 / 23.93 at 3, 36.32 / 24.39 at 10, 32.96 / 19.63 at 100, and at
+/// 10 falling to 0 over the first half of the run 31.71 / 22.45. With samples spread over
+/// their intervals: 34.25 / 22.87 at 1, 34.00 / 24.51 at 3, 36.30 / 25.25 at 10; with the
+/// deviance fixed too (the defaults): 33.95 / 23.80 at 1 and 35.09 / 25.05 at 3, where
+/// separate-then-train scores 24.56 / 24.56 on the same views. At 10 the corner of
+/// `tests/cli/tfield.rs` fails: the prior pulls the floor's direct light below its return, and
+/// the indirect part holds 1.2 % of the light within 3 bins of it (the truth's indirect light
+/// 0.43 %; at 3, 0.20 %), its peak at the direct return on 584 of 1487 floor pixels.
+pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
+
+/// The march step of t as a fraction of a bin of OPL (`config_for`), each sample's light spread
+/// over its own OPL interval of half a bin (`field::SampleSpread::Interval`). Measured on the
+/// bunny of `cargo bench --bench tfield` (100 views at 64², 64 spp, 120 s, 10 of the odd views
+/// against the exact split, direct / indirect dB, one run each, load 5–8 from this and another
+/// training): a step of half a bin spread linearly (one bin of OPL, the models before) 32.83 /
+/// 22.49, a quarter of a bin spread over its interval 34.25 / 22.87, with the held-out cube's
+/// relative L1 halved (0.45 → 0.22): the render's returns that fill one bin (a quarter of the
+/// bunny's pixels hold over 78 % of their return's light in one bin) the field can now make,
+/// where spread linearly it held at most 58 %. An eighth of a bin lost the occupancy grid (half
+/// the box marked occupied after 300 steps, 21.89 / 17.64).
+pub const MARCH_STEP_OF_BIN: f64 = 0.25;
 
 /// The indirect basis for a scene box of `box_side` and bins of `bin_width_opl`: the kernels of
 /// [`BASIS_ONSETS_OF_BOX`], onsets rounded to whole bins.
@@ -97,11 +113,13 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
     let cams = data.camera_dataset();
     let mut base = ModelConfig::for_dataset(&cams, [0.0; 3]);
     let box_side = base.scene.size as f64;
-    // One sample per bin of OPL at most (a step of t is two of OPL): a surface's return then
-    // lands where its depth says to within a bin, not where a coarser sample grid happens to
-    // fall (at the steady field's one sample a pixel footprint a step spans several bins, and
-    // the per-ray jitter would move a sharp peak by as many between steps).
-    let step = base.render.march.step.min((0.5 * data.axis.bin_width_opl) as f32);
+    // At most MARCH_STEP_OF_BIN of a bin of OPL a step of t (a step of t is two of OPL): a
+    // surface's return then lands where its depth says to within a bin, not where a coarser
+    // sample grid happens to fall (at the steady field's one sample a pixel footprint a step
+    // spans several bins, and the per-ray jitter would move a sharp peak by as many between
+    // steps); with each sample's light spread over its own interval, the step is how sharp a
+    // return can be.
+    let step = base.render.march.step.min((MARCH_STEP_OF_BIN * data.axis.bin_width_opl) as f32);
     base.render.march.step = step;
     base.render.march.max_samples = ((3f32.sqrt() * base.scene.size / step).ceil() as usize + 1).min(8192);
     let c = base.scene.min.map(|v| v as f64 + 0.5 * box_side);
@@ -114,6 +132,7 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
         irf: Irf::gaussian(data.irf_sigma_bins),
         reference_distance: dist[dist.len() / 2].max(1e-6) as f32,
         view_bands: VIEW_BANDS,
+        spread: SampleSpread::Interval,
     };
     TransientConfig {
         base,
