@@ -97,12 +97,12 @@ fn full_size_step() {
     let starts: Vec<usize> = (0..data.views.len()).map(|v| v * 128 * 128).collect();
     let total = data.n_pixels();
     // Size the ray count for 2^18 samples (the occupancy grid is fully occupied: no skipping).
-    let probe = trainer::make_batch(&model, &data, &starts, total, 4096, 0, 0);
+    let probe = trainer::make_batch(&model, &data, &starts, total, 4096, 0, 0, None);
     let rays = (4096.0 * (1 << 18) as f64 / probe.n_samples() as f64) as usize;
     let (mut t_march, mut t_fb, mut t_adam, mut samples) = (vec![], vec![], vec![], 0);
     for step in 0..5 {
         let t0 = Instant::now();
-        let batch = trainer::make_batch(&model, &data, &starts, total, rays, step, 0);
+        let batch = trainer::make_batch(&model, &data, &starts, total, rays, step, 0, None);
         let t1 = Instant::now();
         trainer::forward_backward(&model, &batch, &mut grads, &mut scratch);
         let t2 = Instant::now();

@@ -136,7 +136,7 @@ fn step_cost(dir: &Path) {
         prior: &[],
     };
     let target = TrainConfig::default().target_samples;
-    let probe = trainer::make_batch(&steady, &cams, &starts, total, 4096, 0, 0);
+    let probe = trainer::make_batch(&steady, &cams, &starts, total, 4096, 0, 0, None);
     let rays = ((4096.0 * target as f64 / probe.n_samples().max(1) as f64) as usize).max(64);
     let adam_cfg = TrainConfig::default().adam;
     let (mut adam_s, mut adam_t) = (Adam::new(steady.field.n_params), Adam::new(transient.field.n_params));
@@ -151,7 +151,7 @@ fn step_cost(dir: &Path) {
         let s_stream = step;
         let t_stream = step.wrapping_add(STEADY_TAG).wrapping_sub(TRANSIENT_TAG);
         let t0 = Instant::now();
-        let sb = trainer::make_batch(&steady, &cams, &starts, total, rays, s_stream, 0);
+        let sb = trainer::make_batch(&steady, &cams, &starts, total, rays, s_stream, 0, None);
         let t1 = Instant::now();
         trainer::forward_backward(&steady, &sb, &mut grads_s, &mut scratch_s);
         let t2 = Instant::now();

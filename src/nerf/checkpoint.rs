@@ -4,8 +4,10 @@
 //!
 //! Layout (little endian): the 8 bytes `S2NNERF1`, a u64 header length, the header as JSON
 //! ([`Header`]), then the f32 arrays the header lists, in order: `params`, `occupancy`
-//! (values), then with training state `adam_m`, `adam_v`. Occupied flags are recomputed from
-//! the values on load exactly as training thresholds them.
+//! (values), then with training state `adam_m`, `adam_v` and, when training draws rays through
+//! an error map (`error_map`), its per-tile errors `error_map`. Occupied flags are recomputed
+//! from the values on load exactly as training thresholds them. A reader skips arrays it does
+//! not take, so files with an error map load in any version that reads the rest.
 //!
 //! Reading trusts nothing in the file: the header length and every array length are checked
 //! against the bytes that follow, the occupancy resolution against the size policy
@@ -43,7 +45,20 @@ pub struct Header {
 
 /// Writes `model` (and `train`/`adam` when given) to `path` atomically.
 pub fn save(path: &Path, model: &Model, train: Option<(&TrainState, &Adam)>) -> Result<()> {
-    let arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| adam));
+    save_with_error_map(path, model, train, &[])
+}
+
+/// [`save`] with a training error map's per-tile errors (not written when empty).
+pub fn save_with_error_map(
+    path: &Path,
+    model: &Model,
+    train: Option<(&TrainState, &Adam)>,
+    error_map: &[f32],
+) -> Result<()> {
+    let mut arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| adam));
+    if train.is_some() && !error_map.is_empty() {
+        arrays.push(("error_map", error_map));
+    }
     let header = Header {
         model: model.config.clone(),
         white_level: model.white_level,
@@ -110,7 +125,15 @@ pub(crate) fn occupancy_threshold(grid: &OccupancyGrid, cap: f32) -> f32 {
 
 /// Reads a model file; returns the model and, if present, its training state.
 pub fn load(path: &Path) -> Result<(Model, Option<(TrainState, Adam)>)> {
-    read_file(path, parse)
+    read_file(path, |bytes| parse(bytes).map(|(model, train, _)| (model, train)))
+}
+
+/// [`load`], with the training error map's per-tile errors when the file has them.
+pub fn load_with_error_map(path: &Path) -> Result<(Model, Option<(TrainState, Adam, Option<Vec<f32>>)>)> {
+    read_file(path, |bytes| {
+        let (model, train, error_map) = parse(bytes)?;
+        Ok((model, train.map(|(state, adam)| (state, adam, error_map))))
+    })
 }
 
 /// Reads the file at `path` whole and parses it with `parse`; errors name the file.
@@ -230,7 +253,10 @@ impl Arrays {
 /// Parameters, occupancy grid and training state of a model file.
 pub(crate) type ModelParts<R> = (Vec<f32>, OccupancyGrid, Option<(TrainState<R>, Adam)>);
 
-fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
+/// A parsed model file: the model, its training state and its error map's errors.
+type Parsed = (Model, Option<(TrainState, Adam)>, Option<Vec<f32>>);
+
+fn parse(bytes: &[u8]) -> Result<Parsed> {
     let (json, at) = split_header(bytes, MAGIC, "scene2nerf model file")?;
     let header: Header = serde_json::from_slice(json).context("malformed header")?;
     check_model_config(&header.model, header.white_level, header.occupancy_threshold)?;
@@ -242,9 +268,10 @@ fn parse(bytes: &[u8]) -> Result<(Model, Option<(TrainState, Adam)>)> {
         header.occupancy_threshold,
         header.train,
     )?;
+    let error_map = arrays.0.remove("error_map");
     let model =
         Model { config: header.model, field, params, occupancy, white_level: header.white_level, hdr: header.hdr };
-    Ok((model, train))
+    Ok((model, train, error_map))
 }
 
 #[cfg(test)]
@@ -280,10 +307,37 @@ mod tests {
     #[test]
     fn a_saved_model_parses_back() {
         let bytes = tiny_model_bytes();
-        let (model, train) = parse(&bytes).unwrap();
-        assert!(train.is_none());
+        let (model, train, error_map) = parse(&bytes).unwrap();
+        assert!(train.is_none() && error_map.is_none());
         assert_eq!(model.occupancy.values.len(), 64);
         assert_eq!(model.params.len(), model.field.n_params);
+    }
+
+    #[test]
+    fn an_error_map_round_trips_and_plain_loading_skips_it() {
+        let model = Model::new(ModelConfig::tiny(), 7, 1.0, false);
+        let state = TrainState {
+            step: 3,
+            seconds: 0.5,
+            rays: 64,
+            config: crate::nerf::trainer::TrainConfig::default(),
+            dataset: "d".into(),
+            log: Vec::new(),
+            loss_window: (0.0, 0),
+        };
+        let adam = Adam { m: vec![0.25; model.field.n_params], v: vec![0.5; model.field.n_params], t: 3 };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.model");
+        save_with_error_map(&path, &model, Some((&state, &adam)), &[0.5, -1.0, 2.0]).unwrap();
+        let (_, train) = load_with_error_map(&path).unwrap();
+        let (back, moments, errors) = train.unwrap();
+        assert_eq!((back.step, moments), (3, adam.clone()));
+        assert_eq!(errors.unwrap(), [0.5, -1.0, 2.0]);
+        let (loaded, train) = load(&path).unwrap();
+        assert_eq!((loaded.params, train.map(|t| t.1)), (model.params.clone(), Some(adam.clone())));
+        // Without an error map (or without training state) the array is not written.
+        save_with_error_map(&path, &model, Some((&state, &adam)), &[]).unwrap();
+        assert!(load_with_error_map(&path).unwrap().1.unwrap().2.is_none());
     }
 
     #[test]

@@ -160,15 +160,20 @@ pub struct BlockInput<'a> {
     pub stop_transmittance: f32,
     /// ∂loss/∂(squared error sum): 1 / (3 · rays in the whole batch) for the mean squared error.
     pub loss_scale: f32,
+    /// Per ray: the weight of its squared error in the loss (`error_map`'s importance weights);
+    /// empty for 1 every ray.
+    pub weight: &'a [f32],
 }
 
 /// What a block's forward/backward pass gives besides gradients.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct BlockStats {
-    /// Σ over rays and channels of the squared error.
+    /// Σ over rays and channels of the squared error (unweighted).
     pub squared_error: f64,
     /// Samples that contributed before early stop.
     pub used_samples: usize,
+    /// Per ray of the block: its squared error summed over the channels (for `error_map`).
+    pub ray_squared_error: Vec<f32>,
 }
 
 impl Field {
@@ -576,11 +581,15 @@ fn train_block_generic<G: Gemm>(
             input.stop_transmittance,
         );
         let mut g = [0.0f32; 3];
+        let weight = input.weight.get(r).copied().unwrap_or(1.0);
+        let mut ray_error = 0.0f32;
         for k in 0..3 {
             let e = out.colour[k] - input.target[r][k];
             stats.squared_error += (e * e) as f64;
-            g[k] = 2.0 * e * input.loss_scale;
+            ray_error += e * e;
+            g[k] = 2.0 * e * input.loss_scale * weight;
         }
+        stats.ray_squared_error.push(ray_error);
         stats.used_samples += out.used;
         composite::backward(
             sig,
@@ -745,9 +754,10 @@ mod tests {
                 input.background,
                 input.stop_transmittance,
             );
+            let weight = input.weight.get(r).copied().unwrap_or(1.0) as f64;
             for k in 0..3 {
                 let e = (out.colour[k] - input.target[r][k]) as f64;
-                total += e * e * input.loss_scale as f64;
+                total += e * e * input.loss_scale as f64 * weight;
             }
         }
         total
@@ -781,13 +791,22 @@ mod tests {
             background: [0.1, 0.2, 0.3],
             stop_transmittance: 0.0,
             loss_scale: 1.0,
+            // Unequal ray weights (as `error_map` gives): the gradient is the weighted loss's.
+            weight: &[0.7, 1.6],
         };
         let mlp_t = field.transposed_mlp(&params);
         let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
         let mut d_mlp = vec![0.0; field.n_mlp_params()];
         let stats = with_scratch(|s| train_block(&field, &params, &mlp_t, &input, &mut d_enc, &mut d_mlp, s));
         let base = loss(&field, &params, &input);
-        assert!((stats.squared_error - base).abs() < 1e-5 * base.max(1e-3), "{} vs {base}", stats.squared_error);
+        let weighted: f64 = stats.ray_squared_error.iter().zip(input.weight).map(|(&e, &w)| (e * w) as f64).sum();
+        assert!((weighted - base).abs() < 1e-5 * base.max(1e-3), "{weighted} vs {base}");
+        let unweighted: f64 = stats.ray_squared_error.iter().map(|&e| e as f64).sum();
+        assert!(
+            (stats.squared_error - unweighted).abs() < 1e-5 * unweighted,
+            "{} vs {unweighted}",
+            stats.squared_error
+        );
         let mut grads = vec![0.0; field.n_params];
         field.grid.backward(&positions, &d_enc, field.enc_rows, &mut grads[..field.density_offset]);
         grads[field.density_offset..].copy_from_slice(&d_mlp);

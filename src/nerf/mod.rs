@@ -5,7 +5,7 @@
 //! dataset); after: `pipeline` (report).
 //!
 //! Modules, primitive to whole: `rng`, `hash_grid`, `mlp`, `sh`, `composite`, `adam`,
-//! `occupancy`, `march` (the primitives, each with its own tests), `field` (the network),
+//! `occupancy`, `march`, `error_map` (the primitives, each with its own tests), `field` (the network),
 //! `dataset` (loading and HDR normalisation), `model` (a trained field with its scene box and
 //! grid, rendering), `checkpoint` (the model file), `train_loop` (the loop, batch layout and
 //! log both fields train with), `trainer`, `mesh` (marching cubes), `mesh_score` (Chamfer and F-score against the scene), `transient` (the
@@ -49,6 +49,7 @@ pub mod adam;
 pub mod checkpoint;
 pub mod composite;
 pub mod dataset;
+pub mod error_map;
 pub mod evaluate;
 pub mod field;
 pub mod hash_grid;

@@ -1,5 +1,7 @@
-//! Training the steady field (nerfacc's `train_ngp_nerf_occ.py`, on the CPU): sample random
-//! pixels of all training views, march their rays through the occupancy grid, forward and
+//! Training the steady field (nerfacc's `train_ngp_nerf_occ.py`, on the CPU): draw training
+//! pixels of all views (half uniformly, half where an error map of the training pixels says the
+//! field is worst, `error_map`; the map takes each step's per-ray errors), march their rays
+//! through the occupancy grid, forward and
 //! backward the field block by block in parallel, Adam, update the grid every few steps, adapt
 //! the ray count so that a step has about `target_samples` samples. The loop, the batch layout
 //! and the log file are `train_loop`'s, shared with the transient field; this module supplies
@@ -8,7 +10,8 @@
 //! Outputs next to the model: the model file itself (a checkpoint, `checkpoint`), rewritten atomically every
 //! `checkpoint_every_s` seconds and at the end, and `MODEL.log.csv` with `step, seconds, loss, psnr, rays, occupied`:
 //! seconds of training (CPU seconds per worker thread, `crate::clock`, excluding logging and checkpoints), the mean
-//! squared error of the batches since the last row, the PSNR on a fixed subset of training pixels rendered as at test
+//! squared error of the batches since the last row (over the rays drawn, so with the error map above the uniform
+//! mean), the PSNR on a fixed subset of training pixels rendered as at test
 //! time, the rays of the last step and the occupied fraction of the grid. A run that finds its model file resumes from
 //! it; one that finds a NaN stops with an error before writing anything, so the last good checkpoint survives.
 
@@ -20,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use super::adam::{Adam, AdamConfig};
 use super::checkpoint;
 use super::dataset::{pixel_ray, Dataset};
+use super::error_map::{ErrorMap, ErrorMapConfig};
 use super::field::{train_block, with_scratch, BlockInput, BlockStats};
 use super::model::{Model, ModelConfig};
 use super::rng::Rng;
@@ -44,6 +48,14 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// Training pixels of the fixed PSNR subset.
     pub psnr_pixels: usize,
+    /// Where the steady field's rays are drawn (`error_map`; the time-resolved field draws its
+    /// own). Absent in files written before it existed: every ray uniform, as they were trained.
+    #[serde(default = "error_map_off")]
+    pub error_map: ErrorMapConfig,
+}
+
+fn error_map_off() -> ErrorMapConfig {
+    ErrorMapConfig::OFF
 }
 
 impl Default for TrainConfig {
@@ -63,6 +75,7 @@ impl Default for TrainConfig {
             checkpoint_every_s: 30.0,
             log_every: 100,
             psnr_pixels: 4096,
+            error_map: ErrorMapConfig::DEFAULT,
         }
     }
 }
@@ -169,11 +182,20 @@ pub fn train_observed(
     ensure!(config.steps.is_some() || config.time_budget_s.is_some(), "give a step count or a time budget");
     model_config.field.validate()?;
     let id = dataset_id(data);
-    let (mut model, mut adam, mut state, resumed_from) =
-        train_loop::resume_or_start(model_path, &config, id, checkpoint::load, || {
+    // The error map's errors travel with the model until the training state has taken them.
+    let load = |path: &Path| {
+        let (model, train) = checkpoint::load_with_error_map(path)?;
+        let (train, errors) = match train {
+            Some((state, adam, errors)) => (Some((state, adam)), errors),
+            None => (None, None),
+        };
+        Ok(((model, errors), train))
+    };
+    let ((mut model, errors), mut adam, mut state, resumed_from) =
+        train_loop::resume_or_start(model_path, &config, id, load, || {
             let model = Model::new(model_config, config.seed, data.white_level, data.hdr);
             let n = model.field.n_params;
-            (model, n)
+            ((model, None), n)
         })?;
     if state.finished() {
         write_log(model_path, &state.log)?;
@@ -183,8 +205,32 @@ pub fn train_observed(
     let psnr_set = psnr_subset(data, cfg.psnr_pixels, cfg.seed);
     let (view_start, total_pixels) = train_loop::view_starts(data.views.iter().map(|v| v.pixels.len()));
     let bar = train_loop::progress_bar("train", &cfg, show_progress, state.step, state.seconds);
-    let mut trainee =
-        Steady { model: &mut model, data, view_start, total_pixels, psnr_set, scratch: StepScratch::default() };
+    let mut error_map = ErrorMap::new(
+        data.views.iter().map(|v| (v.camera.intrinsics.width as usize, v.camera.intrinsics.height as usize)),
+        cfg.error_map.tile,
+    );
+    debug_assert_eq!(error_map.n_pixels(), total_pixels, "every view's pixels fill its width × height");
+    if let Some(errors) = errors {
+        ensure!(
+            errors.len() == error_map.n_tiles(),
+            "{}: its error map has {} tiles, the dataset {}",
+            model_path.display(),
+            errors.len(),
+            error_map.n_tiles()
+        );
+        error_map.error = errors;
+        error_map.refresh();
+    }
+    let mut trainee = Steady {
+        model: &mut model,
+        data,
+        view_start,
+        total_pixels,
+        psnr_set,
+        scratch: StepScratch::default(),
+        error_map,
+        error_config: cfg.error_map.clone(),
+    };
     train_loop::run(&mut trainee, model_path, &mut state, &mut adam, &bar, &mut |t, s| observe(&*t.model, s))?;
     Ok(Summary { state, resumed_from, already_done: false })
 }
@@ -197,6 +243,8 @@ struct Steady<'a> {
     total_pixels: usize,
     psnr_set: PsnrSet,
     scratch: StepScratch,
+    error_map: ErrorMap,
+    error_config: ErrorMapConfig,
 }
 
 impl Trainee for Steady<'_> {
@@ -209,8 +257,15 @@ impl Trainee for Steady<'_> {
 
     fn gradient(&mut self, step: u64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult {
         let model = &*self.model;
-        let batch = make_batch(model, self.data, &self.view_start, self.total_pixels, rays, step, seed);
+        let sampling = (self.error_config.share > 0.0).then_some((&self.error_map, &self.error_config));
+        let batch = make_batch(model, self.data, &self.view_start, self.total_pixels, rays, step, seed, sampling);
         let (stats, n_samples) = forward_backward(model, &batch, grads, &mut self.scratch);
+        if sampling.is_some() {
+            for (&tile, &e) in batch.tile.iter().zip(&stats.ray_squared_error) {
+                self.error_map.update(tile as usize, e, self.error_config.rate);
+            }
+            self.error_map.refresh();
+        }
         let loss = stats.squared_error / (3.0 * batch.n_rays() as f64);
         // The MLP gradient is scanned, not the much larger hash tables' one: a non-finite
         // encoding gradient comes from a non-finite first-layer gradient of the same block.
@@ -228,7 +283,8 @@ impl Trainee for Steady<'_> {
     }
 
     fn save(&self, path: &Path, state: &TrainState, adam: &Adam) -> Result<()> {
-        checkpoint::save(path, self.model, Some((state, adam)))
+        let errors: &[f32] = if self.error_config.share > 0.0 { &self.error_map.error } else { &[] };
+        checkpoint::save_with_error_map(path, self.model, Some((state, adam)), errors)
     }
 }
 
@@ -246,6 +302,10 @@ pub fn occupancy_dt(model: &Model) -> f32 {
 pub struct Batch {
     rays: train_loop::RayBlocks,
     target: Vec<[f32; 3]>,
+    /// Per ray: its error-map tile (empty without an error map).
+    tile: Vec<u32>,
+    /// Per ray: its loss weight (empty: 1 every ray).
+    weight: Vec<f32>,
 }
 
 impl Batch {
@@ -260,7 +320,10 @@ impl Batch {
     }
 }
 
-/// Draws `n_rays` random training pixels for `step` and marches their rays.
+/// Draws `n_rays` training pixels for `step` and marches their rays: uniformly, or through
+/// `sampling`'s error map (its share of the rays in proportion to the map's errors, with the
+/// importance weights as loss weights when it reweights).
+#[allow(clippy::too_many_arguments)]
 pub fn make_batch(
     model: &Model,
     data: &Dataset,
@@ -269,18 +332,30 @@ pub fn make_batch(
     n_rays: usize,
     step: u64,
     seed: u64,
+    sampling: Option<(&ErrorMap, &ErrorMapConfig)>,
 ) -> Batch {
     let stream = step.wrapping_add(0x5A3B << 32);
-    let (rays, target) = train_loop::march_batch(&model.config, &model.occupancy, n_rays, 1, seed, stream, |_, rng| {
-        let pixel = rng.below(total_pixels as u64) as usize;
+    let (rays, picked) = train_loop::march_batch(&model.config, &model.occupancy, n_rays, 1, seed, stream, |_, rng| {
+        let (pixel, tile, weight) = match sampling {
+            Some((map, config)) => map.draw(rng, config.share),
+            None => (rng.below(total_pixels as u64) as usize, 0, 1.0),
+        };
         let view = view_start.partition_point(|&s| s <= pixel) - 1;
         let local = pixel - view_start[view];
         let v = &data.views[view];
         let w = v.camera.intrinsics.width as usize;
         let (o, d) = pixel_ray(&v.camera, (local / w) as u32, (local % w) as u32);
-        (o, d, v.pixels[local].map(|c| c.clamp(0.0, 1.0)))
+        (o, d, (v.pixels[local].map(|c| c.clamp(0.0, 1.0)), tile as u32, weight))
     });
-    Batch { rays, target }
+    let target = picked.iter().map(|p| p.0).collect();
+    let (tile, weight) = match sampling {
+        Some((_, config)) => {
+            let tile = picked.iter().map(|p| p.1).collect();
+            (tile, if config.reweight { picked.iter().map(|p| p.2).collect() } else { Vec::new() })
+        }
+        None => (Vec::new(), Vec::new()),
+    };
+    Batch { rays, target, tile, weight }
 }
 
 /// Forward and backward of a whole batch, added into `grads`; returns the summed statistics
@@ -303,10 +378,11 @@ pub fn forward_backward(
         |samples, rays, mlp_t, d_enc, d_mlp| {
             let input = BlockInput {
                 samples,
-                target: &batch.target[rays],
+                target: &batch.target[rays.clone()],
                 background: rc.background,
                 stop_transmittance: rc.stop_transmittance,
                 loss_scale,
+                weight: batch.weight.get(rays).unwrap_or(&[]),
             };
             with_scratch(|s| train_block(field, &model.params, mlp_t, &input, d_enc, d_mlp, s))
         },
@@ -315,6 +391,7 @@ pub fn forward_backward(
     for s in &per_block {
         stats.squared_error += s.squared_error;
         stats.used_samples += s.used_samples;
+        stats.ray_squared_error.extend_from_slice(&s.ray_squared_error);
     }
     (stats, batch.n_samples())
 }
