@@ -13,11 +13,12 @@
 //! Adam and the ratio of whole steps (the contract: at most 2×).
 //!
 //! Then its numbers on a bundled scene against the separate-then-train pipeline at the same
-//! training time: `scene2nerf run --quick` on the bunny with 100 views at 64×64 (64 spp,
+//! training time: `scene2nerf run --quick` on the bunny with `S2N_TFIELD_VIEWS` views (default
+//! 200, what the issue measures on) at 64×64 (64 spp,
 //! `S2N_TFIELD_SECONDS` seconds of training for its two fields together, default 120) makes
 //! the renders, the separation, the direct and indirect fields and their test-view renders;
 //! the transient field trains on the same render folder's even views for the same seconds.
-//! On the 50 odd views: the transient field's median per-pixel histogram correlation
+//! On the odd views: the transient field's median per-pixel histogram correlation
 //! (`eval`), and each field's direct and indirect images against the renderer's exact split,
 //! both sides divided by the pipeline's white level of that component and clipped to [0, 1]
 //! (one normalisation for both, so the PSNRs compare).
@@ -230,6 +231,8 @@ fn psnr_at(field: &Image, exact: &Image, white: f32) -> f64 {
 fn numbers(dir: &Path) {
     let seconds: f64 = std::env::var("S2N_TFIELD_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(120.0);
     let secs = format!("{seconds}");
+    let views: usize = std::env::var("S2N_TFIELD_VIEWS").ok().and_then(|s| s.parse().ok()).unwrap_or(200);
+    let n_views = format!("{views}");
     let tick = Instant::now();
     scene2nerf(
         dir,
@@ -240,7 +243,7 @@ fn numbers(dir: &Path) {
             "-o",
             "run",
             "--views",
-            "100",
+            &n_views,
             "--width",
             "64",
             "--height",
@@ -304,7 +307,7 @@ fn numbers(dir: &Path) {
         );
     }
     println!(
-        "## the transient field vs separate-then-train, bunny, 100 views at 64×64 ({} held out), {seconds} s of \
+        "## the transient field vs separate-then-train, bunny, {views} views at 64×64 ({} held out), {seconds} s of \
          training each (wall: pipeline run {run_s:.0} s, transient training {train_s:.0} s)",
         data.test.len()
     );

@@ -24,11 +24,12 @@ pub struct Args {
     #[arg(long, default_value_t = 2, requires = "transient")]
     pub holdout_every: usize,
     /// With --transient: the histogram loss. poisson is the default: on the bunny (100 views at
-    /// 64×64, 64 spp, 120 s of training, the 50 odd views against the exact split) it scored
-    /// 29.75 / 18.97 dB direct / indirect and held 0.72 of the truth's indirect energy, where
-    /// power-l2 scored 29.13 / 17.05 holding 0.47 (it fits a sparse bin below its mean) and
-    /// relative-mse 25.76 / 20.56 holding 0.94. On a 12-view plane (24×24, 100 bins, 300 steps)
-    /// log-l1 collapsed to an empty field (its 1/ε gradient on empty bins wins).
+    /// 64×64, 64 spp, 120 s of training, the 50 odd views against the exact split, the
+    /// session-6 field) it scored 29.75 / 18.97 dB direct / indirect and held 0.72 of the
+    /// truth's indirect energy, where power-l2 scored 29.13 / 17.05 holding 0.47 (it fits a sparse
+    /// bin below its mean) and relative-mse 25.76 / 20.56 holding 0.94. On a 12-view plane
+    /// (24×24, 100 bins, 300 steps) log-l1 collapsed to an empty field (its 1/ε gradient on empty
+    /// bins wins). See README "A time-resolved field" for the current field's figures.
     #[arg(long, value_enum, default_value_t = LossArg::Poisson, requires = "transient")]
     pub loss: LossArg,
     /// With --transient: weight of the time-integrated image's squared error.
@@ -105,7 +106,8 @@ pub enum LossArg {
     PowerL2,
     /// (y − x)² / (y + ε)², ε = 1e-2, the denominator held constant.
     RelativeMse,
-    /// y − x − x·ln((y + ε)/(x + ε)), ε = 1e-4: the Poisson deviance, fits noisy bins at their mean.
+    /// (y − x) − (x + ε)·ln((y + ε)/(x + ε)), ε = 1e-4: the Poisson deviance of y + ε against
+    /// x + ε, least at y = E[x] however faint the bin.
     Poisson,
 }
 

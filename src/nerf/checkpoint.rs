@@ -128,8 +128,11 @@ pub fn load(path: &Path) -> Result<(Model, Option<(TrainState, Adam)>)> {
     read_file(path, |bytes| parse(bytes).map(|(model, train, _)| (model, train)))
 }
 
+/// A model file's training state with its error map's per-tile errors (when it has them).
+pub type TrainWithErrorMap = (TrainState, Adam, Option<Vec<f32>>);
+
 /// [`load`], with the training error map's per-tile errors when the file has them.
-pub fn load_with_error_map(path: &Path) -> Result<(Model, Option<(TrainState, Adam, Option<Vec<f32>>)>)> {
+pub fn load_with_error_map(path: &Path) -> Result<(Model, Option<TrainWithErrorMap>)> {
     read_file(path, |bytes| {
         let (model, train, error_map) = parse(bytes)?;
         Ok((model, train.map(|(state, adam)| (state, adam, error_map))))
