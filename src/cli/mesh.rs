@@ -1,9 +1,11 @@
 //! `scene2nerf mesh MODEL -o mesh.ply|mesh.obj [--resolution R] [--threshold T] [--score SCENE]`:
 //! the isosurface σ = T of a trained model's density (scene units⁻¹) on an R³ lattice over its
-//! scene box (`nerf::mesh`). The default T is ln 2 / step, where a march step is half opaque, or
-//! for a field that nowhere reaches it the 99.5th percentile of the lattice's densities (see
-//! `mesh::default_threshold`); the rule taken is printed. A transient model (`train --transient`)
-//! is meshed from its shared density the same way.
+//! scene box, or over the cube of it holding `--region` (with `--score`, the region it is scored
+//! in): the resolution goes where the mesh is looked at (`nerf::mesh::LatticeCube`). The default
+//! T is ln 2 / step, where a march step is half opaque, or for a field that nowhere reaches it the
+//! 99.5th percentile of the lattice's densities (see `mesh::default_threshold`); the rule taken is
+//! printed. A transient model (`train --transient`) is meshed from its shared density the same
+//! way.
 //!
 //! `--score SCENE` scores the mesh against the scene's own triangles (any scene `render` reads,
 //! loaded by the same loader, `-D` as there; `nerf::mesh_score`): Chamfer distance and F-score
@@ -17,8 +19,8 @@ use std::path::PathBuf;
 use anyhow::{ensure, Context, Result};
 use glam::DVec3;
 
+use scene2nerf::nerf::mesh;
 use scene2nerf::nerf::mesh_score::{self, ScoreOptions};
-use scene2nerf::nerf::{checkpoint, mesh, transient};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -26,7 +28,8 @@ pub struct Args {
     /// Output mesh: .ply (binary) or .obj.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Lattice cells a side of the scene box.
+    /// Lattice cells a side of the cube it spans: the scene box, or the cube holding --region
+    /// (with --score, its default region) when one is given.
     #[arg(long, default_value_t = 128)]
     pub resolution: usize,
     /// Density of the surface (scene units⁻¹). Default: ln 2 / march step (a step half opaque),
@@ -43,9 +46,10 @@ pub struct Args {
     /// With --score: the F-score's distance threshold as a fraction of the object's box diagonal.
     #[arg(long, default_value_t = mesh_score::DEFAULT_THRESHOLD_OF_DIAGONAL, requires = "score")]
     pub f_threshold: f64,
-    /// With --score: the box both surfaces are clipped to, as X0,Y0,Z0,X1,Y1,Z1 in scene units
-    /// (default: the object's box grown by a tenth of its diagonal on every side).
-    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, requires = "score")]
+    /// The box to mesh, as X0,Y0,Z0,X1,Y1,Z1 in scene units: the lattice spans the smallest cube
+    /// holding it (inside the scene box). With --score, also the box both surfaces are clipped
+    /// to (default: the object's box grown by a tenth of its diagonal on every side).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub region: Option<Vec<f64>>,
     /// With --score: sample points on each surface.
     #[arg(long, default_value_t = mesh_score::DEFAULT_POINTS, requires = "score")]
@@ -102,21 +106,12 @@ pub fn run(args: Args) -> Result<()> {
         }
         None => None,
     };
-    // A transient model's density is the steady field's (shared by its direct and indirect
-    // parts): it is meshed the same way.
-    let (density, step, scene) = if transient::checkpoint::is_transient_model(&args.model) {
-        let (model, _) = transient::checkpoint::load(&args.model)?;
-        let base = &model.config.base;
-        (mesh::sample_field_density(&model.field, &model.params, args.resolution), base.render.march.step, base.scene)
-    } else {
-        let (model, _) = checkpoint::load(&args.model)?;
-        (mesh::sample_density(&model, args.resolution), model.config.render.march.step, model.config.scene)
-    };
-    let (threshold, rule) = match args.threshold {
-        Some(t) => (t, "--threshold"),
-        None => mesh::default_threshold_for_step(step, &density),
-    };
-    let m = mesh::extract(&density, args.resolution, threshold, |u| scene.to_world(u));
+    // The lattice spans the region the mesh is looked at: --region, or with --score the region
+    // it is scored in; the whole scene box otherwise. A transient model's density is the steady
+    // field's (shared by its direct and indirect parts): it is meshed the same way.
+    let lattice = region.or(reference.as_ref().map(|r| r.2)).map(|(lo, hi)| [lo.to_array(), hi.to_array()]);
+    let (m, threshold, rule) =
+        scene2nerf::pipeline::run::extract_mesh(&args.model, args.resolution, lattice, args.threshold)?;
     let score = match &reference {
         Some((triangles, diagonal, object_region)) => {
             let region = region.unwrap_or(*object_region);

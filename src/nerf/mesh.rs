@@ -1,5 +1,6 @@
 //! Isosurface extraction from the trained density: the field's σ sampled on a (R+1)³ lattice
-//! over the scene box, then marching cubes (Lorensen & Cline 1987). Vertices sit on lattice
+//! over the scene box, or over the cube of it that holds a region of interest ([`LatticeCube`]:
+//! the resolution spent where the mesh is looked at), then marching cubes (Lorensen & Cline 1987). Vertices sit on lattice
 //! edges where σ crosses the threshold (linear interpolation), shared between the cubes of an
 //! edge, in world coordinates (scene units); triangles face away from the dense side.
 //!
@@ -20,7 +21,41 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 
 use super::field::{query_density, Field};
+use super::march::SceneBox;
 use super::model::Model;
+
+/// The cube of the unit scene box a lattice spans: its lower corner and side, in the box's unit
+/// coordinates ([`SceneBox::to_unit`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LatticeCube {
+    pub min: [f32; 3],
+    pub side: f32,
+}
+
+impl LatticeCube {
+    /// The whole scene box.
+    pub const WHOLE: LatticeCube = LatticeCube { min: [0.0; 3], side: 1.0 };
+
+    /// The smallest cube that holds the part of the world box `lo`–`hi` inside `scene`, centred
+    /// on that part and moved (not shrunk) to lie inside the scene box; None when the region
+    /// and the scene box do not overlap.
+    pub fn around(scene: &SceneBox, lo: [f64; 3], hi: [f64; 3]) -> Option<LatticeCube> {
+        let unit = |p: [f64; 3]| scene.to_unit(p.map(|v| v as f32)).map(|u| u.clamp(0.0, 1.0));
+        let (a, b) = (unit(lo), unit(hi));
+        let extent: [f32; 3] = std::array::from_fn(|i| b[i] - a[i]);
+        let side = extent.iter().copied().fold(0.0f32, f32::max).min(1.0);
+        if extent.iter().any(|&e| e.is_nan() || e <= 0.0) {
+            return None;
+        }
+        let min = std::array::from_fn(|i| (0.5 * (a[i] + b[i]) - 0.5 * side).clamp(0.0, 1.0 - side));
+        Some(LatticeCube { min, side })
+    }
+
+    /// The unit-box point of lattice coordinate `u` ∈ [0, 1]³.
+    pub fn to_unit(&self, u: [f32; 3]) -> [f32; 3] {
+        std::array::from_fn(|i| self.min[i] + u[i] * self.side)
+    }
+}
 
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
@@ -172,9 +207,16 @@ pub fn sample_density(model: &Model, resolution: usize) -> Vec<f32> {
 
 /// [`sample_density`] of any field built on the steady one's density (`Field::with_outputs`).
 pub fn sample_field_density(field: &Field, params: &[f32], resolution: usize) -> Vec<f32> {
+    sample_field_density_in(field, params, resolution, LatticeCube::WHOLE)
+}
+
+/// [`sample_field_density`] on a (resolution+1)³ lattice over `cube` instead of the whole box
+/// ([`extract`] then maps lattice coordinates through `cube.to_unit`).
+pub fn sample_field_density_in(field: &Field, params: &[f32], resolution: usize, cube: LatticeCube) -> Vec<f32> {
     let n = resolution + 1;
-    let points: Vec<[f32; 3]> =
-        (0..n * n * n).map(|i| [i % n, (i / n) % n, i / (n * n)].map(|v| v as f32 / resolution as f32)).collect();
+    let points: Vec<[f32; 3]> = (0..n * n * n)
+        .map(|i| cube.to_unit([i % n, (i / n) % n, i / (n * n)].map(|v| v as f32 / resolution as f32)))
+        .collect();
     query_density(field, params, &points)
 }
 
@@ -297,6 +339,48 @@ mod tests {
             })
             .sum();
         assert!((vol - 0.1131).abs() < 0.003, "{vol}");
+    }
+
+    #[test]
+    fn a_lattice_cube_holds_its_region_inside_the_scene_box() {
+        let scene = SceneBox { min: [-2.0, -2.0, -2.0], size: 4.0 };
+        // A region well inside: a cube of its largest side (0.4 of the world's 4 → 0.1), centred.
+        let c = LatticeCube::around(&scene, [0.0, 0.0, 0.0], [0.4, 0.2, 0.1]).unwrap();
+        assert!((c.side - 0.1).abs() < 1e-6, "{c:?}");
+        let expect = [0.55, 0.525, 0.5125].map(|m: f32| m - 0.05);
+        assert!(c.min.iter().zip(expect).all(|(a, b)| (a - b).abs() < 1e-6), "{c:?}");
+        // Past a face: the part inside (x from 0.925 to 1), its cube moved inside, not shrunk.
+        let c = LatticeCube::around(&scene, [1.7, 0.0, 0.0], [2.5, 0.4, 0.4]).unwrap();
+        assert!((c.side - 0.1).abs() < 1e-6 && (c.min[0] - 0.9).abs() < 1e-6, "{c:?}");
+        // Larger than the box: the whole box. Outside it, or flat: none.
+        assert_eq!(LatticeCube::around(&scene, [-9.0; 3], [9.0; 3]), Some(LatticeCube::WHOLE));
+        assert_eq!(LatticeCube::around(&scene, [3.0; 3], [4.0; 3]), None);
+        assert_eq!(LatticeCube::around(&scene, [0.0; 3], [1.0, 1.0, 0.0]), None);
+        assert_eq!(LatticeCube::around(&scene, [0.0; 3], [f64::NAN; 3]), None);
+    }
+
+    #[test]
+    fn a_lattice_over_a_sub_cube_meshes_at_its_own_resolution() {
+        // The radius-0.3 sphere again, at world scale 1 in the scene box [0, 1]³, but on a 16³
+        // lattice over the cube [0.15, 0.85]³ around it: cells of 0.7/16 instead of 1/16, so
+        // the chord error (h²/(2r)) is 2.4× smaller than 16³ over the whole box would give.
+        let scene = SceneBox { min: [0.0; 3], size: 1.0 };
+        let cube = LatticeCube::around(&scene, [0.15; 3], [0.85; 3]).unwrap();
+        let r = 16;
+        let n = r + 1;
+        let dens: Vec<f32> = (0..n * n * n)
+            .map(|i| {
+                let p = cube.to_unit([i % n, (i / n) % n, i / (n * n)].map(|v| v as f32 / r as f32));
+                1.0 - ((p[0] - 0.5).powi(2) + (p[1] - 0.5).powi(2) + (p[2] - 0.5).powi(2)).sqrt() / 0.3
+            })
+            .collect();
+        let mesh = extract(&dens, r, 0.0, |u| scene.to_world(cube.to_unit(u)));
+        assert_closed(&mesh);
+        let h = cube.side / r as f32;
+        for v in &mesh.vertices {
+            let d = ((v[0] - 0.5).powi(2) + (v[1] - 0.5).powi(2) + (v[2] - 0.5).powi(2)).sqrt();
+            assert!((d - 0.3).abs() < h * h / 0.6 + 1e-4, "{d}");
+        }
     }
 
     /// Every undirected edge of `mesh` is shared by exactly two triangles, in opposite

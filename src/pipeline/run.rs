@@ -1173,10 +1173,12 @@ impl MeshScoring<'_> {
             "resolution": resolution,
             "scene": self.scene_key,
             "region": self.region,
+            // The lattice spans the region's cube (before, the whole scene box).
+            "lattice": "region",
             "score": options,
         });
         let outcome = stages.run(name, key, || {
-            let mesh = extract_mesh(model_path, resolution as usize)?;
+            let mesh = extract_mesh(model_path, resolution as usize, Some(self.region), None)?;
             nerf::mesh::write(&mesh_path, &mesh.0)?;
             let [lo, hi] = self.region.map(DVec3::from);
             let score =
@@ -1227,18 +1229,41 @@ impl MeshScoring<'_> {
 }
 
 /// Marching cubes on the density of a steady or time-resolved model (the rule `scene2nerf mesh`
-/// uses): the mesh, the density threshold and the rule that chose it.
-pub fn extract_mesh(model_path: &Path, resolution: usize) -> Result<(nerf::mesh::Mesh, f32, &'static str)> {
-    let (density, step, scene_box) = if tfield::checkpoint::is_transient_model(model_path) {
-        let (model, _) = tfield::checkpoint::load(model_path)?;
+/// uses): the mesh, the density threshold (`threshold`, else the default rule) and the rule that
+/// chose it. The lattice spans the cube of the scene box that holds `region` (world `[lo, hi]`,
+/// [`nerf::mesh::LatticeCube`]), or the whole box without one.
+pub fn extract_mesh(
+    model_path: &Path,
+    resolution: usize,
+    region: Option<[[f64; 3]; 2]>,
+    threshold: Option<f32>,
+) -> Result<(nerf::mesh::Mesh, f32, &'static str)> {
+    let (model, steady);
+    let (field, params, step, scene_box) = if tfield::checkpoint::is_transient_model(model_path) {
+        model = tfield::checkpoint::load(model_path)?.0;
         let base = &model.config.base;
-        (nerf::mesh::sample_field_density(&model.field, &model.params, resolution), base.render.march.step, base.scene)
+        (&model.field, &model.params, base.render.march.step, base.scene)
     } else {
-        let (model, _) = nerf::checkpoint::load(model_path)?;
-        (nerf::mesh::sample_density(&model, resolution), model.config.render.march.step, model.config.scene)
+        steady = nerf::checkpoint::load(model_path)?.0;
+        (&steady.field, &steady.params, steady.config.render.march.step, steady.config.scene)
     };
-    let (threshold, rule) = nerf::mesh::default_threshold_for_step(step, &density);
-    let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(u));
+    let cube = match region {
+        None => nerf::mesh::LatticeCube::WHOLE,
+        Some([lo, hi]) => nerf::mesh::LatticeCube::around(&scene_box, lo, hi).with_context(|| {
+            format!(
+                "{}: the region {lo:?}–{hi:?} does not overlap the model's scene box ({:?} + {})",
+                model_path.display(),
+                scene_box.min,
+                scene_box.size
+            )
+        })?,
+    };
+    let density = nerf::mesh::sample_field_density_in(field, params, resolution, cube);
+    let (threshold, rule) = match threshold {
+        Some(t) => (t, "--threshold"),
+        None => nerf::mesh::default_threshold_for_step(step, &density),
+    };
+    let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(cube.to_unit(u)));
     Ok((mesh, threshold, rule))
 }
 

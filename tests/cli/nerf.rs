@@ -152,6 +152,43 @@ fn suzanne_held_out_psnr_render_and_mesh() {
     assert_eq!(ply.len(), end + vertices * 12 + faces * 13, "PLY body size");
     run_ok(scene2nerf(dir).args(["mesh", "m.nerf", "-o", "m.obj", "--resolution", "16"]));
     assert!(std::fs::read_to_string(dir.join("m.obj")).unwrap().contains("\nf "));
+
+    // --region: the lattice spans the cube around Suzanne's box (the fixture's meta.json), not
+    // the whole scene box, so the same resolution puts more, smaller triangles on her: at least
+    // twice the whole box's inside the region (the cells' area shrinks by (box / cube side)²).
+    let (lo, hi) = ([-0.86, -0.54, 0.46], [0.54, 0.70, 1.45]);
+    let region = format!("{},{},{},{},{},{}", lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]);
+    let inside = |obj: &str| -> (usize, usize) {
+        let v: Vec<[f64; 3]> = obj
+            .lines()
+            .filter_map(|l| l.strip_prefix("v "))
+            .map(|l| {
+                let c: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+                [c[0], c[1], c[2]]
+            })
+            .collect();
+        let within = |p: &[f64; 3]| (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i]);
+        let faces = obj.lines().filter_map(|l| l.strip_prefix("f ")).filter(|l| {
+            let first: usize = l.split_whitespace().next().unwrap().split('/').next().unwrap().parse().unwrap();
+            within(&v[first - 1])
+        });
+        (faces.count(), v.len())
+    };
+    for (out, extra) in [("whole.obj", None), ("near.obj", Some(region.as_str()))] {
+        let mut cmd = scene2nerf(dir);
+        cmd.args(["mesh", "m.nerf", "-o", out, "--resolution", "32", "--threshold", "2"]);
+        if let Some(r) = extra {
+            cmd.args(["--region", r]);
+        }
+        run_ok(&mut cmd);
+    }
+    let whole = inside(&std::fs::read_to_string(dir.join("whole.obj")).unwrap());
+    let near = inside(&std::fs::read_to_string(dir.join("near.obj")).unwrap());
+    assert!(whole.0 > 20 && near.0 > 2 * whole.0, "faces in Suzanne's box: whole box {whole:?}, region {near:?}");
+    // A region the scene box does not reach is an error naming the model, and writes nothing.
+    let err = run_err(scene2nerf(dir).args(["mesh", "m.nerf", "-o", "far.obj", "--region", "50,50,50,51,51,51"]));
+    assert!(err.contains("m.nerf") && err.contains("does not overlap"), "{err}");
+    assert!(!dir.join("far.obj").exists());
 }
 
 #[test]
