@@ -158,13 +158,13 @@ fn step_cost(dir: &Path) {
         let t2 = Instant::now();
         adam_s.step(&adam_cfg, 1e-2, &mut steady.params, &mut grads_s, steady.field.density_offset);
         let t3 = Instant::now();
-        let tb = ttrainer::make_batch(&transient, &sources, rays, t_stream, 0);
+        let tb = ttrainer::make_batch(&transient, &sources, rays, t_stream, 0, None);
         let t4 = Instant::now();
         ttrainer::forward_backward(&transient, &tb, &mut grads_t, &mut scratch_t);
         let t5 = Instant::now();
         adam_t.step(&adam_cfg, 1e-2, &mut transient.params, &mut grads_t, transient.field.density_offset);
         let t6 = Instant::now();
-        let gb = ttrainer::make_batch(&pixels, &sources, rays, t_stream, 0);
+        let gb = ttrainer::make_batch(&pixels, &sources, rays, t_stream, 0, None);
         let t7 = Instant::now();
         ttrainer::forward_backward(&pixels, &gb, &mut grads_g, &mut scratch_g);
         let t8 = Instant::now();

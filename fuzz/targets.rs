@@ -187,7 +187,21 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
     let path = scratch.join("seed.tmodel");
     let m = model::TransientModel::new(config, 1, 1.0);
     scene2nerf::nerf::transient::checkpoint::save(&path, &m, None).expect("writing the transient model seed");
-    vec![std::fs::read(&path).expect("reading the transient model seed")]
+    let bare = std::fs::read(&path).expect("reading the transient model seed");
+    // With training state and an error map: the optional array's header entry and length.
+    let state = scene2nerf::nerf::transient::trainer::TrainState {
+        step: 2,
+        seconds: 0.5,
+        rays: 64,
+        config: scene2nerf::nerf::trainer::TrainConfig::default(),
+        dataset: "seed".into(),
+        log: Vec::new(),
+        loss_window: (0.0, 0),
+    };
+    let adam = scene2nerf::nerf::adam::Adam::new(m.field.n_params);
+    scene2nerf::nerf::transient::checkpoint::save_with_error_map(&path, &m, Some((&state, &adam)), &[0.5, -1.0, 2.0])
+        .expect("writing the transient model seed with an error map");
+    vec![bare, std::fs::read(&path).expect("reading the transient model seed")]
 }
 
 /// The Blender add-on's export folder: the manifest is the input; the mesh and poses it names

@@ -73,8 +73,9 @@ pub struct Args {
     /// Samples a step aims at.
     #[arg(long)]
     pub batch_samples: Option<usize>,
-    /// Share of each step's rays drawn where the error map of the training pixels is largest,
-    /// 0–1 (the steady field; default 0.5, `nerf::error_map`); 0 draws every ray uniformly.
+    /// Share of each step's pixels drawn where the error map of the training pixels is largest,
+    /// 0–1 (`nerf::error_map`; default 0.5, with --transient 0: see the trainers' constants); 0
+    /// draws every pixel uniformly.
     #[arg(long)]
     pub error_map_share: Option<f32>,
     /// log2 of the hash table size (default: chosen from the dataset).
@@ -156,6 +157,9 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(b) = args.batch_samples {
         ensure!(b >= 256, "--batch-samples must be at least 256");
         config.target_samples = b;
+    }
+    if args.transient {
+        config.error_map = transient::trainer::ERROR_MAP;
     }
     if let Some(share) = args.error_map_share {
         ensure!((0.0..=1.0).contains(&share), "--error-map-share must be in [0, 1]");

@@ -198,6 +198,11 @@ pub(crate) fn split_header<'a>(bytes: &'a [u8], magic: &[u8; 8], what: &str) -> 
 pub(crate) struct Arrays(std::collections::HashMap<String, Vec<f32>>);
 
 impl Arrays {
+    /// Takes the array `name` out, if the file has it (optional arrays such as `error_map`).
+    pub(crate) fn take_optional(&mut self, name: &str) -> Option<Vec<f32>> {
+        self.0.remove(name)
+    }
+
     /// Reads the arrays `list` names from `bytes[at..]`, each length checked against the bytes
     /// left before anything is allocated; the arrays must end the file.
     pub(crate) fn read(bytes: &[u8], mut at: usize, list: &[(String, usize)]) -> Result<Arrays> {
@@ -271,7 +276,7 @@ fn parse(bytes: &[u8]) -> Result<Parsed> {
         header.occupancy_threshold,
         header.train,
     )?;
-    let error_map = arrays.0.remove("error_map");
+    let error_map = arrays.take_optional("error_map");
     let model =
         Model { config: header.model, field, params, occupancy, white_level: header.white_level, hdr: header.hdr };
     Ok((model, train, error_map))

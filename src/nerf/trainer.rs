@@ -48,8 +48,9 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// Training pixels of the fixed PSNR subset.
     pub psnr_pixels: usize,
-    /// Where the steady field's rays are drawn (`error_map`; the time-resolved field draws its
-    /// own). Absent in files written before it existed: every ray uniform, as they were trained.
+    /// Where a step's pixels are drawn (`error_map`; the steady field scores a pixel by its
+    /// squared colour error, the time-resolved one by its histogram and image loss). Absent in
+    /// files written before it existed: every pixel uniform, as they were trained.
     #[serde(default = "error_map_off")]
     pub error_map: ErrorMapConfig,
 }

@@ -433,11 +433,15 @@ fn transient_training_killed_and_resumed_is_bit_exact() {
     plane_render(dir);
     let args = |model: &str| {
         let mut cmd = scene2nerf(dir);
+        // With the error map on (off by default for this field), whose per-tile errors the
+        // checkpoint must carry for the resumed run to draw the same pixels.
         cmd.args(["train", "r", "--transient", "-o", model, "--steps", "40", "--batch-samples", "4096"]).args([
             "--log-every",
             "10",
             "--checkpoint-every",
             "0",
+            "--error-map-share",
+            "0.5",
             "--quiet",
         ]);
         cmd
@@ -460,6 +464,8 @@ fn transient_training_killed_and_resumed_is_bit_exact() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("resumed from step"), "the killed run had finished: {stdout}");
     let (a, b) = (split_model(&dir.join("a.model")), split_model(&dir.join("b.model")));
+    let arrays = a.0["arrays"].to_string();
+    assert!(arrays.contains("error_map"), "no error map in the model file: {arrays}");
     assert!(a.1 == b.1, "the arrays differ after resuming");
     assert_eq!(a.0, b.0, "the headers differ (seconds aside)");
 }

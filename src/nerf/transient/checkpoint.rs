@@ -5,7 +5,8 @@
 //!
 //! Layout (little endian): `S2NTNRF2`, a u64 header length, the header as JSON ([`Header`]),
 //! then the f32 arrays the header lists, in order: `params`, `occupancy`, and with training
-//! state `adam_m`, `adam_v`. Occupied flags are recomputed from the values on load exactly as
+//! state `adam_m`, `adam_v` and, when training draws pixels through an error map, its per-tile
+//! errors `error_map` (skipped by readers that do not take it). Occupied flags are recomputed from the values on load exactly as
 //! training thresholds them, so a resumed run continues bit for bit.
 //!
 //! Versions: 2 gave the indirect basis kernels onsets (`time::Basis::onset_bins`, eight
@@ -51,7 +52,21 @@ pub fn is_transient_model(path: &Path) -> bool {
 
 /// Writes `model` (and `train`/`adam` when given) to `path` atomically.
 pub fn save(path: &Path, model: &TransientModel, train: Option<(&TrainState, &Adam)>) -> Result<()> {
-    let arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| adam));
+    save_with_error_map(path, model, train, &[])
+}
+
+/// [`save`] with a training error map's per-tile errors (not written when empty or without
+/// training state).
+pub fn save_with_error_map(
+    path: &Path,
+    model: &TransientModel,
+    train: Option<(&TrainState, &Adam)>,
+    error_map: &[f32],
+) -> Result<()> {
+    let mut arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| adam));
+    if train.is_some() && !error_map.is_empty() {
+        arrays.push(("error_map", error_map));
+    }
     let header = Header {
         model: model.config.clone(),
         white_level: model.white_level,
@@ -64,13 +79,28 @@ pub fn save(path: &Path, model: &TransientModel, train: Option<(&TrainState, &Ad
 
 /// Reads a transient model file; returns the model and, if present, its training state.
 pub fn load(path: &Path) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
-    read_file(path, parse)
+    read_file(path, |bytes| parse(bytes).map(|(model, train, _)| (model, train)))
 }
+
+/// [`load`], with the training error map's per-tile errors when the file has them.
+pub fn load_with_error_map(path: &Path) -> Result<(TransientModel, Option<TrainWithErrorMap>)> {
+    read_file(path, |bytes| {
+        let (model, train, error_map) = parse(bytes)?;
+        Ok((model, train.map(|(state, adam)| (state, adam, error_map))))
+    })
+}
+
+/// A transient model file's training state with its error map's per-tile errors (when it has
+/// them).
+pub type TrainWithErrorMap = (TrainState, Adam, Option<Vec<f32>>);
+
+/// A parsed transient model file: the model, its training state and its error map's errors.
+type Parsed = (TransientModel, Option<(TrainState, Adam)>, Option<Vec<f32>>);
 
 /// Parses a transient model file: the steady file's checks (`nerf::checkpoint`: header and
 /// array lengths against the bytes present, every number a render loop depends on) and the
 /// time model's sizes.
-fn parse(bytes: &[u8]) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
+fn parse(bytes: &[u8]) -> Result<Parsed> {
     if bytes.len() >= 8 && bytes.starts_with(MAGIC_PREFIX) && bytes[7] != MAGIC[7] {
         bail!(
             "a transient model file of version {} (this build reads version {}: its indirect basis changed); \
@@ -105,7 +135,9 @@ fn parse(bytes: &[u8]) -> Result<(TransientModel, Option<(TrainState, Adam)>)> {
         header.occupancy_threshold,
         header.train,
     )?;
-    Ok((TransientModel { config: header.model, field, params, occupancy, white_level: header.white_level }, train))
+    let error_map = arrays.take_optional("error_map");
+    let model = TransientModel { config: header.model, field, params, occupancy, white_level: header.white_level };
+    Ok((model, train, error_map))
 }
 
 #[cfg(test)]
@@ -126,5 +158,55 @@ mod tests {
         // Not a transient model at all: the magic check's message.
         let err = message(b"S2NNERF1\0\0\0\0\0\0\0\0");
         assert!(err.contains("bad magic"), "{err}");
+    }
+
+    #[test]
+    fn an_error_map_round_trips_and_plain_loading_skips_it() {
+        use super::super::field::{SampleSpread, TimeModel};
+        use super::super::time;
+        let config = TransientConfig {
+            base: crate::nerf::model::ModelConfig::tiny(),
+            time: TimeModel {
+                axis: time::TimeAxis { bins: 20, start_opl: 1.0, bin_width_opl: 0.05 },
+                basis: time::Basis::new(&[(0, 2.0), (4, 6.0)]),
+                irf: time::Irf::gaussian(1.5),
+                reference_distance: 2.0,
+                view_bands: 4,
+                spread: SampleSpread::Interval,
+            },
+            illumination: crate::render::Illumination::Coaxial,
+            loss: time::HistogramLoss::default(),
+            image_weight: 1.0,
+            arrival_weight: 0.0,
+            distortion_weight: 0.01,
+            rays_per_pixel: 4,
+            split_prior_weight: 3.0,
+        };
+        let model = TransientModel::new(config, 3, 1.0);
+        let state = TrainState {
+            step: 5,
+            seconds: 1.5,
+            rays: 256,
+            config: crate::nerf::trainer::TrainConfig::default(),
+            dataset: "d".into(),
+            log: Vec::new(),
+            loss_window: (0.0, 0),
+        };
+        let n = model.field.n_params;
+        let adam = Adam { m: vec![0.125; n], v: vec![0.25; n], t: 5 };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.tmodel");
+        save_with_error_map(&path, &model, Some((&state, &adam)), &[0.5, -1.0, 2.0, 0.0]).unwrap();
+        let (back, train) = load_with_error_map(&path).unwrap();
+        let (state_back, adam_back, errors) = train.unwrap();
+        assert_eq!((state_back.step, adam_back, back.params.clone()), (5, adam.clone(), model.params.clone()));
+        assert_eq!(errors.unwrap(), [0.5, -1.0, 2.0, 0.0]);
+        let (plain, train) = load(&path).unwrap();
+        assert_eq!((plain.params, train.map(|t| t.1)), (model.params.clone(), Some(adam.clone())));
+        // No errors, or no training state: no array.
+        save_with_error_map(&path, &model, Some((&state, &adam)), &[]).unwrap();
+        assert!(load_with_error_map(&path).unwrap().1.unwrap().2.is_none());
+        save_with_error_map(&path, &model, None, &[1.0]).unwrap();
+        assert!(load_with_error_map(&path).unwrap().1.is_none());
     }
 }

@@ -421,13 +421,16 @@ pub struct BlockInput<'a> {
 }
 
 /// What a block's pass gives besides gradients.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct BlockStats {
     /// Σ over rays of the loss (already scaled).
     pub loss: f64,
     /// Σ over rays of the time-integrated image's squared error.
     pub image_squared_error: f64,
     pub used_samples: usize,
+    /// Per pixel of the block: its histogram and image loss, unscaled (`loss_scale` divided
+    /// out), for the trainer's error map (`nerf::error_map`).
+    pub pixel_loss: Vec<f32>,
 }
 
 /// A worker thread's buffers, kept between blocks (see `field::BlockScratch`).
@@ -542,6 +545,7 @@ fn train_block_generic<G: Gemm>(
         );
         stats.loss += l;
         stats.image_squared_error += se;
+        stats.pixel_loss.push((l / input.loss_scale.max(f32::MIN_POSITIVE) as f64) as f32);
         if k > 1 {
             d_measured.iter_mut().for_each(|d| *d *= inv_k);
         }

@@ -1,5 +1,6 @@
 //! Training the transient field (the steady loop, `nerf::train_loop`, with histograms as
-//! targets): random pixels of the training cubes, rays marched through the occupancy grid,
+//! targets): pixels of the training cubes (half uniformly, half where an error map of the
+//! training pixels says the field is worst, `nerf::error_map`, as the steady trainer draws), rays marched through the occupancy grid,
 //! blocks forward and backward in parallel, Adam, the grid updated every few steps, the ray
 //! count adapted to `target_samples`. This module supplies the pixels and their histograms,
 //! the block pass of `transient::field` and what the log measures.
@@ -26,6 +27,7 @@ use super::model::{sub_pixel, TransientConfig, TransientModel};
 use super::time::{Basis, HistogramLoss, Irf};
 use crate::nerf::adam::Adam;
 use crate::nerf::dataset::{pixel_ray, pixel_ray_at};
+use crate::nerf::error_map::{ErrorMap, ErrorMapConfig};
 use crate::nerf::model::ModelConfig;
 use crate::nerf::rng::Rng;
 use crate::nerf::train_loop::{self, LogCsv, ModelMut, RayBlocks, StepResult, Trainee};
@@ -78,6 +80,16 @@ pub const RAYS_PER_PIXEL: u32 = 4;
 /// the indirect part holds 1.2 % of the light within 3 bins of it (the truth's indirect light
 /// 0.43 %; at 3, 0.20 %), its peak at the direct return on 584 of 1487 floor pixels.
 pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
+
+/// The time-resolved field's error map (`TrainConfig::error_map`; `train --error-map-share`
+/// sets its share): off, every training pixel drawn uniformly. Measured on the 200-view bunny
+/// of `cargo bench --bench tfield` (120 s, the 100 odd views against the exact split, one run
+/// each, otherwise idle): uniform 33.97 / 24.77 dB direct / indirect, half the pixels by the
+/// map (8-pixel tiles scored by each pixel's loss, the steady field's default) 35.22 / 23.85.
+/// The map follows the loss, which the bright direct returns dominate, and the dim pixels that
+/// hold most indirect light are drawn less; the indirect part is the one short of the issue's
+/// aim, so the default stays uniform.
+pub const ERROR_MAP: ErrorMapConfig = ErrorMapConfig::OFF;
 
 /// The march step of t as a fraction of a bin of OPL (`config_for`), each sample's light spread
 /// over its own OPL interval of half a bin (`field::SampleSpread::Interval`). Measured on the
@@ -213,11 +225,20 @@ pub fn train(
     let (cubes, white) = data.training_cubes()?;
     let root = data.render.root.canonicalize().unwrap_or_else(|_| data.render.root.clone());
     let id = format!("{} (train views {:?})", root.display(), data.train);
-    let (mut model, mut adam, mut state, resumed_from) =
-        train_loop::resume_or_start(model_path, &config, id, checkpoint::load, || {
+    // The error map's errors travel with the model until the training state has taken them.
+    let load = |path: &Path| {
+        let (model, train) = checkpoint::load_with_error_map(path)?;
+        let (train, errors) = match train {
+            Some((state, adam, errors)) => (Some((state, adam)), errors),
+            None => (None, None),
+        };
+        Ok(((model, errors), train))
+    };
+    let ((mut model, errors), mut adam, mut state, resumed_from) =
+        train_loop::resume_or_start(model_path, &config, id, load, || {
             let model = TransientModel::new(model_config, config.seed, white);
             let n = model.field.n_params;
-            (model, n)
+            ((model, None), n)
         })?;
     let white = model.white_level;
     if state.finished() {
@@ -230,9 +251,29 @@ pub fn train(
     let train_cameras: Vec<_> = data.train.iter().map(|&i| data.cameras[i].clone()).collect();
     let bar = train_loop::progress_bar("train --transient", &cfg, show_progress, state.step, state.seconds);
     let prior = if model.config.split_prior_weight > 0.0 { data.prior_direct(&cubes, white) } else { Vec::new() };
+    let mut error_map = ErrorMap::new(cubes.iter().map(|c| (c.width, c.height)), cfg.error_map.tile);
+    debug_assert_eq!(error_map.n_pixels(), total_pixels, "every cube's pixels fill its width × height");
+    if let Some(errors) = errors {
+        ensure!(
+            errors.len() == error_map.n_tiles(),
+            "{}: its error map has {} tiles, the training views {}",
+            model_path.display(),
+            errors.len(),
+            error_map.n_tiles()
+        );
+        error_map.error = errors;
+        error_map.refresh();
+    }
     let sources =
         Sources { cameras: &train_cameras, cubes: &cubes, view_start: &view_start, total_pixels, prior: &prior };
-    let mut trainee = Transient { model: &mut model, sources, check, scratch: StepScratch::default() };
+    let mut trainee = Transient {
+        model: &mut model,
+        sources,
+        check,
+        scratch: StepScratch::default(),
+        error_map,
+        error_config: cfg.error_map.clone(),
+    };
     train_loop::run(&mut trainee, model_path, &mut state, &mut adam, &bar, &mut |_, _| {})?;
     Ok(Summary { state, resumed_from, already_done: false, white_level: white })
 }
@@ -243,6 +284,8 @@ struct Transient<'a> {
     sources: Sources<'a>,
     check: CheckSet,
     scratch: StepScratch,
+    error_map: ErrorMap,
+    error_config: ErrorMapConfig,
 }
 
 impl Trainee for Transient<'_> {
@@ -255,8 +298,16 @@ impl Trainee for Transient<'_> {
 
     fn gradient(&mut self, step: u64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult {
         let model = &*self.model;
-        let batch = make_batch(model, &self.sources, rays, step, seed);
+        let sampling = (self.error_config.share > 0.0).then_some((&self.error_map, &self.error_config));
+        let batch = make_batch(model, &self.sources, rays, step, seed, sampling);
         let (stats, n_samples) = forward_backward(model, &batch, grads, &mut self.scratch);
+        if sampling.is_some() {
+            debug_assert_eq!(batch.tile.len(), stats.pixel_loss.len());
+            for (&tile, &e) in batch.tile.iter().zip(&stats.pixel_loss) {
+                self.error_map.update(tile as usize, e, self.error_config.rate);
+            }
+            self.error_map.refresh();
+        }
         let finite = stats.loss.is_finite() && grads.iter().all(|g| g.is_finite());
         StepResult { loss: stats.loss, finite, n_samples, n_rays: batch.n_rays() }
     }
@@ -282,7 +333,8 @@ impl Trainee for Transient<'_> {
     }
 
     fn save(&self, path: &Path, state: &TrainState, adam: &Adam) -> Result<()> {
-        checkpoint::save(path, self.model, Some((state, adam)))
+        let errors: &[f32] = if self.error_config.share > 0.0 { &self.error_map.error } else { &[] };
+        checkpoint::save_with_error_map(path, self.model, Some((state, adam)), errors)
     }
 }
 
@@ -316,6 +368,8 @@ pub struct Batch {
     rays_per_pixel: usize,
     /// Per pixel the prior's direct light (empty without a prior).
     prior: Vec<f32>,
+    /// Per pixel its error-map tile (empty without an error map).
+    tile: Vec<u32>,
 }
 
 impl Batch {
@@ -336,19 +390,33 @@ impl Batch {
 /// marches their rays: with one ray a pixel the pixel's centre, else `rays_per_pixel` rays a
 /// pixel, each at a random point of its stratum (`model::sub_pixel`), so that the mean of a
 /// pixel's rays estimates the mean over its area that the render recorded.
-pub fn make_batch(model: &TransientModel, src: &Sources, n_rays: usize, step: u64, seed: u64) -> Batch {
+#[allow(clippy::too_many_arguments)]
+pub fn make_batch(
+    model: &TransientModel,
+    src: &Sources,
+    n_rays: usize,
+    step: u64,
+    seed: u64,
+    sampling: Option<(&ErrorMap, &ErrorMapConfig)>,
+) -> Batch {
     let bins = model.config.time.axis.bins;
     let k = model.config.rays_per_pixel.max(1) as usize;
     let n_rays = (n_rays / k).max(1) * k;
     let stream = step.wrapping_add(0x7A3B << 32);
     let pick_pixel = |rng: &mut Rng| {
-        let pixel = rng.below(src.total_pixels as u64) as usize;
+        let (pixel, tile) = match sampling {
+            Some((map, config)) => {
+                let (pixel, tile, _) = map.draw(rng, config.share);
+                (pixel, tile as u32)
+            }
+            None => (rng.below(src.total_pixels as u64) as usize, 0),
+        };
         let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
-        (view, pixel - src.view_start[view])
+        (view, pixel - src.view_start[view], tile)
     };
     let (rays, pixels) =
         train_loop::march_batch(&model.config.base, &model.occupancy, n_rays, k, seed, stream, |r, rng| {
-            let (view, local) = if k == 1 {
+            let (view, local, tile) = if k == 1 {
                 pick_pixel(rng)
             } else {
                 // The pixel from the pixel's own stream, shared by its rays.
@@ -364,17 +432,21 @@ pub fn make_batch(model: &TransientModel, src: &Sources, n_rays: usize, step: u6
                 let (fx, fy) = sub_pixel(k as u32, (r % k) as u32, jitter);
                 pixel_ray_at(camera, row, col, fx, fy)
             };
-            (o, d, (view, local))
+            (o, d, (view, local, tile))
         });
     let mut target = Vec::with_capacity(n_rays / k * bins);
     let mut prior = Vec::new();
-    for &(view, local) in pixels.iter().step_by(k) {
+    let mut tile = Vec::new();
+    for &(view, local, t) in pixels.iter().step_by(k) {
         target.extend_from_slice(src.cubes[view].histogram(local));
         if let Some(image) = src.prior.get(view) {
             prior.push(image[local]);
         }
+        if sampling.is_some() {
+            tile.push(t);
+        }
     }
-    Batch { rays, target, rays_per_pixel: k, prior }
+    Batch { rays, target, rays_per_pixel: k, prior, tile }
 }
 
 /// The tag of the pixels' random streams when a pixel has several rays.
@@ -425,6 +497,7 @@ pub fn forward_backward(
         stats.loss += s.loss;
         stats.image_squared_error += s.image_squared_error;
         stats.used_samples += s.used_samples;
+        stats.pixel_loss.extend_from_slice(&s.pixel_loss);
     }
     (stats, batch.n_samples())
 }
