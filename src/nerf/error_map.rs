@@ -41,7 +41,10 @@ impl ErrorMapConfig {
     /// (median of 6 runs 29.10); share 0.5 with 8-pixel tiles 29.82–30.17 (median of 3, 30.10),
     /// 16-pixel 28.67 and 29.72, 4-pixel 29.45–29.84 (median of 3, 29.60), 2-pixel 29.50; with
     /// 4-pixel tiles share 0.25 29.43, 0.75 28.86, and importance-weighted 28.20 (one run each).
-    /// See README "Radiance fields" for longer runs and the pipeline's datasets.
+    /// The same bench later, otherwise idle, three runs of this default: 28.44, 29.23, 29.72 (the
+    /// step counts at 20 s varied from 753 to 882); side by side through `train` and `eval`
+    /// (seeds 1–3, alternating) uniform 27.76 / 26.56 / 27.28 against 28.57 / 28.12 / 28.69.
+    /// See README "Radiance fields".
     pub const DEFAULT: ErrorMapConfig = ErrorMapConfig { share: 0.5, tile: 8, rate: 0.3, reweight: false };
 }
 
