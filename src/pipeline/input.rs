@@ -63,7 +63,7 @@ pub fn resolve(scene: Option<&str>, run_dir: &Path, object: Option<&str>) -> Res
         None => from_bundled(&bundled::BUNDLED[0], run_dir)?,
         Some(text) => {
             let path = Path::new(text);
-            if path.is_dir() {
+            if is_export_folder(path, text) {
                 from_blender_export(path)?
             } else if path.exists() {
                 let ext = crate::io::extension(path);
@@ -92,6 +92,14 @@ pub fn resolve(scene: Option<&str>, run_dir: &Path, object: Option<&str>) -> Res
         input.object = names;
     }
     Ok(input)
+}
+
+/// Whether SCENE (`text`, the path as typed) names a Blender export folder: a folder that holds
+/// the manifest, or one whose name is no bundled scene's (then the manifest's absence is the
+/// error). `run bunny -o bunny` finds its own output folder named like the scene: that is the
+/// bundled scene.
+fn is_export_folder(path: &Path, text: &str) -> bool {
+    path.is_dir() && (path.join(MANIFEST).exists() || bundled::find(text).is_none())
 }
 
 fn from_bundled(b: &bundled::Bundled, run_dir: &Path) -> Result<Input> {
@@ -154,4 +162,28 @@ fn from_blender_export(folder: &Path) -> Result<Input> {
         object: manifest.object.into_iter().collect(),
         up,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_folder_named_like_a_bundled_scene_without_a_manifest_is_that_scene() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (run, mine, export) = (tmp.path().join("bunny"), tmp.path().join("mine"), tmp.path().join("exp"));
+        for d in [&run, &mine, &export] {
+            std::fs::create_dir_all(d).unwrap();
+        }
+        std::fs::write(export.join(MANIFEST), "{}").unwrap();
+        // A run's own output folder typed as "bunny": the bundled scene.
+        assert!(!is_export_folder(&run, "bunny"));
+        // Any other folder is taken as an export (and its missing manifest reported).
+        assert!(is_export_folder(&mine, "mine"));
+        let err = format!("{:#}", from_blender_export(&mine).err().unwrap());
+        assert!(err.contains("mine") && err.contains(MANIFEST), "{err}");
+        // A folder with the manifest is an export whatever its name; a file is no folder.
+        assert!(is_export_folder(&export, "bunny"));
+        assert!(!is_export_folder(&export.join(MANIFEST), "x"));
+    }
 }
