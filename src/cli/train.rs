@@ -154,12 +154,12 @@ pub fn run(args: Args) -> Result<()> {
         ensure!(lr > 0.0, "--lr must be positive");
         config.adam.lr = lr;
     }
+    if args.transient {
+        config = transient::trainer::with_defaults(config);
+    }
     if let Some(b) = args.batch_samples {
         ensure!(b >= 256, "--batch-samples must be at least 256");
         config.target_samples = b;
-    }
-    if args.transient {
-        config.error_map = transient::trainer::ERROR_MAP;
     }
     if let Some(share) = args.error_map_share {
         ensure!((0.0..=1.0).contains(&share), "--error-map-share must be in [0, 1]");

@@ -81,10 +81,25 @@ pub const RAYS_PER_PIXEL: u32 = 4;
 /// 0.43 %; at 3, 0.20 %), its peak at the direct return on 584 of 1487 floor pixels.
 pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
 
+/// Samples a step aims at for the time-resolved field (`TrainConfig::target_samples`;
+/// `train --batch-samples` sets it), half the steady field's 2^14. Measured on the 200-view bunny
+/// of `cargo bench --bench tfield` (120 s, the 100 odd views against the exact split, direct /
+/// indirect dB, one run each, otherwise idle): 2^15 31.96 / 23.91 (1628 steps), 2^14 33.97 /
+/// 24.77 (2931), 2^13 34.81 / 25.52 (4031), 2^12 33.33 / 24.71 (5537). With four rays a pixel a
+/// step of 2^13 samples holds about 75 pixels; below that the steps' fixed costs (Adam over every
+/// parameter, the grid updates) take over: 2^12 gave 1.4× the steps of 2^13, not 2×.
+pub const TARGET_SAMPLES: usize = 1 << 13;
+
+/// `base` (the command line's or the pipeline's training settings) with the time-resolved
+/// field's own defaults: [`TARGET_SAMPLES`] and [`ERROR_MAP`].
+pub fn with_defaults(base: TrainConfig) -> TrainConfig {
+    TrainConfig { target_samples: TARGET_SAMPLES, error_map: ERROR_MAP, ..base }
+}
+
 /// The time-resolved field's error map (`TrainConfig::error_map`; `train --error-map-share`
 /// sets its share): off, every training pixel drawn uniformly. Measured on the 200-view bunny
 /// of `cargo bench --bench tfield` (120 s, the 100 odd views against the exact split, one run
-/// each, otherwise idle): uniform 33.97 / 24.77 dB direct / indirect, half the pixels by the
+/// each, otherwise idle, 2^14 samples a step): uniform 33.97 / 24.77 dB direct / indirect, half the pixels by the
 /// map (8-pixel tiles scored by each pixel's loss, the steady field's default) 35.22 / 23.85.
 /// The map follows the loss, which the bright direct returns dominate, and the dim pixels that
 /// hold most indirect light are drawn less; the indirect part is the one short of the issue's
