@@ -82,13 +82,14 @@ pub const RAYS_PER_PIXEL: u32 = 4;
 pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
 
 /// Samples a step aims at for the time-resolved field (`TrainConfig::target_samples`;
-/// `train --batch-samples` sets it), half the steady field's 2^14. Measured on the 200-view bunny
-/// of `cargo bench --bench tfield` (120 s, the 100 odd views against the exact split, direct /
+/// `train --batch-samples` sets it), the steady field's 2^14. Measured on the 200-view bunny of
+/// `cargo bench --bench tfield` (120 s, the 100 odd views against the exact split, direct /
 /// indirect dB, one run each, otherwise idle): 2^15 31.96 / 23.91 (1628 steps), 2^14 33.97 /
-/// 24.77 (2931), 2^13 34.81 / 25.52 (4031), 2^12 33.33 / 24.71 (5537). With four rays a pixel a
-/// step of 2^13 samples holds about 75 pixels; below that the steps' fixed costs (Adam over every
-/// parameter, the grid updates) take over: 2^12 gave 1.4× the steps of 2^13, not 2×.
-pub const TARGET_SAMPLES: usize = 1 << 13;
+/// 24.77 (2931), 2^13 34.81 / 25.52 (4031), 2^12 33.33 / 24.71 (5537). But on the 20 training
+/// views of `run bunny --quick --field both --train-seconds 60` 2^13 scored 24.66 / 19.21 dB
+/// (correlation 0.975, mesh F 0.236) where 2^14 scored 29.11 / 23.38 (0.993, F 0.517): the
+/// optimum moves with the data, and 2^14 stays.
+pub const TARGET_SAMPLES: usize = 1 << 14;
 
 /// `base` (the command line's or the pipeline's training settings) with the time-resolved
 /// field's own defaults: [`TARGET_SAMPLES`] and [`ERROR_MAP`].
