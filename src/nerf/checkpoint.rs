@@ -55,10 +55,7 @@ pub fn save_with_error_map(
     train: Option<(&TrainState, &Adam)>,
     error_map: &[f32],
 ) -> Result<()> {
-    let mut arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| adam));
-    if train.is_some() && !error_map.is_empty() {
-        arrays.push(("error_map", error_map));
-    }
+    let arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| (adam, error_map)));
     let header = Header {
         model: model.config.clone(),
         white_level: model.white_level,
@@ -71,16 +68,19 @@ pub fn save_with_error_map(
 }
 
 /// The arrays of a model file in order: parameters, occupancy values and, while training,
-/// Adam's moments.
+/// Adam's moments and the error map's per-tile errors (not written when empty).
 pub(crate) fn model_arrays<'a>(
     params: &'a [f32],
     occupancy: &'a OccupancyGrid,
-    adam: Option<&'a Adam>,
+    train: Option<(&'a Adam, &'a [f32])>,
 ) -> Vec<(&'static str, &'a [f32])> {
     let mut arrays: Vec<(&str, &[f32])> = vec![("params", params), ("occupancy", &occupancy.values)];
-    if let Some(adam) = adam {
+    if let Some((adam, error_map)) = train {
         arrays.push(("adam_m", &adam.m));
         arrays.push(("adam_v", &adam.v));
+        if !error_map.is_empty() {
+            arrays.push(("error_map", error_map));
+        }
     }
     arrays
 }
@@ -128,14 +128,18 @@ pub fn load(path: &Path) -> Result<(Model, Option<(TrainState, Adam)>)> {
     read_file(path, |bytes| parse(bytes).map(|(model, train, _)| (model, train)))
 }
 
-/// A model file's training state with its error map's per-tile errors (when it has them).
-pub type TrainWithErrorMap = (TrainState, Adam, Option<Vec<f32>>);
+/// A model file read for training: the model with its error map's per-tile errors (None
+/// without training state, or when the file has none), and the training state `S` with Adam's
+/// moments, as [`load_with_error_map`] and its transient twin return it.
+pub type WithErrorMap<M, S> = ((M, Option<Vec<f32>>), Option<(S, Adam)>);
 
-/// [`load`], with the training error map's per-tile errors when the file has them.
-pub fn load_with_error_map(path: &Path) -> Result<(Model, Option<TrainWithErrorMap>)> {
+/// [`load`], with the training error map's per-tile errors beside the model (the shape
+/// `train_loop::resume_or_start` takes).
+pub fn load_with_error_map(path: &Path) -> Result<WithErrorMap<Model, TrainState>> {
     read_file(path, |bytes| {
         let (model, train, error_map) = parse(bytes)?;
-        Ok((model, train.map(|(state, adam)| (state, adam, error_map))))
+        let error_map = train.as_ref().and(error_map);
+        Ok(((model, error_map), train))
     })
 }
 
@@ -337,15 +341,15 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.model");
         save_with_error_map(&path, &model, Some((&state, &adam)), &[0.5, -1.0, 2.0]).unwrap();
-        let (_, train) = load_with_error_map(&path).unwrap();
-        let (back, moments, errors) = train.unwrap();
+        let ((_, errors), train) = load_with_error_map(&path).unwrap();
+        let (back, moments) = train.unwrap();
         assert_eq!((back.step, moments), (3, adam.clone()));
         assert_eq!(errors.unwrap(), [0.5, -1.0, 2.0]);
         let (loaded, train) = load(&path).unwrap();
         assert_eq!((loaded.params, train.map(|t| t.1)), (model.params.clone(), Some(adam.clone())));
         // Without an error map (or without training state) the array is not written.
         save_with_error_map(&path, &model, Some((&state, &adam)), &[]).unwrap();
-        assert!(load_with_error_map(&path).unwrap().1.unwrap().2.is_none());
+        assert!(load_with_error_map(&path).unwrap().0 .1.is_none());
     }
 
     #[test]

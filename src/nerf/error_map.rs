@@ -157,6 +157,21 @@ impl ErrorMap {
         (pixel, tile, (1.0 / np) as f32)
     }
 
+    /// Takes the per-tile errors a checkpoint kept (`None`: a fresh map) and rebuilds the draw
+    /// weights; errors of another tile count are refused.
+    pub fn restore(&mut self, errors: Option<Vec<f32>>) -> anyhow::Result<()> {
+        let Some(errors) = errors else { return Ok(()) };
+        anyhow::ensure!(
+            errors.len() == self.n_tiles(),
+            "its error map has {} tiles, the training views {}",
+            errors.len(),
+            self.n_tiles()
+        );
+        self.error = errors;
+        self.refresh();
+        Ok(())
+    }
+
     /// Folds the squared error of one ray drawn in `tile` into the tile's moving average (the
     /// first ray to reach a tile sets it).
     pub fn update(&mut self, tile: usize, squared_error: f32, rate: f32) {
@@ -228,5 +243,23 @@ mod tests {
         assert_eq!(m.error[2], 0.5);
         m.update(2, 1.5, 0.25);
         assert_eq!(m.error[2], 0.75);
+    }
+
+    #[test]
+    fn restored_errors_set_the_draw_weights_and_a_wrong_tile_count_is_refused() {
+        let mut m = map();
+        let fresh = m.cdf.clone();
+        m.restore(None).unwrap();
+        assert_eq!(m.cdf, fresh);
+        let n = m.n_tiles();
+        let err = m.restore(Some(vec![1.0; n + 1])).unwrap_err().to_string();
+        assert!(err.contains(&format!("{} tiles", n + 1)) && err.contains(&n.to_string()), "{err}");
+        // All weight on tile 0: its cumulative weight is the total.
+        let mut errors = vec![0.0; n];
+        errors[0] = 2.0;
+        m.restore(Some(errors.clone())).unwrap();
+        assert_eq!(m.error, errors);
+        assert_eq!(m.cdf[0], *m.cdf.last().unwrap());
+        assert!(m.cdf[0] > 0.0);
     }
 }

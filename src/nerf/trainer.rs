@@ -17,7 +17,7 @@
 
 use std::path::Path;
 
-use anyhow::{ensure, Result};
+use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
@@ -183,17 +183,8 @@ pub fn train_observed(
     ensure!(config.steps.is_some() || config.time_budget_s.is_some(), "give a step count or a time budget");
     model_config.field.validate()?;
     let id = dataset_id(data);
-    // The error map's errors travel with the model until the training state has taken them.
-    let load = |path: &Path| {
-        let (model, train) = checkpoint::load_with_error_map(path)?;
-        let (train, errors) = match train {
-            Some((state, adam, errors)) => (Some((state, adam)), errors),
-            None => (None, None),
-        };
-        Ok(((model, errors), train))
-    };
     let ((mut model, errors), mut adam, mut state, resumed_from) =
-        train_loop::resume_or_start(model_path, &config, id, load, || {
+        train_loop::resume_or_start(model_path, &config, id, checkpoint::load_with_error_map, || {
             let model = Model::new(model_config, config.seed, data.white_level, data.hdr);
             let n = model.field.n_params;
             ((model, None), n)
@@ -211,17 +202,8 @@ pub fn train_observed(
         cfg.error_map.tile,
     );
     debug_assert_eq!(error_map.n_pixels(), total_pixels, "every view's pixels fill its width × height");
-    if let Some(errors) = errors {
-        ensure!(
-            errors.len() == error_map.n_tiles(),
-            "{}: its error map has {} tiles, the dataset {}",
-            model_path.display(),
-            errors.len(),
-            error_map.n_tiles()
-        );
-        error_map.error = errors;
-        error_map.refresh();
-    }
+    // The errors travel with the model until the map takes them.
+    error_map.restore(errors).with_context(|| model_path.display().to_string())?;
     let mut trainee = Steady {
         model: &mut model,
         data,

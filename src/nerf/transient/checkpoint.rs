@@ -25,6 +25,7 @@ use super::trainer::TrainState;
 use crate::nerf::adam::Adam;
 use crate::nerf::checkpoint::{
     array_list, check_model_config, model_arrays, occupancy_threshold, read_file, split_header, write_file, Arrays,
+    WithErrorMap,
 };
 use crate::nerf::field::Field;
 
@@ -63,10 +64,7 @@ pub fn save_with_error_map(
     train: Option<(&TrainState, &Adam)>,
     error_map: &[f32],
 ) -> Result<()> {
-    let mut arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| adam));
-    if train.is_some() && !error_map.is_empty() {
-        arrays.push(("error_map", error_map));
-    }
+    let arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| (adam, error_map)));
     let header = Header {
         model: model.config.clone(),
         white_level: model.white_level,
@@ -82,17 +80,15 @@ pub fn load(path: &Path) -> Result<(TransientModel, Option<(TrainState, Adam)>)>
     read_file(path, |bytes| parse(bytes).map(|(model, train, _)| (model, train)))
 }
 
-/// [`load`], with the training error map's per-tile errors when the file has them.
-pub fn load_with_error_map(path: &Path) -> Result<(TransientModel, Option<TrainWithErrorMap>)> {
+/// [`load`], with the training error map's per-tile errors beside the model (the shape
+/// `train_loop::resume_or_start` takes).
+pub fn load_with_error_map(path: &Path) -> Result<WithErrorMap<TransientModel, TrainState>> {
     read_file(path, |bytes| {
         let (model, train, error_map) = parse(bytes)?;
-        Ok((model, train.map(|(state, adam)| (state, adam, error_map))))
+        let error_map = train.as_ref().and(error_map);
+        Ok(((model, error_map), train))
     })
 }
-
-/// A transient model file's training state with its error map's per-tile errors (when it has
-/// them).
-pub type TrainWithErrorMap = (TrainState, Adam, Option<Vec<f32>>);
 
 /// A parsed transient model file: the model, its training state and its error map's errors.
 type Parsed = (TransientModel, Option<(TrainState, Adam)>, Option<Vec<f32>>);
@@ -197,16 +193,17 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.tmodel");
         save_with_error_map(&path, &model, Some((&state, &adam)), &[0.5, -1.0, 2.0, 0.0]).unwrap();
-        let (back, train) = load_with_error_map(&path).unwrap();
-        let (state_back, adam_back, errors) = train.unwrap();
+        let ((back, errors), train) = load_with_error_map(&path).unwrap();
+        let (state_back, adam_back) = train.unwrap();
         assert_eq!((state_back.step, adam_back, back.params.clone()), (5, adam.clone(), model.params.clone()));
         assert_eq!(errors.unwrap(), [0.5, -1.0, 2.0, 0.0]);
         let (plain, train) = load(&path).unwrap();
         assert_eq!((plain.params, train.map(|t| t.1)), (model.params.clone(), Some(adam.clone())));
         // No errors, or no training state: no array.
         save_with_error_map(&path, &model, Some((&state, &adam)), &[]).unwrap();
-        assert!(load_with_error_map(&path).unwrap().1.unwrap().2.is_none());
+        assert!(load_with_error_map(&path).unwrap().0 .1.is_none());
         save_with_error_map(&path, &model, None, &[1.0]).unwrap();
-        assert!(load_with_error_map(&path).unwrap().1.is_none());
+        let ((_, errors), train) = load_with_error_map(&path).unwrap();
+        assert!(errors.is_none() && train.is_none());
     }
 }

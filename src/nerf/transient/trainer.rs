@@ -17,7 +17,7 @@
 
 use std::path::Path;
 
-use anyhow::{ensure, Result};
+use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint;
@@ -241,17 +241,8 @@ pub fn train(
     let (cubes, white) = data.training_cubes()?;
     let root = data.render.root.canonicalize().unwrap_or_else(|_| data.render.root.clone());
     let id = format!("{} (train views {:?})", root.display(), data.train);
-    // The error map's errors travel with the model until the training state has taken them.
-    let load = |path: &Path| {
-        let (model, train) = checkpoint::load_with_error_map(path)?;
-        let (train, errors) = match train {
-            Some((state, adam, errors)) => (Some((state, adam)), errors),
-            None => (None, None),
-        };
-        Ok(((model, errors), train))
-    };
     let ((mut model, errors), mut adam, mut state, resumed_from) =
-        train_loop::resume_or_start(model_path, &config, id, load, || {
+        train_loop::resume_or_start(model_path, &config, id, checkpoint::load_with_error_map, || {
             let model = TransientModel::new(model_config, config.seed, white);
             let n = model.field.n_params;
             ((model, None), n)
@@ -269,17 +260,8 @@ pub fn train(
     let prior = if model.config.split_prior_weight > 0.0 { data.prior_direct(&cubes, white) } else { Vec::new() };
     let mut error_map = ErrorMap::new(cubes.iter().map(|c| (c.width, c.height)), cfg.error_map.tile);
     debug_assert_eq!(error_map.n_pixels(), total_pixels, "every cube's pixels fill its width × height");
-    if let Some(errors) = errors {
-        ensure!(
-            errors.len() == error_map.n_tiles(),
-            "{}: its error map has {} tiles, the training views {}",
-            model_path.display(),
-            errors.len(),
-            error_map.n_tiles()
-        );
-        error_map.error = errors;
-        error_map.refresh();
-    }
+    // The errors travel with the model until the map takes them.
+    error_map.restore(errors).with_context(|| model_path.display().to_string())?;
     let sources =
         Sources { cameras: &train_cameras, cubes: &cubes, view_start: &view_start, total_pixels, prior: &prior };
     let mut trainee = Transient {
