@@ -644,12 +644,12 @@ mod tests {
     /// deviance the mean, the power loss a twelfth of it.
     #[test]
     fn the_poisson_loss_fits_a_sparse_bin_at_its_mean_and_the_power_loss_below() {
-        let fitted = |loss: HistogramLoss| {
-            let expected = |y: f32| 0.9 * loss.eval(y, 0.0).0 + 0.1 * loss.eval(y, 1.0).0;
-            let (mut a, mut b) = (0.0f32, 1.0f32);
+        // The minimum of a unimodal `f` on [0, hi], by golden-section search.
+        let argmin = |f: &dyn Fn(f32) -> f64, hi: f32| {
+            let (mut a, mut b) = (0.0f32, hi);
             for _ in 0..80 {
                 let (c, d) = (b - 0.618 * (b - a), a + 0.618 * (b - a));
-                if expected(c) < expected(d) {
+                if f(c) < f(d) {
                     b = d;
                 } else {
                     a = c;
@@ -657,22 +657,14 @@ mod tests {
             }
             0.5 * (a + b)
         };
+        let fitted =
+            |loss: HistogramLoss| argmin(&|y| (0.9 * loss.eval(y, 0.0).0 + 0.1 * loss.eval(y, 1.0).0) as f64, 1.0);
         let poisson = fitted(HistogramLoss::Poisson { epsilon: 1e-4 });
         assert!((poisson - 0.1).abs() < 1e-3, "{poisson}");
         // Below ε too: a bin that holds 1e-3 in one render of twenty (mean 5e-5, half of ε) is
         // fitted at its mean, where the deviance with ε only in the logarithm fitted it at 0.
         let loss = HistogramLoss::Poisson { epsilon: 1e-4 };
-        let expected = |y: f32| 0.95 * loss.eval(y, 0.0).0 as f64 + 0.05 * loss.eval(y, 1e-3).0 as f64;
-        let (mut a, mut b) = (0.0f32, 1e-3f32);
-        for _ in 0..80 {
-            let (c, d) = (b - 0.618 * (b - a), a + 0.618 * (b - a));
-            if expected(c) < expected(d) {
-                b = d;
-            } else {
-                a = c;
-            }
-        }
-        let faint = 0.5 * (a + b);
+        let faint = argmin(&|y| 0.95 * loss.eval(y, 0.0).0 as f64 + 0.05 * loss.eval(y, 1e-3).0 as f64, 1e-3);
         assert!((faint - 5e-5).abs() < 2e-6, "{faint}");
         // The gradient's expectation vanishes at the mean.
         let g = 0.95 * loss.eval(5e-5, 0.0).1 + 0.05 * loss.eval(5e-5, 1e-3).1;
