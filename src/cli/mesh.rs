@@ -110,8 +110,7 @@ pub fn run(args: Args) -> Result<()> {
     // it is scored in; the whole scene box otherwise. A transient model's density is the steady
     // field's (shared by its direct and indirect parts): it is meshed the same way.
     let lattice = region.or(reference.as_ref().map(|r| r.2)).map(|(lo, hi)| [lo.to_array(), hi.to_array()]);
-    let (m, threshold, rule) =
-        scene2nerf::pipeline::run::extract_mesh(&args.model, args.resolution, lattice, args.threshold)?;
+    let (m, threshold, rule) = mesh::extract_model(&args.model, args.resolution, lattice, args.threshold)?;
     let score = match &reference {
         Some((triangles, diagonal, object_region)) => {
             let region = region.unwrap_or(*object_region);

@@ -200,19 +200,10 @@ pub fn default_threshold_for_step(step: f32, density: &[f32]) -> (f32, &'static 
     }
 }
 
-/// Samples the model's density on a (resolution+1)³ lattice over its scene box.
-pub fn sample_density(model: &Model, resolution: usize) -> Vec<f32> {
-    sample_field_density(&model.field, &model.params, resolution)
-}
-
-/// [`sample_density`] of any field built on the steady one's density (`Field::with_outputs`).
-pub fn sample_field_density(field: &Field, params: &[f32], resolution: usize) -> Vec<f32> {
-    sample_field_density_in(field, params, resolution, LatticeCube::WHOLE)
-}
-
-/// [`sample_field_density`] on a (resolution+1)³ lattice over `cube` instead of the whole box
+/// Samples the density of a field built on the steady one's (`Field::with_outputs`: a
+/// transient model's too) on a (resolution+1)³ lattice over `cube` of its scene box
 /// ([`extract`] then maps lattice coordinates through `cube.to_unit`).
-pub fn sample_field_density_in(field: &Field, params: &[f32], resolution: usize, cube: LatticeCube) -> Vec<f32> {
+pub fn sample_field_density(field: &Field, params: &[f32], resolution: usize, cube: LatticeCube) -> Vec<f32> {
     let n = resolution + 1;
     let points: Vec<[f32; 3]> = (0..n * n * n)
         .map(|i| cube.to_unit([i % n, (i / n) % n, i / (n * n)].map(|v| v as f32 / resolution as f32)))
@@ -260,6 +251,45 @@ pub fn extract(density: &[f32], resolution: usize, threshold: f32, to_world: imp
         }
     }
     mesh
+}
+
+/// Marching cubes on the density of a steady or time-resolved model file (what `scene2nerf
+/// mesh` and `run`'s mesh stage write): the mesh, the density threshold (`threshold`, else the
+/// default rule) and the rule that chose it. The lattice spans the cube of the scene box that holds `region` (world `[lo, hi]`,
+/// [`LatticeCube`]), or the whole box without one.
+pub fn extract_model(
+    model_path: &Path,
+    resolution: usize,
+    region: Option<[[f64; 3]; 2]>,
+    threshold: Option<f32>,
+) -> Result<(Mesh, f32, &'static str)> {
+    let (model, steady);
+    let (field, params, step, scene_box) = if super::transient::checkpoint::is_transient_model(model_path) {
+        model = super::transient::checkpoint::load(model_path)?.0;
+        let base = &model.config.base;
+        (&model.field, &model.params, base.render.march.step, base.scene)
+    } else {
+        steady = super::checkpoint::load(model_path)?.0;
+        (&steady.field, &steady.params, steady.config.render.march.step, steady.config.scene)
+    };
+    let cube = match region {
+        None => LatticeCube::WHOLE,
+        Some([lo, hi]) => LatticeCube::around(&scene_box, lo, hi).with_context(|| {
+            format!(
+                "{}: the region {lo:?}–{hi:?} does not overlap the model's scene box ({:?} + {})",
+                model_path.display(),
+                scene_box.min,
+                scene_box.size
+            )
+        })?,
+    };
+    let density = sample_field_density(field, params, resolution, cube);
+    let (threshold, rule) = match threshold {
+        Some(t) => (t, "--threshold"),
+        None => default_threshold_for_step(step, &density),
+    };
+    let mesh = extract(&density, resolution, threshold, |u| scene_box.to_world(cube.to_unit(u)));
+    Ok((mesh, threshold, rule))
 }
 
 /// Writes `mesh` as PLY (binary) or OBJ by `path`'s extension, atomically.

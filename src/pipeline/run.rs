@@ -1178,7 +1178,7 @@ impl MeshScoring<'_> {
             "score": options,
         });
         let outcome = stages.run(name, key, || {
-            let mesh = extract_mesh(model_path, resolution as usize, Some(self.region), None)?;
+            let mesh = nerf::mesh::extract_model(model_path, resolution as usize, Some(self.region), None)?;
             nerf::mesh::write(&mesh_path, &mesh.0)?;
             let [lo, hi] = self.region.map(DVec3::from);
             let score =
@@ -1226,45 +1226,6 @@ impl MeshScoring<'_> {
         log(format!("mesh ({field}): Chamfer {:?}, F-score {:.3}", row.chamfer, row.f_score));
         Ok((row, outcome))
     }
-}
-
-/// Marching cubes on the density of a steady or time-resolved model (the rule `scene2nerf mesh`
-/// uses): the mesh, the density threshold (`threshold`, else the default rule) and the rule that
-/// chose it. The lattice spans the cube of the scene box that holds `region` (world `[lo, hi]`,
-/// [`nerf::mesh::LatticeCube`]), or the whole box without one.
-pub fn extract_mesh(
-    model_path: &Path,
-    resolution: usize,
-    region: Option<[[f64; 3]; 2]>,
-    threshold: Option<f32>,
-) -> Result<(nerf::mesh::Mesh, f32, &'static str)> {
-    let (model, steady);
-    let (field, params, step, scene_box) = if tfield::checkpoint::is_transient_model(model_path) {
-        model = tfield::checkpoint::load(model_path)?.0;
-        let base = &model.config.base;
-        (&model.field, &model.params, base.render.march.step, base.scene)
-    } else {
-        steady = nerf::checkpoint::load(model_path)?.0;
-        (&steady.field, &steady.params, steady.config.render.march.step, steady.config.scene)
-    };
-    let cube = match region {
-        None => nerf::mesh::LatticeCube::WHOLE,
-        Some([lo, hi]) => nerf::mesh::LatticeCube::around(&scene_box, lo, hi).with_context(|| {
-            format!(
-                "{}: the region {lo:?}–{hi:?} does not overlap the model's scene box ({:?} + {})",
-                model_path.display(),
-                scene_box.min,
-                scene_box.size
-            )
-        })?,
-    };
-    let density = nerf::mesh::sample_field_density_in(field, params, resolution, cube);
-    let (threshold, rule) = match threshold {
-        Some(t) => (t, "--threshold"),
-        None => nerf::mesh::default_threshold_for_step(step, &density),
-    };
-    let mesh = nerf::mesh::extract(&density, resolution, threshold, |u| scene_box.to_world(cube.to_unit(u)));
-    Ok((mesh, threshold, rule))
 }
 
 /// What the time-resolved field's stages share.

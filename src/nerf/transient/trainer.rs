@@ -1,6 +1,6 @@
 //! Training the transient field (the steady loop, `nerf::train_loop`, with histograms as
-//! targets): pixels of the training cubes (half uniformly, half where an error map of the
-//! training pixels says the field is worst, `nerf::error_map`, as the steady trainer draws), rays marched through the occupancy grid,
+//! targets): random pixels of the training cubes (uniformly by default; through the steady
+//! trainer's error map, `nerf::error_map`, when asked), rays marched through the occupancy grid,
 //! blocks forward and backward in parallel, Adam, the grid updated every few steps, the ray
 //! count adapted to `target_samples`. This module supplies the pixels and their histograms,
 //! the block pass of `transient::field` and what the log measures.
@@ -70,7 +70,7 @@ pub const RAYS_PER_PIXEL: u32 = 4;
 
 /// The weight of the split prior (`TransientConfig::split_prior_weight`). Same measurement
 /// (4 rays a pixel, distortion 0.01, 120 s). With the linear spread and the Poisson deviance
-/// that fitted faint bins at their mean − ε (before this session): 31.42 / 21.06 dB without it,
+/// that fitted faint bins at their mean − ε (session 7): 31.42 / 21.06 dB without it,
 /// 32.83 / 22.49 at 1, 34.61 / 23.93 at 3, 36.32 / 24.39 at 10, 32.96 / 19.63 at 100, and at
 /// 10 falling to 0 over the first half of the run 31.71 / 22.45. With samples spread over
 /// their intervals: 34.25 / 22.87 at 1, 34.00 / 24.51 at 3, 36.30 / 25.25 at 10; with the
