@@ -183,6 +183,7 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
         distortion_weight: 0.01,
         rays_per_pixel: 4,
         split_prior_weight: 1.0,
+        footprint_spread: false,
     };
     let path = scratch.join("seed.tmodel");
     let m = model::TransientModel::new(config, 1, 1.0);

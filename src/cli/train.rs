@@ -7,7 +7,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 
 use scene2nerf::nerf::transient::{self, data::Split, time::HistogramLoss};
 use scene2nerf::nerf::{dataset, model::ModelConfig, trainer};
@@ -45,6 +45,16 @@ pub struct Args {
     /// its area (default: the trainer's `RAYS_PER_PIXEL`).
     #[arg(long, requires = "transient")]
     pub rays_per_pixel: Option<u32>,
+    /// With --transient: how a pixel's return spans the depths of its footprint: `rays`, the
+    /// mean of --rays-per-pixel jittered rays over it; `neighbours`, one ray through its centre
+    /// spread in time by the distance changes to the pixels beside it (training draws pixels in
+    /// 2 × 2 blocks, four times the pixels a step; rendering takes a quarter of the rays);
+    /// `spread-rays`, 2 × 2 rays sharing one jitter, each spread by the distance changes to the
+    /// others. On the bench's 200-view bunny (120 s) direct / indirect dB: rays 33.97 / 24.77,
+    /// neighbours 33.96 / 24.04, spread-rays 33.48 / 25.36 (default: rays, see the trainer's
+    /// `FOOTPRINT_SPREAD`).
+    #[arg(long, value_enum, requires = "transient")]
+    pub footprint: Option<FootprintArg>,
     /// With --transient: weight of the split prior, the squared difference between a training
     /// pixel's direct light as the field splits it and as `separate`'s default method splits its
     /// cube (0: the field's structure alone; default: the trainer's `SPLIT_PRIOR_WEIGHT`).
@@ -96,6 +106,17 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// How a transient pixel's return spans its footprint (`--footprint`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FootprintArg {
+    /// The mean of several rays over the pixel.
+    Rays,
+    /// One ray, spread by the distance changes to its neighbours.
+    Neighbours,
+    /// 2 × 2 rays half a pixel apart, each spread by the distance changes to the others.
+    SpreadRays,
 }
 
 /// The histogram losses of `nerf::transient::time`.
@@ -228,6 +249,15 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     if let Some(w) = args.split_prior_weight {
         ensure!(w.is_finite() && w >= 0.0, "--split-prior-weight must be ≥ 0");
     }
+    match (args.footprint, args.rays_per_pixel) {
+        (Some(FootprintArg::Neighbours), Some(k)) if k != 1 => {
+            bail!("--footprint neighbours takes one ray a pixel, not --rays-per-pixel {k}")
+        }
+        (Some(FootprintArg::SpreadRays), Some(k)) if k != 4 => {
+            bail!("--footprint spread-rays takes 2 × 2 rays a pixel, not --rays-per-pixel {k}")
+        }
+        _ => {}
+    }
     let split = Split { holdout_every: args.holdout_every };
     let data = transient::data::RenderData::open(&args.transforms, split)
         .with_context(|| format!("loading the render folder {}", args.transforms.display()))?;
@@ -235,9 +265,18 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     if let Some(w) = args.distortion_weight {
         model.distortion_weight = w;
     }
+    if let Some(f) = args.footprint {
+        model.footprint_spread = f != FootprintArg::Rays;
+        model.rays_per_pixel = if f == FootprintArg::Neighbours { 1 } else { transient::trainer::RAYS_PER_PIXEL };
+    }
     if let Some(k) = args.rays_per_pixel {
         model.rays_per_pixel = k;
     }
+    ensure!(
+        !model.footprint_spread || matches!(model.rays_per_pixel, 1 | 4),
+        "footprint spreads take one or 2 × 2 rays a pixel, not --rays-per-pixel {}",
+        model.rays_per_pixel
+    );
     if let Some(w) = args.split_prior_weight {
         model.split_prior_weight = w;
     }

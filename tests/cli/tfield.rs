@@ -225,6 +225,49 @@ fn transient_field_on_a_plane_places_every_lit_pixel_at_its_range() {
     assert!(precise as f64 >= 0.95 * vertices.len() as f64, "{precise} of {} vertices near the plane", vertices.len());
 }
 
+#[test]
+fn transient_footprint_spreads_train_render_and_refuse_other_ray_counts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    plane_render(dir);
+    for (mode, rays) in [("neighbours", 1), ("spread-rays", 4)] {
+        let model = format!("{mode}.model");
+        run_ok(scene2nerf(dir).args(["train", "r", "--transient", "-o", &model, "--footprint", mode]).args([
+            "--steps",
+            "300",
+            "--batch-samples",
+            "8192",
+            "--log-every",
+            "100",
+            "--quiet",
+        ]));
+        let (m, _) = scene2nerf::nerf::transient::checkpoint::load(&dir.join(&model)).unwrap();
+        assert!(m.config.footprint_spread, "{mode}");
+        assert_eq!(m.config.rays_per_pixel, rays, "{mode}");
+        // Novel views are render folders, and the held-out views score as the plane of the
+        // default's test does after half its steps.
+        let out = format!("{mode}_nv");
+        run_ok(scene2nerf(dir).args(["render-nerf", &model, "--poses", "cams.txt", "-o", &out]));
+        let cube = read_npy(&dir.join(&out).join("view_0001/transient.npy")).unwrap();
+        assert_eq!(cube.shape, vec![24, 24, 100]);
+        let ev = format!("{mode}_ev");
+        run_ok(scene2nerf(dir).args(["eval", &model, "r", "-o", &ev]));
+        let m = json(&dir.join(&ev).join("metrics.json"));
+        let corr = m["mean"]["median_correlation"].as_f64().unwrap();
+        let arrival = m["mean"]["arrival_error_bins"].as_f64().unwrap();
+        assert!(corr > 0.8 && arrival < 1.5, "{mode}: median correlation {corr}, arrival error {arrival} bins");
+    }
+    for (mode, rays) in [("neighbours", "4"), ("spread-rays", "9"), ("spread-rays", "1")] {
+        let err = run_err(
+            scene2nerf(dir)
+                .args(["train", "r", "--transient", "-o", "bad.model", "--steps", "5", "--footprint", mode])
+                .args(["--rays-per-pixel", rays]),
+        );
+        assert!(err.contains(&format!("--footprint {mode}")) && err.contains(rays), "{err}");
+        assert!(!dir.join("bad.model").exists());
+    }
+}
+
 /// Two perpendicular diffuse planes, a floor y = 0 and a wall z = −1 meeting along the line
 /// y = 0, z = −1, lit from the camera: light that bounces off one plane onto the other comes
 /// back later than the direct return, no earlier than a path length geometry gives.

@@ -119,6 +119,10 @@ fn parse(bytes: &[u8]) -> Result<Parsed> {
     );
     let k = header.model.rays_per_pixel;
     ensure!(super::model::valid_rays_per_pixel(k), "rays_per_pixel must be 1, 4, 9 or 16, not {k}");
+    ensure!(
+        k == 1 || k == 4 || !header.model.footprint_spread,
+        "footprint_spread takes one or 2 × 2 rays a pixel, not rays_per_pixel {k}"
+    );
     let w = header.model.distortion_weight;
     ensure!(w.is_finite() && w >= 0.0, "distortion_weight must be finite and ≥ 0, not {w}");
     let w = header.model.split_prior_weight;
@@ -177,6 +181,7 @@ mod tests {
             distortion_weight: 0.01,
             rays_per_pixel: 4,
             split_prior_weight: 3.0,
+            footprint_spread: false,
         };
         let model = TransientModel::new(config, 3, 1.0);
         let state = TrainState {

@@ -23,8 +23,10 @@
 //! 1/t² too (the surfaces around the point are at about that distance from the source), so
 //! the same g_k scales a_kj: exact for direct light, a first-order model for indirect light.
 //!
-//! A pixel is the mean of its `rays_per_pixel` rays (the block holds whole pixels), and its
-//! loss (`ray_loss`) is on that mean; two terms act on a ray itself or on the pixel's split:
+//! A pixel is the mean of its `rays_per_pixel` rays (the block holds whole pixels), each ray
+//! optionally spread in time by the depths its footprint spans, measured from the distance
+//! changes to its neighbours in a 2 × 2 quad of rays ([`quad_footprints`], one symmetric
+//! convolution a ray, held constant in the backward); its loss (`ray_loss`) is on that mean; two terms act on a ray itself or on the pixel's split:
 //! the distortion loss on the ray's weights ([`distortion`]) and the split prior on the pixel's
 //! direct total ([`split_prior`]).
 //!
@@ -34,7 +36,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::time::{Basis, HistogramLoss, Irf, Place, TimeAxis, LANES};
+use super::time::{convolve_symmetric, footprint_taps, Basis, HistogramLoss, Irf, Place, TimeAxis, LANES};
 use crate::nerf::field::{
     backward_block, fit, forward_block, forward_training_block, reset, sigma_at, Activations, BackwardScratch,
     BlockSamples, Field,
@@ -173,6 +175,8 @@ pub struct RayTotals {
     pub indirect: f32,
     /// Σ w_k: the ray's opacity.
     pub opacity: f32,
+    /// Σ w_k t_k / Σ w_k: the ray's mean distance (0 for a ray that meets nothing).
+    pub distance: f32,
     /// Samples before the early stop.
     pub used: usize,
 }
@@ -197,12 +201,14 @@ pub fn ray_forward(
     s.trans_after.clear();
     s.d_weights.clear();
     let mut trans = 1.0f32;
+    let mut wt = 0.0f32;
     for k in 0..sigma.len() {
         if trans < stop_transmittance {
             break;
         }
         let next = trans * (-sigma[k] * delta[k]).exp();
         let w = trans - next;
+        wt += w * t[k];
         s.weights.push(w);
         s.trans_after.push(next);
         let wg = w * tm.falloff(t[k]);
@@ -227,6 +233,7 @@ pub fn ray_forward(
         direct: s.direct.iter().sum(),
         indirect: s.indirect.iter().sum(),
         opacity: 1.0 - trans,
+        distance: if trans < 1.0 { wt / (1.0 - trans) } else { 0.0 },
         used: s.weights.len(),
     }
 }
@@ -340,6 +347,45 @@ pub fn split_prior(direct: f32, want: Option<f32>, weight: f32) -> (f32, f32) {
     }
 }
 
+/// The steepest surface whose distance change across a pixel counts as the pixel's footprint
+/// (tan of the angle between the surface's normal and the ray: 10, 84°). A steeper step
+/// between neighbouring pixels is an edge between two surfaces, where a pixel mixes two returns
+/// rather than spanning one surface's depths.
+pub const MAX_FOOTPRINT_SLOPE: f32 = 10.0;
+
+/// The least opacity of a ray whose mean distance a footprint takes. (At 0.5 the field learnt
+/// to keep the bunny's far floor below it, at 0.1–0.4, where a footprint's spread was in doubt:
+/// the spread's on and off are a jump in the loss that no gradient sees.)
+pub const MIN_FOOTPRINT_OPACITY: f32 = 1e-3;
+
+/// The distance change from pixel a to its neighbour b (their rays' totals), when both rays
+/// end on one surface: both at least half opaque and the change at most
+/// [`MAX_FOOTPRINT_SLOPE`] × `pixel_angle` (radians between the two rays) × their distance.
+pub fn neighbour_slope(a: &RayTotals, b: &RayTotals, pixel_angle: f32) -> Option<f32> {
+    let step = b.distance - a.distance;
+    let limit = MAX_FOOTPRINT_SLOPE * pixel_angle * 0.5 * (a.distance + b.distance);
+    (a.opacity >= MIN_FOOTPRINT_OPACITY
+        && b.opacity >= MIN_FOOTPRINT_OPACITY
+        && step.is_finite()
+        && step.abs() <= limit)
+        .then_some(step)
+}
+
+/// The OPL width in bins that a distance change of `step` across a pixel spans (`None`: none).
+pub fn footprint_width(step: Option<f32>, bin_width_opl: f64) -> f32 {
+    step.map_or(0.0, |d| (2.0 * d.abs() as f64 / bin_width_opl) as f32)
+}
+
+/// Per pixel of a 2 × 2 quad (rays at (column, row) (0, 0), (1, 0), (0, 1), (1, 1), in that
+/// order) the OPL widths in bins its footprint spans along its two axes
+/// ([`time::footprint_taps`](super::time::footprint_taps)), from the distance change to its
+/// neighbour in the quad along each axis: a pixel shares its row's and its column's.
+pub fn quad_footprints(totals: &[RayTotals], pixel_angle: f32, bin_width_opl: f64) -> [[f32; 2]; 4] {
+    let w = |a: usize, b: usize| footprint_width(neighbour_slope(&totals[a], &totals[b], pixel_angle), bin_width_opl);
+    let (top, bottom, left, right) = (w(0, 1), w(2, 3), w(0, 2), w(1, 3));
+    [[top, left], [top, right], [bottom, left], [bottom, right]]
+}
+
 /// The weights of a ray's loss terms besides the per-bin histogram loss.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TermWeights {
@@ -418,6 +464,12 @@ pub struct BlockInput<'a> {
     /// Per pixel the prior's direct light (`data::RenderData::prior_direct`); empty without a
     /// prior.
     pub prior: &'a [f32],
+    /// Footprint spreads: the block's rays come in 2 × 2 quads ([`quad_footprints`]), four
+    /// one-ray pixels side by side or one pixel's 2 × 2 rays, and this holds per quad the angle
+    /// between neighbouring rays; each ray's histogram is spread by the depths of its footprint
+    /// ([`time::footprint_taps`](super::time::footprint_taps)) before its pixel's mean, the
+    /// taps held constant in the backward. None: no spread.
+    pub quads: Option<&'a [f32]>,
 }
 
 /// What a block's pass gives besides gradients.
@@ -442,9 +494,12 @@ pub struct BlockScratch {
     d_heads: Vec<f32>,
     d_sigma: Vec<f32>,
     d_measured: Vec<f32>,
-    /// One a ray of the pixel being composited.
+    /// One a ray of the pixel (or quad) being composited.
     rays: Vec<RayScratch>,
     pixel: Vec<f32>,
+    /// Per ray of a quad its footprint's taps, and the histogram gradient before them.
+    taps: [Vec<f32>; 4],
+    d_spread: Vec<f32>,
     back: BackwardScratch,
     /// The block's rays' view encodings (`view_encoding`).
     sh: Vec<[f32; SH_DIM]>,
@@ -484,7 +539,7 @@ fn train_block_generic<G: Gemm>(
     let m = tm.outputs();
     let bins = tm.axis.bins;
     debug_assert_eq!(field.colour_mlp.dims.last(), Some(&m));
-    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, rays, pixel, back, sh } = s;
+    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, rays, pixel, taps, d_spread, back, sh } = s;
     sh.clear();
     sh.extend(input.samples.sh.iter().map(|v| view_encoding(v, tm.view_bands)));
     let samples = BlockSamples { sh, ..input.samples };
@@ -499,21 +554,25 @@ fn train_block_generic<G: Gemm>(
     fit(d_measured, bins);
     let mut stats = BlockStats::default();
     let k = input.rays_per_pixel.max(1);
-    debug_assert!(input.samples.rays.len().is_multiple_of(k));
-    if rays.len() < k {
-        rays.resize_with(k, RayScratch::default);
+    let spread = input.quads.is_some();
+    debug_assert!(!spread || k == 1 || k == 4);
+    // Rays composited together: a pixel's k rays, or a quad's four one-ray pixels.
+    let group = if spread { 4 } else { k };
+    let pixels_per_group = group / k;
+    debug_assert!(input.samples.rays.len().is_multiple_of(group));
+    if rays.len() < group {
+        rays.resize_with(group, RayScratch::default);
     }
     let inv_k = 1.0 / k as f32;
     let mut sig = Vec::new();
-    for (p, pixel_rays) in input.samples.rays.chunks_exact(k).enumerate() {
-        // Each ray composited into its own scratch, the pixel their mean.
-        reset(pixel, bins, 0.0);
-        let mut direct = 0.0f32;
-        for (j, &(s0, len)) in pixel_rays.iter().enumerate() {
+    let mut totals = [RayTotals::default(); 16];
+    for (g, group_rays) in input.samples.rays.chunks_exact(group).enumerate() {
+        // Each ray composited into its own scratch.
+        for (j, &(s0, len)) in group_rays.iter().enumerate() {
             let range = s0 as usize..(s0 + len) as usize;
             sig.clear();
             sig.extend(range.clone().map(|i| sigma_at(acts, i)));
-            let totals = ray_forward(
+            totals[j] = ray_forward(
                 tm,
                 &sig,
                 &heads[range.start * m..range.end * m],
@@ -522,8 +581,7 @@ fn train_block_generic<G: Gemm>(
                 input.stop_transmittance,
                 &mut rays[j],
             );
-            stats.used_samples += totals.used;
-            direct += totals.direct * inv_k;
+            stats.used_samples += totals[j].used;
             stats.loss += distortion(
                 &input.samples.t[range.clone()],
                 &input.samples.delta[range],
@@ -531,44 +589,75 @@ fn train_block_generic<G: Gemm>(
                 input.weights.distortion * input.loss_scale * inv_k,
                 &mut rays[j],
             );
-            for (a, b) in pixel.iter_mut().zip(&rays[j].measured) {
-                *a += b * inv_k;
+        }
+        if let Some(angles) = input.quads {
+            let widths = quad_footprints(&totals[..4], angles[g], tm.axis.bin_width_opl);
+            for (j, w) in widths.iter().enumerate() {
+                footprint_taps(*w, &mut taps[j]);
             }
         }
-        let (l, se) = ray_loss(
-            &input.loss,
-            pixel,
-            &input.target[p * bins..(p + 1) * bins],
-            input.weights,
-            input.loss_scale,
-            d_measured,
-        );
-        stats.loss += l;
-        stats.image_squared_error += se;
-        stats.pixel_loss.push((l / input.loss_scale.max(f32::MIN_POSITIVE) as f64) as f32);
-        if k > 1 {
-            d_measured.iter_mut().for_each(|d| *d *= inv_k);
-        }
-        let (prior_loss, d_direct) = split_prior(direct, input.prior.get(p).copied(), input.weights.split_prior);
-        stats.loss += (prior_loss * input.loss_scale) as f64;
-        let d_direct = d_direct * input.loss_scale * inv_k;
-        for (j, &(s0, len)) in pixel_rays.iter().enumerate() {
-            let range = s0 as usize..(s0 + len) as usize;
-            let hr = range.start * m..range.end * m;
-            ray_backward(
-                tm,
-                &heads[hr.clone()],
-                &input.samples.t[range.clone()],
-                &input.samples.delta[range.clone()],
+        for q in 0..pixels_per_group {
+            let p = g * pixels_per_group + q;
+            let own = q * k..(q + 1) * k;
+            // The pixel: the mean of its rays, each spread by its footprint with footprints.
+            reset(pixel, bins, 0.0);
+            for j in own.clone() {
+                let measured: &[f32] = if spread {
+                    fit(d_spread, bins);
+                    convolve_symmetric(&taps[j], &rays[j].measured, d_spread);
+                    d_spread
+                } else {
+                    &rays[j].measured
+                };
+                for (a, b) in pixel.iter_mut().zip(measured) {
+                    *a += b * inv_k;
+                }
+            }
+            let direct: f32 = totals[own.clone()].iter().map(|t| t.direct).sum::<f32>() * inv_k;
+            let (l, se) = ray_loss(
+                &input.loss,
+                pixel,
+                &input.target[p * bins..(p + 1) * bins],
+                input.weights,
+                input.loss_scale,
                 d_measured,
-                d_direct,
-                &mut rays[j],
-                &mut d_sigma[range.clone()],
-                &mut d_heads[hr],
             );
-            for i in range {
-                // dσ/dx = σ (the truncated exponential's straight-through gradient, as `field`).
-                d_sigma[i] *= sigma_at(acts, i);
+            stats.loss += l;
+            stats.image_squared_error += se;
+            stats.pixel_loss.push((l / input.loss_scale.max(f32::MIN_POSITIVE) as f64) as f32);
+            if k > 1 {
+                d_measured.iter_mut().for_each(|d| *d *= inv_k);
+            }
+            let (prior_loss, d_direct) = split_prior(direct, input.prior.get(p).copied(), input.weights.split_prior);
+            stats.loss += (prior_loss * input.loss_scale) as f64;
+            let d_direct = d_direct * input.loss_scale * inv_k;
+            for j in own {
+                let (s0, len) = group_rays[j];
+                let range = s0 as usize..(s0 + len) as usize;
+                let hr = range.start * m..range.end * m;
+                let d_ray: &[f32] = if spread {
+                    // The taps are symmetric: their transpose is themselves.
+                    fit(d_spread, bins);
+                    convolve_symmetric(&taps[j], d_measured, d_spread);
+                    d_spread
+                } else {
+                    d_measured
+                };
+                ray_backward(
+                    tm,
+                    &heads[hr.clone()],
+                    &input.samples.t[range.clone()],
+                    &input.samples.delta[range.clone()],
+                    d_ray,
+                    d_direct,
+                    &mut rays[j],
+                    &mut d_sigma[range.clone()],
+                    &mut d_heads[hr],
+                );
+                for i in range {
+                    // dσ/dx = σ (the truncated exponential's straight-through gradient, as `field`).
+                    d_sigma[i] *= sigma_at(acts, i);
+                }
             }
         }
     }
@@ -682,6 +771,90 @@ mod tests {
         }
     }
 
+    /// The block's rays composited from `query_block` and `ray_forward`: their totals and
+    /// measured histograms.
+    fn composite(field: &Field, params: &[f32], input: &BlockInput) -> Vec<(RayTotals, Vec<f32>, f64)> {
+        let n = input.samples.positions.len();
+        let tm = input.time;
+        let m = tm.outputs();
+        let mut sh = vec![[0.0; SH_DIM]; n];
+        for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
+            sh[s as usize..(s + len) as usize].fill(input.samples.sh[r]);
+        }
+        let mut sigma = vec![0.0; n];
+        let mut heads = vec![0.0; n * m];
+        query_block(field, params, input.samples.positions, &sh, &mut sigma, &mut heads);
+        let mut ray = RayScratch::default();
+        let k = input.rays_per_pixel as f32;
+        input
+            .samples
+            .rays
+            .iter()
+            .map(|&(s, len)| {
+                let range = s as usize..(s + len) as usize;
+                let totals = ray_forward(
+                    tm,
+                    &sigma[range.clone()],
+                    &heads[range.start * m..range.end * m],
+                    &input.samples.t[range.clone()],
+                    &input.samples.delta[range.clone()],
+                    input.stop_transmittance,
+                    &mut ray,
+                );
+                let d = distortion(
+                    &input.samples.t[range.clone()],
+                    &input.samples.delta[range.clone()],
+                    tm.reference_distance,
+                    input.weights.distortion * input.loss_scale / k,
+                    &mut ray,
+                );
+                (totals, ray.measured.clone(), d)
+            })
+            .collect()
+    }
+
+    /// Per pixel of a quad block its footprint's taps, from `composite` at `params`: what
+    /// `train_block` computes and holds constant.
+    fn quad_taps(field: &Field, params: &[f32], input: &BlockInput) -> Vec<Vec<f32>> {
+        let rays = composite(field, params, input);
+        let totals: Vec<RayTotals> = rays.iter().map(|r| r.0).collect();
+        let mut out = Vec::new();
+        for (q, quad) in totals.chunks_exact(4).enumerate() {
+            for w in quad_footprints(quad, input.quads.unwrap()[q], input.time.axis.bin_width_opl) {
+                let mut taps = Vec::new();
+                footprint_taps(w, &mut taps);
+                out.push(taps);
+            }
+        }
+        out
+    }
+
+    /// The loss of a quad block from `composite`, each ray spread by the given taps, a pixel
+    /// the mean of its `rays_per_pixel` spread rays.
+    fn quad_loss(field: &Field, params: &[f32], input: &BlockInput, taps: &[Vec<f32>]) -> f64 {
+        let bins = input.time.axis.bins;
+        let k = input.rays_per_pixel;
+        let mut d = vec![0.0; bins];
+        let mut total = 0.0;
+        let rays = composite(field, params, input);
+        for (p, pixel_rays) in rays.chunks_exact(k).enumerate() {
+            let mut pixel = vec![0.0f32; bins];
+            let mut spread = vec![0.0f32; bins];
+            let mut direct = 0.0;
+            for (j, (totals, measured, dist)) in pixel_rays.iter().enumerate() {
+                convolve_symmetric(&taps[p * k + j], measured, &mut spread);
+                pixel.iter_mut().zip(&spread).for_each(|(a, b)| *a += b / k as f32);
+                direct += totals.direct / k as f32;
+                total += dist;
+            }
+            let target = &input.target[p * bins..(p + 1) * bins];
+            total += ray_loss(&input.loss, &pixel, target, input.weights, input.loss_scale, &mut d).0;
+            let prior = split_prior(direct, input.prior.get(p).copied(), input.weights.split_prior).0;
+            total += (prior * input.loss_scale) as f64;
+        }
+        total
+    }
+
     /// The loss recomputed from `query_block` and `ray_forward` (no gradients).
     fn loss(field: &Field, params: &[f32], input: &BlockInput) -> f64 {
         let n = input.samples.positions.len();
@@ -733,33 +906,52 @@ mod tests {
     }
 
     fn check_gradients(loss_kind: HistogramLoss, rays_per_pixel: usize, spread: SampleSpread) {
+        check_gradients_of(loss_kind, rays_per_pixel, spread, false)
+    }
+
+    /// With `quads`, four one-ray pixels as a 2 × 2 quad of neighbour footprints, the taps
+    /// held at the unperturbed parameters' (as the backward holds them).
+    fn check_gradients_of(loss_kind: HistogramLoss, rays_per_pixel: usize, spread: SampleSpread, quads: bool) {
         let tm = TimeModel { spread, ..time_model() };
         let (field, params) = tiny(&tm);
-        // Two rays of 40 and 50 samples along x, padded to 128 samples; distances 0.2 … 1.0.
+        // Rays of 40 and 50 samples along x, padded to a multiple of CHUNK; distances 0.2 … 1.0.
+        // A quad: four rays of 40–50 samples at neighbouring heights.
+        let lens: &[usize] = if quads { &[40, 44, 46, 50] } else { &[40, 50] };
         let mut positions = Vec::new();
         let mut t = Vec::new();
-        for r in 0..2 {
-            let len = [40, 50][r];
+        let mut rays = Vec::new();
+        for (r, &len) in lens.iter().enumerate() {
+            rays.push((positions.len() as u32, len as u32));
+            let y = if quads { 0.3 + 0.05 * r as f32 } else { 0.3 + 0.3 * r as f32 };
             for k in 0..len {
-                positions.push([0.1 + 0.8 * k as f32 / len as f32, 0.3 + 0.3 * r as f32, 0.5]);
+                positions.push([0.1 + 0.8 * k as f32 / len as f32, y, 0.5]);
                 t.push(0.2 + 0.8 * k as f32 / len as f32);
             }
         }
-        positions.resize(128, [0.5; 3]);
-        t.resize(128, 0.0);
-        let delta = vec![0.02; 128];
-        let rays = [(0u32, 40u32), (40, 50)];
-        let sh = [sh4([0.6, 0.0, 0.8]), sh4([0.0, 1.0, 0.0])];
-        // Targets: a peak and a tail for one ray, a broad bump for the other.
+        let padded = positions.len().div_ceil(CHUNK) * CHUNK;
+        positions.resize(padded, [0.5; 3]);
+        t.resize(padded, 0.0);
+        let delta = vec![if quads { 0.05 } else { 0.02 }; padded];
+        let sh: Vec<_> = [sh4([0.6, 0.0, 0.8]), sh4([0.0, 1.0, 0.0]), sh4([0.0, 0.6, 0.8]), sh4([1.0, 0.0, 0.0])]
+            [..lens.len()]
+            .to_vec();
+        // Targets: a peak and a tail for one ray, a broad bump for the other (and the quad's
+        // other two pixels).
         let bins = tm.axis.bins;
-        let mut target = vec![0.0f32; 2 * bins];
+        let mut target = vec![0.0f32; lens.len() * bins];
         target[6] = 0.8;
         target[7] = 0.3;
         target[8..20].fill(0.02);
         target[bins + 10..bins + 18].fill(0.1);
-        let mut enc = vec![0.0; 2 * field.enc_rows * CHUNK];
+        if quads {
+            target[2 * bins + 12] = 0.5;
+            target[3 * bins + 4..3 * bins + 9].fill(0.2);
+        }
+        let mut enc = vec![0.0; padded / CHUNK * field.enc_rows * CHUNK];
         field.grid.encode(&params[..field.density_offset], &positions, &mut enc, field.enc_rows);
         let samples = BlockSamples { positions: &positions, enc: &enc, t: &t, delta: &delta, rays: &rays, sh: &sh };
+        // A wide pixel angle: every distance change between the quad's rays is a footprint.
+        let angles = [0.5f32];
         let input = BlockInput {
             samples,
             target: &target,
@@ -769,10 +961,23 @@ mod tests {
             stop_transmittance: 0.0,
             loss_scale: 0.5,
             rays_per_pixel,
-            prior: &[0.2, 0.05],
+            prior: &[0.2, 0.05, 0.1, 0.3],
+            quads: quads.then_some(&angles[..]),
+        };
+        let taps = if quads { quad_taps(&field, &params, &input) } else { Vec::new() };
+        if quads {
+            let spread = taps.iter().filter(|t| t.len() >= 3).count();
+            assert!(spread >= 3, "only {spread} of the quad's pixels are spread: {taps:?}");
+        }
+        let loss = |field: &Field, params: &[f32], input: &BlockInput| {
+            if quads {
+                quad_loss(field, params, input, &taps)
+            } else {
+                loss(field, params, input)
+            }
         };
         let mlp_t = field.transposed_mlp(&params);
-        let mut d_enc = vec![0.0; 2 * field.enc_rows * CHUNK];
+        let mut d_enc = vec![0.0; enc.len()];
         let mut d_mlp = vec![0.0; field.n_mlp_params()];
         let stats = with_scratch(|s| train_block(&field, &params, &mlp_t, &input, &mut d_enc, &mut d_mlp, s));
         let base = loss(&field, &params, &input);
@@ -823,6 +1028,18 @@ mod tests {
     fn whole_field_gradient_matches_finite_differences_with_interval_spreads() {
         // Samples 0.02 apart spread over 0.8 of a 0.05 bin: most land in one bin, some in two.
         check_gradients(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 2, SampleSpread::Interval);
+    }
+
+    #[test]
+    fn whole_field_gradient_matches_finite_differences_with_footprint_spreads() {
+        // Four one-ray pixels as a quad, each spread by its footprint's taps.
+        check_gradients_of(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 1, SampleSpread::Interval, true);
+    }
+
+    #[test]
+    fn whole_field_gradient_matches_finite_differences_with_spread_sub_rays() {
+        // The quad's four rays as one pixel, each spread by its sub-footprint's taps.
+        check_gradients_of(HistogramLoss::PowerL2 { gamma: 2.0, epsilon: 1e-3 }, 4, SampleSpread::Interval, true);
     }
 
     #[test]
@@ -974,6 +1191,32 @@ mod tests {
             let want = if i <= 2 { -0.5 } else { 0.0 };
             assert!((d[i] - d_plain[i] - want).abs() < 1e-6, "bin {i}: {} vs {}", d[i] - d_plain[i], want);
         }
+    }
+
+    #[test]
+    fn footprints_take_a_surface_s_slope_and_not_an_edge_or_an_empty_ray() {
+        let ray = |distance: f32, opacity: f32| RayTotals { distance, opacity, ..RayTotals::default() };
+        // A quad on a plane tilted along x: the distance grows 0.03 a pixel along the row and
+        // 0.01 along the column, so a pixel spans 2 × 0.03 of OPL one way and 2 × 0.01 the other.
+        let plane = [ray(2.0, 1.0), ray(2.03, 1.0), ray(2.01, 1.0), ray(2.04, 1.0)];
+        let angle = 0.01;
+        for w in quad_footprints(&plane, angle, 0.02) {
+            assert!((w[0] - 3.0).abs() < 1e-3 && (w[1] - 1.0).abs() < 1e-3, "{w:?}");
+        }
+        // A step of 0.5 between neighbours at distance 2 is past 10 pixel angles of slope: an
+        // edge, no spread along that axis (and the quad's other axis keeps its own).
+        let edge = [ray(2.0, 1.0), ray(2.5, 1.0), ray(2.01, 1.0), ray(2.51, 1.0)];
+        for w in quad_footprints(&edge, angle, 0.02) {
+            assert!(w[0] == 0.0 && (w[1] - 1.0).abs() < 1e-3, "{w:?}");
+        }
+        // A ray that meets nothing, or a NaN distance, spreads nothing.
+        let empty = [ray(2.0, 1.0), ray(0.0, 0.0), ray(2.01, 1.0), ray(f32::NAN, 1.0)];
+        let w = quad_footprints(&empty, angle, 0.02);
+        assert_eq!(w[0][0], 0.0);
+        assert_eq!(w[3], [0.0, 0.0]);
+        assert!((w[0][1] - 1.0).abs() < 1e-3);
+        // A faint ray still has a distance: the spread's on and off must not hinge on opacity.
+        assert!(neighbour_slope(&ray(2.0, 0.05), &ray(2.01, 0.05), angle).is_some());
     }
 
     #[test]

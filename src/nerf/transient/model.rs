@@ -10,8 +10,13 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::field::{query_block, ray_forward, view_encoding, RayScratch, TimeModel};
+use super::field::{
+    footprint_width, neighbour_slope, quad_footprints, query_block, ray_forward, view_encoding, RayScratch, RayTotals,
+    TimeModel,
+};
 use super::time::HistogramLoss;
+use super::time::{convolve_symmetric, footprint_taps};
+use super::trainer::pixel_angle;
 use crate::converters::Camera;
 use crate::nerf::dataset::pixel_ray_at;
 use crate::nerf::field::Field;
@@ -49,6 +54,15 @@ pub struct TransientConfig {
     /// field splits by its structure alone.
     #[serde(default)]
     pub split_prior_weight: f32,
+    /// Each ray's histogram spread in time by the depths its footprint spans, measured from the
+    /// distance changes to its neighbours in a 2 × 2 quad (`field::quad_footprints`): with one
+    /// ray a pixel, quads of neighbouring pixels (training draws pixels in 2 × 2 blocks;
+    /// `render_view` and `render_pixels` take the pixels beside each), so that a pixel's return
+    /// spans its footprint's depths at a quarter of the rays; with 2 × 2 rays a pixel, the
+    /// pixel's own rays, half a pixel apart (training jitters them together), each spread over
+    /// its quarter of the footprint. False in model files written before it.
+    #[serde(default)]
+    pub footprint_spread: bool,
 }
 
 fn one() -> u32 {
@@ -99,6 +113,13 @@ pub struct RenderedView {
     pub samples: usize,
 }
 
+/// The angle between two unit directions (radians).
+fn angle_between(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let cross = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    (cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2]).sqrt().atan2(dot)
+}
+
 /// One rendered ray.
 #[derive(Clone, Debug, Default)]
 pub struct RenderedRay {
@@ -108,6 +129,30 @@ pub struct RenderedRay {
     pub direct_total: f32,
     pub indirect_total: f32,
     pub opacity: f32,
+    /// The ray's mean distance (`field::RayTotals::distance`).
+    pub distance: f32,
+}
+
+impl RenderedRay {
+    /// What the footprint's distance changes need of it.
+    fn totals(&self) -> RayTotals {
+        RayTotals { opacity: self.opacity, distance: self.distance, ..RayTotals::default() }
+    }
+
+    /// The ray with its histograms spread by the footprint `taps` (its totals as they were).
+    fn spread(&self, taps: &[f32]) -> RenderedRay {
+        let conv = |x: &[f32]| {
+            let mut out = vec![0.0; x.len()];
+            convolve_symmetric(taps, x, &mut out);
+            out
+        };
+        RenderedRay {
+            direct: conv(&self.direct),
+            indirect: conv(&self.indirect),
+            measured: conv(&self.measured),
+            ..*self
+        }
+    }
 }
 
 impl TransientModel {
@@ -154,6 +199,7 @@ impl TransientModel {
                     direct_total: totals.direct,
                     indirect_total: totals.indirect,
                     opacity: totals.opacity,
+                    distance: totals.distance,
                 }
             })
             .collect();
@@ -161,8 +207,19 @@ impl TransientModel {
     }
 
     /// The rays of pixel (row, col) of `camera`: `rays_per_pixel` of them at the strata's
-    /// centres ([`sub_pixel`]).
+    /// centres ([`sub_pixel`]); with one ray a pixel and footprint spreads three: the pixel's
+    /// centre and the centres of its neighbours along the row and the column (the next pixel,
+    /// or the previous one at the image's edge).
     pub fn pixel_rays(&self, camera: &Camera, row: u32, col: u32) -> Vec<([f32; 3], [f32; 3])> {
+        if self.neighbour_pixels() {
+            let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+            let next = |x: u32, side: u32| if x + 1 < side { x + 1 } else { x.saturating_sub(1) };
+            return vec![
+                pixel_ray_at(camera, row, col, 0.5, 0.5),
+                pixel_ray_at(camera, row, next(col, w), 0.5, 0.5),
+                pixel_ray_at(camera, next(row, h), col, 0.5, 0.5),
+            ];
+        }
         let k = self.config.rays_per_pixel.max(1);
         (0..k)
             .map(|i| {
@@ -172,16 +229,58 @@ impl TransientModel {
             .collect()
     }
 
-    /// Renders pixels given as their rays, `rays_per_pixel` consecutive rays a pixel
-    /// ([`TransientModel::pixel_rays`]): each pixel the mean of its rays. Returns the pixels and
-    /// the samples evaluated.
+    /// Whether each pixel is one ray spread by its neighbours' distances
+    /// ([`TransientConfig::footprint_spread`] with one ray a pixel).
+    pub fn neighbour_pixels(&self) -> bool {
+        self.config.footprint_spread && self.config.rays_per_pixel <= 1
+    }
+
+    /// Renders pixels given as their rays ([`TransientModel::pixel_rays`], consecutive):
+    /// each pixel the mean of its rays (with footprint spreads, each spread over its quarter of
+    /// the footprint), or with one ray a pixel and spreads its centre ray spread by the distance
+    /// changes to the two neighbours (the angle between rays says which changes are edges).
+    /// Returns the pixels and the samples evaluated.
     pub fn render_pixels(&self, rays: &[([f32; 3], [f32; 3])]) -> (Vec<RenderedRay>, usize) {
-        let k = self.config.rays_per_pixel.max(1) as usize;
         let (out, samples) = self.render_rays(rays);
+        if self.neighbour_pixels() {
+            let bw = self.config.time.axis.bin_width_opl;
+            let mut taps = Vec::new();
+            let pixels = out
+                .chunks_exact(3)
+                .zip(rays.chunks_exact(3))
+                .map(|(v, r)| {
+                    let widths = [1, 2].map(|n| {
+                        let angle = angle_between(r[0].1, r[n].1);
+                        footprint_width(neighbour_slope(&v[0].totals(), &v[n].totals(), angle), bw)
+                    });
+                    footprint_taps(widths, &mut taps);
+                    v[0].spread(&taps)
+                })
+                .collect();
+            return (pixels, samples);
+        }
+        let k = self.config.rays_per_pixel.max(1) as usize;
         if k == 1 {
             return (out, samples);
         }
         let inv = 1.0 / k as f32;
+        let out = if self.config.footprint_spread && k == 4 {
+            // Each of a pixel's 2 × 2 rays spread by its sub-footprint, as in training.
+            let bw = self.config.time.axis.bin_width_opl;
+            let mut taps = Vec::new();
+            let mut spread = Vec::with_capacity(out.len());
+            for (v, r) in out.chunks_exact(4).zip(rays.chunks_exact(4)) {
+                let totals: Vec<RayTotals> = v.iter().map(RenderedRay::totals).collect();
+                let angle = 0.5 * (angle_between(r[0].1, r[1].1) + angle_between(r[0].1, r[2].1));
+                for (ray, w) in v.iter().zip(quad_footprints(&totals, angle, bw)) {
+                    footprint_taps(w, &mut taps);
+                    spread.push(ray.spread(&taps));
+                }
+            }
+            spread
+        } else {
+            out
+        };
         let mean = |v: &[RenderedRay], f: fn(&RenderedRay) -> &Vec<f32>| {
             let mut m = f(&v[0]).clone();
             for r in &v[1..] {
@@ -199,18 +298,47 @@ impl TransientModel {
                 direct_total: v.iter().map(|r| r.direct_total).sum::<f32>() * inv,
                 indirect_total: v.iter().map(|r| r.indirect_total).sum::<f32>() * inv,
                 opacity: v.iter().map(|r| r.opacity).sum::<f32>() * inv,
+                distance: v.iter().map(|r| r.distance).sum::<f32>() * inv,
             })
             .collect();
         (pixels, samples)
     }
 
-    /// Renders the view of `camera` at its intrinsics' resolution, each pixel the mean of its
-    /// `rays_per_pixel` rays.
+    /// Renders the view of `camera` at its intrinsics' resolution, each pixel as
+    /// [`TransientModel::render_pixels`] renders it; with one ray a pixel and footprint spreads,
+    /// each pixel's ray spread by the distance changes to the pixels beside it (the mean of the two sides' along an axis where
+    /// both are one surface with it, else the one that is, else none).
     pub fn render_view(&self, camera: &Camera) -> RenderedView {
         let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
         let bins = self.config.time.axis.bins;
-        let rays: Vec<_> = (0..h * w).flat_map(|i| self.pixel_rays(camera, (i / w) as u32, (i % w) as u32)).collect();
-        let (out, samples) = self.render_pixels(&rays);
+        let (out, samples) = if self.neighbour_pixels() {
+            let rays: Vec<_> =
+                (0..h * w).map(|i| pixel_ray_at(camera, (i / w) as u32, (i % w) as u32, 0.5, 0.5)).collect();
+            let (out, samples) = self.render_rays(&rays);
+            let angle = pixel_angle(camera);
+            let bw = self.config.time.axis.bin_width_opl;
+            let totals: Vec<RayTotals> = out.iter().map(RenderedRay::totals).collect();
+            let step = |p: usize, q: Option<usize>| q.and_then(|q| neighbour_slope(&totals[p], &totals[q], angle));
+            let mut taps = Vec::new();
+            let spread = (0..h * w)
+                .map(|p| {
+                    let (row, col) = (p / w, p % w);
+                    let mean = |a: Option<f32>, b: Option<f32>| match (a, b) {
+                        (Some(a), Some(b)) => Some(0.5 * (a + b)),
+                        (a, b) => a.or(b),
+                    };
+                    let x = mean(step(p, (col + 1 < w).then(|| p + 1)), step(p, col.checked_sub(1).map(|_| p - 1)));
+                    let y = mean(step(p, (row + 1 < h).then(|| p + w)), step(p, row.checked_sub(1).map(|_| p - w)));
+                    footprint_taps([footprint_width(x, bw), footprint_width(y, bw)], &mut taps);
+                    out[p].spread(&taps)
+                })
+                .collect();
+            (spread, samples)
+        } else {
+            let rays: Vec<_> =
+                (0..h * w).flat_map(|i| self.pixel_rays(camera, (i / w) as u32, (i % w) as u32)).collect();
+            self.render_pixels(&rays)
+        };
         let mut v = RenderedView {
             width: w,
             height: h,

@@ -363,22 +363,108 @@ impl Irf {
     /// `out = taps ∗ x` with zeros outside the window. The kernel is symmetric, so this is also
     /// its own transpose.
     pub fn apply(&self, x: &[f32], out: &mut [f32]) {
-        if self.taps.is_empty() {
-            out.copy_from_slice(x);
-            return;
+        convolve_symmetric(&self.taps, x, out);
+    }
+}
+
+/// `out = taps ∗ x` for taps at offsets −r..=r (odd length; empty: the identity), with zeros
+/// outside the window. For a symmetric kernel this is its own transpose.
+pub fn convolve_symmetric(taps: &[f32], x: &[f32], out: &mut [f32]) {
+    if taps.len() <= 1 {
+        let w = taps.first().copied().unwrap_or(1.0);
+        out.iter_mut().zip(x).for_each(|(o, &v)| *o = w * v);
+        return;
+    }
+    let r = taps.len() / 2;
+    let n = x.len();
+    let edge = |b: usize| {
+        // The taps whose source bin lies inside the window.
+        let lo = r.saturating_sub(b);
+        let hi = (n + r - b).min(taps.len());
+        (lo..hi.max(lo)).map(|k| taps[k] * x[b + k - r]).sum::<f32>()
+    };
+    if n <= 2 * r {
+        out.iter_mut().enumerate().for_each(|(b, o)| *o = edge(b));
+        return;
+    }
+    for b in (0..r).chain(n - r..n) {
+        out[b] = edge(b);
+    }
+    for (o, window) in out[r..n - r].iter_mut().zip(x.windows(taps.len())) {
+        *o = window.iter().zip(taps).map(|(a, b)| a * b).sum();
+    }
+}
+
+/// The widest footprint spread [`footprint_taps`] takes, in bins a side: a pixel whose
+/// footprint spans more is seen so obliquely (or across an edge) that its depths say little.
+pub const MAX_FOOTPRINT_BINS: f32 = 32.0;
+
+/// The spread in time of a pixel's return over its footprint, as taps at offsets −r..=r bins
+/// (symmetric, summing to 1): a box filter's pixel sees a surface whose distance from the
+/// camera varies linearly over it, by `widths[0]` and `widths[1]` bins of OPL from one side of
+/// the pixel to the other along its two axes, so the OPLs of its footprint's points are the sum
+/// of two uniform variables of those widths about the centre ray's. A histogram bin holds its
+/// light anywhere inside it (a third uniform, one bin wide), so tap m is the probability that
+/// the sum of the three lies in [m − ½, m + ½): the identity at zero widths, and for a plane
+/// exact up to where in its bin the return lies. (Without the third uniform, the content of a
+/// bin taken to sit at its centre, the bench's bunny scored 33.36 / 24.63 dB direct /
+/// indirect against 33.48 / 25.36 with it; `transient::trainer::FOOTPRINT_SPREAD`.) Widths
+/// below 10⁻³ bins count as zero; above [`MAX_FOOTPRINT_BINS`] they are capped.
+pub fn footprint_taps(widths: [f32; 2], taps: &mut Vec<f32>) {
+    taps.clear();
+    let mut w: Vec<f64> = vec![1.0];
+    for &a in &widths {
+        let a = if a.is_finite() { a.abs().min(MAX_FOOTPRINT_BINS) as f64 } else { 0.0 };
+        if a >= 1e-3 {
+            w.push(a);
         }
-        let r = (self.taps.len() / 2) as isize;
-        let n = x.len() as isize;
-        for (b, o) in out.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for (k, &w) in self.taps.iter().enumerate() {
-                let src = b as isize + k as isize - r;
-                if (0..n).contains(&src) {
-                    s += w * x[src as usize];
+    }
+    if w.len() == 1 {
+        taps.push(1.0);
+        return;
+    }
+    let half: f64 = w.iter().sum::<f64>() / 2.0;
+    let r = (half - 0.5).ceil().max(0.0) as isize;
+    // The CDF of Σ U(0, w_i) (a sum of uniforms: inclusion–exclusion over the corners),
+    // evaluated at x + half so that the sum is centred at zero.
+    let n = w.len() as i32;
+    let norm: f64 = (1..=n).map(f64::from).product::<f64>() * w.iter().product::<f64>();
+    let cdf = |x: f64| -> f64 {
+        let x = x + half;
+        if x <= 0.0 {
+            return 0.0;
+        }
+        if x >= 2.0 * half {
+            return 1.0;
+        }
+        let mut s = 0.0;
+        for mask in 0u32..1 << w.len() {
+            let (mut corner, mut sign) = (0.0, 1.0);
+            for (i, &wi) in w.iter().enumerate() {
+                if mask >> i & 1 == 1 {
+                    corner += wi;
+                    sign = -sign;
                 }
             }
-            *o = s;
+            let d = x - corner;
+            if d > 0.0 {
+                s += sign * d.powi(n);
+            }
         }
+        (s / norm).clamp(0.0, 1.0)
+    };
+    let mut below = cdf(-r as f64 - 0.5);
+    for m in -r..=r {
+        let above = cdf(m as f64 + 0.5);
+        taps.push((above - below) as f32);
+        below = above;
+    }
+    // Symmetric by construction up to rounding; made exactly so (the backward relies on it).
+    let len = taps.len();
+    for m in 0..len / 2 {
+        let v = 0.5 * (taps[m] + taps[len - 1 - m]);
+        taps[m] = v;
+        taps[len - 1 - m] = v;
     }
 }
 
@@ -637,6 +723,60 @@ mod tests {
         assert!((irf.taps.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert!(irf.taps.iter().zip(irf.taps.iter().rev()).all(|(a, b)| a == b));
         assert!(Irf::gaussian(0.0).is_identity());
+    }
+
+    #[test]
+    fn footprint_taps_are_the_binned_sum_of_uniforms() {
+        let mut taps = Vec::new();
+        // No spread, NaN and ∞ alike: the identity.
+        for w in [[0.0, 0.0], [f32::NAN, 0.0], [f32::INFINITY, f32::NEG_INFINITY], [1e-4, 0.0]] {
+            footprint_taps(w, &mut taps);
+            assert_eq!(taps, vec![1.0], "{w:?}");
+        }
+        // Against a dense quadrature of the three uniforms' sum, for widths along one axis,
+        // both, below a bin and over many, and past the cap (which must equal the cap).
+        let mut rng = Rng::new(17);
+        for w in [[0.3, 0.0], [0.0, 2.5], [2.5, 0.7], [7.25, 7.25], [0.02, 11.0], [100.0, 1.0]] {
+            footprint_taps(w, &mut taps);
+            let len = taps.len();
+            assert!(len % 2 == 1, "{w:?}: {len} taps");
+            assert!((taps.iter().sum::<f32>() - 1.0).abs() < 1e-5, "{w:?}: {taps:?}");
+            assert!(taps.iter().zip(taps.iter().rev()).all(|(a, b)| a == b), "{w:?}");
+            assert!(taps.iter().all(|&v| v >= 0.0), "{w:?}");
+            let r = (len / 2) as f64;
+            let (a, b) = (w[0].min(MAX_FOOTPRINT_BINS) as f64, w[1].min(MAX_FOOTPRINT_BINS) as f64);
+            let n = 1_000_000;
+            let mut hist = vec![0.0f64; len];
+            for _ in 0..n {
+                let x =
+                    rng.uniform() as f64 - 0.5 + a * (rng.uniform() as f64 - 0.5) + b * (rng.uniform() as f64 - 0.5);
+                let m = (x + 0.5).floor() + r;
+                assert!((0.0..len as f64).contains(&m), "{w:?}: {x} outside {len} taps");
+                hist[m as usize] += 1.0 / n as f64;
+            }
+            for (m, (&t, &h)) in taps.iter().zip(&hist).enumerate() {
+                // 4.5σ of a binomial share of a million draws (about 60 taps are checked).
+                let tol = 4.5 * (h.max(1e-4) * (1.0 - h) / n as f64).sqrt() + 1e-5;
+                assert!((t as f64 - h).abs() < tol, "{w:?}: tap {m}: {t} vs sampled {h}");
+            }
+        }
+        // The convolution is its own transpose (symmetric taps, zeros outside the window).
+        footprint_taps([3.2, 1.1], &mut taps);
+        let x: Vec<f32> = (0..9).map(|_| rng.uniform()).collect();
+        let g: Vec<f32> = (0..9).map(|_| rng.uniform() - 0.5).collect();
+        let (mut kx, mut kg) = (vec![0.0; 9], vec![0.0; 9]);
+        convolve_symmetric(&taps, &x, &mut kx);
+        convolve_symmetric(&taps, &g, &mut kg);
+        let lhs: f32 = kx.iter().zip(&g).map(|(a, b)| a * b).sum();
+        let rhs: f32 = x.iter().zip(&kg).map(|(a, b)| a * b).sum();
+        assert!((lhs - rhs).abs() < 1e-5, "{lhs} vs {rhs}");
+        // Inside the window the mass is kept.
+        let mut spike = vec![0.0; 9];
+        spike[4] = 1.0;
+        convolve_symmetric(&taps, &spike, &mut kx);
+        let r = taps.len() / 2;
+        assert!((2..=3).contains(&r), "{taps:?}");
+        assert!((kx.iter().sum::<f32>() - 1.0).abs() < 1e-6 && kx[4 - r..=4 + r] == taps[..] && kx[0] == 0.0, "{kx:?}");
     }
 
     /// A bin a few paths reach: 0 in 9 of 10 renders, 1 in the tenth (mean 0.1). The value each

@@ -23,8 +23,9 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint;
 use super::data::{read_cube, RenderData};
 use super::field::{train_block, with_scratch, BlockInput, BlockStats, SampleSpread, TermWeights, TimeModel};
-use super::model::{sub_pixel, TransientConfig, TransientModel};
+use super::model::{self, sub_pixel, TransientConfig, TransientModel};
 use super::time::{Basis, HistogramLoss, Irf};
+use crate::converters::Camera;
 use crate::nerf::adam::Adam;
 use crate::nerf::dataset::{pixel_ray, pixel_ray_at};
 use crate::nerf::error_map::{ErrorMap, ErrorMapConfig};
@@ -67,6 +68,18 @@ pub const DISTORTION_WEIGHT: f32 = 0.01;
 /// [`DISTORTION_WEIGHT`], 120 s: one ray 28.58 / 18.78 dB without the distortion loss and
 /// 30.16 / 18.82 with it at 0.01; 4 rays 31.42 / 21.06 with it.
 pub const RAYS_PER_PIXEL: u32 = 4;
+
+/// Whether pixels are spread by their footprints' depths (`TransientConfig::footprint_spread`,
+/// `train --footprint`). Measured on the 200-view bunny of `cargo bench --bench tfield` (120 s,
+/// the 100 odd views against the exact split, direct / indirect dB, one run each, otherwise
+/// idle): 4 jittered rays a pixel (the default) 33.97 and 33.85 / 24.77 and 24.47 in two runs;
+/// one ray a pixel in 2 × 2 quads of pixels, spread (`neighbours`) 33.96 / 24.04; 2 × 2 rays
+/// sharing one jitter, each spread (`spread-rays`) 33.48 / 25.36, at the strata's centres
+/// without jitter 32.91 / 25.33. The spread fixes the far floor, which the default fits as
+/// faint density and zero-delay indirect light (a bright band along the top of its indirect
+/// images), but costs direct light, and on the plane of `tests/cli/tfield.rs` 4 of its lit
+/// pixels peaked outside their footprint's OPL range: off by default.
+pub const FOOTPRINT_SPREAD: bool = false;
 
 /// The weight of the split prior (`TransientConfig::split_prior_weight`). Same measurement
 /// (4 rays a pixel, distortion 0.01, 120 s). With the linear spread and the Poisson deviance
@@ -172,6 +185,7 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
         distortion_weight: DISTORTION_WEIGHT,
         rays_per_pixel: RAYS_PER_PIXEL,
         split_prior_weight: SPLIT_PRIOR_WEIGHT,
+        footprint_spread: FOOTPRINT_SPREAD,
     }
 }
 
@@ -368,6 +382,9 @@ pub struct Batch {
     prior: Vec<f32>,
     /// Per pixel its error-map tile (empty without an error map).
     tile: Vec<u32>,
+    /// With footprint spreads, per 2 × 2 quad of rays (four pixels, or one pixel's rays) the
+    /// angle between neighbouring rays (`field::BlockInput::quads`); else empty.
+    quads: Vec<f32>,
 }
 
 impl Batch {
@@ -399,6 +416,10 @@ pub fn make_batch(
 ) -> Batch {
     let bins = model.config.time.axis.bins;
     let k = model.config.rays_per_pixel.max(1) as usize;
+    let spread = model.config.footprint_spread;
+    if spread && k == 1 {
+        return make_quad_batch(model, src, n_rays, step, seed, sampling);
+    }
     let n_rays = (n_rays / k).max(1) * k;
     let stream = step.wrapping_add(0x7A3B << 32);
     let pick_pixel = |rng: &mut Rng| {
@@ -426,7 +447,16 @@ pub fn make_batch(
             let (o, d) = if k == 1 {
                 pixel_ray(camera, row, col)
             } else {
-                let jitter = (rng.uniform() as f64, rng.uniform() as f64);
+                // Spread rays share one jitter (from the pixel's stream, after its pick), so
+                // they stay half a pixel apart and the distance changes between them measure
+                // the footprint.
+                let jitter = if spread {
+                    let mut shared = Rng::stream(seed, stream ^ PIXEL_STREAM, (r / k) as u64);
+                    pick_pixel(&mut shared);
+                    (shared.uniform() as f64, shared.uniform() as f64)
+                } else {
+                    (rng.uniform() as f64, rng.uniform() as f64)
+                };
                 let (fx, fy) = sub_pixel(k as u32, (r % k) as u32, jitter);
                 pixel_ray_at(camera, row, col, fx, fy)
             };
@@ -444,7 +474,72 @@ pub fn make_batch(
             tile.push(t);
         }
     }
-    Batch { rays, target, rays_per_pixel: k, prior, tile }
+    // With spreads, a pixel's 2 × 2 rays are a quad whose rays are half a pixel apart.
+    let s = model::grid_side(k as u32) as f32;
+    let quads = if spread {
+        pixels.iter().step_by(k).map(|&(view, _, _)| pixel_angle(&src.cameras[view]) / s).collect()
+    } else {
+        Vec::new()
+    };
+    Batch { rays, target, rays_per_pixel: k, prior, tile, quads }
+}
+
+/// [`make_batch`] for neighbour footprints: pixels in 2 × 2 quads, one ray through each
+/// pixel's centre, in the order `field::quad_footprints` takes. A quad is the one of the view's
+/// tiling by 2 × 2 blocks holding a drawn pixel (uniformly or by the error map), the last block
+/// of a row or column moved inward when the side is odd (a view one pixel wide repeats its
+/// column: no spread along it).
+fn make_quad_batch(
+    model: &TransientModel,
+    src: &Sources,
+    n_rays: usize,
+    step: u64,
+    seed: u64,
+    sampling: Option<(&ErrorMap, &ErrorMapConfig)>,
+) -> Batch {
+    let bins = model.config.time.axis.bins;
+    let n_rays = (n_rays / 4).max(1) * 4;
+    let stream = step.wrapping_add(0x7A3B << 32);
+    let first = |x: u32, side: u32| (x & !1).min(side.saturating_sub(2));
+    let (rays, pixels) =
+        train_loop::march_batch(&model.config.base, &model.occupancy, n_rays, 4, seed, stream, |r, _| {
+            let mut rng = Rng::stream(seed, stream ^ PIXEL_STREAM, (r / 4) as u64);
+            let pixel = match sampling {
+                Some((map, config)) => map.draw(&mut rng, config.share).0,
+                None => rng.below(src.total_pixels as u64) as usize,
+            };
+            let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
+            let camera = &src.cameras[view];
+            let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+            let local = (pixel - src.view_start[view]) as u32;
+            let corner = (r % 4) as u32;
+            let col = (first(local % w, w) + corner % 2).min(w - 1);
+            let row = (first(local / w, h) + corner / 2).min(h - 1);
+            let local = (row * w + col) as usize;
+            let tile = sampling.map_or(0, |(map, _)| map.tile_of(src.view_start[view] + local) as u32);
+            let (o, d) = pixel_ray(camera, row, col);
+            (o, d, (view, local, tile))
+        });
+    let mut target = Vec::with_capacity(n_rays * bins);
+    let mut prior = Vec::new();
+    let mut tile = Vec::new();
+    for &(view, local, t) in &pixels {
+        target.extend_from_slice(src.cubes[view].histogram(local));
+        if let Some(image) = src.prior.get(view) {
+            prior.push(image[local]);
+        }
+        if sampling.is_some() {
+            tile.push(t);
+        }
+    }
+    let quads = pixels.iter().step_by(4).map(|&(view, _, _)| pixel_angle(&src.cameras[view])).collect();
+    Batch { rays, target, rays_per_pixel: 1, prior, tile, quads }
+}
+
+/// The angle between neighbouring pixels' rays at the centre of `camera`'s image (radians).
+pub fn pixel_angle(camera: &Camera) -> f32 {
+    let i = &camera.intrinsics;
+    (2.0 / (i.fl_x + i.fl_y).max(1e-12)) as f32
 }
 
 /// The tag of the pixels' random streams when a pixel has several rays.
@@ -476,6 +571,7 @@ pub fn forward_backward(
                 target: &batch.target[rays.start / k * bins..rays.end / k * bins],
                 rays_per_pixel: k,
                 prior: batch.prior.get(rays.start / k..rays.end / k).unwrap_or(&[]),
+                quads: (!batch.quads.is_empty()).then(|| &batch.quads[rays.start / 4..rays.end / 4]),
                 time: &cfg.time,
                 loss: cfg.loss,
                 weights: TermWeights {
