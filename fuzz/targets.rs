@@ -186,6 +186,11 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
         footprint_spread: false,
     };
     let path = scratch.join("seed.tmodel");
+    // One ray a pixel with footprint spreads too: its header's flags and their check.
+    let spread = model::TransientConfig { rays_per_pixel: 1, footprint_spread: true, ..config.clone() };
+    scene2nerf::nerf::transient::checkpoint::save(&path, &model::TransientModel::new(spread, 1, 1.0), None)
+        .expect("writing the spread transient model seed");
+    let spread = std::fs::read(&path).expect("reading the spread transient model seed");
     let m = model::TransientModel::new(config, 1, 1.0);
     scene2nerf::nerf::transient::checkpoint::save(&path, &m, None).expect("writing the transient model seed");
     let bare = std::fs::read(&path).expect("reading the transient model seed");
@@ -202,7 +207,7 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
     let adam = scene2nerf::nerf::adam::Adam::new(m.field.n_params);
     scene2nerf::nerf::transient::checkpoint::save_with_error_map(&path, &m, Some((&state, &adam)), &[0.5, -1.0, 2.0])
         .expect("writing the transient model seed with an error map");
-    vec![bare, std::fs::read(&path).expect("reading the transient model seed")]
+    vec![bare, std::fs::read(&path).expect("reading the transient model seed"), spread]
 }
 
 /// The Blender add-on's export folder: the manifest is the input; the mesh and poses it names

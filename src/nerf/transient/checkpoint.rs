@@ -183,6 +183,17 @@ mod tests {
             split_prior_weight: 3.0,
             footprint_spread: false,
         };
+        // Footprint spreads round trip; with 9 rays a pixel, which they do not take, the file is
+        // refused with what is wrong.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("spread.tmodel");
+        let spread = TransientConfig { rays_per_pixel: 1, footprint_spread: true, ..config.clone() };
+        save(&path, &TransientModel::new(spread.clone(), 3, 1.0), None).unwrap();
+        assert_eq!(load(&path).unwrap().0.config, spread);
+        save(&path, &TransientModel::new(TransientConfig { rays_per_pixel: 9, ..spread }, 3, 1.0), None).unwrap();
+        let err = format!("{:#}", load(&path).unwrap_err());
+        assert!(err.contains("footprint_spread") && err.contains("rays_per_pixel 9"), "{err}");
+
         let model = TransientModel::new(config, 3, 1.0);
         let state = TrainState {
             step: 5,
