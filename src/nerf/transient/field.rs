@@ -829,9 +829,9 @@ mod tests {
         out
     }
 
-    /// The loss of a quad block from `composite`, each ray spread by the given taps, a pixel
-    /// the mean of its `rays_per_pixel` spread rays.
-    fn quad_loss(field: &Field, params: &[f32], input: &BlockInput, taps: &[Vec<f32>]) -> f64 {
+    /// The loss recomputed from `composite` (no gradients): each ray spread by its taps (none
+    /// given: not spread), a pixel the mean of its `rays_per_pixel` rays.
+    fn loss(field: &Field, params: &[f32], input: &BlockInput, taps: &[Vec<f32>]) -> f64 {
         let bins = input.time.axis.bins;
         let k = input.rays_per_pixel;
         let mut d = vec![0.0; bins];
@@ -842,7 +842,7 @@ mod tests {
             let mut spread = vec![0.0f32; bins];
             let mut direct = 0.0;
             for (j, (totals, measured, dist)) in pixel_rays.iter().enumerate() {
-                convolve_symmetric(&taps[p * k + j], measured, &mut spread);
+                convolve_symmetric(taps.get(p * k + j).map_or(&[], |t| t), measured, &mut spread);
                 pixel.iter_mut().zip(&spread).for_each(|(a, b)| *a += b / k as f32);
                 direct += totals.direct / k as f32;
                 total += dist;
@@ -851,56 +851,6 @@ mod tests {
             total += ray_loss(&input.loss, &pixel, target, input.weights, input.loss_scale, &mut d).0;
             let prior = split_prior(direct, input.prior.get(p).copied(), input.weights.split_prior).0;
             total += (prior * input.loss_scale) as f64;
-        }
-        total
-    }
-
-    /// The loss recomputed from `query_block` and `ray_forward` (no gradients).
-    fn loss(field: &Field, params: &[f32], input: &BlockInput) -> f64 {
-        let n = input.samples.positions.len();
-        let tm = input.time;
-        let m = tm.outputs();
-        let mut sh = vec![[0.0; SH_DIM]; n];
-        for (r, &(s, len)) in input.samples.rays.iter().enumerate() {
-            sh[s as usize..(s + len) as usize].fill(input.samples.sh[r]);
-        }
-        let mut sigma = vec![0.0; n];
-        let mut heads = vec![0.0; n * m];
-        query_block(field, params, input.samples.positions, &sh, &mut sigma, &mut heads);
-        let mut ray = RayScratch::default();
-        let bins = tm.axis.bins;
-        let mut d = vec![0.0; bins];
-        let mut total = 0.0;
-        let k = input.rays_per_pixel;
-        for (p, pixel_rays) in input.samples.rays.chunks_exact(k).enumerate() {
-            let mut pixel = vec![0.0f32; bins];
-            let mut direct = 0.0;
-            for &(s, len) in pixel_rays {
-                let range = s as usize..(s + len) as usize;
-                direct += ray_forward(
-                    tm,
-                    &sigma[range.clone()],
-                    &heads[range.start * m..range.end * m],
-                    &input.samples.t[range.clone()],
-                    &input.samples.delta[range.clone()],
-                    input.stop_transmittance,
-                    &mut ray,
-                )
-                .direct
-                    / k as f32;
-                total += distortion(
-                    &input.samples.t[range.clone()],
-                    &input.samples.delta[range.clone()],
-                    tm.reference_distance,
-                    input.weights.distortion * input.loss_scale / k as f32,
-                    &mut ray,
-                );
-                pixel.iter_mut().zip(&ray.measured).for_each(|(a, b)| *a += b / k as f32);
-            }
-            let target = &input.target[p * bins..(p + 1) * bins];
-            total += ray_loss(&input.loss, &pixel, target, input.weights, input.loss_scale, &mut d).0;
-            total += (split_prior(direct, input.prior.get(p).copied(), input.weights.split_prior).0 * input.loss_scale)
-                as f64;
         }
         total
     }
@@ -969,18 +919,11 @@ mod tests {
             let spread = taps.iter().filter(|t| t.len() >= 3).count();
             assert!(spread >= 3, "only {spread} of the quad's pixels are spread: {taps:?}");
         }
-        let loss = |field: &Field, params: &[f32], input: &BlockInput| {
-            if quads {
-                quad_loss(field, params, input, &taps)
-            } else {
-                loss(field, params, input)
-            }
-        };
         let mlp_t = field.transposed_mlp(&params);
         let mut d_enc = vec![0.0; enc.len()];
         let mut d_mlp = vec![0.0; field.n_mlp_params()];
         let stats = with_scratch(|s| train_block(&field, &params, &mlp_t, &input, &mut d_enc, &mut d_mlp, s));
-        let base = loss(&field, &params, &input);
+        let base = loss(&field, &params, &input, &taps);
         assert!((stats.loss - base).abs() < 1e-5 * base.max(1e-3), "{} vs {base}", stats.loss);
         let mut grads = vec![0.0; field.n_params];
         field.grid.backward(&positions, &d_enc, field.enc_rows, &mut grads[..field.density_offset]);
@@ -994,9 +937,9 @@ mod tests {
             let h = 1e-2 * params[j].abs().max(0.05);
             let mut p = params.clone();
             p[j] += h;
-            let up = loss(&field, &p, &input);
+            let up = loss(&field, &p, &input, &taps);
             p[j] -= 2.0 * h;
-            let down = loss(&field, &p, &input);
+            let down = loss(&field, &p, &input, &taps);
             let fd = (up - down) / (2.0 * h as f64);
             let g = grads[j] as f64;
             assert!(

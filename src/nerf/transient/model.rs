@@ -16,7 +16,6 @@ use super::field::{
 };
 use super::time::HistogramLoss;
 use super::time::{convolve_symmetric, footprint_taps};
-use super::trainer::pixel_angle;
 use crate::converters::Camera;
 use crate::nerf::dataset::pixel_ray_at;
 use crate::nerf::field::Field;
@@ -111,6 +110,12 @@ pub struct RenderedView {
     pub indirect_image: Vec<f32>,
     pub opacity: Vec<f32>,
     pub samples: usize,
+}
+
+/// The angle between neighbouring pixels' rays at the centre of `camera`'s image (radians).
+pub fn pixel_angle(camera: &Camera) -> f32 {
+    let i = &camera.intrinsics;
+    (2.0 / (i.fl_x + i.fl_y).max(1e-12)) as f32
 }
 
 /// The angle between two unit directions (radians).

@@ -23,9 +23,8 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint;
 use super::data::{read_cube, RenderData};
 use super::field::{train_block, with_scratch, BlockInput, BlockStats, SampleSpread, TermWeights, TimeModel};
-use super::model::{self, sub_pixel, TransientConfig, TransientModel};
+use super::model::{self, pixel_angle, sub_pixel, TransientConfig, TransientModel};
 use super::time::{Basis, HistogramLoss, Irf};
-use crate::converters::Camera;
 use crate::nerf::adam::Adam;
 use crate::nerf::dataset::{pixel_ray, pixel_ray_at};
 use crate::nerf::error_map::{ErrorMap, ErrorMapConfig};
@@ -422,58 +421,29 @@ pub fn make_batch(
     }
     let n_rays = (n_rays / k).max(1) * k;
     let stream = step.wrapping_add(0x7A3B << 32);
-    let pick_pixel = |rng: &mut Rng| {
-        let (pixel, tile) = match sampling {
-            Some((map, config)) => {
-                let (pixel, tile, _) = map.draw(rng, config.share);
-                (pixel, tile as u32)
-            }
-            None => (rng.below(src.total_pixels as u64) as usize, 0),
-        };
-        let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
-        (view, pixel - src.view_start[view], tile)
-    };
     let (rays, pixels) =
         train_loop::march_batch(&model.config.base, &model.occupancy, n_rays, k, seed, stream, |r, rng| {
-            let (view, local, tile) = if k == 1 {
-                pick_pixel(rng)
-            } else {
-                // The pixel from the pixel's own stream, shared by its rays.
-                pick_pixel(&mut Rng::stream(seed, stream ^ PIXEL_STREAM, (r / k) as u64))
-            };
+            if k == 1 {
+                let (view, local, tile) = draw_pixel(src, sampling, rng);
+                let camera = &src.cameras[view];
+                let w = camera.intrinsics.width as usize;
+                let (o, d) = pixel_ray(camera, (local / w) as u32, (local % w) as u32);
+                return (o, d, (view, local, tile));
+            }
+            // The pixel from the pixel's own stream, shared by its rays. Spread rays share one
+            // jitter too (drawn from that stream after the pixel), so they stay half a pixel
+            // apart and the distance changes between them measure the footprint.
+            let mut shared = Rng::stream(seed, stream ^ PIXEL_STREAM, (r / k) as u64);
+            let (view, local, tile) = draw_pixel(src, sampling, &mut shared);
+            let jitter = if spread { &mut shared } else { rng };
+            let jitter = (jitter.uniform() as f64, jitter.uniform() as f64);
             let camera = &src.cameras[view];
             let w = camera.intrinsics.width as usize;
-            let (row, col) = ((local / w) as u32, (local % w) as u32);
-            let (o, d) = if k == 1 {
-                pixel_ray(camera, row, col)
-            } else {
-                // Spread rays share one jitter (from the pixel's stream, after its pick), so
-                // they stay half a pixel apart and the distance changes between them measure
-                // the footprint.
-                let jitter = if spread {
-                    let mut shared = Rng::stream(seed, stream ^ PIXEL_STREAM, (r / k) as u64);
-                    pick_pixel(&mut shared);
-                    (shared.uniform() as f64, shared.uniform() as f64)
-                } else {
-                    (rng.uniform() as f64, rng.uniform() as f64)
-                };
-                let (fx, fy) = sub_pixel(k as u32, (r % k) as u32, jitter);
-                pixel_ray_at(camera, row, col, fx, fy)
-            };
+            let (fx, fy) = sub_pixel(k as u32, (r % k) as u32, jitter);
+            let (o, d) = pixel_ray_at(camera, (local / w) as u32, (local % w) as u32, fx, fy);
             (o, d, (view, local, tile))
         });
-    let mut target = Vec::with_capacity(n_rays / k * bins);
-    let mut prior = Vec::new();
-    let mut tile = Vec::new();
-    for &(view, local, t) in pixels.iter().step_by(k) {
-        target.extend_from_slice(src.cubes[view].histogram(local));
-        if let Some(image) = src.prior.get(view) {
-            prior.push(image[local]);
-        }
-        if sampling.is_some() {
-            tile.push(t);
-        }
-    }
+    let (target, prior, tile) = pixel_targets(src, pixels.iter().step_by(k), sampling.is_some(), bins);
     // With spreads, a pixel's 2 × 2 rays are a quad whose rays are half a pixel apart.
     let s = model::grid_side(k as u32) as f32;
     let quads = if spread {
@@ -504,14 +474,10 @@ fn make_quad_batch(
     let (rays, pixels) =
         train_loop::march_batch(&model.config.base, &model.occupancy, n_rays, 4, seed, stream, |r, _| {
             let mut rng = Rng::stream(seed, stream ^ PIXEL_STREAM, (r / 4) as u64);
-            let pixel = match sampling {
-                Some((map, config)) => map.draw(&mut rng, config.share).0,
-                None => rng.below(src.total_pixels as u64) as usize,
-            };
-            let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
+            let (view, local, _) = draw_pixel(src, sampling, &mut rng);
             let camera = &src.cameras[view];
             let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
-            let local = (pixel - src.view_start[view]) as u32;
+            let local = local as u32;
             let corner = (r % 4) as u32;
             let col = (first(local % w, w) + corner % 2).min(w - 1);
             let row = (first(local / w, h) + corner / 2).min(h - 1);
@@ -520,26 +486,44 @@ fn make_quad_batch(
             let (o, d) = pixel_ray(camera, row, col);
             (o, d, (view, local, tile))
         });
-    let mut target = Vec::with_capacity(n_rays * bins);
-    let mut prior = Vec::new();
-    let mut tile = Vec::new();
-    for &(view, local, t) in &pixels {
-        target.extend_from_slice(src.cubes[view].histogram(local));
-        if let Some(image) = src.prior.get(view) {
-            prior.push(image[local]);
-        }
-        if sampling.is_some() {
-            tile.push(t);
-        }
-    }
+    let (target, prior, tile) = pixel_targets(src, pixels.iter(), sampling.is_some(), bins);
     let quads = pixels.iter().step_by(4).map(|&(view, _, _)| pixel_angle(&src.cameras[view])).collect();
     Batch { rays, target, rays_per_pixel: 1, prior, tile, quads }
 }
 
-/// The angle between neighbouring pixels' rays at the centre of `camera`'s image (radians).
-pub fn pixel_angle(camera: &Camera) -> f32 {
-    let i = &camera.intrinsics;
-    (2.0 / (i.fl_x + i.fl_y).max(1e-12)) as f32
+/// A training pixel drawn uniformly or through the error map: (view, pixel in the view, tile).
+fn draw_pixel(src: &Sources, sampling: Option<(&ErrorMap, &ErrorMapConfig)>, rng: &mut Rng) -> (usize, usize, u32) {
+    let (pixel, tile) = match sampling {
+        Some((map, config)) => {
+            let (pixel, tile, _) = map.draw(rng, config.share);
+            (pixel, tile as u32)
+        }
+        None => (rng.below(src.total_pixels as u64) as usize, 0),
+    };
+    let view = src.view_start.partition_point(|&s| s <= pixel) - 1;
+    (view, pixel - src.view_start[view], tile)
+}
+
+/// Per drawn pixel (view, pixel in the view, tile) its target histogram, its prior's direct
+/// light (none without a prior) and its tile (none without an error map).
+fn pixel_targets<'a>(
+    src: &Sources,
+    pixels: impl Iterator<Item = &'a (usize, usize, u32)>,
+    tiles: bool,
+    bins: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<u32>) {
+    let mut target = Vec::with_capacity(pixels.size_hint().0 * bins);
+    let (mut prior, mut tile) = (Vec::new(), Vec::new());
+    for &(view, local, t) in pixels {
+        target.extend_from_slice(src.cubes[view].histogram(local));
+        if let Some(image) = src.prior.get(view) {
+            prior.push(image[local]);
+        }
+        if tiles {
+            tile.push(t);
+        }
+    }
+    (target, prior, tile)
 }
 
 /// The tag of the pixels' random streams when a pixel has several rays.
