@@ -48,8 +48,17 @@ impl Gemm for Portable {
 }
 
 impl Gemm for Avx2 {
+    /// Only for CPUs with AVX2 and FMA (`field::Isa::detect` decides; callers run inside a
+    /// function compiled for them, so the kernel inlines).
     #[inline(always)]
     fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            debug_assert!(std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"));
+            // SAFETY: the CPU has AVX2 and FMA (above); the kernel checks the slice lengths.
+            unsafe { avx2::gemm(a, b, c, n, k, m, accumulate) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
         gemm_kernel::<4, 16, true>(a, b, c, n, k, m, accumulate)
     }
 }
@@ -232,6 +241,82 @@ mod avx512 {
         }
         if col < m {
             columns::<12, 2>(a, b, c, n, k, m, col, accumulate);
+        }
+    }
+}
+
+/// The AVX2 kernel in intrinsics, the AVX-512 one's scheme on 16 ymm registers: per k, a row of
+/// B is loaded once and multiplied with broadcasts of R values of A. LLVM's vectorisation of
+/// [`gemm_kernel`] reloads B for every multiply-add and keeps only 8 accumulators.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// `C[R × 8·NV] (+)= A[R × k] · B[k × 8·NV]` at the given strides (row-major).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn block<const R: usize, const NV: usize>(
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        ldb: usize,
+        c: *mut f32,
+        ldc: usize,
+        k: usize,
+        accumulate: bool,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); NV]; R];
+        if accumulate {
+            for r in 0..R {
+                for v in 0..NV {
+                    acc[r][v] = _mm256_loadu_ps(c.add(r * ldc + 8 * v));
+                }
+            }
+        }
+        for i in 0..k {
+            let mut bv = [_mm256_setzero_ps(); NV];
+            for v in 0..NV {
+                bv[v] = _mm256_loadu_ps(b.add(i * ldb + 8 * v));
+            }
+            for r in 0..R {
+                let av = _mm256_broadcast_ss(&*a.add(r * lda + i));
+                for v in 0..NV {
+                    acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
+                }
+            }
+        }
+        for r in 0..R {
+            for v in 0..NV {
+                _mm256_storeu_ps(c.add(r * ldc + 8 * v), acc[r][v]);
+            }
+        }
+    }
+
+    /// `c[n×m] (+)= a[n×k] · b[k×m]`, m a multiple of 16: 16-wide column blocks of 6 rows
+    /// (12 accumulators, 2 B registers and a broadcast of the 16), then one block of the 1–5 rows left.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn gemm(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize, m: usize, accumulate: bool) {
+        assert!(m.is_multiple_of(16) && a.len() >= n * k && b.len() >= k * m && c.len() >= n * m);
+        let (a, b, c) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        for col in (0..m).step_by(16) {
+            let mut row = 0;
+            while row + 6 <= n {
+                block::<6, 2>(a.add(row * k), k, b.add(col), m, c.add(row * m + col), m, k, accumulate);
+                row += 6;
+            }
+            let (a, b, c) = (a.add(row * k), b.add(col), c.add(row * m + col));
+            match n - row {
+                5 => block::<5, 2>(a, k, b, m, c, m, k, accumulate),
+                4 => block::<4, 2>(a, k, b, m, c, m, k, accumulate),
+                3 => block::<3, 2>(a, k, b, m, c, m, k, accumulate),
+                2 => block::<2, 2>(a, k, b, m, c, m, k, accumulate),
+                1 => block::<1, 2>(a, k, b, m, c, m, k, accumulate),
+                _ => {}
+            }
         }
     }
 }
@@ -435,7 +520,11 @@ mod tests {
                 .collect();
             let mut cs = [c0.clone(), c0.clone(), c0.clone()];
             Portable::gemm(&a, &b, &mut cs[0], n, k, m, true);
-            Avx2::gemm(&a, &b, &mut cs[1], n, k, m, true);
+            if crate::nerf::field::Isa::detect() != crate::nerf::field::Isa::Portable {
+                Avx2::gemm(&a, &b, &mut cs[1], n, k, m, true);
+            } else {
+                cs[1] = cs[0].clone();
+            }
             let wide =
                 cfg!(target_arch = "x86_64") && crate::nerf::field::Isa::detect() == crate::nerf::field::Isa::Avx512;
             if wide {
