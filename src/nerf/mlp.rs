@@ -12,11 +12,13 @@
 //! - input gradient: dX = Wᵀ · dY    (A = Wᵀ, B = dY)
 //! - weight gradient: dW += dY · Xᵀ  (A = dY, B = Xᵀ, m = n_in)
 //!
-//! The kernel keeps an R × MS block of C in registers and streams A and B once; [`Gemm`] picks
-//! R and MS per instruction set (AVX-512: 8 × 32 floats in 16 zmm registers; AVX2: 4 × 16 in
-//! 8 ymm) and whether multiply-adds are fused. Callers compile the whole per-chunk work inside a
-//! `#[target_feature]` function (see `field`), so the inlined kernel is vectorised by LLVM for
-//! the detected instruction set; `benches/nerf.rs` measures the result.
+//! The kernel keeps a block of C in registers and streams A and B once: per k, a row of B is
+//! loaded once and multiplied with broadcasts of the block's values of A. [`Gemm`] picks it per
+//! instruction set: AVX-512 and AVX2 in intrinsics (6 × 64 floats in 24 zmm accumulators; 6 × 16
+//! in 12 ymm), the portable one a 4 × 16 block as LLVM vectorises it, with separate multiply and
+//! add. Callers compile the whole per-chunk work inside a `#[target_feature]` function (see
+//! `field`); `cargo bench --bench nerf -- kernel` measures each (one thread, GFLOP/s: AVX2 in
+//! intrinsics 70–97 where LLVM's vectorisation of the generic block gave 50–56, in one run).
 
 /// Samples a chunk: the width of every activation matrix.
 pub const CHUNK: usize = 64;
