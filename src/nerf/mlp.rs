@@ -91,53 +91,72 @@ impl Gemm for Avx512 {
     }
 }
 
+/// The register block of both intrinsics kernels, `block::<R, NV>`: `C[R × W·NV] (+)= A[R × k]
+/// · B[k × W·NV]` at the given strides (row-major), W the vector's lanes. Per k, the NV vectors
+/// of B's row are loaded once and multiplied with broadcasts of the R values of A, so that the
+/// FMA units, not the load ports, set the pace. Expanded inside each kernel's module with that
+/// instruction set's intrinsics.
+#[cfg(target_arch = "x86_64")]
+macro_rules! register_block {
+    ($features:literal, $lanes:literal, $zero:ident, $load:ident, $store:ident, $splat:ident, $fma:ident) => {
+        #[inline]
+        #[target_feature(enable = $features)]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn block<const R: usize, const NV: usize>(
+            a: *const f32,
+            lda: usize,
+            b: *const f32,
+            ldb: usize,
+            c: *mut f32,
+            ldc: usize,
+            k: usize,
+            accumulate: bool,
+        ) {
+            let mut acc = [[$zero(); NV]; R];
+            if accumulate {
+                for r in 0..R {
+                    for v in 0..NV {
+                        acc[r][v] = $load(c.add(r * ldc + $lanes * v));
+                    }
+                }
+            }
+            for i in 0..k {
+                let mut bv = [$zero(); NV];
+                for v in 0..NV {
+                    bv[v] = $load(b.add(i * ldb + $lanes * v));
+                }
+                for r in 0..R {
+                    let av = $splat(*a.add(r * lda + i));
+                    for v in 0..NV {
+                        acc[r][v] = $fma(av, bv[v], acc[r][v]);
+                    }
+                }
+            }
+            for r in 0..R {
+                for v in 0..NV {
+                    $store(c.add(r * ldc + $lanes * v), acc[r][v]);
+                }
+            }
+        }
+    };
+}
+
 /// The AVX-512 kernel in intrinsics: LLVM's own vectorisation of [`gemm_kernel`] reloads B
-/// from memory for every multiply-add (24 loads a 16 FMAs, load-bound); here a row of B is
-/// loaded into registers once per k and multiplied with broadcasts of R values of A, so that
-/// the FMA units, not the load ports, set the pace.
+/// from memory for every multiply-add (24 loads a 16 FMAs, load-bound); `register_block!`
+/// does not.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
 
-    /// `C[R × 16·NV] (+)= A[R × k] · B[k × 16·NV]` at the given strides (row-major).
-    #[inline]
-    #[target_feature(enable = "avx512f,fma")]
-    unsafe fn block<const R: usize, const NV: usize>(
-        a: *const f32,
-        lda: usize,
-        b: *const f32,
-        ldb: usize,
-        c: *mut f32,
-        ldc: usize,
-        k: usize,
-        accumulate: bool,
-    ) {
-        let mut acc = [[_mm512_setzero_ps(); NV]; R];
-        if accumulate {
-            for r in 0..R {
-                for v in 0..NV {
-                    acc[r][v] = _mm512_loadu_ps(c.add(r * ldc + 16 * v));
-                }
-            }
-        }
-        for i in 0..k {
-            let mut bv = [_mm512_setzero_ps(); NV];
-            for v in 0..NV {
-                bv[v] = _mm512_loadu_ps(b.add(i * ldb + 16 * v));
-            }
-            for r in 0..R {
-                let av = _mm512_set1_ps(*a.add(r * lda + i));
-                for v in 0..NV {
-                    acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
-                }
-            }
-        }
-        for r in 0..R {
-            for v in 0..NV {
-                _mm512_storeu_ps(c.add(r * ldc + 16 * v), acc[r][v]);
-            }
-        }
-    }
+    register_block!(
+        "avx512f,fma",
+        16,
+        _mm512_setzero_ps,
+        _mm512_loadu_ps,
+        _mm512_storeu_ps,
+        _mm512_set1_ps,
+        _mm512_fmadd_ps
+    );
 
     /// All rows of one column block of width 16·NV: blocks of R rows, then 4-, 2- and 1-row
     /// tails.
@@ -247,52 +266,21 @@ mod avx512 {
     }
 }
 
-/// The AVX2 kernel in intrinsics, the AVX-512 one's scheme on 16 ymm registers: per k, a row of
-/// B is loaded once and multiplied with broadcasts of R values of A. LLVM's vectorisation of
-/// [`gemm_kernel`] reloads B for every multiply-add and keeps only 8 accumulators.
+/// The AVX2 kernel in intrinsics, `register_block!` on 16 ymm registers. LLVM's vectorisation
+/// of [`gemm_kernel`] reloads B for every multiply-add and keeps only 8 accumulators.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
 
-    /// `C[R × 8·NV] (+)= A[R × k] · B[k × 8·NV]` at the given strides (row-major).
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn block<const R: usize, const NV: usize>(
-        a: *const f32,
-        lda: usize,
-        b: *const f32,
-        ldb: usize,
-        c: *mut f32,
-        ldc: usize,
-        k: usize,
-        accumulate: bool,
-    ) {
-        let mut acc = [[_mm256_setzero_ps(); NV]; R];
-        if accumulate {
-            for r in 0..R {
-                for v in 0..NV {
-                    acc[r][v] = _mm256_loadu_ps(c.add(r * ldc + 8 * v));
-                }
-            }
-        }
-        for i in 0..k {
-            let mut bv = [_mm256_setzero_ps(); NV];
-            for v in 0..NV {
-                bv[v] = _mm256_loadu_ps(b.add(i * ldb + 8 * v));
-            }
-            for r in 0..R {
-                let av = _mm256_broadcast_ss(&*a.add(r * lda + i));
-                for v in 0..NV {
-                    acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
-                }
-            }
-        }
-        for r in 0..R {
-            for v in 0..NV {
-                _mm256_storeu_ps(c.add(r * ldc + 8 * v), acc[r][v]);
-            }
-        }
-    }
+    register_block!(
+        "avx2,fma",
+        8,
+        _mm256_setzero_ps,
+        _mm256_loadu_ps,
+        _mm256_storeu_ps,
+        _mm256_set1_ps,
+        _mm256_fmadd_ps
+    );
 
     /// `c[n×m] (+)= a[n×k] · b[k×m]`, m a multiple of 16: 16-wide column blocks of 6 rows
     /// (12 accumulators, 2 B registers and a broadcast of the 16), then one block of the 1–5 rows left.
