@@ -319,7 +319,10 @@ impl Trainee for Transient<'_> {
             }
             self.error_map.refresh();
         }
-        let finite = stats.loss.is_finite() && grads.iter().all(|g| g.is_finite());
+        // As the steady trainer does, the MLP gradient is scanned, not the hash tables' (about
+        // 6 M floats on the bench's bunny, a serial pass longer than Adam's parallel one): a
+        // non-finite encoding gradient comes from a non-finite first-layer gradient.
+        let finite = stats.loss.is_finite() && grads.iter().skip(model.field.density_offset).all(|g| g.is_finite());
         StepResult { loss: stats.loss, finite, n_samples, n_rays: batch.n_rays() }
     }
 
@@ -529,8 +532,8 @@ fn pixel_targets<'a>(
 /// The tag of the pixels' random streams when a pixel has several rays.
 const PIXEL_STREAM: u64 = 0x51B0 << 48;
 
-/// Forward and backward of a whole batch into `grads` (overwritten); returns the summed
-/// statistics and the number of (unpadded) samples.
+/// Forward and backward of a whole batch, added into `grads` (which Adam's step leaves zeroed);
+/// returns the summed statistics and the number of (unpadded) samples.
 pub fn forward_backward(
     model: &TransientModel,
     batch: &Batch,
@@ -542,7 +545,6 @@ pub fn forward_backward(
     let bins = cfg.time.axis.bins;
     let k = batch.rays_per_pixel;
     let loss_scale = 1.0 / batch.n_pixels().max(1) as f32;
-    grads.fill(0.0);
     let per_block = train_loop::blocks_forward_backward(
         field,
         &model.params,
