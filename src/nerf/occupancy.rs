@@ -6,8 +6,10 @@
 //! `trainer::occupancy_dt`, so values are comparable to α); a cell is occupied when its value
 //! exceeds min(mean of all cells, `threshold`). Updated every `update_every` steps during training: during the first
 //! `warmup_steps` every cell is probed, later a quarter of the cells at random plus a quarter of
-//! the occupied ones; each probe evaluates the density at a random point of its cell and the
-//! cell keeps max(value · decay, probe).
+//! the occupied ones, or every occupied cell once when fewer than a quarter are (nerfacc and
+//! Instant-NGP draw a quarter of the grid's count from the occupied cells with replacement, which
+//! on a grid 1 % occupied probes each of them 25 times an update); each probe evaluates the
+//! density at a random point of its cell and the cell keeps max(value · decay, probe).
 
 use serde::{Deserialize, Serialize};
 
@@ -77,7 +79,11 @@ impl OccupancyGrid {
         } else {
             let occupied: Vec<usize> = (0..n).filter(|&c| self.occupied[c]).collect();
             let mut cells: Vec<usize> = (0..n / 4).map(|_| rng.below(n as u64) as usize).collect();
-            if !occupied.is_empty() {
+            if occupied.len() <= n / 4 {
+                // Drawn with replacement, n/4 probes of a few occupied cells would probe each
+                // many times over (a hundred times on a 1 % grid): each is probed once instead.
+                cells.extend_from_slice(&occupied);
+            } else {
                 cells.extend((0..n / 4).map(|_| occupied[rng.below(occupied.len() as u64) as usize]));
             }
             cells
@@ -142,6 +148,33 @@ mod tests {
         // Decay: the value at cell 3 after a zero probe is 0.5 · 0.95.
         grid.apply(&config, &[3], &[0.0]);
         assert!((grid.values[3] - 0.475).abs() < 1e-7);
+    }
+
+    #[test]
+    fn probes_every_cell_in_warm_up_then_a_quarter_plus_the_occupied() {
+        let config = OccupancyConfig { resolution: 8, warmup_steps: 4, ..OccupancyConfig::default() };
+        let n = 512;
+        let mut grid = OccupancyGrid::new(8);
+        let (cells, points) = grid.probes(&config, 0, 7);
+        assert_eq!(cells, (0..n).collect::<Vec<_>>());
+        // Every point lies in its own cell.
+        assert!(cells.iter().zip(&points).all(|(&c, &p)| grid.cell_of(p) == c));
+        // Few occupied cells (5 of 512, under a quarter): each is probed exactly once, after
+        // the n/4 uniform probes.
+        let lit = [3, 77, 200, 201, 511];
+        grid.occupied.iter_mut().enumerate().for_each(|(c, o)| *o = lit.contains(&c));
+        let (cells, points) = grid.probes(&config, 16, 7);
+        assert_eq!(cells.len(), n / 4 + lit.len());
+        assert_eq!(&cells[n / 4..], &lit);
+        assert!(cells.iter().zip(&points).all(|(&c, &p)| grid.cell_of(p) == c));
+        // Most cells occupied: n/4 draws among them, with replacement.
+        grid.occupied.iter_mut().enumerate().for_each(|(c, o)| *o = c % 4 != 0);
+        let (cells, _) = grid.probes(&config, 32, 7);
+        assert_eq!(cells.len(), n / 2);
+        assert!(cells[n / 4..].iter().all(|&c| c % 4 != 0));
+        // No cell occupied: the uniform quarter only.
+        grid.occupied.iter_mut().for_each(|o| *o = false);
+        assert_eq!(grid.probes(&config, 48, 7).0.len(), n / 4);
     }
 
     #[test]
