@@ -80,7 +80,8 @@ pub struct Args {
     /// Peak learning rate of Adam.
     #[arg(long)]
     pub lr: Option<f32>,
-    /// Samples a step aims at.
+    /// Samples a step aims at (default 2^14; with --transient, 2^13 when the training views hold
+    /// 2^17 pixels or more: see the trainer's `target_samples`).
     #[arg(long)]
     pub batch_samples: Option<usize>,
     /// Share of each step's pixels drawn where the error map of the training pixels is largest,
@@ -175,20 +176,16 @@ pub fn run(args: Args) -> Result<()> {
         ensure!(lr > 0.0, "--lr must be positive");
         config.adam.lr = lr;
     }
-    if args.transient {
-        config = transient::trainer::with_defaults(config);
-    }
     if let Some(b) = args.batch_samples {
         ensure!(b >= 256, "--batch-samples must be at least 256");
-        config.target_samples = b;
     }
     if let Some(share) = args.error_map_share {
         ensure!((0.0..=1.0).contains(&share), "--error-map-share must be in [0, 1]");
-        config.error_map.share = share;
     }
     if args.transient {
         return run_transient(args, config);
     }
+    let config = with_overrides(&args, config);
     let data = dataset::load(&args.transforms, args.background, None)
         .with_context(|| format!("loading the dataset {}", args.transforms.display()))?;
     let mut model = ModelConfig::for_dataset(&data, args.background);
@@ -234,6 +231,18 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// `config` with `--batch-samples` and `--error-map-share` over the field's defaults (checked
+/// by the caller).
+fn with_overrides(args: &Args, mut config: trainer::TrainConfig) -> trainer::TrainConfig {
+    if let Some(b) = args.batch_samples {
+        config.target_samples = b;
+    }
+    if let Some(share) = args.error_map_share {
+        config.error_map.share = share;
+    }
+    config
+}
+
 fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     ensure!(args.holdout_every >= 1, "--holdout-every must be at least 1");
     ensure!(args.image_weight.is_finite() && args.image_weight >= 0.0, "--image-weight must be ≥ 0");
@@ -261,6 +270,7 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     let split = Split { holdout_every: args.holdout_every };
     let data = transient::data::RenderData::open(&args.transforms, split)
         .with_context(|| format!("loading the render folder {}", args.transforms.display()))?;
+    let config = with_overrides(&args, transient::trainer::with_defaults(config, &data));
     let mut model = transient::trainer::config_for(&data, args.loss.loss(), args.image_weight);
     if let Some(w) = args.distortion_weight {
         model.distortion_weight = w;

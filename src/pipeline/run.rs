@@ -1268,7 +1268,7 @@ impl TransientContext<'_> {
         let outcome = self.stages.run("train-transient", key, || {
             let data = tfield::data::RenderData::open(render_dir, split)?;
             let model_config = tfield::trainer::config_for(&data, Default::default(), TRANSIENT_IMAGE_WEIGHT);
-            let config = tfield::trainer::with_defaults(training_config(steps, seconds, options.seed));
+            let config = tfield::trainer::with_defaults(training_config(steps, seconds, options.seed), &data);
             let summary = tfield::trainer::train(&data, &model_path, model_config, config, options.progress)?;
             Ok(json!({"steps": summary.state.step, "seconds": summary.state.seconds, "white_level": summary.white_level}))
         })?;

@@ -161,6 +161,12 @@ impl RenderData {
         cubes.iter().map(|cube| prior_direct(cube, white, sensor, self.irf_sigma_bins)).collect()
     }
 
+    /// The pixels of the training views.
+    pub fn train_pixels(&self) -> usize {
+        let (height, width, _) = self.render.dims();
+        self.train.len() * height * width
+    }
+
     /// The training views' cameras as a NeRF dataset without images: the steady field's scene
     /// box and model defaults are derived from it.
     pub fn camera_dataset(&self) -> Dataset {

@@ -94,19 +94,44 @@ pub const FOOTPRINT_SPREAD: bool = false;
 pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
 
 /// Samples a step aims at for the time-resolved field (`TrainConfig::target_samples`;
-/// `train --batch-samples` sets it), the steady field's 2^14. Measured on the 200-view bunny of
-/// `cargo bench --bench tfield` (120 s, the 100 odd views against the exact split, direct /
-/// indirect dB, one run each, otherwise idle): 2^15 31.96 / 23.91 (1628 steps), 2^14 33.97 /
-/// 24.77 (2931), 2^13 34.81 / 25.52 (4031), 2^12 33.33 / 24.71 (5537). But on the 20 training
-/// views of `run bunny --quick --field both --train-seconds 60` 2^13 scored 24.66 / 19.21 dB
-/// (correlation 0.975, mesh F 0.236) where 2^14 scored 29.11 / 23.38 (0.993, F 0.517): the
-/// optimum moves with the data, and 2^14 stays.
-pub const TARGET_SAMPLES: usize = 1 << 14;
+/// `train --batch-samples` sets it): [`SMALL_SET_SAMPLES`] when the training views hold fewer
+/// than [`LARGE_SET_PIXELS`] pixels, else [`LARGE_SET_SAMPLES`]. Measured on the bunny, held-out
+/// views against the exact split, direct / indirect dB, one run a line, otherwise idle:
+/// - 200 views at 64² (100 train, 409,600 pixels; `cargo bench --bench tfield`, 120 s): in
+///   session 8 2^15 31.96 / 23.91 (1628 steps), 2^14 33.97 / 24.77 (2931), 2^13 34.81 / 25.52
+///   (4031), 2^12 33.33 / 24.71 (5537); in session 12 (occupancy probes once a cell, no serial
+///   gradient scan) 2^14 34.74 / 24.97 (3713 steps), 2^13 35.91 / 25.86 (6842).
+/// - 40 views at 64², 64 spp (20 train, 81,920 pixels; 60 s, two seeds): 2^14 29.79 / 22.80 and
+///   28.65 / 21.68, 2^13 29.16 / 22.15 and 30.43 / 22.90: even within the spread between seeds.
+/// - The quick preset's 40 views at 48², 256 spp (20 train, 46,080 pixels; 60 s, `eval`'s
+///   scores at the model's white level, two seeds): 2^14 31.90 / 38.64 and 26.86 / 36.56,
+///   2^13 27.16 / 34.99 and 25.45 / 35.49 (session 8, one run of `run --field both`: 29.11 /
+///   23.38 against 24.66 / 19.21). Small sets lose with the noisier steps, large ones gain from
+///   the steps' number.
+pub fn target_samples(train_pixels: usize) -> usize {
+    if train_pixels >= LARGE_SET_PIXELS {
+        LARGE_SET_SAMPLES
+    } else {
+        SMALL_SET_SAMPLES
+    }
+}
+
+/// [`target_samples`] of a training set smaller than [`LARGE_SET_PIXELS`]: the steady field's 2^14.
+pub const SMALL_SET_SAMPLES: usize = 1 << 14;
+
+/// [`target_samples`] of a training set of [`LARGE_SET_PIXELS`] or more.
+pub const LARGE_SET_SAMPLES: usize = 1 << 13;
+
+/// The training pixels from which [`LARGE_SET_SAMPLES`] are taken: 2^17, between the largest
+/// set where 2^14 was measured better (46,080) and the 409,600 where 2^13 was, nearer the
+/// small end (81,920 pixels already came out even). The default preset's 100 training views of
+/// 100² hold 10^6, the quick preset's 20 of 48² 46,080.
+pub const LARGE_SET_PIXELS: usize = 1 << 17;
 
 /// `base` (the command line's or the pipeline's training settings) with the time-resolved
-/// field's own defaults: [`TARGET_SAMPLES`] and [`ERROR_MAP`].
-pub fn with_defaults(base: TrainConfig) -> TrainConfig {
-    TrainConfig { target_samples: TARGET_SAMPLES, error_map: ERROR_MAP, ..base }
+/// field's own defaults for `data`'s training views: [`target_samples`] and [`ERROR_MAP`].
+pub fn with_defaults(base: TrainConfig, data: &RenderData) -> TrainConfig {
+    TrainConfig { target_samples: target_samples(data.train_pixels()), error_map: ERROR_MAP, ..base }
 }
 
 /// The time-resolved field's error map (`TrainConfig::error_map`; `train --error-map-share`
@@ -637,5 +662,22 @@ impl CheckSet {
         }
         let psnr = crate::metrics::psnr_from_mse(crate::metrics::mse_clipped(&pred, &want));
         (err / mass.max(1e-30), psnr)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn large_training_sets_take_the_smaller_step() {
+        assert_eq!(target_samples(0), SMALL_SET_SAMPLES);
+        assert_eq!(target_samples(LARGE_SET_PIXELS - 1), SMALL_SET_SAMPLES);
+        assert_eq!(target_samples(LARGE_SET_PIXELS), LARGE_SET_SAMPLES);
+        // The presets' training sets (even views train): the default's 100 views of 100², the
+        // quick preset's 20 of 48², the bench's 100 of 64².
+        assert_eq!(target_samples(100 * 100 * 100), 1 << 13);
+        assert_eq!(target_samples(20 * 48 * 48), 1 << 14);
+        assert_eq!(target_samples(100 * 64 * 64), 1 << 13);
     }
 }
