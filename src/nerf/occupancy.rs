@@ -81,7 +81,7 @@ impl OccupancyGrid {
             let mut cells: Vec<usize> = (0..n / 4).map(|_| rng.below(n as u64) as usize).collect();
             if occupied.len() <= n / 4 {
                 // Drawn with replacement, n/4 probes of a few occupied cells would probe each
-                // many times over (a hundred times on a 1 % grid): each is probed once instead.
+                // many times over (25 times on a 1 % grid): each is probed once instead.
                 cells.extend_from_slice(&occupied);
             } else {
                 cells.extend((0..n / 4).map(|_| occupied[rng.below(occupied.len() as u64) as usize]));

@@ -106,8 +106,8 @@ pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
 /// - The quick preset's 40 views at 48², 256 spp (20 train, 46,080 pixels; 60 s, `eval`'s
 ///   scores at the model's white level, two seeds): 2^14 31.90 / 38.64 and 26.86 / 36.56,
 ///   2^13 27.16 / 34.99 and 25.45 / 35.49 (session 8, one run of `run --field both`: 29.11 /
-///   23.38 against 24.66 / 19.21). Small sets lose with the noisier steps, large ones gain from
-///   the steps' number.
+///   23.38 against 24.66 / 19.21). Why the small set loses at 2^13 was not measured; the rule
+///   follows these figures only.
 pub fn target_samples(train_pixels: usize) -> usize {
     if train_pixels >= LARGE_SET_PIXELS {
         LARGE_SET_SAMPLES
