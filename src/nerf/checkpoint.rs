@@ -245,7 +245,7 @@ impl Arrays {
         let r = resolution;
         let values = self.take("occupancy", r * r * r)?;
         let occupied = values.iter().map(|&v| v > threshold).collect();
-        let occupancy = OccupancyGrid { resolution: r, values, occupied };
+        let occupancy = OccupancyGrid { resolution: r, values, occupied, free: Vec::new() };
         let train = match train {
             None => None,
             Some(state) => {

@@ -10,6 +10,11 @@
 //! Instant-NGP draw a quarter of the grid's count from the occupied cells with replacement, which
 //! on a grid 1 % occupied probes each of them 25 times an update); each probe evaluates the
 //! density at a random point of its cell and the cell keeps max(value · decay, probe).
+//!
+//! Cells marked free (known empty, or unseen, from measurements: `transient::carve`) are never
+//! probed or occupied, and the mean is over the other cells (a free cell's 0 is no estimate of
+//! the field; counted, the 97 % of a grid that the bunny's cubes free would put the threshold
+//! under every other cell's fog for thousands of steps).
 
 use serde::{Deserialize, Serialize};
 
@@ -43,13 +48,39 @@ pub struct OccupancyGrid {
     pub values: Vec<f32>,
     /// Per cell: occupied or not.
     pub occupied: Vec<bool>,
+    /// Per cell whether it is known to be empty ([`OccupancyGrid::mark_free`]; empty: none is):
+    /// never probed, never occupied, its value 0.
+    pub free: Vec<bool>,
 }
 
 impl OccupancyGrid {
     /// A grid with every cell occupied (before the first update nothing is known to be empty).
     pub fn new(resolution: usize) -> OccupancyGrid {
         let n = resolution.pow(3);
-        OccupancyGrid { resolution, values: vec![0.0; n], occupied: vec![true; n] }
+        OccupancyGrid { resolution, values: vec![0.0; n], occupied: vec![true; n], free: Vec::new() }
+    }
+
+    /// Marks the cells where `free` holds as known to be empty (for the transient field, the
+    /// space its cubes show empty or hide from every view, `transient::carve`): their values
+    /// become 0 and they are neither probed nor occupied again. Marking the same cells twice
+    /// changes nothing.
+    pub fn mark_free(&mut self, free: Vec<bool>) {
+        assert_eq!(free.len(), self.values.len(), "one flag a cell");
+        for (c, _) in free.iter().enumerate().filter(|(_, &f)| f) {
+            self.values[c] = 0.0;
+            self.occupied[c] = false;
+        }
+        self.free = free;
+    }
+
+    /// The fraction of cells marked free.
+    pub fn free_fraction(&self) -> f64 {
+        self.free.iter().filter(|&&f| f).count() as f64 / self.values.len() as f64
+    }
+
+    #[inline(always)]
+    fn is_free(&self, c: usize) -> bool {
+        self.free.get(c).copied().unwrap_or(false)
     }
 
     /// The cell holding unit-cube point `p` (clamped into the cube).
@@ -75,10 +106,11 @@ impl OccupancyGrid {
         let n = self.values.len();
         let mut rng = Rng::stream(seed, 0x0CC, step);
         let cells: Vec<usize> = if step < config.warmup_steps {
-            (0..n).collect()
+            (0..n).filter(|&c| !self.is_free(c)).collect()
         } else {
             let occupied: Vec<usize> = (0..n).filter(|&c| self.occupied[c]).collect();
-            let mut cells: Vec<usize> = (0..n / 4).map(|_| rng.below(n as u64) as usize).collect();
+            let mut cells: Vec<usize> =
+                (0..n / 4).map(|_| rng.below(n as u64) as usize).filter(|&c| !self.is_free(c)).collect();
             if occupied.len() <= n / 4 {
                 // Drawn with replacement, n/4 probes of a few occupied cells would probe each
                 // many times over (25 times on a 1 % grid): each is probed once instead.
@@ -106,7 +138,9 @@ impl OccupancyGrid {
             let o = if o.is_nan() { f32::MAX } else { o.min(f32::MAX) };
             self.values[c] = (self.values[c] * config.decay).max(o);
         }
-        let mean = self.values.iter().map(|&v| v as f64).sum::<f64>() / self.values.len() as f64;
+        // The mean over the cells the field may occupy: a free cell's 0 is no estimate.
+        let live = self.values.len() - self.free.iter().filter(|&&f| f).count();
+        let mean = self.values.iter().map(|&v| v as f64).sum::<f64>() / live.max(1) as f64;
         let threshold = (mean as f32).min(config.threshold);
         for (occ, &v) in self.occupied.iter_mut().zip(&self.values) {
             *occ = v > threshold;
@@ -175,6 +209,31 @@ mod tests {
         // No cell occupied: the uniform quarter only.
         grid.occupied.iter_mut().for_each(|o| *o = false);
         assert_eq!(grid.probes(&config, 48, 7).0.len(), n / 4);
+    }
+
+    #[test]
+    fn free_cells_are_never_probed_nor_occupied_and_leave_the_mean() {
+        let config = OccupancyConfig { resolution: 2, warmup_steps: 4, ..OccupancyConfig::default() };
+        let mut grid = OccupancyGrid::new(2);
+        grid.apply(&config, &[0, 1, 2, 3, 4, 5, 6, 7], &[0.5; 8]);
+        let mut free = vec![false; 8];
+        free[..6].fill(true);
+        grid.mark_free(free.clone());
+        assert_eq!(grid.values, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5]);
+        assert_eq!(grid.occupied, [false, false, false, false, false, false, true, true]);
+        grid.values[6..].fill(0.0);
+        assert!((grid.free_fraction() - 0.75).abs() < 1e-12);
+        assert_eq!(grid.probes(&config, 0, 1).0, [6, 7]);
+        assert!(grid.probes(&config, 16, 1).0.iter().all(|&c| c >= 6));
+        // The mean is over the two live cells, (0.003 + 0.001) / 2: cell 6 is above it, cell 7
+        // below; counting the free cells' zeros it would be 0.0005, under both.
+        grid.apply(&config, &[6, 7], &[0.003, 0.001]);
+        assert!(grid.occupied[6] && !grid.occupied[7]);
+        assert!(grid.occupied[..6].iter().all(|&o| !o) && grid.values[..6].iter().all(|&v| v == 0.0));
+        // Marking again changes nothing.
+        let before = grid.clone();
+        grid.mark_free(free);
+        assert_eq!(grid, before);
     }
 
     #[test]
