@@ -334,6 +334,42 @@ pub fn distortion(t: &[f32], delta: &[f32], unit: f32, weight: f32, s: &mut RayS
     weight as f64 * loss
 }
 
+/// Transient NeRF's space carving (Malik et al. 2023, its `space_carving` term) on the ray
+/// [`ray_forward`] just composited: L = `weight` · Σ_k w_k e_k, e_k the share of sample k's
+/// direct splat that lands in bins where its pixel's target histogram is empty (`empty`: 1 for
+/// such a bin, 0 otherwise). A sample there would return light the camera did not see, so the
+/// only density the data allows there is dark: the term removes the fog a field starts as
+/// (before the first return, around a silhouette, past the last one) without waiting for the
+/// histogram loss, which charges such density only through the light it emits, and so without
+/// the occupancy grid filling with fog that no cell rises above (its threshold is the cells'
+/// mean while nothing is dense). Adds ∂L/∂w_k = `weight` · e_k to the gradient
+/// [`distortion`] set (call it after); O(samples). Returns L.
+pub fn space_carving(tm: &TimeModel, t: &[f32], delta: &[f32], empty: &[f32], weight: f32, s: &mut RayScratch) -> f64 {
+    let used = s.weights.len();
+    if weight == 0.0 || used == 0 {
+        return 0.0;
+    }
+    if s.d_weights.len() < used {
+        s.d_weights.resize(used, 0.0);
+    }
+    let mut loss = 0.0f64;
+    for k in 0..used {
+        let e = tm.axis.gather(tm.place(t[k], delta[k]), empty);
+        if e != 0.0 {
+            loss += (s.weights[k] * e) as f64;
+            s.d_weights[k] += weight * e;
+        }
+    }
+    weight as f64 * loss
+}
+
+/// Per bin of `target` 1 where it is empty (no light, ≤ 0) and 0 where it holds light: what
+/// [`space_carving`] carves against.
+pub fn empty_bins(target: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(target.iter().map(|&x| if x > 0.0 { 0.0 } else { 1.0 }));
+}
+
 /// The split prior's term on a pixel's direct light `direct` (the mean of its rays'
 /// [`RayTotals::direct`]) against the prior's `want` (none: no term): weight · (D − D_prior)²
 /// and its derivative in D.
@@ -399,6 +435,9 @@ pub struct TermWeights {
     pub distortion: f32,
     /// The split prior: (D − D_prior)² on the pixel's direct light D.
     pub split_prior: f32,
+    /// Space carving ([`space_carving`]): the weight a ray puts where its pixel's histogram is
+    /// empty.
+    pub space_carving: f32,
 }
 
 /// The loss of one ray's measured histogram against its target, and its gradient into
@@ -503,6 +542,8 @@ pub struct BlockScratch {
     back: BackwardScratch,
     /// The block's rays' view encodings (`view_encoding`).
     sh: Vec<[f32; SH_DIM]>,
+    /// The current pixel's empty bins (`empty_bins`).
+    empty: Vec<f32>,
 }
 
 thread_local! {
@@ -539,7 +580,21 @@ fn train_block_generic<G: Gemm>(
     let m = tm.outputs();
     let bins = tm.axis.bins;
     debug_assert_eq!(field.colour_mlp.dims.last(), Some(&m));
-    let BlockScratch { acts, ray_of, heads, d_heads, d_sigma, d_measured, rays, pixel, taps, d_spread, back, sh } = s;
+    let BlockScratch {
+        acts,
+        ray_of,
+        heads,
+        d_heads,
+        d_sigma,
+        d_measured,
+        rays,
+        pixel,
+        taps,
+        d_spread,
+        back,
+        sh,
+        empty,
+    } = s;
     sh.clear();
     sh.extend(input.samples.sh.iter().map(|v| view_encoding(v, tm.view_bands)));
     let samples = BlockSamples { sh, ..input.samples };
@@ -584,11 +639,25 @@ fn train_block_generic<G: Gemm>(
             stats.used_samples += totals[j].used;
             stats.loss += distortion(
                 &input.samples.t[range.clone()],
-                &input.samples.delta[range],
+                &input.samples.delta[range.clone()],
                 tm.reference_distance,
                 input.weights.distortion * input.loss_scale * inv_k,
                 &mut rays[j],
             );
+            if input.weights.space_carving != 0.0 {
+                if j % k == 0 {
+                    let p = g * pixels_per_group + j / k;
+                    empty_bins(&input.target[p * bins..(p + 1) * bins], empty);
+                }
+                stats.loss += space_carving(
+                    tm,
+                    &input.samples.t[range.clone()],
+                    &input.samples.delta[range],
+                    empty,
+                    input.weights.space_carving * input.loss_scale * inv_k,
+                    &mut rays[j],
+                );
+            }
         }
         if let Some(angles) = input.quads {
             let widths = quad_footprints(&totals[..4], angles[g], tm.axis.bin_width_opl);
@@ -786,11 +855,14 @@ mod tests {
         query_block(field, params, input.samples.positions, &sh, &mut sigma, &mut heads);
         let mut ray = RayScratch::default();
         let k = input.rays_per_pixel as f32;
+        let bins = tm.axis.bins;
+        let mut empty = Vec::new();
         input
             .samples
             .rays
             .iter()
-            .map(|&(s, len)| {
+            .enumerate()
+            .map(|(r, &(s, len))| {
                 let range = s as usize..(s + len) as usize;
                 let totals = ray_forward(
                     tm,
@@ -808,7 +880,18 @@ mod tests {
                     input.weights.distortion * input.loss_scale / k,
                     &mut ray,
                 );
-                (totals, ray.measured.clone(), d)
+                // The ray's pixel: rays come in pixels of k.
+                let p = r / input.rays_per_pixel;
+                empty_bins(&input.target[p * bins..(p + 1) * bins], &mut empty);
+                let c = space_carving(
+                    tm,
+                    &input.samples.t[range.clone()],
+                    &input.samples.delta[range.clone()],
+                    &empty,
+                    input.weights.space_carving * input.loss_scale / k,
+                    &mut ray,
+                );
+                (totals, ray.measured.clone(), d + c)
             })
             .collect()
     }
@@ -907,7 +990,7 @@ mod tests {
             target: &target,
             time: &tm,
             loss: loss_kind,
-            weights: TermWeights { image: 0.5, arrival: 2.0, distortion: 0.5, split_prior: 3.0 },
+            weights: TermWeights { image: 0.5, arrival: 2.0, distortion: 0.5, split_prior: 3.0, space_carving: 4.0 },
             stop_transmittance: 0.0,
             loss_scale: 0.5,
             rays_per_pixel,
@@ -1116,7 +1199,7 @@ mod tests {
             &loss,
             &y,
             &x,
-            TermWeights { image: 1.0, arrival: 0.0, distortion: 0.0, split_prior: 0.0 },
+            TermWeights { image: 1.0, arrival: 0.0, distortion: 0.0, split_prior: 0.0, space_carving: 0.0 },
             1.0,
             &mut d_plain,
         );
@@ -1125,7 +1208,7 @@ mod tests {
             &loss,
             &y,
             &x,
-            TermWeights { image: 1.0, arrival: 2.0, distortion: 0.0, split_prior: 0.0 },
+            TermWeights { image: 1.0, arrival: 2.0, distortion: 0.0, split_prior: 0.0, space_carving: 0.0 },
             1.0,
             &mut d,
         );
