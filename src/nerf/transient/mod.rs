@@ -7,9 +7,11 @@
 //!
 //! Modules: `time` (splats, the delay basis, the instrument response, the losses), `field`
 //! (the network's forward and backward, built on the steady field's hash grid, MLP kernels and
-//! compositing), `data` (a render folder as training data), `model` (a trained field and its
+//! compositing), `data` (a render folder as training data), `carve` (the free space the cubes show, for the
+//! occupancy grid), `model` (a trained field and its
 //! rendering), `checkpoint` (the model file), `trainer`, `evaluate` (held-out metrics).
 
+pub mod carve;
 pub mod checkpoint;
 pub mod data;
 pub mod evaluate;
