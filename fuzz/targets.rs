@@ -184,6 +184,8 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
         rays_per_pixel: 4,
         split_prior_weight: 1.0,
         footprint_spread: false,
+        space_carving_weight: 0.1,
+        carve_free_space: true,
     };
     let path = scratch.join("seed.tmodel");
     // One ray a pixel with footprint spreads too: its header's flags and their check.

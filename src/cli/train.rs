@@ -40,6 +40,17 @@ pub struct Args {
     /// opaque surface (default: the trainer's `DISTORTION_WEIGHT`).
     #[arg(long, requires = "transient")]
     pub distortion_weight: Option<f32>,
+    /// With --transient: weight of space carving (Transient NeRF's): the weight each ray puts
+    /// where its pixel's histogram is empty, where no surface can be that returns light
+    /// (default: the trainer's `SPACE_CARVING_WEIGHT`).
+    #[arg(long, requires = "transient")]
+    pub space_carving_weight: Option<f32>,
+    /// With --transient: start the occupancy grid with the cells the training cubes leave
+    /// nothing in marked free (before each pixel's first return, and what no view sees), so
+    /// they are never marched; off by default (the trainer's `CARVE_FREE_SPACE`: faster steps,
+    /// but more seeds stall, README "A time-resolved field", session 13).
+    #[arg(long, requires = "transient")]
+    pub carve: bool,
     /// With --transient: rays a pixel, a square number (1, 4, 9, 16), on a stratified grid
     /// over the pixel; the pixel's histogram is their mean, as a render's pixel is the mean over
     /// its area (default: the trainer's `RAYS_PER_PIXEL`).
@@ -249,6 +260,9 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     if let Some(w) = args.distortion_weight {
         ensure!(w.is_finite() && w >= 0.0, "--distortion-weight must be ≥ 0");
     }
+    if let Some(w) = args.space_carving_weight {
+        ensure!(w.is_finite() && w >= 0.0, "--space-carving-weight must be ≥ 0");
+    }
     if let Some(k) = args.rays_per_pixel {
         ensure!(
             transient::model::valid_rays_per_pixel(k),
@@ -274,6 +288,12 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     let mut model = transient::trainer::config_for(&data, args.loss.loss(), args.image_weight);
     if let Some(w) = args.distortion_weight {
         model.distortion_weight = w;
+    }
+    if let Some(w) = args.space_carving_weight {
+        model.space_carving_weight = w;
+    }
+    if args.carve {
+        model.carve_free_space = true;
     }
     if let Some(f) = args.footprint {
         model.footprint_spread = f != FootprintArg::Rays;

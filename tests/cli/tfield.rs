@@ -468,49 +468,51 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
 /// A run killed part-way and resumed ends with the model an uninterrupted run writes: the same
 /// parameters, occupancy grid and Adam moments byte for byte, and the same header but for the
 /// wall-clock seconds it records (the one thing in the file that is not a function of seed
-/// and step).
+/// and step). With the grid carved (`--carve`) too, whose occupied flags the file carries and
+/// whose free cells the resumed run marks again from the cubes.
 #[test]
 fn transient_training_killed_and_resumed_is_bit_exact() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     plane_render(dir);
-    let args = |model: &str| {
-        let mut cmd = scene2nerf(dir);
-        // With the error map on (off by default for this field), whose per-tile errors the
-        // checkpoint must carry for the resumed run to draw the same pixels.
-        cmd.args(["train", "r", "--transient", "-o", model, "--steps", "40", "--batch-samples", "4096"]).args([
-            "--log-every",
-            "10",
-            "--checkpoint-every",
-            "0",
-            "--error-map-share",
-            "0.5",
-            "--quiet",
-        ]);
-        cmd
-    };
-    run_ok(&mut args("a.model"));
-    // Killed (SIGKILL, no chance to clean up) as soon as its first checkpoint is on disk:
-    // with a checkpoint every step, the file then holds some step between 1 and 39.
-    let mut child = args("b.model").stdout(std::process::Stdio::null()).spawn().unwrap();
-    let started = std::time::Instant::now();
-    while !dir.join("b.model").exists() {
-        assert!(started.elapsed().as_secs() < 120, "no checkpoint after two minutes");
-        if child.try_wait().unwrap().is_some() {
-            break;
+    for carve in [false, true] {
+        let args =
+            |model: &str| {
+                let mut cmd = scene2nerf(dir);
+                // With the error map on (off by default for this field), whose per-tile errors the
+                // checkpoint must carry for the resumed run to draw the same pixels.
+                cmd.args(["train", "r", "--transient", "-o", model, "--steps", "40", "--batch-samples", "4096"])
+                    .args(["--log-every", "10", "--checkpoint-every", "0", "--error-map-share", "0.5", "--quiet"]);
+                if carve {
+                    cmd.arg("--carve");
+                }
+                cmd
+            };
+        let (a_name, b_name) = if carve { ("ca.model", "cb.model") } else { ("a.model", "b.model") };
+        run_ok(&mut args(a_name));
+        // Killed (SIGKILL, no chance to clean up) as soon as its first checkpoint is on disk:
+        // with a checkpoint every step, the file then holds some step between 1 and 39.
+        let mut child = args(b_name).stdout(std::process::Stdio::null()).spawn().unwrap();
+        let started = std::time::Instant::now();
+        while !dir.join(b_name).exists() {
+            assert!(started.elapsed().as_secs() < 120, "no checkpoint after two minutes");
+            if child.try_wait().unwrap().is_some() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
         }
-        std::thread::sleep(std::time::Duration::from_millis(5));
+        child.kill().ok();
+        child.wait().unwrap();
+        let out = run_ok(&mut args(b_name));
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(stdout.contains("resumed from step"), "the killed run had finished: {stdout}");
+        let (a, b) = (split_model(&dir.join(a_name)), split_model(&dir.join(b_name)));
+        let arrays = a.0["arrays"].to_string();
+        assert!(arrays.contains("error_map"), "no error map in the model file: {arrays}");
+        assert_eq!(arrays.contains("occupied"), carve, "occupied flags written exactly with --carve: {arrays}");
+        assert!(a.1 == b.1, "the arrays differ after resuming (carve {carve})");
+        assert_eq!(a.0, b.0, "the headers differ (seconds aside)");
     }
-    child.kill().ok();
-    child.wait().unwrap();
-    let out = run_ok(&mut args("b.model"));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("resumed from step"), "the killed run had finished: {stdout}");
-    let (a, b) = (split_model(&dir.join("a.model")), split_model(&dir.join("b.model")));
-    let arrays = a.0["arrays"].to_string();
-    assert!(arrays.contains("error_map"), "no error map in the model file: {arrays}");
-    assert!(a.1 == b.1, "the arrays differ after resuming");
-    assert_eq!(a.0, b.0, "the headers differ (seconds aside)");
 }
 
 /// A model file's header (as JSON, every "seconds" field removed) and its array bytes.

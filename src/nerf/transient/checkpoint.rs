@@ -6,8 +6,10 @@
 //! Layout (little endian): `S2NTNRF2`, a u64 header length, the header as JSON ([`Header`]),
 //! then the f32 arrays the header lists, in order: `params`, `occupancy`, and with training
 //! state `adam_m`, `adam_v` and, when training draws pixels through an error map, its per-tile
-//! errors `error_map` (skipped by readers that do not take it). Occupied flags are recomputed from the values on load exactly as
-//! training thresholds them, so a resumed run continues bit for bit.
+//! errors `error_map` (skipped by readers that do not take it), and when the grid holds cells the
+//! measurements marked (`carve`) its flags `occupied` (0 or 1 a cell). Without them the
+//! occupied flags are recomputed from the values on load exactly as training thresholds them;
+//! either way a resumed run continues bit for bit.
 //!
 //! Versions: 2 gave the indirect basis kernels onsets (`time::Basis::onset_bins`, eight
 //! kernels); a version 1 file (four kernels at zero delay) is refused with a message saying
@@ -64,7 +66,15 @@ pub fn save_with_error_map(
     train: Option<(&TrainState, &Adam)>,
     error_map: &[f32],
 ) -> Result<()> {
-    let arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| (adam, error_map)));
+    let mut arrays = model_arrays(&model.params, &model.occupancy, train.map(|(_, adam)| (adam, error_map)));
+    // A grid with cells the measurements marked (`carve`) is not its values thresholded: its
+    // flags are written as they are.
+    let grid = &model.occupancy;
+    let occupied: Vec<f32> =
+        if grid.free.is_empty() { Vec::new() } else { grid.occupied.iter().map(|&o| o as u8 as f32).collect() };
+    if !occupied.is_empty() {
+        arrays.push(("occupied", &occupied));
+    }
     let header = Header {
         model: model.config.clone(),
         white_level: model.white_level,
@@ -127,6 +137,8 @@ fn parse(bytes: &[u8]) -> Result<Parsed> {
     ensure!(w.is_finite() && w >= 0.0, "distortion_weight must be finite and ≥ 0, not {w}");
     let w = header.model.split_prior_weight;
     ensure!(w.is_finite() && w >= 0.0, "split_prior_weight must be finite and ≥ 0, not {w}");
+    let w = header.model.space_carving_weight;
+    ensure!(w.is_finite() && w >= 0.0, "space_carving_weight must be finite and ≥ 0, not {w}");
     let mut arrays = Arrays::read(bytes, at, &header.arrays)?;
     let field = Field::with_outputs(&header.model.base.field, time.outputs());
     let (params, occupancy, train) = arrays.model_parts(
@@ -136,6 +148,17 @@ fn parse(bytes: &[u8]) -> Result<Parsed> {
         header.train,
     )?;
     let error_map = arrays.take_optional("error_map");
+    let mut occupancy = occupancy;
+    if let Some(flags) = arrays.take_optional("occupied") {
+        ensure!(
+            flags.len() == occupancy.occupied.len(),
+            "the array \"occupied\" holds {} flags for a grid of {} cells",
+            flags.len(),
+            occupancy.occupied.len()
+        );
+        ensure!(flags.iter().all(|&f| f == 0.0 || f == 1.0), "the array \"occupied\" holds a value other than 0 and 1");
+        occupancy.occupied = flags.iter().map(|&f| f == 1.0).collect();
+    }
     let model = TransientModel { config: header.model, field, params, occupancy, white_level: header.white_level };
     Ok((model, train, error_map))
 }
@@ -182,6 +205,8 @@ mod tests {
             rays_per_pixel: 4,
             split_prior_weight: 3.0,
             footprint_spread: false,
+            space_carving_weight: 0.1,
+            carve_free_space: true,
         };
         // Footprint spreads round trip; with 9 rays a pixel, which they do not take, the file is
         // refused with what is wrong.

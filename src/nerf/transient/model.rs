@@ -62,6 +62,15 @@ pub struct TransientConfig {
     /// its quarter of the footprint. False in model files written before it.
     #[serde(default)]
     pub footprint_spread: bool,
+    /// Weight of space carving (`field::space_carving`): the ray weight that lands where the
+    /// pixel's target histogram is empty; 0 in model files written before it, which trained
+    /// without it.
+    #[serde(default)]
+    pub space_carving_weight: f32,
+    /// Whether the occupancy grid starts with the free space the training cubes show marked
+    /// empty (`carve`); false in model files written before it.
+    #[serde(default)]
+    pub carve_free_space: bool,
 }
 
 fn one() -> u32 {

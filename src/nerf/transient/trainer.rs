@@ -20,6 +20,7 @@ use std::path::Path;
 use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
+use super::carve::{free_cells, window_starts_before_every_return, CarveView};
 use super::checkpoint;
 use super::data::{read_cube, RenderData};
 use super::field::{train_block, with_scratch, BlockInput, BlockStats, SampleSpread, TermWeights, TimeModel};
@@ -92,6 +93,22 @@ pub const FOOTPRINT_SPREAD: bool = false;
 /// the indirect part holds 1.2 % of the light within 3 bins of it (the truth's indirect light
 /// 0.43 %; at 3, 0.20 %), its peak at the direct return on 584 of 1487 floor pixels.
 pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
+
+/// The weight of space carving (`field::space_carving`, `train --space-carving-weight`).
+/// Measured on the 200-view bunny of `cargo bench --bench tfield` (120 s, direct / indirect dB
+/// against the exact split; README, session 13): at 0.1 seed 2 still failed (22.43 / 19.00,
+/// without it 22.85 / 17.91); at 1 with the grid carved ([`CARVE_FREE_SPACE`], its free cells
+/// counted in the mean) seed 0 scored 28.03 / 22.33, where without the term that setup held
+/// 29.5 dB on the held-out check pixels at 106 s against 30.1 with it: no gain. Off.
+pub const SPACE_CARVING_WEIGHT: f32 = 0.0;
+
+/// Whether the occupancy grid starts with the cells the cubes leave nothing in marked free
+/// (`carve`, `train --carve`). Same bench (README, session 13): seed 0 36.89 / 25.48 dB in
+/// 6,801 steps (without: 35.61 / 25.55 in 5,961; separate-then-train 36.00 / 25.51), but seed 2
+/// fails either way (22.28 / 9.38 with, 22.85 / 17.91 without), and seed 1 was on the same
+/// plateau at 54 s of 120 (held-out relative L1 0.455 where seed 0 reaches 0.22; its final
+/// score was lost with the machine). Off until it holds on every seed.
+pub const CARVE_FREE_SPACE: bool = false;
 
 /// Samples a step aims at for the time-resolved field (`TrainConfig::target_samples`;
 /// `train --batch-samples` sets it): [`SMALL_SET_SAMPLES`] when the training views hold fewer
@@ -210,6 +227,8 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
         rays_per_pixel: RAYS_PER_PIXEL,
         split_prior_weight: SPLIT_PRIOR_WEIGHT,
         footprint_spread: FOOTPRINT_SPREAD,
+        space_carving_weight: SPACE_CARVING_WEIGHT,
+        carve_free_space: CARVE_FREE_SPACE,
     }
 }
 
@@ -286,6 +305,11 @@ pub fn train(
             ((model, None), n)
         })?;
     let white = model.white_level;
+    if model.config.carve_free_space {
+        // Recomputed on a resume: the same cubes give the same cells, which the saved grid
+        // already holds at 0.
+        model.occupancy.mark_free(free_space(data, &model.config, &cubes));
+    }
     if state.finished() {
         write_log(model_path, &state.log)?;
         return Ok(Summary { state, resumed_from, already_done: true, white_level: white });
@@ -590,6 +614,7 @@ pub fn forward_backward(
                     arrival: cfg.arrival_weight,
                     distortion: cfg.distortion_weight,
                     split_prior: cfg.split_prior_weight,
+                    space_carving: cfg.space_carving_weight,
                 },
                 stop_transmittance: cfg.base.render.stop_transmittance,
                 loss_scale,
@@ -605,6 +630,22 @@ pub fn forward_backward(
         stats.pixel_loss.extend_from_slice(&s.pixel_loss);
     }
     (stats, batch.n_samples())
+}
+
+/// The occupancy cells the training cubes show empty (`carve::free_cells`).
+pub fn free_space(data: &RenderData, config: &TransientConfig, cubes: &[Cube]) -> Vec<bool> {
+    let derived = data.render.json["window_source"]["start_opl"].as_str() == Some("derived");
+    let views: Vec<CarveView> = data
+        .train
+        .iter()
+        .zip(cubes)
+        .map(|(&i, cube)| {
+            let camera = &data.cameras[i];
+            let trusted = window_starts_before_every_return(derived, data.axis.start_opl, camera, data.scene_bounds);
+            CarveView { camera, cube, trusted }
+        })
+        .collect();
+    free_cells(&config.base.scene, config.base.occupancy.resolution, &data.axis, &views)
 }
 
 /// The fixed subset of pixels the log measures the model on.
