@@ -41,6 +41,15 @@ impl Default for OccupancyConfig {
     }
 }
 
+/// The index (x fastest) of the cell of a `resolution³` grid holding unit-cube point `p`
+/// (clamped into the cube).
+#[inline(always)]
+pub fn cell_index(resolution: usize, p: [f32; 3]) -> usize {
+    let r = resolution;
+    let c = |v: f32| ((v * r as f32) as isize).clamp(0, r as isize - 1) as usize;
+    c(p[0]) + r * (c(p[1]) + r * c(p[2]))
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct OccupancyGrid {
     pub resolution: usize,
@@ -86,9 +95,7 @@ impl OccupancyGrid {
     /// The cell holding unit-cube point `p` (clamped into the cube).
     #[inline(always)]
     pub fn cell_of(&self, p: [f32; 3]) -> usize {
-        let r = self.resolution;
-        let c = |v: f32| ((v * r as f32) as isize).clamp(0, r as isize - 1) as usize;
-        c(p[0]) + r * (c(p[1]) + r * c(p[2]))
+        cell_index(self.resolution, p)
     }
 
     #[inline(always)]

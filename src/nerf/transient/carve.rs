@@ -10,8 +10,9 @@
 //! training rays that cross a still translucent surface march on behind it. Both are marked
 //! free (`occupancy::OccupancyGrid::mark_free`). Without this a field starts as a faint fog
 //! everywhere, the grid's threshold is the cells' mean while nothing is dense, and until some
-//! cells rise above the fog rays march the whole box, a step holds a few dozen of them, and on
-//! some seeds the surface never forms (README, "A time-resolved field").
+//! cells rise above the fog rays march the whole box and a step holds a few dozen of them. (It
+//! does not save a seed whose field stays a fog: README, "A time-resolved field", sessions 13
+//! and 14.)
 //!
 //! Conservative by construction: the first bin with any light ends a ray's empty stretch, a
 //! cell diagonal short of it (noise, dark counts and the instrument response only move it
@@ -28,6 +29,7 @@ use super::time::TimeAxis;
 use crate::converters::Camera;
 use crate::nerf::dataset::pixel_ray;
 use crate::nerf::march::SceneBox;
+use crate::nerf::occupancy::cell_index;
 use crate::transient::cube::Cube;
 
 /// A view to carve with: its camera, its cube, and whether its window can be trusted to start
@@ -113,8 +115,7 @@ fn carve_view(scene: &SceneBox, resolution: usize, axis: &TimeAxis, view: &Carve
             while t < to {
                 let u = [0, 1, 2].map(|a| o_unit[a] + d_unit[a] * t);
                 if u.iter().all(|&v| (0.0..1.0).contains(&v)) {
-                    let c = u.map(|v| ((v * resolution as f32) as usize).min(resolution - 1));
-                    flags[c[0] + resolution * (c[1] + resolution * c[2])] |= flag;
+                    flags[cell_index(resolution, u)] |= flag;
                 }
                 t += step;
             }
@@ -202,8 +203,7 @@ mod tests {
     }
 
     fn cell_at(scene: &SceneBox, r: usize, p: [f32; 3]) -> usize {
-        let u = scene.to_unit(p).map(|v| ((v * r as f32) as usize).min(r - 1));
-        u[0] + r * (u[1] + r * u[2])
+        cell_index(r, scene.to_unit(p))
     }
 
     #[test]
