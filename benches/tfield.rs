@@ -160,13 +160,13 @@ fn step_cost(dir: &Path) {
         let t3 = Instant::now();
         let tb = ttrainer::make_batch(&transient, &sources, rays, t_stream, 0, None);
         let t4 = Instant::now();
-        ttrainer::forward_backward(&transient, &tb, &mut grads_t, &mut scratch_t);
+        ttrainer::forward_backward(&transient, &tb, 0.0, &mut grads_t, &mut scratch_t);
         let t5 = Instant::now();
         adam_t.step(&adam_cfg, 1e-2, &mut transient.params, &mut grads_t, transient.field.density_offset);
         let t6 = Instant::now();
         let gb = ttrainer::make_batch(&pixels, &sources, rays, t_stream, 0, None);
         let t7 = Instant::now();
-        ttrainer::forward_backward(&pixels, &gb, &mut grads_g, &mut scratch_g);
+        ttrainer::forward_backward(&pixels, &gb, 0.0, &mut grads_g, &mut scratch_g);
         let t8 = Instant::now();
         adam_g.step(&adam_cfg, 1e-2, &mut pixels.params, &mut grads_g, pixels.field.density_offset);
         let t9 = Instant::now();

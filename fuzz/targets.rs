@@ -186,6 +186,8 @@ fn transient_checkpoint_seeds(scratch: &Path) -> Vec<Vec<u8>> {
         footprint_spread: false,
         space_carving_weight: 0.1,
         carve_free_space: true,
+        opacity_weight: 0.5,
+        opacity_fade: Some(0.25),
     };
     let path = scratch.join("seed.tmodel");
     // One ray a pixel with footprint spreads too: its header's flags and their check.

@@ -71,6 +71,16 @@ pub struct Args {
     /// cube (0: the field's structure alone; default: the trainer's `SPLIT_PRIOR_WEIGHT`).
     #[arg(long, requires = "transient")]
     pub split_prior_weight: Option<f32>,
+    /// With --transient: weight of the opacity prior, (1 − W)² on every ray of a pixel that
+    /// returned direct light, W the ray's weight inside the OPL range of that light as the split
+    /// prior's separator finds it: a surface there, not a fog (0: off; default: the trainer's
+    /// `OPACITY_WEIGHT`).
+    #[arg(long, requires = "transient")]
+    pub opacity_weight: Option<f32>,
+    /// With --transient: the fraction of the run over which the opacity prior's weight falls
+    /// linearly to 0, 0–1 (1: it reaches 0 at the end; default: the trainer's `OPACITY_FADE`).
+    #[arg(long, requires = "transient")]
+    pub opacity_fade: Option<f32>,
     /// The model file to write (also the checkpoint an interrupted run resumes from).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -272,6 +282,12 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     if let Some(w) = args.split_prior_weight {
         ensure!(w.is_finite() && w >= 0.0, "--split-prior-weight must be ≥ 0");
     }
+    if let Some(w) = args.opacity_weight {
+        ensure!(w.is_finite() && w >= 0.0, "--opacity-weight must be ≥ 0, not {w}");
+    }
+    if let Some(f) = args.opacity_fade {
+        ensure!(f.is_finite() && f > 0.0 && f <= 1.0, "--opacity-fade must be in (0, 1], not {f}");
+    }
     match (args.footprint, args.rays_per_pixel) {
         (Some(FootprintArg::Neighbours), Some(k)) if k != 1 => {
             bail!("--footprint neighbours takes one ray a pixel, not --rays-per-pixel {k}")
@@ -291,6 +307,12 @@ fn run_transient(args: Args, config: trainer::TrainConfig) -> Result<()> {
     }
     if let Some(w) = args.space_carving_weight {
         model.space_carving_weight = w;
+    }
+    if let Some(w) = args.opacity_weight {
+        model.opacity_weight = w;
+    }
+    if let Some(f) = args.opacity_fade {
+        model.opacity_fade = Some(f);
     }
     if args.carve {
         model.carve_free_space = true;

@@ -161,8 +161,9 @@ pub trait Trainee {
     type Row: LogCsv;
     /// The parts of the model the loop updates itself.
     fn model_mut(&mut self) -> ModelMut<'_>;
-    /// Draws step `step`'s batch of `rays` rays and writes its gradient to `grads`.
-    fn gradient(&mut self, step: u64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult;
+    /// Draws step `step`'s batch of `rays` rays and writes its gradient to `grads`; `progress`
+    /// is the run's fraction done (`TrainState::progress`), for terms with a schedule.
+    fn gradient(&mut self, step: u64, progress: f64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult;
     /// The log row after `step` steps: `loss` is the mean loss since the last row, `rays` the
     /// last step's ray count.
     fn log_row(&mut self, step: u64, seconds: f64, loss: f64, rays: usize) -> Self::Row;
@@ -198,7 +199,7 @@ pub fn run<T: Trainee>(
         if step % m.config.occupancy.update_every == 0 {
             update_occupancy(m.field, m.params, m.occupancy, m.config, step, cfg.seed);
         }
-        let out = trainee.gradient(step, state.rays, cfg.seed, &mut grads);
+        let out = trainee.gradient(step, state.progress(), state.rays, cfg.seed, &mut grads);
         let loss = out.loss;
         if !out.finite {
             bar.abandon();

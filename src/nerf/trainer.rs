@@ -238,7 +238,7 @@ impl Trainee for Steady<'_> {
         ModelMut { field: &m.field, params: &mut m.params, occupancy: &mut m.occupancy, config: &m.config }
     }
 
-    fn gradient(&mut self, step: u64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult {
+    fn gradient(&mut self, step: u64, _progress: f64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult {
         let model = &*self.model;
         let sampling = (self.error_config.share > 0.0).then_some((&self.error_map, &self.error_config));
         let batch = make_batch(model, self.data, &self.view_start, self.total_pixels, rays, step, seed, sampling);

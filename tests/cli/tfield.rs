@@ -469,7 +469,8 @@ fn transient_field_puts_the_second_bounce_of_a_corner_in_its_indirect_part() {
 /// parameters, occupancy grid and Adam moments byte for byte, and the same header but for the
 /// wall-clock seconds it records (the one thing in the file that is not a function of seed
 /// and step). With the grid carved (`--carve`) too, whose occupied flags the file carries and
-/// whose free cells the resumed run marks again from the cubes.
+/// whose free cells the resumed run marks again from the cubes, and with the opacity prior
+/// fading over the run (its weight a function of the step).
 #[test]
 fn transient_training_killed_and_resumed_is_bit_exact() {
     let tmp = tempfile::tempdir().unwrap();
@@ -484,7 +485,7 @@ fn transient_training_killed_and_resumed_is_bit_exact() {
                 cmd.args(["train", "r", "--transient", "-o", model, "--steps", "40", "--batch-samples", "4096"])
                     .args(["--log-every", "10", "--checkpoint-every", "0", "--error-map-share", "0.5", "--quiet"]);
                 if carve {
-                    cmd.arg("--carve");
+                    cmd.args(["--carve", "--opacity-weight", "0.5", "--opacity-fade", "0.5"]);
                 }
                 cmd
             };
@@ -603,6 +604,9 @@ fn transient_training_rejects_broken_render_folders() {
         ("--rays-per-pixel=25", "--rays-per-pixel must be 1, 4, 9 or 16"),
         ("--distortion-weight=NaN", "--distortion-weight must be ≥ 0"),
         ("--split-prior-weight=-1", "--split-prior-weight must be ≥ 0"),
+        ("--opacity-weight=inf", "--opacity-weight must be ≥ 0"),
+        ("--opacity-fade=0", "--opacity-fade must be in (0, 1]"),
+        ("--opacity-fade=1.5", "--opacity-fade must be in (0, 1]"),
     ] {
         let err = run_err(scene2nerf(dir).args([
             "train",

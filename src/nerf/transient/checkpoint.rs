@@ -139,6 +139,11 @@ fn parse(bytes: &[u8]) -> Result<Parsed> {
     ensure!(w.is_finite() && w >= 0.0, "split_prior_weight must be finite and ≥ 0, not {w}");
     let w = header.model.space_carving_weight;
     ensure!(w.is_finite() && w >= 0.0, "space_carving_weight must be finite and ≥ 0, not {w}");
+    let w = header.model.opacity_weight;
+    ensure!(w.is_finite() && w >= 0.0, "opacity_weight must be finite and ≥ 0, not {w}");
+    if let Some(f) = header.model.opacity_fade {
+        ensure!(f.is_finite() && f >= 0.0, "opacity_fade must be finite and ≥ 0, not {f}");
+    }
     let mut arrays = Arrays::read(bytes, at, &header.arrays)?;
     let field = Field::with_outputs(&header.model.base.field, time.outputs());
     let (params, occupancy, train) = arrays.model_parts(
@@ -207,6 +212,8 @@ mod tests {
             footprint_spread: false,
             space_carving_weight: 0.1,
             carve_free_space: true,
+            opacity_weight: 0.5,
+            opacity_fade: Some(0.25),
         };
         // Footprint spreads round trip; with 9 rays a pixel, which they do not take, the file is
         // refused with what is wrong.

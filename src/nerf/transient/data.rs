@@ -69,16 +69,27 @@ pub fn read_cube(render: &RenderDir, view: &View) -> Result<Cube> {
     Cube::read(&path, &view.name, render.dims())
 }
 
-/// The direct image of one training cube (divided by `white`) as `separate`'s default method
-/// splits it, on the cube's scale ([`RenderData::prior_direct`]). `sensor`: a SPAD folder's
-/// (gain, dark counts a bin), whose counts are taken back to the render's units as `separate`
-/// takes them (dark counts subtracted, ÷ gain) and separated with its noise model; `jitter_bins`
-/// widens the window as `separate --jitter` does.
-pub fn prior_direct(cube: &Cube, white: f32, sensor: Option<(f64, f64)>, jitter_bins: f64) -> Vec<f32> {
-    use crate::transient::footprint::Footprint;
+/// What `separate`'s default method finds in one training cube ([`prior_direct`]), one entry
+/// a pixel: its direct light (divided by the white level, on the cube's scale) and the bins of
+/// its direct window (`transient::footprint::Window`: from the first arrival to the end of the
+/// footprint's depths), `[first, last + 1)` (empty, `[0, 0)`, where it found no return).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SplitPrior {
+    pub direct: Vec<f32>,
+    pub window: Vec<[u32; 2]>,
+}
+
+/// The direct light of one training cube (divided by `white`) as `separate`'s default method
+/// splits it, on the cube's scale, and the bins it spans ([`SplitPrior`]). `sensor`: a SPAD
+/// folder's (gain, dark counts a bin), whose counts are taken back to the render's units as
+/// `separate` takes them (dark counts subtracted, ÷ gain) and separated with its noise model;
+/// `jitter_bins` widens the window as `separate --jitter` does.
+pub fn prior_direct(cube: &Cube, white: f32, sensor: Option<(f64, f64)>, jitter_bins: f64) -> SplitPrior {
+    use crate::transient::footprint::{windows, Footprint};
     use crate::transient::separation::{split_cube, Detector, Method, Noise};
     let noise = sensor.map_or(Noise::CLEAN, |(gain, dark)| Noise { counts_per_unit: gain, background_counts: dark });
-    let method = Method::FootprintNeighbours(Footprint { detector: Detector::DEFAULT, jitter_bins });
+    let footprint = Footprint { detector: Detector::DEFAULT, jitter_bins };
+    let method = Method::FootprintNeighbours(footprint);
     let mut c = cube.clone();
     for v in &mut c.data {
         *v *= white;
@@ -89,7 +100,13 @@ pub fn prior_direct(cube: &Cube, white: f32, sensor: Option<(f64, f64)>, jitter_
     let (direct, _) = split_cube(&method, &c, &noise);
     // The cube's own scale again: × gain for counts, ÷ white.
     let back = sensor.map_or(1.0, |(gain, _)| gain) as f32 / white;
-    direct.data.iter().map(|&d| d * back).collect()
+    SplitPrior {
+        direct: direct.data.iter().map(|&d| d * back).collect(),
+        window: windows(&c, &footprint, &noise)
+            .iter()
+            .map(|w| w.map_or([0, 0], |w| [w.first as u32, w.last as u32 + 1]))
+            .collect(),
+    }
 }
 
 impl RenderData {
@@ -156,7 +173,7 @@ impl RenderData {
     /// field's own split is drawn towards (`TransientConfig::split_prior_weight`). A SPAD
     /// folder's counts are separated as `separate` does: dark counts subtracted, the noise
     /// model of its gain, the window widened by its jitter.
-    pub fn prior_direct(&self, cubes: &[Cube], white: f32) -> Vec<Vec<f32>> {
+    pub fn prior_direct(&self, cubes: &[Cube], white: f32) -> Vec<SplitPrior> {
         let sensor = self.render.sensor.as_ref().map(|s| (s.gain, s.dark_counts_per_bin));
         cubes.iter().map(|cube| prior_direct(cube, white, sensor, self.irf_sigma_bins)).collect()
     }
@@ -379,8 +396,10 @@ mod tests {
         let mut cube = pulse_and_bump();
         cube.data.iter_mut().for_each(|v| *v /= 2.0);
         let prior = prior_direct(&cube, 2.0, None, 0.0);
-        assert_eq!(prior.len(), 16);
-        assert!(prior.iter().all(|&d| (d - 0.5).abs() < 1e-4), "{prior:?}");
+        assert_eq!(prior.direct.len(), 16);
+        assert!(prior.direct.iter().all(|&d| (d - 0.5).abs() < 1e-4), "{prior:?}");
+        // The window: the pulse's two bins, not the bump's.
+        assert!(prior.window.iter().all(|&w| w == [10, 12]), "{:?}", prior.window);
         // Counts: 1000 a unit plus 0.5 dark counts a bin, the cube divided by its white level of
         // 1300 counts; the direct light is 1000 counts, 1000 / 1300 on the cube's scale.
         let (gain, dark, white) = (1000.0, 0.5, 1300.0f32);
@@ -388,7 +407,7 @@ mod tests {
         counts.data.iter_mut().for_each(|v| *v = ((*v as f64 * gain + dark) / white as f64) as f32);
         let prior = prior_direct(&counts, white, Some((gain, dark)), 0.0);
         let want = gain as f32 / white;
-        assert!(prior.iter().all(|&d| (d - want).abs() < 2e-3 * want), "{prior:?} vs {want}");
+        assert!(prior.direct.iter().all(|&d| (d - want).abs() < 2e-3 * want), "{prior:?} vs {want}");
     }
 
     /// A camera at `origin` looking down −Z (NeRF convention), 90° horizontal field of view.

@@ -363,6 +363,39 @@ pub fn space_carving(tm: &TimeModel, t: &[f32], delta: &[f32], empty: &[f32], we
     weight as f64 * loss
 }
 
+/// The opacity prior on a ray whose pixel returned direct light ([`ray_forward`] just
+/// composited): the pixel's direct light comes from surfaces whose returns span the OPL range
+/// `window` (`[lo, hi]`, what the split prior's separator finds, a bin wider each side), so the
+/// ray ends there: L = `weight` · (1 − W)², W = Σ w_k over the samples whose OPL 2t_k lies in
+/// the window. Without it nothing charges a field for returning a pixel's light from a
+/// translucent fog with a bright response (opacity 0.02 and a response fifty times the
+/// surface's on the bunny, README session 14): the histograms fix only their product. (Asking
+/// for opacity anywhere along the ray instead pushes every sample's density alike, the ones
+/// before the surface too, and the field fills with dark fog: session 15.) Adds
+/// ∂L/∂w_k = −2 `weight` (1 − W) for the window's samples to the gradient [`distortion`] set
+/// (call it after); O(samples). Returns L.
+pub fn opacity_prior(weight: f32, t: &[f32], window: [f32; 2], s: &mut RayScratch) -> f64 {
+    let used = s.weights.len();
+    if weight == 0.0 || used == 0 || !(window[0] < window[1]) {
+        return 0.0;
+    }
+    if s.d_weights.len() < used {
+        s.d_weights.resize(used, 0.0);
+    }
+    let inside = |k: usize| (window[0]..=window[1]).contains(&(2.0 * t[k]));
+    let held: f64 = (0..used).filter(|&k| inside(k)).map(|k| s.weights[k] as f64).sum();
+    let e = (1.0 - held).max(0.0);
+    let d = (-2.0 * weight as f64 * e) as f32;
+    for k in (0..used).filter(|&k| inside(k)) {
+        s.d_weights[k] += d;
+    }
+    weight as f64 * e * e
+}
+
+/// The least prior direct light (on the white level's scale) of a pixel whose rays
+/// [`opacity_prior`] takes: a return brighter than a thousandth of white is a surface.
+pub const OPAQUE_DIRECT_LEVEL: f32 = 1e-3;
+
 /// Per bin of `target` 1 where it is empty (no light, ≤ 0) and 0 where it holds light: what
 /// [`space_carving`] carves against.
 pub fn empty_bins(target: &[f32], out: &mut Vec<f32>) {
@@ -438,6 +471,9 @@ pub struct TermWeights {
     /// Space carving ([`space_carving`]): the weight a ray puts where its pixel's histogram is
     /// empty.
     pub space_carving: f32,
+    /// The opacity prior ([`opacity_prior`]) on rays whose pixel's prior direct light exceeds
+    /// [`OPAQUE_DIRECT_LEVEL`] (none without a prior).
+    pub opacity: f32,
 }
 
 /// The loss of one ray's measured histogram against its target, and its gradient into
@@ -503,6 +539,9 @@ pub struct BlockInput<'a> {
     /// Per pixel the prior's direct light (`data::RenderData::prior_direct`); empty without a
     /// prior.
     pub prior: &'a [f32],
+    /// Per pixel the OPL range of the prior's direct light ([`opacity_prior`]); empty without
+    /// a prior.
+    pub window: &'a [[f32; 2]],
     /// Footprint spreads: the block's rays come in 2 × 2 quads ([`quad_footprints`]), four
     /// one-ray pixels side by side or one pixel's 2 × 2 rays, and this holds per quad the angle
     /// between neighbouring rays; each ray's histogram is spread by the depths of its footprint
@@ -652,11 +691,22 @@ fn train_block_generic<G: Gemm>(
                 stats.loss += space_carving(
                     tm,
                     &input.samples.t[range.clone()],
-                    &input.samples.delta[range],
+                    &input.samples.delta[range.clone()],
                     empty,
                     input.weights.space_carving * input.loss_scale * inv_k,
                     &mut rays[j],
                 );
+            }
+            if input.weights.opacity != 0.0 {
+                let p = g * pixels_per_group + j / k;
+                if input.prior.get(p).is_some_and(|&d| d > OPAQUE_DIRECT_LEVEL) {
+                    stats.loss += opacity_prior(
+                        input.weights.opacity * input.loss_scale * inv_k,
+                        &input.samples.t[range.clone()],
+                        input.window[p],
+                        &mut rays[j],
+                    );
+                }
             }
         }
         if let Some(angles) = input.quads {
@@ -891,7 +941,17 @@ mod tests {
                     input.weights.space_carving * input.loss_scale / k,
                     &mut ray,
                 );
-                (totals, ray.measured.clone(), d + c)
+                let o = if input.prior.get(p).is_some_and(|&d| d > OPAQUE_DIRECT_LEVEL) {
+                    opacity_prior(
+                        input.weights.opacity * input.loss_scale / k,
+                        &input.samples.t[range],
+                        input.window[p],
+                        &mut ray,
+                    )
+                } else {
+                    0.0
+                };
+                (totals, ray.measured.clone(), d + c + o)
             })
             .collect()
     }
@@ -990,11 +1050,20 @@ mod tests {
             target: &target,
             time: &tm,
             loss: loss_kind,
-            weights: TermWeights { image: 0.5, arrival: 2.0, distortion: 0.5, split_prior: 3.0, space_carving: 4.0 },
+            weights: TermWeights {
+                image: 0.5,
+                arrival: 2.0,
+                distortion: 0.5,
+                split_prior: 3.0,
+                space_carving: 4.0,
+                opacity: 2.0,
+            },
             stop_transmittance: 0.0,
             loss_scale: 0.5,
             rays_per_pixel,
             prior: &[0.2, 0.05, 0.1, 0.3],
+            // OPL ranges inside the rays' 0.4 … 2.0, and one pixel without a window.
+            window: &[[0.6, 1.2], [0.8, 1.8], [0.4, 1.0], [0.0, 0.0]],
             quads: quads.then_some(&angles[..]),
         };
         let taps = if quads { quad_taps(&field, &params, &input) } else { Vec::new() };
@@ -1158,6 +1227,63 @@ mod tests {
     }
 
     #[test]
+    fn the_opacity_prior_charges_a_fog_and_density_before_the_window_but_not_a_surface_in_it() {
+        // 20 samples at t = 0.30 … 0.49 (OPL 0.60 … 0.98), δ 0.01; the window holds OPL
+        // 0.78 … 0.84, samples 9–12.
+        let tm = time_model();
+        let n = 20;
+        let heads = vec![0.5; n * tm.outputs()];
+        let t: Vec<f32> = (0..n).map(|k| 0.30 + 0.01 * k as f32).collect();
+        let delta = vec![0.01; n];
+        let window = [0.775, 0.845];
+        let prior = |sigma: &[f32]| {
+            let mut s = RayScratch::default();
+            ray_forward(&tm, sigma, &heads, &t, &delta, 0.0, &mut s);
+            opacity_prior(2.0, &t, window, &mut s)
+        };
+        // An opaque surface at sample 10: nothing to pay.
+        let mut surface = vec![0.0; n];
+        surface[10] = 2000.0;
+        assert!(prior(&surface) < 1e-12, "{}", prior(&surface));
+        // A fog of opacity 0.02 at the same sample: 2 · 0.98².
+        let mut fog = vec![0.0; n];
+        fog[10] = -(0.98f32.ln()) / 0.01;
+        assert!((prior(&fog) - 2.0 * 0.98f64.powi(2)).abs() < 1e-4, "{}", prior(&fog));
+        // The same opaque surface two samples before the window: as though it held nothing.
+        let mut early = vec![0.0; n];
+        early[6] = 2000.0;
+        assert!((prior(&early) - 2.0).abs() < 1e-6, "{}", prior(&early));
+        // An empty window asks nothing.
+        let mut s = RayScratch::default();
+        ray_forward(&tm, &fog, &heads, &t, &delta, 0.0, &mut s);
+        assert_eq!(opacity_prior(2.0, &t, [0.0, 0.0], &mut s), 0.0);
+
+        // Its gradient in σ (through `ray_backward`, a zero histogram gradient) against central
+        // differences, at a translucent density everywhere.
+        let mut rng = crate::nerf::rng::Rng::new(11);
+        let sigma: Vec<f32> = (0..n).map(|_| 2.0 + 8.0 * rng.uniform()).collect();
+        let mut s = RayScratch::default();
+        ray_forward(&tm, &sigma, &heads, &t, &delta, 0.0, &mut s);
+        s.d_weights.clear();
+        opacity_prior(2.0, &t, window, &mut s);
+        let zero = vec![0.0; tm.axis.bins];
+        let (mut ds, mut dh) = (vec![0.0; n], vec![0.0; n * tm.outputs()]);
+        ray_backward(&tm, &heads, &t, &delta, &zero, 0.0, &mut s, &mut ds, &mut dh);
+        let h = 1e-2f32;
+        for k in 0..n {
+            let (mut up, mut down) = (sigma.clone(), sigma.clone());
+            up[k] += h;
+            down[k] -= h;
+            let fd = (prior(&up) - prior(&down)) / (2.0 * h as f64);
+            assert!((ds[k] as f64 - fd).abs() < 1e-4 + 1e-2 * fd.abs(), "d_sigma[{k}] {} vs {fd}", ds[k]);
+        }
+        // Density before the window lowers what reaches it (a positive gradient), density in it
+        // raises what it holds (negative), density behind it does nothing.
+        assert!(ds[..9].iter().all(|&g| g > 0.0) && ds[9..13].iter().all(|&g| g < 0.0), "{ds:?}");
+        assert!(ds[13..].iter().all(|&g| g == 0.0), "{ds:?}");
+    }
+
+    #[test]
     fn distortion_prefers_one_opaque_interval_to_the_same_opacity_spread_out() {
         // The same total weight 0.99, once in one interval of 0.02 and once over five at
         // 0.02 apart: L = ⅓ w² δ = 0.00653 for the first; the spread one pays for the
@@ -1199,7 +1325,14 @@ mod tests {
             &loss,
             &y,
             &x,
-            TermWeights { image: 1.0, arrival: 0.0, distortion: 0.0, split_prior: 0.0, space_carving: 0.0 },
+            TermWeights {
+                image: 1.0,
+                arrival: 0.0,
+                distortion: 0.0,
+                split_prior: 0.0,
+                space_carving: 0.0,
+                opacity: 0.0,
+            },
             1.0,
             &mut d_plain,
         );
@@ -1208,7 +1341,14 @@ mod tests {
             &loss,
             &y,
             &x,
-            TermWeights { image: 1.0, arrival: 2.0, distortion: 0.0, split_prior: 0.0, space_carving: 0.0 },
+            TermWeights {
+                image: 1.0,
+                arrival: 2.0,
+                distortion: 0.0,
+                split_prior: 0.0,
+                space_carving: 0.0,
+                opacity: 0.0,
+            },
             1.0,
             &mut d,
         );

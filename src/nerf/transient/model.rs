@@ -71,6 +71,26 @@ pub struct TransientConfig {
     /// empty (`carve`); false in model files written before it.
     #[serde(default)]
     pub carve_free_space: bool,
+    /// Weight of the opacity prior (`field::opacity_prior`) on the rays of pixels that
+    /// returned direct light, at the start of training; 0 in model files written before it.
+    #[serde(default)]
+    pub opacity_weight: f32,
+    /// The fraction of the run over which the opacity prior's weight falls linearly to 0
+    /// ([`TransientConfig::opacity_weight_at`]); none (and in model files written before it):
+    /// the whole run at full weight.
+    #[serde(default)]
+    pub opacity_fade: Option<f32>,
+}
+
+impl TransientConfig {
+    /// The opacity prior's weight at `progress` (the run's fraction done, 0 … 1).
+    pub fn opacity_weight_at(&self, progress: f64) -> f32 {
+        match self.opacity_fade {
+            Some(f) if f > 0.0 => self.opacity_weight * (1.0 - progress as f32 / f).clamp(0.0, 1.0),
+            Some(_) => 0.0,
+            None => self.opacity_weight,
+        }
+    }
 }
 
 fn one() -> u32 {

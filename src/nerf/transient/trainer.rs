@@ -22,10 +22,10 @@ use serde::{Deserialize, Serialize};
 
 use super::carve::{free_cells, window_starts_before_every_return, CarveView};
 use super::checkpoint;
-use super::data::{read_cube, RenderData};
+use super::data::{read_cube, RenderData, SplitPrior};
 use super::field::{train_block, with_scratch, BlockInput, BlockStats, SampleSpread, TermWeights, TimeModel};
 use super::model::{self, pixel_angle, sub_pixel, TransientConfig, TransientModel};
-use super::time::{Basis, HistogramLoss, Irf};
+use super::time::{Basis, HistogramLoss, Irf, TimeAxis};
 use crate::nerf::adam::Adam;
 use crate::nerf::dataset::{pixel_ray, pixel_ray_at};
 use crate::nerf::error_map::{ErrorMap, ErrorMapConfig};
@@ -101,6 +101,18 @@ pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
 /// counted in the mean) seed 0 scored 28.03 / 22.33, where without the term that setup held
 /// 29.5 dB on the held-out check pixels at 106 s against 30.1 with it: no gain. Off.
 pub const SPACE_CARVING_WEIGHT: f32 = 0.0;
+
+/// The opacity prior's weight (`field::opacity_prior`, `train --opacity-weight`) at the start
+/// of training. Measured on the 200-view bunny of `cargo bench --bench tfield` (120 s, the 100
+/// odd views against the exact split, direct / indirect dB; README, session 15): seed 2, whose
+/// field stays a fog of opacity 0.02 without it (22.09 / 17.29), scored 31.27 / 24.44 at 0.1
+/// and 30.98 / 24.80 at 1 falling to 0 over the first 30 % of the run; its test pixels' opacity
+/// became nearly binary (1 % between 0.2 and 0.8, seed 1 without it 22 %).
+pub const OPACITY_WEIGHT: f32 = 0.0;
+
+/// The fraction of the run over which the opacity prior falls to 0 (`train --opacity-fade`;
+/// none: the whole run at full weight).
+pub const OPACITY_FADE: Option<f32> = None;
 
 /// Whether the occupancy grid starts with the cells the cubes leave nothing in marked free
 /// (`carve`, `train --carve`). Same bench (README, session 13): seed 0 36.89 / 25.48 dB in
@@ -229,6 +241,8 @@ pub fn config_for(data: &RenderData, loss: HistogramLoss, image_weight: f32) -> 
         footprint_spread: FOOTPRINT_SPREAD,
         space_carving_weight: SPACE_CARVING_WEIGHT,
         carve_free_space: CARVE_FREE_SPACE,
+        opacity_weight: OPACITY_WEIGHT,
+        opacity_fade: OPACITY_FADE,
     }
 }
 
@@ -319,7 +333,12 @@ pub fn train(
     let (view_start, total_pixels) = train_loop::view_starts(cubes.iter().map(Cube::pixels));
     let train_cameras: Vec<_> = data.train.iter().map(|&i| data.cameras[i].clone()).collect();
     let bar = train_loop::progress_bar("train --transient", &cfg, show_progress, state.step, state.seconds);
-    let prior = if model.config.split_prior_weight > 0.0 { data.prior_direct(&cubes, white) } else { Vec::new() };
+    // The opacity prior takes its windows from the same split.
+    let prior = if model.config.split_prior_weight > 0.0 || model.config.opacity_weight > 0.0 {
+        data.prior_direct(&cubes, white)
+    } else {
+        Vec::new()
+    };
     let mut error_map = ErrorMap::new(cubes.iter().map(|c| (c.width, c.height)), cfg.error_map.tile);
     debug_assert_eq!(error_map.n_pixels(), total_pixels, "every cube's pixels fill its width × height");
     // The errors travel with the model until the map takes them.
@@ -356,11 +375,11 @@ impl Trainee for Transient<'_> {
         ModelMut { field: &m.field, params: &mut m.params, occupancy: &mut m.occupancy, config: &m.config.base }
     }
 
-    fn gradient(&mut self, step: u64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult {
+    fn gradient(&mut self, step: u64, progress: f64, rays: usize, seed: u64, grads: &mut [f32]) -> StepResult {
         let model = &*self.model;
         let sampling = (self.error_config.share > 0.0).then_some((&self.error_map, &self.error_config));
         let batch = make_batch(model, &self.sources, rays, step, seed, sampling);
-        let (stats, n_samples) = forward_backward(model, &batch, grads, &mut self.scratch);
+        let (stats, n_samples) = forward_backward(model, &batch, progress, grads, &mut self.scratch);
         if sampling.is_some() {
             debug_assert_eq!(batch.tile.len(), stats.pixel_loss.len());
             for (&tile, &e) in batch.tile.iter().zip(&stats.pixel_loss) {
@@ -418,9 +437,9 @@ pub struct Sources<'a> {
     pub cubes: &'a [Cube],
     pub view_start: &'a [usize],
     pub total_pixels: usize,
-    /// Per training view the prior's direct image (`RenderData::prior_direct`); empty
-    /// without a prior.
-    pub prior: &'a [Vec<f32>],
+    /// Per training view the prior's direct image and windows (`RenderData::prior_direct`);
+    /// empty without a prior.
+    pub prior: &'a [SplitPrior],
 }
 
 /// A training batch: the marched samples in blocks (as the steady batch), `rays_per_pixel`
@@ -431,6 +450,9 @@ pub struct Batch {
     rays_per_pixel: usize,
     /// Per pixel the prior's direct light (empty without a prior).
     prior: Vec<f32>,
+    /// Per pixel the OPL range of the prior's direct light, a bin wider on each side
+    /// (`field::BlockInput::window`; empty without a prior).
+    window: Vec<[f32; 2]>,
     /// Per pixel its error-map tile (empty without an error map).
     tile: Vec<u32>,
     /// With footprint spreads, per 2 × 2 quad of rays (four pixels, or one pixel's rays) the
@@ -465,7 +487,6 @@ pub fn make_batch(
     seed: u64,
     sampling: Option<(&ErrorMap, &ErrorMapConfig)>,
 ) -> Batch {
-    let bins = model.config.time.axis.bins;
     let k = model.config.rays_per_pixel.max(1) as usize;
     let spread = model.config.footprint_spread;
     if spread && k == 1 {
@@ -495,7 +516,8 @@ pub fn make_batch(
             let (o, d) = pixel_ray_at(camera, (local / w) as u32, (local % w) as u32, fx, fy);
             (o, d, (view, local, tile))
         });
-    let (target, prior, tile) = pixel_targets(src, pixels.iter().step_by(k), sampling.is_some(), bins);
+    let (target, prior, window, tile) =
+        pixel_targets(src, pixels.iter().step_by(k), sampling.is_some(), &model.config.time.axis);
     // With spreads, a pixel's 2 × 2 rays are a quad whose rays are half a pixel apart.
     let s = model::grid_side(k as u32) as f32;
     let quads = if spread {
@@ -503,7 +525,7 @@ pub fn make_batch(
     } else {
         Vec::new()
     };
-    Batch { rays, target, rays_per_pixel: k, prior, tile, quads }
+    Batch { rays, target, rays_per_pixel: k, prior, window, tile, quads }
 }
 
 /// [`make_batch`] for neighbour footprints: pixels in 2 × 2 quads, one ray through each
@@ -519,7 +541,6 @@ fn make_quad_batch(
     seed: u64,
     sampling: Option<(&ErrorMap, &ErrorMapConfig)>,
 ) -> Batch {
-    let bins = model.config.time.axis.bins;
     let n_rays = (n_rays / 4).max(1) * 4;
     let stream = step.wrapping_add(0x7A3B << 32);
     let first = |x: u32, side: u32| (x & !1).min(side.saturating_sub(2));
@@ -538,9 +559,9 @@ fn make_quad_batch(
             let (o, d) = pixel_ray(camera, row, col);
             (o, d, (view, local, tile))
         });
-    let (target, prior, tile) = pixel_targets(src, pixels.iter(), sampling.is_some(), bins);
+    let (target, prior, window, tile) = pixel_targets(src, pixels.iter(), sampling.is_some(), &model.config.time.axis);
     let quads = pixels.iter().step_by(4).map(|&(view, _, _)| pixel_angle(&src.cameras[view])).collect();
-    Batch { rays, target, rays_per_pixel: 1, prior, tile, quads }
+    Batch { rays, target, rays_per_pixel: 1, prior, window, tile, quads }
 }
 
 /// A training pixel drawn uniformly or through the error map: (view, pixel in the view, tile).
@@ -557,35 +578,41 @@ fn draw_pixel(src: &Sources, sampling: Option<(&ErrorMap, &ErrorMapConfig)>, rng
 }
 
 /// Per drawn pixel (view, pixel in the view, tile) its target histogram, its prior's direct
-/// light (none without a prior) and its tile (none without an error map).
+/// light and the OPL range of it a bin wider on each side (none without a prior), and its
+/// tile (none without an error map).
 fn pixel_targets<'a>(
     src: &Sources,
     pixels: impl Iterator<Item = &'a (usize, usize, u32)>,
     tiles: bool,
-    bins: usize,
-) -> (Vec<f32>, Vec<f32>, Vec<u32>) {
-    let mut target = Vec::with_capacity(pixels.size_hint().0 * bins);
-    let (mut prior, mut tile) = (Vec::new(), Vec::new());
+    axis: &TimeAxis,
+) -> (Vec<f32>, Vec<f32>, Vec<[f32; 2]>, Vec<u32>) {
+    let mut target = Vec::with_capacity(pixels.size_hint().0 * axis.bins);
+    let (mut prior, mut window, mut tile) = (Vec::new(), Vec::new(), Vec::new());
+    let opl = |bin: f64| (axis.start_opl + bin * axis.bin_width_opl) as f32;
     for &(view, local, t) in pixels {
         target.extend_from_slice(src.cubes[view].histogram(local));
-        if let Some(image) = src.prior.get(view) {
-            prior.push(image[local]);
+        if let Some(p) = src.prior.get(view) {
+            prior.push(p.direct[local]);
+            let [a, b] = p.window[local];
+            window.push(if a < b { [opl(a as f64 - 1.0), opl(b as f64 + 1.0)] } else { [0.0, 0.0] });
         }
         if tiles {
             tile.push(t);
         }
     }
-    (target, prior, tile)
+    (target, prior, window, tile)
 }
 
 /// The tag of the pixels' random streams when a pixel has several rays.
 const PIXEL_STREAM: u64 = 0x51B0 << 48;
 
-/// Forward and backward of a whole batch, added into `grads` (which Adam's step leaves zeroed);
+/// Forward and backward of a whole batch at `progress` (the run's fraction done, which the
+/// opacity prior's weight follows), added into `grads` (which Adam's step leaves zeroed);
 /// returns the summed statistics and the number of (unpadded) samples.
 pub fn forward_backward(
     model: &TransientModel,
     batch: &Batch,
+    progress: f64,
     grads: &mut [f32],
     scratch: &mut StepScratch,
 ) -> (BlockStats, usize) {
@@ -606,6 +633,7 @@ pub fn forward_backward(
                 target: &batch.target[rays.start / k * bins..rays.end / k * bins],
                 rays_per_pixel: k,
                 prior: batch.prior.get(rays.start / k..rays.end / k).unwrap_or(&[]),
+                window: batch.window.get(rays.start / k..rays.end / k).unwrap_or(&[]),
                 quads: (!batch.quads.is_empty()).then(|| &batch.quads[rays.start / 4..rays.end / 4]),
                 time: &cfg.time,
                 loss: cfg.loss,
@@ -615,6 +643,7 @@ pub fn forward_backward(
                     distortion: cfg.distortion_weight,
                     split_prior: cfg.split_prior_weight,
                     space_carving: cfg.space_carving_weight,
+                    opacity: cfg.opacity_weight_at(progress),
                 },
                 stop_transmittance: cfg.base.render.stop_transmittance,
                 loss_scale,
