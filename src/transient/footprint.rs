@@ -81,7 +81,8 @@ impl Default for Footprint {
 }
 
 impl Footprint {
-    fn margin_bins(&self) -> usize {
+    /// The bins a window reaches beyond its pulse on each side for the instrument's jitter.
+    pub fn margin_bins(&self) -> usize {
         (JITTER_SIGMAS * self.jitter_bins.max(0.0)).ceil() as usize
     }
 }

@@ -77,6 +77,9 @@ pub fn read_cube(render: &RenderDir, view: &View) -> Result<Cube> {
 pub struct SplitPrior {
     pub direct: Vec<f32>,
     pub window: Vec<[u32; 2]>,
+    /// The bins from the first arrival to the end of the footprint's depths, without the
+    /// jitter margins (0 without a return): how far in depth the pixel's surfaces spread.
+    pub span: Vec<u32>,
 }
 
 /// The direct light of one training cube (divided by `white`) as `separate`'s default method
@@ -100,12 +103,12 @@ pub fn prior_direct(cube: &Cube, white: f32, sensor: Option<(f64, f64)>, jitter_
     let (direct, _) = split_cube(&method, &c, &noise);
     // The cube's own scale again: × gain for counts, ÷ white.
     let back = sensor.map_or(1.0, |(gain, _)| gain) as f32 / white;
+    let windows = windows(&c, &footprint, &noise);
+    let margin = footprint.margin_bins();
     SplitPrior {
         direct: direct.data.iter().map(|&d| d * back).collect(),
-        window: windows(&c, &footprint, &noise)
-            .iter()
-            .map(|w| w.map_or([0, 0], |w| [w.first as u32, w.last as u32 + 1]))
-            .collect(),
+        window: windows.iter().map(|w| w.map_or([0, 0], |w| [w.first as u32, w.last as u32 + 1])).collect(),
+        span: windows.iter().map(|w| w.map_or(0, |w| (w.last + 1).saturating_sub(margin + w.start) as u32)).collect(),
     }
 }
 
@@ -400,6 +403,7 @@ mod tests {
         assert!(prior.direct.iter().all(|&d| (d - 0.5).abs() < 1e-4), "{prior:?}");
         // The window: the pulse's two bins, not the bump's.
         assert!(prior.window.iter().all(|&w| w == [10, 12]), "{:?}", prior.window);
+        assert!(prior.span.iter().all(|&s| s == 2), "{:?}", prior.span);
         // Counts: 1000 a unit plus 0.5 dark counts a bin, the cube divided by its white level of
         // 1300 counts; the direct light is 1000 counts, 1000 / 1300 on the cube's scale.
         let (gain, dark, white) = (1000.0, 0.5, 1300.0f32);

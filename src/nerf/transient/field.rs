@@ -26,9 +26,11 @@
 //! A pixel is the mean of its `rays_per_pixel` rays (the block holds whole pixels), each ray
 //! optionally spread in time by the depths its footprint spans, measured from the distance
 //! changes to its neighbours in a 2 × 2 quad of rays ([`quad_footprints`], one symmetric
-//! convolution a ray, held constant in the backward); its loss (`ray_loss`) is on that mean; two terms act on a ray itself or on the pixel's split:
-//! the distortion loss on the ray's weights ([`distortion`]) and the split prior on the pixel's
-//! direct total ([`split_prior`]).
+//! convolution a ray, held constant in the backward); its loss (`ray_loss`) is on that mean.
+//! Other terms act on a ray itself or on the pixel's split: the distortion loss on the ray's
+//! weights ([`distortion`]), space carving ([`space_carving`]), the opacity prior on the ray's
+//! weight inside its pixel's direct window ([`opacity_prior`]) and the split prior on the
+//! pixel's direct total ([`split_prior`]).
 //!
 //! Backward: with G(k) the gathered histogram gradients at 2t_k, ∂L/∂r_k = w_k g_k G_d(k),
 //! ∂L/∂a_kj = w_k g_k G_j(k), and with q_k = ∂L/∂w_k = g_k (r_k G_d(k) + Σ_j a_kj G_j(k)),

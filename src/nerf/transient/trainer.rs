@@ -103,16 +103,29 @@ pub const SPLIT_PRIOR_WEIGHT: f32 = 3.0;
 pub const SPACE_CARVING_WEIGHT: f32 = 0.0;
 
 /// The opacity prior's weight (`field::opacity_prior`, `train --opacity-weight`) at the start
-/// of training. Measured on the 200-view bunny of `cargo bench --bench tfield` (120 s, the 100
-/// odd views against the exact split, direct / indirect dB; README, session 15): seed 2, whose
-/// field stays a fog of opacity 0.02 without it (22.09 / 17.29), scored 31.27 / 24.44 at 0.1
-/// and 30.98 / 24.80 at 1 falling to 0 over the first 30 % of the run; its test pixels' opacity
-/// became nearly binary (1 % between 0.2 and 0.8, seed 1 without it 22 %).
-pub const OPACITY_WEIGHT: f32 = 0.0;
+/// of training, on the rays of pixels whose return spans at most [`OPACITY_MAX_SPAN_BINS`].
+/// Measured on the 200-view bunny of `cargo bench --bench tfield` (120 s, the 100 odd views
+/// against the exact split, direct / indirect dB; README, session 15): without it seed 2's field
+/// stays a fog of opacity 0.02 (22.09 / 17.29, seed 0 33.90 / 24.77, seed 1 32.97 / 25.44);
+/// at 0.03 it still does (21.74 / 17.61); at 0.1 on every lit pixel seed 2 scores 31.27 /
+/// 24.44 but seed 0 loses 1.3 dB (32.58 / 24.85: thick surfaces, 5 % of the grid occupied
+/// where 1.4 % was, half the rays a step); at 0.1 on the narrow returns only, seed 0 33.68 /
+/// 25.52 and seed 2 escapes the fog by step 1,200 (see the README for its score).
+pub const OPACITY_WEIGHT: f32 = 0.1;
 
 /// The fraction of the run over which the opacity prior falls to 0 (`train --opacity-fade`;
-/// none: the whole run at full weight).
+/// none: the whole run at full weight). At 1 falling to 0 over the first 30 % (every lit pixel):
+/// seed 2 30.98 / 24.80, seed 0 31.93 / 24.21: what the prior built stays, so fading gains
+/// nothing.
 pub const OPACITY_FADE: Option<f32> = None;
+
+/// The longest return (bins from the first arrival to the end of the footprint's depths,
+/// `data::SplitPrior::span`) on whose pixel the opacity prior acts. A short return is a surface
+/// seen nearly head-on within one footprint, whose depth the cube pins down; over a long one
+/// (a grazing floor, an edge between two surfaces) the pixel's rays may end anywhere in it, and
+/// asking each to end inside it builds a thick surface there (the 1.3 dB the prior cost seed 0
+/// on every lit pixel).
+pub const OPACITY_MAX_SPAN_BINS: u32 = 4;
 
 /// Whether the occupancy grid starts with the cells the cubes leave nothing in marked free
 /// (`carve`, `train --carve`). Same bench (README, session 13): seed 0 36.89 / 25.48 dB in
@@ -578,8 +591,9 @@ fn draw_pixel(src: &Sources, sampling: Option<(&ErrorMap, &ErrorMapConfig)>, rng
 }
 
 /// Per drawn pixel (view, pixel in the view, tile) its target histogram, its prior's direct
-/// light and the OPL range of it a bin wider on each side (none without a prior), and its
-/// tile (none without an error map).
+/// light and the OPL range of it a bin wider on each side (none without a prior; empty where
+/// the return spans more than [`OPACITY_MAX_SPAN_BINS`]), and its tile (none without an error
+/// map).
 fn pixel_targets<'a>(
     src: &Sources,
     pixels: impl Iterator<Item = &'a (usize, usize, u32)>,
@@ -594,7 +608,8 @@ fn pixel_targets<'a>(
         if let Some(p) = src.prior.get(view) {
             prior.push(p.direct[local]);
             let [a, b] = p.window[local];
-            window.push(if a < b { [opl(a as f64 - 1.0), opl(b as f64 + 1.0)] } else { [0.0, 0.0] });
+            let narrow = a < b && p.span[local] <= OPACITY_MAX_SPAN_BINS;
+            window.push(if narrow { [opl(a as f64 - 1.0), opl(b as f64 + 1.0)] } else { [0.0, 0.0] });
         }
         if tiles {
             tile.push(t);
