@@ -109,8 +109,12 @@ pub const SPACE_CARVING_WEIGHT: f32 = 0.0;
 /// stays a fog of opacity 0.02 (22.09 / 17.29, seed 0 33.90 / 24.77, seed 1 32.97 / 25.44);
 /// at 0.03 it still does (21.74 / 17.61); at 0.1 on every lit pixel seed 2 scores 31.27 /
 /// 24.44 but seed 0 loses 1.3 dB (32.58 / 24.85: thick surfaces, 5 % of the grid occupied
-/// where 1.4 % was, half the rays a step); at 0.1 on the narrow returns only, seed 0 33.68 /
-/// 25.52 and seed 2 escapes the fog by step 1,200 (see the README for its score).
+/// where 1.4 % was, half the rays a step); at 0.1 on the narrow returns only (the default),
+/// seeds 0–3 33.68 / 25.52, 32.92 / 25.66, 32.94 / 23.44 and 28.89 / 20.39, where without it
+/// seeds 2 and 3 stay a fog (22.09 / 17.29, 21.49 / 17.77). At 0.3 seed 3 leaves the fog sooner
+/// (32.41 / 25.47), but seed 0 loses 1.6 dB (32.32 / 24.82) and on the corner of
+/// `tests/cli/tfield.rs` the indirect part takes 1 % of the light within 3 bins of the direct
+/// return (the truth's 0.43 %).
 pub const OPACITY_WEIGHT: f32 = 0.1;
 
 /// The fraction of the run over which the opacity prior falls to 0 (`train --opacity-fade`;
