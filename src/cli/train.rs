@@ -71,9 +71,10 @@ pub struct Args {
     /// cube (0: the field's structure alone; default: the trainer's `SPLIT_PRIOR_WEIGHT`).
     #[arg(long, requires = "transient")]
     pub split_prior_weight: Option<f32>,
-    /// With --transient: weight of the opacity prior, (1 − W)² on every ray of a pixel that
-    /// returned direct light, W the ray's weight inside the OPL range of that light as the split
-    /// prior's separator finds it: a surface there, not a fog (0: off; default: the trainer's
+    /// With --transient: weight of the opacity prior, (1 − W)² on every ray of a pixel whose
+    /// return is short (at most the trainer's `OPACITY_MAX_SPAN_BINS` bins, a surface seen nearly
+    /// head-on), W the ray's weight inside the OPL range of that return as the split prior's
+    /// separator finds it: a surface there, not a fog (0: off; default: the trainer's
     /// `OPACITY_WEIGHT`).
     #[arg(long, requires = "transient")]
     pub opacity_weight: Option<f32>,
