@@ -224,21 +224,19 @@ pub fn windows(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Option<
         .collect()
 }
 
-/// Splits every pixel of a cube by its window, `direct(p, window, windows)` giving the direct
-/// light of pixel p from its window and every pixel's windows, pixels in parallel; a pixel
-/// without a return is zero direct.
+/// Splits every pixel of a cube by its window (`windows`, [`windows`]), `direct(p, window,
+/// windows)` giving the direct light of pixel p from its window and every pixel's windows,
+/// pixels in parallel; a pixel without a return is zero direct.
 fn split_windows(
     cube: &Cube,
-    footprint: &Footprint,
-    noise: &Noise,
+    windows: &[Option<Window>],
     direct: impl Fn(usize, &Window, &[Option<Window>]) -> f64 + Sync,
 ) -> Vec<Split> {
-    let windows = windows(cube, footprint, noise);
     (0..cube.pixels())
         .into_par_iter()
         .map(|p| {
             let total = sum(cube.histogram(p));
-            finish(windows[p].map_or(0.0, |w| direct(p, &w, &windows)), total)
+            finish(windows[p].map_or(0.0, |w| direct(p, &w, windows)), total)
         })
         .collect()
 }
@@ -247,14 +245,21 @@ fn split_windows(
 /// in parallel.
 pub fn split_cube(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
     let smooth_bins = footprint.detector.smooth_bins;
-    split_windows(cube, footprint, noise, |p, w, _| window_direct(cube.histogram(p), w, smooth_bins))
+    let windows = windows(cube, footprint, noise);
+    split_windows(cube, &windows, |p, w, _| window_direct(cube.histogram(p), w, smooth_bins))
 }
 
 /// The footprint window over a whole cube, the indirect light under each window estimated bin by
 /// bin from the pixel's 8 neighbours at the same time (see the module docs), pixels in parallel.
 pub fn split_cube_neighbours(cube: &Cube, footprint: &Footprint, noise: &Noise) -> Vec<Split> {
+    split_neighbours_in(cube, footprint, &windows(cube, footprint, noise))
+}
+
+/// [`split_cube_neighbours`] by windows already found ([`windows`] of the same cube, footprint
+/// and noise), for a caller that needs them too.
+pub fn split_neighbours_in(cube: &Cube, footprint: &Footprint, windows: &[Option<Window>]) -> Vec<Split> {
     let smooth_bins = footprint.detector.smooth_bins;
-    split_windows(cube, footprint, noise, |p, w, windows| neighbours_direct(cube, windows, p, w, smooth_bins))
+    split_windows(cube, windows, |p, w, windows| neighbours_direct(cube, windows, p, w, smooth_bins))
 }
 
 /// Σ of pixel p's window bins less the indirect light under them, bin by bin the median of its

@@ -88,11 +88,10 @@ pub struct SplitPrior {
 /// `separate` takes them (dark counts subtracted, ÷ gain) and separated with its noise model;
 /// `jitter_bins` widens the window as `separate --jitter` does.
 pub fn prior_direct(cube: &Cube, white: f32, sensor: Option<(f64, f64)>, jitter_bins: f64) -> SplitPrior {
-    use crate::transient::footprint::{windows, Footprint};
-    use crate::transient::separation::{split_cube, Detector, Method, Noise};
+    use crate::transient::footprint::{split_neighbours_in, windows, Footprint};
+    use crate::transient::separation::{Detector, Noise};
     let noise = sensor.map_or(Noise::CLEAN, |(gain, dark)| Noise { counts_per_unit: gain, background_counts: dark });
     let footprint = Footprint { detector: Detector::DEFAULT, jitter_bins };
-    let method = Method::FootprintNeighbours(footprint);
     let mut c = cube.clone();
     for v in &mut c.data {
         *v *= white;
@@ -100,13 +99,14 @@ pub fn prior_direct(cube: &Cube, white: f32, sensor: Option<(f64, f64)>, jitter_
             *v = ((*v as f64 - dark) / gain) as f32;
         }
     }
-    let (direct, _) = split_cube(&method, &c, &noise);
+    // The windows once, for the split and for the opacity prior.
+    let windows = windows(&c, &footprint, &noise);
+    let splits = split_neighbours_in(&c, &footprint, &windows);
     // The cube's own scale again: × gain for counts, ÷ white.
     let back = sensor.map_or(1.0, |(gain, _)| gain) as f32 / white;
-    let windows = windows(&c, &footprint, &noise);
     let margin = footprint.margin_bins();
     SplitPrior {
-        direct: direct.data.iter().map(|&d| d * back).collect(),
+        direct: splits.iter().map(|s| s.direct as f32 * back).collect(),
         window: windows.iter().map(|w| w.map_or([0, 0], |w| [w.first as u32, w.last as u32 + 1])).collect(),
         span: windows.iter().map(|w| w.map_or(0, |w| (w.last + 1).saturating_sub(margin + w.start) as u32)).collect(),
     }

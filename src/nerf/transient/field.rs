@@ -1204,27 +1204,54 @@ mod tests {
         let t: Vec<f32> = (0..n).map(|k| 0.3 + 0.03 * k as f32 + 0.01 * rng.uniform()).collect();
         let delta: Vec<f32> = (0..n).map(|_| 0.02 + 0.02 * rng.uniform()).collect();
         let (unit, weight) = (0.7, 1.5);
-        let f = |sigma: &[f32]| {
-            let mut s = RayScratch::default();
-            ray_forward(&tm, sigma, &heads, &t, &delta, 0.0, &mut s);
-            distortion(&t, &delta, unit, weight, &mut s)
-        };
-        let mut s = RayScratch::default();
-        ray_forward(&tm, &sigma, &heads, &t, &delta, 0.0, &mut s);
-        distortion(&t, &delta, unit, weight, &mut s);
-        let zero = vec![0.0; tm.axis.bins];
-        let (mut ds, mut dh) = (vec![0.0; n], vec![0.0; n * tm.outputs()]);
-        ray_backward(&tm, &heads, &t, &delta, &zero, 0.0, &mut s, &mut ds, &mut dh);
+        let ray = WeightTerm { tm: &tm, heads: &heads, t: &t, delta: &delta };
+        let term = |s: &mut RayScratch| distortion(&t, &delta, unit, weight, s);
+        let (ds, dh) = ray.backward(&sigma, term);
         assert!(dh.iter().all(|&v| v == 0.0), "the distortion loss does not depend on the heads");
-        let h = 1e-3f32;
-        for k in 0..n {
-            let (mut up, mut down) = (sigma.clone(), sigma.clone());
-            up[k] += h;
-            down[k] -= h;
-            let fd = (f(&up) - f(&down)) / (2.0 * h as f64);
-            // The loss is a few tenths, summed in f64 from f32 weights (~1e-7 relative): the
-            // difference quotient's rounding is ~1e-7 / 2e-3, far under the tolerance.
+        // The loss is a few tenths, summed in f64 from f32 weights (~1e-7 relative): the
+        // difference quotient's rounding is ~1e-7 / 2e-3, far under the tolerance.
+        for (k, fd) in ray.central_differences(&sigma, 1e-3, term).into_iter().enumerate() {
             assert!((ds[k] as f64 - fd).abs() < 1e-3 + 1e-2 * fd.abs(), "d_sigma[{k}] {} vs {fd}", ds[k]);
+        }
+    }
+
+    /// A term on one ray's weights alone (`distortion`, `opacity_prior`), evaluated after
+    /// `ray_forward` on fixed heads and samples, as a function of the samples' σ.
+    struct WeightTerm<'a> {
+        tm: &'a TimeModel,
+        heads: &'a [f32],
+        t: &'a [f32],
+        delta: &'a [f32],
+    }
+
+    impl WeightTerm<'_> {
+        fn eval(&self, sigma: &[f32], term: impl Fn(&mut RayScratch) -> f64) -> f64 {
+            let mut s = RayScratch::default();
+            ray_forward(self.tm, sigma, self.heads, self.t, self.delta, 0.0, &mut s);
+            term(&mut s)
+        }
+
+        /// ∂term/∂σ and ∂term/∂heads through `ray_backward` (a zero histogram gradient).
+        fn backward(&self, sigma: &[f32], term: impl Fn(&mut RayScratch) -> f64) -> (Vec<f32>, Vec<f32>) {
+            let mut s = RayScratch::default();
+            ray_forward(self.tm, sigma, self.heads, self.t, self.delta, 0.0, &mut s);
+            term(&mut s);
+            let zero = vec![0.0; self.tm.axis.bins];
+            let (mut ds, mut dh) = (vec![0.0; sigma.len()], vec![0.0; self.heads.len()]);
+            ray_backward(self.tm, self.heads, self.t, self.delta, &zero, 0.0, &mut s, &mut ds, &mut dh);
+            (ds, dh)
+        }
+
+        /// The term's central differences in each σ_k at step h, in f64.
+        fn central_differences(&self, sigma: &[f32], h: f32, term: impl Fn(&mut RayScratch) -> f64 + Copy) -> Vec<f64> {
+            (0..sigma.len())
+                .map(|k| {
+                    let (mut up, mut down) = (sigma.to_vec(), sigma.to_vec());
+                    up[k] += h;
+                    down[k] -= h;
+                    (self.eval(&up, term) - self.eval(&down, term)) / (2.0 * h as f64)
+                })
+                .collect()
         }
     }
 
@@ -1238,11 +1265,9 @@ mod tests {
         let t: Vec<f32> = (0..n).map(|k| 0.30 + 0.01 * k as f32).collect();
         let delta = vec![0.01; n];
         let window = [0.775, 0.845];
-        let prior = |sigma: &[f32]| {
-            let mut s = RayScratch::default();
-            ray_forward(&tm, sigma, &heads, &t, &delta, 0.0, &mut s);
-            opacity_prior(2.0, &t, window, &mut s)
-        };
+        let ray = WeightTerm { tm: &tm, heads: &heads, t: &t, delta: &delta };
+        let term = |s: &mut RayScratch| opacity_prior(2.0, &t, window, s);
+        let prior = |sigma: &[f32]| ray.eval(sigma, term);
         // An opaque surface at sample 10: nothing to pay.
         let mut surface = vec![0.0; n];
         surface[10] = 2000.0;
@@ -1256,27 +1281,14 @@ mod tests {
         early[6] = 2000.0;
         assert!((prior(&early) - 2.0).abs() < 1e-6, "{}", prior(&early));
         // An empty window asks nothing.
-        let mut s = RayScratch::default();
-        ray_forward(&tm, &fog, &heads, &t, &delta, 0.0, &mut s);
-        assert_eq!(opacity_prior(2.0, &t, [0.0, 0.0], &mut s), 0.0);
+        assert_eq!(ray.eval(&fog, |s| opacity_prior(2.0, &t, [0.0, 0.0], s)), 0.0);
 
         // Its gradient in σ (through `ray_backward`, a zero histogram gradient) against central
         // differences, at a translucent density everywhere.
         let mut rng = crate::nerf::rng::Rng::new(11);
         let sigma: Vec<f32> = (0..n).map(|_| 2.0 + 8.0 * rng.uniform()).collect();
-        let mut s = RayScratch::default();
-        ray_forward(&tm, &sigma, &heads, &t, &delta, 0.0, &mut s);
-        s.d_weights.clear();
-        opacity_prior(2.0, &t, window, &mut s);
-        let zero = vec![0.0; tm.axis.bins];
-        let (mut ds, mut dh) = (vec![0.0; n], vec![0.0; n * tm.outputs()]);
-        ray_backward(&tm, &heads, &t, &delta, &zero, 0.0, &mut s, &mut ds, &mut dh);
-        let h = 1e-2f32;
-        for k in 0..n {
-            let (mut up, mut down) = (sigma.clone(), sigma.clone());
-            up[k] += h;
-            down[k] -= h;
-            let fd = (prior(&up) - prior(&down)) / (2.0 * h as f64);
+        let (ds, _) = ray.backward(&sigma, term);
+        for (k, fd) in ray.central_differences(&sigma, 1e-2, term).into_iter().enumerate() {
             assert!((ds[k] as f64 - fd).abs() < 1e-4 + 1e-2 * fd.abs(), "d_sigma[{k}] {} vs {fd}", ds[k]);
         }
         // Density before the window lowers what reaches it (a positive gradient), density in it
